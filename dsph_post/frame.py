@@ -1,0 +1,406 @@
+"""The frame model: one DualSPHysics part as arrays, and the case constants.
+
+Every reader returns a :class:`RawPart` (the arrays as found in the file, under canonical
+names); :func:`build_frame` turns it into a validated :class:`Frame` sorted by Idp, with
+pressure from the equation of state and mass from the constants where the file has none
+(``../shared/METHOD.md`` section 0). All validation of particle data lives here, so every
+format gets the same checks and the same messages.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+#: DualSPHysics type codes (PartVTK's ``Type`` array).
+FIXED, MOVING, FLOATING, FLUID = 0, 1, 2, 3
+TYPE_NAMES = {FIXED: "fixed", MOVING: "moving", FLOATING: "floating", FLUID: "fluid"}
+
+#: Kernel codes of the case XML's ``Kernel`` parameter.
+KERNEL_CUBIC, KERNEL_WENDLAND = 1, 2
+KERNEL_NAMES = {KERNEL_CUBIC: "cubic", KERNEL_WENDLAND: "wendland"}
+
+#: Canonical array names a reader may put in :attr:`RawPart.arrays`. Anything else is kept
+#: under the file's own name (``Vor``, ``Ace``, ``Vol``, ...) and lands in :attr:`Frame.extra`.
+CANONICAL = ("idp", "pos", "vel", "rho", "press", "mass", "type", "mk")
+
+#: Relative disagreement between a file's pressure and the equation of state that is warned of.
+EOS_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class MkBlock:
+    """One block of particles sharing an ``mk`` value (``<particles>`` of the case XML)."""
+
+    mk: int
+    ptype: int
+    begin: int
+    count: int
+    mkbound: int | None = None
+    mkfluid: int | None = None
+    masspart: float | None = None
+
+    @property
+    def end(self) -> int:
+        """One past the last Idp of the block."""
+        return self.begin + self.count
+
+
+@dataclass
+class CaseConstants:
+    """Constants of a DualSPHysics case, from the case XML or ``Part_Head.ibi4``.
+
+    Attributes
+    ----------
+    h, dp : float
+        Smoothing length and initial particle spacing [m]. The kernel support is ``2 h``.
+    b, gamma, rho0 : float
+        Equation of state ``p = b ((rho / rho0) ** gamma - 1)``.
+    massfluid, massbound : float
+        Particle masses of fluid and boundary particles [kg].
+    gravity : tuple of float
+        Gravitational acceleration [m/s^2].
+    visco, visco_bound_factor : float
+        Artificial viscosity alpha and its factor for fluid-boundary pairs.
+    kernel : int
+        1 cubic spline, 2 Wendland.
+    data2d, data2d_posy : bool, float
+        2D runs live in the x-z plane at y = ``data2d_posy``.
+    periodic : tuple of tuple of float
+        The period vectors of a periodic domain (``PeriXinc`` ...); empty when not periodic.
+    casenfixed, casenmoving, casenfloat, casenfluid : int
+        Particle counts by type; Idp ranges follow in that order.
+    """
+
+    case_name: str
+    h: float
+    dp: float
+    b: float
+    gamma: float
+    rho0: float
+    massfluid: float
+    massbound: float
+    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    visco: float = 0.01
+    visco_bound_factor: float = 1.0
+    visco_treatment: int = 1
+    kernel: int = KERNEL_WENDLAND
+    data2d: bool = False
+    data2d_posy: float = 0.0
+    periodic: tuple[tuple[float, float, float], ...] = ()
+    casenfixed: int = 0
+    casenmoving: int = 0
+    casenfloat: int = 0
+    casenfluid: int = 0
+    mk_blocks: tuple[MkBlock, ...] = ()
+    time_out: float | None = None
+    domain_min: tuple[float, float, float] | None = None
+    domain_max: tuple[float, float, float] | None = None
+    source: Path | None = None
+
+    @property
+    def cs0(self) -> float:
+        """Speed of sound at rest, ``sqrt(gamma b / rho0)``."""
+        return math.sqrt(self.gamma * self.b / self.rho0)
+
+    @property
+    def dim(self) -> int:
+        """2 for ``data2d`` runs, else 3."""
+        return 2 if self.data2d else 3
+
+    @property
+    def casenbound(self) -> int:
+        """Number of boundary particles (fixed + moving + floating)."""
+        return self.casenfixed + self.casenmoving + self.casenfloat
+
+    @property
+    def casenp(self) -> int:
+        """Total number of particles in the case."""
+        return self.casenbound + self.casenfluid
+
+    @property
+    def kernel_name(self) -> str:
+        """``cubic`` or ``wendland``."""
+        return KERNEL_NAMES.get(self.kernel, f"unknown({self.kernel})")
+
+    def eos_pressure(self, rho: np.ndarray) -> np.ndarray:
+        """Pressure from the Tait equation of state, ``b ((rho/rho0)^gamma - 1)``."""
+        rho = np.asarray(rho, dtype=np.float64)
+        return self.b * (np.power(rho / self.rho0, self.gamma) - 1.0)
+
+    def type_from_idp(self, idp: np.ndarray) -> np.ndarray:
+        """Type codes from the Idp ranges: fixed, moving, floating, then fluid."""
+        edges = np.cumsum([self.casenfixed, self.casenmoving, self.casenfloat])
+        return np.searchsorted(edges, np.asarray(idp), side="right").astype(np.uint8)
+
+    def mk_from_idp(self, idp: np.ndarray) -> np.ndarray | None:
+        """``mk`` of each particle from the mk blocks, or None when the case has none."""
+        if not self.mk_blocks:
+            return None
+        blocks = sorted(self.mk_blocks, key=lambda b: b.begin)
+        begins = np.array([b.begin for b in blocks], dtype=np.int64)
+        mks = np.array([b.mk for b in blocks], dtype=np.int32)
+        where = np.searchsorted(begins, np.asarray(idp, dtype=np.int64), side="right") - 1
+        return mks[np.clip(where, 0, len(blocks) - 1)]
+
+    def mass_from_type(self, ptype: np.ndarray, idp: np.ndarray) -> np.ndarray:
+        """Particle masses: massfluid / massbound by type, floating from their ``masspart``."""
+        mass = np.where(np.asarray(ptype) == FLUID, self.massfluid, self.massbound)
+        for block in self.mk_blocks:
+            if block.ptype == FLOATING and block.masspart is not None:
+                inside = (idp >= block.begin) & (idp < block.end)
+                mass = np.where(inside, block.masspart, mass)
+        return mass.astype(np.float64)
+
+
+@dataclass
+class RawPart:
+    """What a reader found in one file, before validation.
+
+    ``arrays`` uses the canonical names of :data:`CANONICAL` (vectors as ``(N, 3)``); any
+    other array keeps the file's name. ``time`` and ``part`` are None when the file does not
+    say (the run directory may).
+    """
+
+    path: Path
+    arrays: dict[str, np.ndarray]
+    time: float | None = None
+    part: int | None = None
+    fmt: str = ""
+    meta: dict = field(default_factory=dict)
+
+
+@dataclass(eq=False)
+class Frame:
+    """One part of a run: validated arrays sorted by Idp.
+
+    Positions, velocities, density, pressure and mass are float64 (the files hold float32
+    or float64; the conversion is exact). ``extra`` holds every other array the file had,
+    sorted the same way. ``press_source`` / ``mass_source`` say where those came from
+    (``file``, ``eos``, ``constants``).
+    """
+
+    idp: np.ndarray
+    pos: np.ndarray
+    vel: np.ndarray
+    rho: np.ndarray
+    press: np.ndarray
+    mass: np.ndarray
+    ptype: np.ndarray
+    mk: np.ndarray | None
+    time: float
+    part: int | None
+    source: Path
+    fmt: str = ""
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+    press_source: str = "file"
+    mass_source: str = "file"
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        """Number of particles."""
+        return int(self.idp.shape[0])
+
+    @property
+    def fluid(self) -> np.ndarray:
+        """Boolean mask of the fluid particles."""
+        return self.ptype == FLUID
+
+    @property
+    def has_boundary(self) -> bool:
+        """True when boundary particles are present (bi4, PartAll), so walls are neighbours."""
+        return bool(np.any(self.ptype != FLUID))
+
+    def counts_by_type(self) -> dict[str, int]:
+        """Particle counts per type name."""
+        return {name: int(np.count_nonzero(self.ptype == code)) for code, name in TYPE_NAMES.items()}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Every per-particle array under its output name (inputs first, then extras)."""
+        out = {
+            "Idp": self.idp,
+            "Vel": self.vel,
+            "Rhop": self.rho,
+            "Press": self.press,
+            "Mass": self.mass,
+            "Type": self.ptype,
+        }
+        if self.mk is not None:
+            out["Mk"] = self.mk
+        for name, arr in self.extra.items():
+            out.setdefault(name, arr)
+        return out
+
+
+def _as_vector(path: Path, name: str, arr: np.ndarray, n: int) -> np.ndarray:
+    arr = np.asarray(arr)
+    if arr.ndim != 2 or arr.shape != (n, 3):
+        raise InputError(path, f"array '{name}' has shape {arr.shape}, expected ({n}, 3)")
+    return arr.astype(np.float64, copy=False)
+
+
+def _as_scalar(path: Path, name: str, arr: np.ndarray, n: int) -> np.ndarray:
+    arr = np.asarray(arr)
+    if arr.shape != (n,):
+        raise InputError(path, f"array '{name}' has {arr.size} values, expected {n}")
+    return arr
+
+
+def _check_finite(path: Path, name: str, arr: np.ndarray) -> None:
+    if arr.dtype.kind == "f":
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            rows = np.unique(np.nonzero(bad)[0]) if arr.ndim > 1 else np.nonzero(bad)[0]
+            raise InputError(
+                path,
+                f"array '{name}' has {rows.size} particle(s) with NaN or infinite values "
+                f"(first at row {int(rows[0])})",
+            )
+
+
+def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
+    """Validate a reader's arrays and build a :class:`Frame` sorted by Idp.
+
+    Parameters
+    ----------
+    raw : RawPart
+        What the reader found.
+    constants : CaseConstants, optional
+        Needed when the file lacks pressure, mass or type (bi4, default PartVTK output).
+
+    Raises
+    ------
+    InputError
+        Naming the file: missing Idp, position or density, an empty part, mismatched array
+        lengths, NaN or infinite values, zero or negative density, duplicate Idp, or a
+        missing value that the constants would have to supply when none are given.
+    """
+    path = raw.path
+    arrays = dict(raw.arrays)
+    for need in ("idp", "pos", "rho"):
+        if need not in arrays:
+            label = {"idp": "Idp", "pos": "positions", "rho": "density (Rhop)"}[need]
+            raise InputError(path, f"no {label} array in the file")
+    idp = np.asarray(arrays.pop("idp"))
+    if idp.ndim != 1:
+        raise InputError(path, f"array 'Idp' has shape {idp.shape}, expected one value a particle")
+    n = idp.shape[0]
+    if n == 0:
+        raise InputError(path, "the part holds no particles")
+    if idp.dtype.kind not in "iu":
+        raise InputError(path, f"array 'Idp' has non-integer type {idp.dtype}")
+    if idp.dtype.kind == "i" and np.any(idp < 0):
+        raise InputError(path, "array 'Idp' has negative values")
+    idp = idp.astype(np.uint32)
+
+    pos = _as_vector(path, "Pos", arrays.pop("pos"), n)
+    rho = _as_scalar(path, "Rhop", arrays.pop("rho"), n).astype(np.float64)
+    vel_raw = arrays.pop("vel", None)
+    if vel_raw is None:
+        raise InputError(path, "no velocity (Vel) array in the file")
+    vel = _as_vector(path, "Vel", vel_raw, n)
+    for name, arr in (("Pos", pos), ("Vel", vel), ("Rhop", rho)):
+        _check_finite(path, name, arr)
+    if np.any(rho <= 0):
+        bad = np.nonzero(rho <= 0)[0]
+        raise InputError(
+            path,
+            f"{bad.size} particle(s) with zero or negative density (first Idp {int(idp[bad[0]])})",
+        )
+
+    order = np.argsort(idp, kind="stable")
+    idp = idp[order]
+    if n > 1 and np.any(idp[1:] == idp[:-1]):
+        dup = idp[1:][idp[1:] == idp[:-1]]
+        raise InputError(path, f"{dup.size} duplicate Idp value(s) (first {int(dup[0])})")
+    pos, vel, rho = pos[order], vel[order], rho[order]
+    notes: list[str] = []
+
+    ptype_raw = arrays.pop("type", None)
+    if ptype_raw is not None:
+        ptype = _as_scalar(path, "Type", ptype_raw, n)[order].astype(np.uint8)
+        if np.any(ptype > FLUID):
+            raise InputError(path, f"array 'Type' has codes outside 0..3: {np.unique(ptype)}")
+    elif constants is not None:
+        ptype = constants.type_from_idp(idp)
+    else:
+        raise InputError(path, "no Type array and no case constants to take types from Idp")
+
+    mk_raw = arrays.pop("mk", None)
+    if mk_raw is not None:
+        mk = _as_scalar(path, "Mk", mk_raw, n)[order].astype(np.int32)
+    elif constants is not None:
+        mk = constants.mk_from_idp(idp)
+    else:
+        mk = None
+
+    mass_raw = arrays.pop("mass", None)
+    if mass_raw is not None:
+        mass = _as_scalar(path, "Mass", mass_raw, n)[order].astype(np.float64)
+        _check_finite(path, "Mass", mass)
+        mass_source = "file"
+    elif constants is not None:
+        mass = constants.mass_from_type(ptype, idp)
+        mass_source = "constants"
+    else:
+        raise InputError(path, "no Mass array and no case constants to take masses from")
+    if np.any(mass <= 0):
+        raise InputError(path, "array 'Mass' has zero or negative values")
+
+    press_raw = arrays.pop("press", None)
+    if press_raw is not None:
+        press = _as_scalar(path, "Press", press_raw, n)[order].astype(np.float64)
+        _check_finite(path, "Press", press)
+        press_source = "file"
+        if constants is not None:
+            eos = constants.eos_pressure(rho)
+            scale = max(float(np.max(np.abs(eos))), 1e-12)
+            worst = float(np.max(np.abs(press - eos))) / scale
+            if worst > EOS_TOLERANCE:
+                notes.append(
+                    f"pressure in the file differs from the equation of state by up to "
+                    f"{worst:.2e} (relative to max |p|); the file's pressure is used"
+                )
+    elif constants is not None:
+        press = constants.eos_pressure(rho)
+        press_source = "eos"
+    else:
+        raise InputError(path, "no Press array and no case constants for the equation of state")
+
+    extra: dict[str, np.ndarray] = {}
+    for name, arr in arrays.items():
+        arr = np.asarray(arr)
+        if arr.shape[:1] != (n,):
+            raise InputError(path, f"array '{name}' has {arr.shape[0]} rows, expected {n}")
+        extra[name] = arr[order]
+
+    time = raw.time if raw.time is not None else float("nan")
+    for note in notes:
+        log.warning("%s: %s", path, note)
+    return Frame(
+        idp=idp,
+        pos=pos,
+        vel=vel,
+        rho=rho,
+        press=press,
+        mass=mass,
+        ptype=ptype,
+        mk=mk,
+        time=float(time),
+        part=raw.part,
+        source=path,
+        fmt=raw.fmt,
+        extra=extra,
+        press_source=press_source,
+        mass_source=mass_source,
+        notes=notes,
+    )

@@ -1,0 +1,1 @@
+"""SPH kernels, neighbour search and SPH operators."""

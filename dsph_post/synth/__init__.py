@@ -1,0 +1,1 @@
+"""Synthetic scenes with known answers, written in DualSPHysics formats."""

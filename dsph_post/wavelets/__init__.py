@@ -1,0 +1,1 @@
+"""The 1D FDR discontinuity detector, the second-generation transform, the CVE threshold."""

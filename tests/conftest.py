@@ -1,0 +1,54 @@
+"""Shared fixtures: the real DualSPHysics data directory.
+
+The directory is ``$DSPH_DATA`` or ``../shared/dualsphysics`` beside the project. A test that
+needs it skips when it is missing on a developer's machine, and FAILS in CI (``CI=true``),
+so a missing data set never passes silently.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATA = ROOT.parent / "shared" / "dualsphysics"
+
+
+def data_dir() -> Path:
+    return Path(os.environ.get("DSPH_DATA", DEFAULT_DATA))
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
+@pytest.fixture(scope="session")
+def dsph_data() -> Path:
+    """The real-data directory; fails in CI, skips elsewhere, when it is missing."""
+    path = data_dir()
+    if not (path / "README.md").is_file():
+        msg = f"real DualSPHysics data not found at {path} (set DSPH_DATA)"
+        if _in_ci():
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+@pytest.fixture(scope="session")
+def run2d(dsph_data: Path) -> Path:
+    """The 2D run directory with bi4 and PartVTK parts."""
+    return dsph_data / "v5.0-CaseOpenFtMove_out"
+
+
+@pytest.fixture(scope="session")
+def allvars(dsph_data: Path) -> Path:
+    """Part 50 as bi4 and PartVTK output with every variable."""
+    return dsph_data / "v5.0-partvtk-allvars"
+
+
+@pytest.fixture(scope="session")
+def run3d(dsph_data: Path) -> Path:
+    """The 3D case (floating bodies, no fluid)."""
+    return dsph_data / "v5.0-CasePendulum_out-3d"
