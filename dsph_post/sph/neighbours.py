@@ -1,0 +1,329 @@
+"""Stage ``neighbours`` (METHOD.md section 1): every particle within the kernel support.
+
+For each centre particle i (normally the fluid ones) the neighbours are every particle
+j != i with ``r_ij <= support`` (``support = 2 h`` for every kernel), ordered by
+``(r_ij, Idp_j)``; neighbour 1 is the closest. They are stored in CSR form
+(:class:`Neighbours`), so a neighbourhood is never truncated, however full it is.
+
+Periodic domains
+----------------
+A period vector ``P`` (DualSPHysics ``PeriXinc`` ...) makes particle ``j`` also present at
+``pos_j + c P`` for ``c`` in {-1, 1} (and every combination of several period vectors).
+:func:`find_neighbours` adds such *image particles* only where they can matter: an image is
+kept when it lies inside the particles' bounding box grown by ``support`` (so only the
+particles within ``support`` of a boundary, measured in the box's coordinates, get images).
+A neighbour reached through an image is mapped back to the original particle's index and
+gets the image distance; when a particle is reached more than once (directly and through an
+image, possible only when a period is shorter than ``2 support``), the smallest distance
+counts (the minimum-image convention) and the particle appears once.
+
+2D runs (``dim=2``) use x and z only; y is constant in DualSPHysics 2D output.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..errors import SettingsError
+
+__all__ = ["Neighbours", "find_neighbours", "reference_neighbours", "BACKENDS"]
+
+#: Relative margin of the kd-tree query radius; the exact test ``r_ij <= support`` is
+#: then made with :func:`pair_distance`, so the fast and the reference search agree bit for bit.
+_QUERY_MARGIN = 1e-9
+
+
+@dataclass
+class Neighbours:
+    """Neighbour lists of the centre particles in CSR form, sorted by ``(r_ij, Idp_j)``.
+
+    Attributes
+    ----------
+    offsets : ndarray of int64, shape (n_centres + 1,)
+        Neighbours of centre ``c`` are entries ``offsets[c]:offsets[c + 1]``.
+    indices : ndarray of int64
+        Index of each neighbour ``j`` into the frame's particle arrays.
+    distances : ndarray of float64
+        ``r_ij`` of each entry (the image distance for a neighbour across a period).
+    centres : ndarray of int64, shape (n_centres,)
+        Index into the frame's particle arrays of the particle each list belongs to.
+    support : float
+        The support radius used (``2 h``).
+    """
+
+    offsets: np.ndarray
+    indices: np.ndarray
+    distances: np.ndarray
+    centres: np.ndarray
+    support: float = float("nan")
+
+    @property
+    def n_centres(self) -> int:
+        """Number of centre particles."""
+        return int(self.centres.shape[0])
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Number of neighbours of each centre (the sequence length L)."""
+        return np.diff(self.offsets)
+
+    @property
+    def isolated(self) -> np.ndarray:
+        """Boolean mask of the centres without any neighbour."""
+        return self.counts == 0
+
+    def rows(self) -> np.ndarray:
+        """Centre row (0..n_centres-1) of every CSR entry."""
+        return np.repeat(np.arange(self.n_centres, dtype=np.int64), self.counts)
+
+    def of(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """Neighbour indices and distances of centre row ``c``."""
+        sl = slice(int(self.offsets[c]), int(self.offsets[c + 1]))
+        return self.indices[sl], self.distances[sl]
+
+
+def _coords(pos: np.ndarray, dim: int) -> tuple[np.ndarray, list[int]]:
+    if dim not in (2, 3):
+        raise SettingsError(f"dim must be 2 or 3, got {dim!r}")
+    pos = np.asarray(pos, dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 3:
+        raise SettingsError(f"positions must have shape (N, 3), got {pos.shape}")
+    cols = [0, 2] if dim == 2 else [0, 1, 2]
+    return np.ascontiguousarray(pos[:, cols]), cols
+
+
+def _shifts(periodic, cols: list[int], support: float) -> list[np.ndarray]:
+    """Every non-zero combination ``sum c_k P_k``, ``c_k`` in {-1, 0, 1}, in used coordinates."""
+    vecs = []
+    for vec in periodic:
+        v = np.asarray(vec, dtype=np.float64).reshape(-1)
+        if v.shape != (3,):
+            raise SettingsError(f"a period vector needs 3 components, got {vec!r}")
+        v = v[cols]
+        norm = float(np.sqrt(np.sum(v * v)))
+        if not np.isfinite(norm) or norm <= support:
+            raise SettingsError(
+                f"period vector {tuple(vec)} must be longer than the support radius {support}"
+            )
+        vecs.append(v)
+    out = []
+    for combo in itertools.product((-1, 0, 1), repeat=len(vecs)):
+        if any(combo):
+            out.append(sum(c * v for c, v in zip(combo, vecs, strict=True)))
+    return out
+
+
+def pair_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance between the rows of ``a`` and ``b``, ``sqrt(sum_k (a_k - b_k)^2)``.
+
+    Both the fast and the reference search use this one expression (components summed in
+    coordinate order), so their distances, and hence their orderings, agree bit for bit.
+    """
+    diff = a[..., 0] - b[..., 0]
+    acc = diff * diff
+    for k in range(1, a.shape[-1]):
+        diff = a[..., k] - b[..., k]
+        acc = acc + diff * diff
+    return np.sqrt(acc)
+
+
+def _check(pos, support, centres, idp):
+    n = pos.shape[0]
+    if not (np.isfinite(support) and support > 0):
+        raise SettingsError(f"support radius must be positive, got {support!r}")
+    if centres is None:
+        centres = np.arange(n, dtype=np.int64)
+    else:
+        centres = np.asarray(centres)
+        if centres.dtype == bool:
+            if centres.shape != (n,):
+                raise SettingsError("a boolean centre mask needs one value a particle")
+            centres = np.nonzero(centres)[0]
+        centres = centres.astype(np.int64)
+        if centres.size and (centres.min() < 0 or centres.max() >= n):
+            raise SettingsError("centre indices out of range")
+        if np.unique(centres).size != centres.size:
+            raise SettingsError("centre indices must be distinct")
+    if idp is None:
+        idp = np.arange(n, dtype=np.int64)
+    else:
+        idp = np.asarray(idp).astype(np.int64)
+        if idp.shape != (n,):
+            raise SettingsError("idp needs one value a particle")
+    return centres, idp
+
+
+def _check_domain(p, cols, periodic, domain_min, domain_max):
+    """Reject a period shorter than the domain extent it wraps (SettingsError)."""
+    if domain_min is None or domain_max is None or not periodic:
+        return
+    ext = np.asarray(domain_max, dtype=np.float64)[cols] - np.asarray(domain_min, float)[cols]
+    for vec in periodic:
+        v = np.asarray(vec, dtype=np.float64)[cols]
+        axis = int(np.argmax(np.abs(v)))
+        if abs(v[axis]) < ext[axis] * (1 - 1e-6):
+            raise SettingsError(
+                f"period vector {tuple(vec)} is shorter than the domain extent {ext[axis]} "
+                f"along axis {cols[axis]}"
+            )
+
+
+def _csr(n_centres, rows, cols, dist, idp, support, centres) -> Neighbours:
+    order = np.lexsort((idp[cols], dist, rows))
+    rows, cols, dist = rows[order], cols[order], dist[order]
+    counts = np.bincount(rows, minlength=n_centres)
+    offsets = np.zeros(n_centres + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    return Neighbours(offsets, cols.astype(np.int64), dist, centres, float(support))
+
+
+def find_neighbours(
+    pos: np.ndarray,
+    support: float,
+    centres: np.ndarray | None = None,
+    dim: int = 3,
+    periodic: tuple = (),
+    domain_min=None,
+    domain_max=None,
+    idp: np.ndarray | None = None,
+) -> Neighbours:
+    """Neighbours of each centre particle within the kernel support (METHOD.md section 1).
+
+    Parameters
+    ----------
+    pos : ndarray, shape (N, 3)
+        Positions of all particles that may be neighbours (fluid and boundary).
+    support : float
+        Support radius ``2 h``; ``r_ij <= support`` is a neighbour (never truncated).
+    centres : ndarray of int or bool, optional
+        The particles whose neighbourhoods are wanted (indices or a mask), normally the
+        fluid ones; all particles by default.
+    dim : {2, 3}
+        2 uses x and z only (DualSPHysics 2D runs lie in the x-z plane).
+    periodic : tuple of 3-vectors
+        Period vectors of a periodic domain; neighbours across a period are found through
+        image particles (module docstring).
+    domain_min, domain_max : 3-vectors, optional
+        Domain limits; when given with ``periodic``, a period shorter than the domain is
+        rejected. Images are selected with the particles' own bounding box, which is the
+        tighter exact criterion.
+    idp : ndarray of int, optional
+        Particle ids, the tie-break of the ``(r_ij, Idp_j)`` order (the index by default).
+
+    Returns
+    -------
+    Neighbours
+        CSR lists ordered by ``(r_ij, Idp_j)``; a centre with none is *isolated*.
+
+    Raises
+    ------
+    SettingsError
+        Bad ``dim``, support radius, centres, idp or period vectors.
+
+    Notes
+    -----
+    One ``cKDTree.query_pairs`` over the particles and their images (the fastest of the
+    scipy queries measured at 83k particles: about 2x faster than
+    ``sparse_distance_matrix`` and 7x faster than ``query_ball_point``, since each pair is
+    found once), then the pairs are mirrored, restricted to the centres, and ordered with
+    one ``np.lexsort``.
+    """
+    p, cols = _coords(pos, dim)
+    n = p.shape[0]
+    centres, idp = _check(p, support, centres, idp)
+    _check_domain(p, cols, periodic, domain_min, domain_max)
+    shifts = _shifts(periodic, cols, support)
+
+    pts = [p]
+    src = [np.arange(n, dtype=np.int64)]
+    if shifts and n:
+        lo = p.min(axis=0) - support
+        hi = p.max(axis=0) + support
+        for shift in shifts:
+            q = p + shift
+            keep = np.all((q >= lo) & (q <= hi), axis=1)
+            pts.append(q[keep])
+            src.append(np.nonzero(keep)[0])
+    allpts = np.concatenate(pts) if len(pts) > 1 else p
+    allsrc = np.concatenate(src) if len(src) > 1 else src[0]
+
+    row_of = np.full(n, -1, dtype=np.int64)
+    row_of[centres] = np.arange(centres.size, dtype=np.int64)
+
+    tree = cKDTree(allpts)
+    pairs = tree.query_pairs(support * (1 + _QUERY_MARGIN), output_type="ndarray")
+    u = pairs[:, 0].astype(np.int64)
+    v = pairs[:, 1].astype(np.int64)
+    # query_pairs gives u < v, so an original (< n) is always u. Image-image pairs repeat
+    # an original-image pair and are dropped; for an original-image pair only the original
+    # is a centre (its partner sees the mirrored image through the opposite shift).
+    u_orig = u < n
+    u, v = u[u_orig], v[u_orig]
+    d = pair_distance(allpts[v], allpts[u])
+    inside = d <= support
+    u, v, d = u[inside], v[inside], d[inside]
+    both = v < n
+    # direction u -> v for every pair, v -> u only when both are originals
+    ci = np.concatenate([u, v[both]])
+    cj = np.concatenate([allsrc[v], u[both]])
+    dd = np.concatenate([d, d[both]])
+    rows = row_of[ci]
+    sel = (rows >= 0) & (cj != ci)
+    rows, cj, dd = rows[sel], cj[sel], dd[sel]
+    if shifts:
+        # a particle reached more than once keeps its smallest (minimum-image) distance
+        order = np.lexsort((dd, cj, rows))
+        rows, cj, dd = rows[order], cj[order], dd[order]
+        first = np.ones(rows.size, dtype=bool)
+        first[1:] = (rows[1:] != rows[:-1]) | (cj[1:] != cj[:-1])
+        rows, cj, dd = rows[first], cj[first], dd[first]
+    return _csr(centres.size, rows, cj, dd, idp, support, centres)
+
+
+def reference_neighbours(
+    pos: np.ndarray,
+    support: float,
+    centres: np.ndarray | None = None,
+    dim: int = 3,
+    periodic: tuple = (),
+    domain_min=None,
+    domain_max=None,
+    idp: np.ndarray | None = None,
+) -> Neighbours:
+    """Brute-force reference of :func:`find_neighbours` (a Python loop over the centres).
+
+    For every centre, the distance to every particle is the minimum over all image shifts
+    (including none) of :func:`pair_distance`; the particles with ``0 < j != i`` and
+    distance ``<= support`` are sorted by ``(r_ij, Idp_j)``. O(N^2): for tests only.
+    """
+    p, cols = _coords(pos, dim)
+    centres, idp = _check(p, support, centres, idp)
+    _check_domain(p, cols, periodic, domain_min, domain_max)
+    shifts = [np.zeros(p.shape[1])] + _shifts(periodic, cols, support)
+    images = [p if not np.any(s) else p + s for s in shifts]
+    offsets = [0]
+    indices, distances = [], []
+    for i in centres:  # reference implementation: loop over particles on purpose
+        d = np.min(np.stack([pair_distance(img, p[i][None, :]) for img in images]), axis=0)
+        j = np.nonzero(d <= support)[0]
+        j = j[j != i]
+        order = np.lexsort((idp[j], d[j]))
+        indices.append(j[order])
+        distances.append(d[j][order])
+        offsets.append(offsets[-1] + j.size)
+    cat = np.concatenate if indices else (lambda _: np.zeros(0))
+    return Neighbours(
+        np.asarray(offsets, dtype=np.int64),
+        cat(indices).astype(np.int64),
+        cat(distances).astype(np.float64),
+        centres,
+        float(support),
+    )
+
+
+#: Backends by name, so tests and benchmarks can compare the fast and the reference search.
+BACKENDS = {"fast": find_neighbours, "reference": reference_neighbours}
