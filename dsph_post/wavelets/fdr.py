@@ -1,0 +1,477 @@
+"""Stage ``discontinuities`` (METHOD.md section 3; paper sections 2.1 and 3.1).
+
+Each fluid particle's sequence (paper eqn 3, :mod:`dsph_post.sph.sequences`) is tested for
+discontinuities with one level of the coiflet transform and the false discovery rate (FDR)
+threshold of Abramovich, Benjamini, Donoho and Johnstone (2006):
+
+1. ``L < 8``: status ``too_short``, no flags (``L = 0``: ``isolated``).
+2. Pad to ``n`` = the next power of two ``>= L`` by repeating the last value, then one level
+   ``pywt.dwt(x, 'coif1', mode='periodization')`` -- one batched call per padded length.
+3. Detail coefficients taking part (``coefficients``):
+
+   - ``"inside"`` (default, the **Decision** of METHOD.md): only those whose filter support
+     lies inside the ``L`` real samples. pywt's periodization aligns detail ``d_k`` of a
+     filter of length ``F`` (6 for coif1) on the samples ``2k + 1 - F/2 ... 2k + F/2``
+     (modulo ``n``; pinned by an impulse test), so ``d_k`` is inside for
+     ``F//4 <= k <= (L - 1 - F/2) // 2``: ``m = floor((L - 4) / 2)`` coefficients for coif1.
+   - ``"all"``: the paper's literal reading, all ``n/2`` details (breaks that land in the
+     padding or on the periodic wrap are dropped).
+
+4. Noise ``sigma = median(|d|) / 0.6745`` per particle (``sigma="particle"``, the paper) or
+   pooled over the coefficients of every tested particle of the frame (``sigma="pooled"``).
+   ``sigma <= 1e-12 * scale`` with the sequence *scale* ``max_j |s_ij|`` over the ``L`` real
+   values: status ``degenerate``, no flags (a constant or all-zero sequence).
+5. FDR with ``m`` coefficients: sort ``|d|`` descending, ``t_k = sigma z(q k / (2 m))``
+   (``z`` the upper standard-normal quantile, or Student-t with ``m - 1`` degrees of
+   freedom for ``fdr_quantile="t"``); ``k_F`` = the largest ``k`` with ``|d|_(k) >= t_k``;
+   the top ``k_F`` coefficients are significant, ``disc_threshold = t_kF``. Ties in
+   ``|d|`` are ordered by coefficient index.
+6. Location: a significant ``d_k`` points at the break ``b`` of its support window where
+   ``|x_(b+1) - x_b|`` is largest (the first one on ties); the discontinuity lies between
+   neighbours ``b`` and ``b + 1`` (1-based), and breaks found by several coefficients count
+   once. ``disc_first`` is the smallest ``b``: the number of neighbours in segment 1.
+
+:func:`detect` is the vectorised implementation (grouped by padded length, no loop over
+particles); :func:`detect_reference` is the obvious per-particle loop, for the tests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pywt
+from scipy import stats
+
+from ..errors import InputError, SettingsError
+
+__all__ = [
+    "STATUS",
+    "STATUS_NAMES",
+    "OK",
+    "TOO_SHORT",
+    "DEGENERATE",
+    "ISOLATED",
+    "WAVELET",
+    "MIN_LENGTH",
+    "DiscontinuityResult",
+    "detect",
+    "detect_reference",
+    "inside_range",
+    "support_start",
+    "fdr_quantiles",
+    "BACKENDS",
+]
+
+#: ``disc_status`` codes.
+OK, TOO_SHORT, DEGENERATE, ISOLATED = 0, 1, 2, 3
+#: Code -> name of ``disc_status``.
+STATUS_NAMES = {OK: "ok", TOO_SHORT: "too_short", DEGENERATE: "degenerate", ISOLATED: "isolated"}
+#: Name -> code of ``disc_status``.
+STATUS = {name: code for code, name in STATUS_NAMES.items()}
+
+#: The wavelet of the detector (coiflet, 2 vanishing moments, 6 taps).
+WAVELET = "coif1"
+#: Shortest sequence tested; shorter ones are ``too_short``.
+MIN_LENGTH = 8
+#: Median absolute deviation of a standard normal variable (``sigma = median|d| / MAD``).
+MAD_NORMAL = 0.6745
+#: ``sigma <= DEGENERATE_RTOL * max|s|``: the sequence is ``degenerate``.
+DEGENERATE_RTOL = 1e-12
+
+_SIGMA = ("particle", "pooled")
+_QUANTILE = ("normal", "t")
+_COEFFS = ("inside", "all")
+
+
+@dataclass
+class DiscontinuityResult:
+    """Per-particle output of the discontinuity detector (METHOD.md section 3).
+
+    Attributes
+    ----------
+    seq_len : ndarray of int64
+        Sequence length ``L`` (number of neighbours).
+    disc_count : ndarray of int64
+        Number of distinct discontinuities (breaks).
+    disc_first : ndarray of int64
+        Number of neighbours in segment 1 (before the first break); 0 when no break.
+    disc_sigma : ndarray of float64
+        Noise level used (NaN when the sequence was not tested).
+    disc_threshold : ndarray of float64
+        ``t_kF`` of the FDR step, NaN when no coefficient is significant.
+    disc_status : ndarray of uint8
+        :data:`STATUS_NAMES` codes.
+    n_coeffs : ndarray of int64
+        Number ``m`` of detail coefficients that took part (0 when not tested).
+    break_offsets : ndarray of int64, shape (n + 1,)
+        CSR offsets into ``breaks``.
+    breaks : ndarray of int64
+        Breaks of each particle in increasing order: ``b`` means the discontinuity lies
+        between neighbours ``b`` and ``b + 1`` (1-based), i.e. ``b`` neighbours precede it.
+    options : dict
+        The settings used (``q``, ``sigma``, ``fdr_quantile``, ``coefficients``).
+    """
+
+    seq_len: np.ndarray
+    disc_count: np.ndarray
+    disc_first: np.ndarray
+    disc_sigma: np.ndarray
+    disc_threshold: np.ndarray
+    disc_status: np.ndarray
+    n_coeffs: np.ndarray
+    break_offsets: np.ndarray
+    breaks: np.ndarray
+    options: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        """Number of particles (sequences)."""
+        return int(self.seq_len.shape[0])
+
+    @property
+    def flagged(self) -> np.ndarray:
+        """Mask of the particles with at least one discontinuity."""
+        return self.disc_count >= 1
+
+    def fraction_flagged(self) -> float:
+        """Fraction of the particles with at least one discontinuity."""
+        return float(np.mean(self.flagged)) if self.n else 0.0
+
+    def breaks_of(self, c: int) -> np.ndarray:
+        """Return the breaks of particle (row) ``c``."""
+        return self.breaks[self.break_offsets[c] : self.break_offsets[c + 1]]
+
+    def status_counts(self) -> dict[str, int]:
+        """Count the particles per status name."""
+        counts = np.bincount(self.disc_status, minlength=len(STATUS_NAMES))
+        return {name: int(counts[code]) for code, name in STATUS_NAMES.items()}
+
+    def break_table(self) -> dict[str, np.ndarray]:
+        """One row per break: ``row`` (particle row) and ``break`` (for the flagged CSV)."""
+        rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.break_offsets))
+        return {"row": rows, "break": self.breaks}
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """Return the per-particle output arrays under their output names."""
+        return {
+            "seq_len": self.seq_len,
+            "disc_count": self.disc_count,
+            "disc_first": self.disc_first,
+            "disc_sigma": self.disc_sigma,
+            "disc_threshold": self.disc_threshold,
+            "disc_status": self.disc_status,
+        }
+
+
+def support_start(k: np.ndarray | int, filter_len: int) -> np.ndarray | int:
+    """First sample of the support of detail ``d_k`` under pywt's periodization.
+
+    ``d_k`` of a filter of length ``F`` combines the samples ``2k + 1 - F/2`` to
+    ``2k + F/2`` (modulo the padded length ``n``); pinned by the impulse test in
+    ``tests/test_detector.py``.
+    """
+    return 2 * np.asarray(k) + 1 - filter_len // 2
+
+
+def inside_range(length: np.ndarray | int, filter_len: int) -> tuple:
+    """Range ``[k_lo, k_hi)`` of the detail coefficients whose support is inside ``L`` samples.
+
+    Support ``[2k + 1 - F/2, 2k + F/2]`` inside ``[0, L - 1]`` gives
+    ``k_lo = F // 4`` and ``k_hi = (L - 1 - F/2) // 2 + 1`` (``k_hi <= k_lo``: none).
+    """
+    length = np.asarray(length, dtype=np.int64)
+    k_lo = filter_len // 4
+    k_hi = np.maximum((length - 1 - filter_len // 2) // 2 + 1, k_lo)
+    return k_lo, k_hi
+
+
+def fdr_quantiles(m: int, q: float, kind: str) -> np.ndarray:
+    """``z(q k / (2 m))`` for ``k = 1..m``: the FDR threshold multipliers of sigma.
+
+    ``kind="normal"``: upper standard-normal quantile; ``"t"``: upper Student-t quantile with
+    ``m - 1`` degrees of freedom (NaN for ``m = 1``: nothing can be significant).
+    """
+    k = np.arange(1, m + 1, dtype=np.float64)
+    p = q * k / (2 * m)
+    if kind == "normal":
+        return stats.norm.isf(p)
+    if m < 2:
+        return np.full(m, np.nan)
+    return stats.t.isf(p, m - 1)
+
+
+def _check_options(values, offsets, q, sigma, fdr_quantile, coefficients):
+    if sigma not in _SIGMA:
+        raise SettingsError(f"sigma must be one of {_SIGMA}, got {sigma!r}")
+    if fdr_quantile not in _QUANTILE:
+        raise SettingsError(f"fdr_quantile must be one of {_QUANTILE}, got {fdr_quantile!r}")
+    if coefficients not in _COEFFS:
+        raise SettingsError(f"coefficients must be one of {_COEFFS}, got {coefficients!r}")
+    try:
+        q = float(q)
+    except (TypeError, ValueError) as exc:
+        raise SettingsError(f"FDR rate q must be a number, got {q!r}") from exc
+    if not 0.0 < q < 1.0:
+        raise SettingsError(f"FDR rate q must lie in (0, 1), got {q}")
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    offsets = np.asarray(offsets)
+    if offsets.ndim != 1 or offsets.size < 1 or offsets.dtype.kind not in "iu":
+        raise SettingsError("offsets must be a 1D integer CSR offset array")
+    offsets = offsets.astype(np.int64)
+    if offsets[0] != 0 or offsets[-1] != values.size or np.any(np.diff(offsets) < 0):
+        raise SettingsError("offsets must rise from 0 to the number of sequence values")
+    if not np.all(np.isfinite(values)):
+        raise InputError(None, "sequence values hold NaN or infinite values")
+    return values, offsets, q
+
+
+def _result(n, lengths, status, sigma_out, thr, m_out, rows, brk, options):
+    """Assemble the result from per-particle arrays and (row, break) pairs."""
+    if rows.size:
+        base = int(lengths.max()) + 1
+        key = np.unique(rows * base + brk)
+        rows, brk = key // base, key % base
+    count = np.bincount(rows, minlength=n).astype(np.int64)
+    boff = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(count, out=boff[1:])
+    first = np.zeros(n, dtype=np.int64)
+    has = count > 0
+    first[has] = brk[boff[:-1][has]]
+    return DiscontinuityResult(
+        seq_len=lengths.astype(np.int64),
+        disc_count=count,
+        disc_first=first,
+        disc_sigma=sigma_out,
+        disc_threshold=thr,
+        disc_status=status.astype(np.uint8),
+        n_coeffs=m_out,
+        break_offsets=boff,
+        breaks=brk.astype(np.int64),
+        options=options,
+    )
+
+
+def _padded_length(lengths: np.ndarray) -> np.ndarray:
+    n = np.ones_like(lengths)
+    pos = lengths > 1
+    n[pos] = 1 << np.ceil(np.log2(lengths[pos])).astype(np.int64)
+    return n
+
+
+def detect(
+    values: np.ndarray,
+    offsets: np.ndarray,
+    *,
+    q: float = 0.025,
+    sigma: str = "particle",
+    fdr_quantile: str = "normal",
+    coefficients: str = "inside",
+) -> DiscontinuityResult:
+    """Find the discontinuities of every sequence (METHOD.md section 3), vectorised.
+
+    Parameters
+    ----------
+    values : ndarray of float
+        Sequence values in CSR order (paper eqn 3, :func:`dsph_post.sph.sequences.sequences`).
+    offsets : ndarray of int, shape (n + 1,)
+        CSR offsets: sequence ``c`` is ``values[offsets[c]:offsets[c + 1]]``.
+    q : float
+        FDR rate (0.025).
+    sigma : {"particle", "pooled"}
+        Noise level per particle (paper) or pooled over all tested particles.
+    fdr_quantile : {"normal", "t"}
+        Quantile of the FDR thresholds: standard normal, or Student-t with ``m - 1`` dof.
+    coefficients : {"inside", "all"}
+        Only the details whose support is inside the real samples (default), or all ``n/2``.
+
+    Returns
+    -------
+    DiscontinuityResult
+
+    Raises
+    ------
+    SettingsError
+        An invalid option or malformed offsets.
+    InputError
+        NaN or infinite sequence values.
+
+    Notes
+    -----
+    One batched ``pywt.dwt(..., axis=-1)`` per padded length; the median, the FDR step and
+    the location use sorts and gathers over the padded ``(P, n/2)`` coefficient blocks.
+    """
+    values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
+    options = dict(q=q, sigma=sigma, fdr_quantile=fdr_quantile, coefficients=coefficients)
+    wav = pywt.Wavelet(WAVELET)
+    flen = wav.dec_len
+    lengths = np.diff(offsets)
+    n_seq = lengths.size
+    status = np.full(n_seq, OK, dtype=np.uint8)
+    status[lengths < MIN_LENGTH] = TOO_SHORT
+    status[lengths == 0] = ISOLATED
+    sigma_out = np.full(n_seq, np.nan)
+    thr = np.full(n_seq, np.nan)
+    m_out = np.zeros(n_seq, dtype=np.int64)
+    scale = np.zeros(n_seq)
+    nz = lengths > 0
+    if nz.any():
+        scale[nz] = np.maximum.reduceat(np.abs(values), offsets[:-1][nz])
+    tested = np.nonzero(status == OK)[0]
+    npad = _padded_length(lengths)
+
+    # pass 1: the coefficients of every padded length (one batched dwt each)
+    groups = []
+    for n in np.unique(npad[tested]):
+        rows = tested[npad[tested] == n]
+        length = lengths[rows]
+        col = np.minimum(np.arange(n)[None, :], length[:, None] - 1)
+        x = values[offsets[rows][:, None] + col]
+        _, d = pywt.dwt(x, wav, mode="periodization", axis=-1)
+        k = np.arange(n // 2)[None, :]
+        if coefficients == "inside":
+            k_lo, k_hi = inside_range(length, flen)
+            use = (k >= k_lo) & (k < k_hi[:, None])
+        else:
+            use = np.ones(d.shape, dtype=bool)
+        groups.append((int(n), rows, length, x, np.abs(d), use))
+
+    if sigma == "pooled" and groups:
+        pooled = np.median(np.concatenate([a[u] for *_, a, u in groups])) / MAD_NORMAL
+
+    brk_rows, brk_vals = [], []
+    for n, rows, length, x, absd, use in groups:
+        m = use.sum(axis=1)
+        m_out[rows] = m
+        half = n // 2
+        if sigma == "pooled":
+            sig = np.full(rows.size, pooled)
+        else:
+            srt = np.sort(np.where(use, absd, np.inf), axis=1)
+            lo = np.take_along_axis(srt, ((m - 1) // 2)[:, None], axis=1)[:, 0]
+            hi = np.take_along_axis(srt, (m // 2)[:, None], axis=1)[:, 0]
+            sig = (lo + hi) / 2 / MAD_NORMAL
+        sigma_out[rows] = sig
+        degenerate = sig <= DEGENERATE_RTOL * scale[rows]
+        status[rows[degenerate]] = DEGENERATE
+
+        # FDR step: |d| sorted descending (ties by index), thresholds t_k = sigma z(qk/2m)
+        order = np.argsort(np.where(use, -absd, np.inf), axis=1, kind="stable")
+        dsort = np.take_along_axis(absd, order, axis=1)
+        ztab = np.full((half + 1, half), np.nan)
+        for mm in np.unique(m):  # one table row per distinct m, not per particle
+            ztab[mm, :mm] = fdr_quantiles(int(mm), q, fdr_quantile)
+        t = sig[:, None] * ztab[m]
+        kk = np.arange(1, half + 1)[None, :]
+        crit = (dsort >= t) & ~degenerate[:, None]  # NaN thresholds (k > m) compare False
+        k_f = np.max(np.where(crit, kk, 0), axis=1)
+        has = k_f > 0
+        thr[rows[has]] = t[has, k_f[has] - 1]
+
+        # location: the largest |x_(b+1) - x_b| inside each significant support window
+        r_sig, c_sig = np.nonzero(kk <= k_f[:, None])
+        if r_sig.size == 0:
+            continue
+        k_sig = order[r_sig, c_sig]
+        cand = (support_start(k_sig, flen)[:, None] + np.arange(flen - 1)[None, :]) % n
+        xr = x[r_sig]
+        jump = np.abs(
+            np.take_along_axis(xr, (cand + 1) % n, axis=1) - np.take_along_axis(xr, cand, axis=1)
+        )
+        b0 = cand[np.arange(cand.shape[0]), np.argmax(jump, axis=1)]
+        valid = b0 <= length[r_sig] - 2  # a break into the padding or the wrap is dropped
+        brk_rows.append(rows[r_sig[valid]])
+        brk_vals.append(b0[valid] + 1)
+
+    cat = (lambda a: np.concatenate(a)) if brk_rows else (lambda a: np.zeros(0, np.int64))
+    return _result(
+        n_seq, lengths, status, sigma_out, thr, m_out, cat(brk_rows), cat(brk_vals), options
+    )
+
+
+def detect_reference(
+    values: np.ndarray,
+    offsets: np.ndarray,
+    *,
+    q: float = 0.025,
+    sigma: str = "particle",
+    fdr_quantile: str = "normal",
+    coefficients: str = "inside",
+) -> DiscontinuityResult:
+    """Detect as :func:`detect` does, with a plain loop over the particles (reference).
+
+    Each sequence gets its own ``pywt.dwt``; the median, the FDR step and the location
+    are written out directly from METHOD.md section 3. Same parameters, same outputs.
+    """
+    values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
+    options = dict(q=q, sigma=sigma, fdr_quantile=fdr_quantile, coefficients=coefficients)
+    wav = pywt.Wavelet(WAVELET)
+    flen = wav.dec_len
+    n_seq = offsets.size - 1
+    lengths = np.diff(offsets)
+    status = np.zeros(n_seq, dtype=np.uint8)
+    sigma_out = np.full(n_seq, np.nan)
+    thr = np.full(n_seq, np.nan)
+    m_out = np.zeros(n_seq, dtype=np.int64)
+
+    details = {}
+    for c in range(n_seq):  # reference implementation: loop over particles on purpose
+        seq = values[offsets[c] : offsets[c + 1]]
+        L = seq.size
+        if L == 0:
+            status[c] = ISOLATED
+            continue
+        if L < MIN_LENGTH:
+            status[c] = TOO_SHORT
+            continue
+        n = 1
+        while n < L:
+            n *= 2
+        x = np.concatenate([seq, np.full(n - L, seq[-1])])
+        _, d = pywt.dwt(x, wav, mode="periodization")
+        if coefficients == "inside":
+            ks = np.arange(flen // 4, (L - 1 - flen // 2) // 2 + 1)
+        else:
+            ks = np.arange(n // 2)
+        details[c] = (x, ks, np.abs(d[ks]))
+    if sigma == "pooled" and details:
+        pooled = np.median(np.concatenate([v[2] for v in details.values()])) / MAD_NORMAL
+
+    brk_rows, brk_vals = [], []
+    for c, (x, ks, absd) in details.items():
+        L, n, m = int(lengths[c]), x.size, ks.size
+        m_out[c] = m
+        sig = pooled if sigma == "pooled" else np.median(absd) / MAD_NORMAL
+        sigma_out[c] = sig
+        if sig <= DEGENERATE_RTOL * np.max(np.abs(x[:L])):
+            status[c] = DEGENERATE
+            continue
+        order = np.argsort(-absd, kind="stable")
+        t = sig * fdr_quantiles(m, q, fdr_quantile)
+        above = np.nonzero(absd[order] >= t)[0]
+        if above.size == 0:
+            continue
+        k_f = int(above[-1]) + 1
+        thr[c] = t[k_f - 1]
+        for k in ks[order[:k_f]]:
+            window = [(int(support_start(k, flen)) + j) % n for j in range(flen - 1)]
+            jumps = [abs(x[(b + 1) % n] - x[b]) for b in window]
+            b0 = window[int(np.argmax(jumps))]
+            if b0 <= L - 2:
+                brk_rows.append(c)
+                brk_vals.append(b0 + 1)
+    return _result(
+        n_seq,
+        lengths,
+        status,
+        sigma_out,
+        thr,
+        m_out,
+        np.asarray(brk_rows, dtype=np.int64),
+        np.asarray(brk_vals, dtype=np.int64),
+        options,
+    )
+
+
+#: Backends by name, so tests and benchmarks can compare the fast and the reference detector.
+BACKENDS = {"fast": detect, "reference": detect_reference}
