@@ -957,10 +957,19 @@ def _case_values(item: Item, constants: CaseConstants, pos: np.ndarray | None) -
 
 
 def _map_limits(constants: CaseConstants) -> tuple[tuple, tuple]:
+    """Map limits as DualSPHysics derives them from the particle limits.
+
+    Measured on the real runs: the case limits widen by ``dp / 2`` along a periodic axis
+    and by ``0.05 h`` along the others (the simulation-domain extension of the case XML,
+    e.g. ``z="default + 100%"``, is not in the constants and is left out).
+    """
     lo = np.array(constants.domain_min or (0.0, 0.0, 0.0), dtype=float)
     hi = np.array(constants.domain_max or (0.0, 0.0, 0.0), dtype=float)
-    half = constants.dp / 2
-    return _vec(lo - half), _vec(hi + half)
+    mode, _ = _peri_values(constants)
+    border = np.array(
+        [constants.dp / 2 if mode & bit else 0.05 * constants.h for bit in (PERI_X, PERI_Y, PERI_Z)]
+    )
+    return _vec(lo - border), _vec(hi + border)
 
 
 def write_part_bi4(
