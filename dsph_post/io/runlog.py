@@ -1,26 +1,28 @@
-"""DualSPHysics run logs: ``Run.out``, ``Run.csv`` and (v5.4) ``RunPARTs.csv``.
+"""DualSPHysics run logs: ``Run.out``, ``RunPARTs.csv`` and ``Run.csv``.
 
-All three give tables (pandas DataFrames) with one row per saved part (``Run.out``,
-``RunPARTs.csv``) or per run (``Run.csv``), so a run directory can be checked against the
-parts on disk. DualSPHysics v5.4 prints integers with thousands separators
-(``1,234,567``) in these files; with the ``;`` column separator they are read as integers.
-
-``Run.out`` part lines (``JSph::SaveData``), one per saved part after the column header
-``PART  PartTime  TotalSteps  Steps  Time/Sec  Finish time``::
+``Run.out`` lists every saved part::
 
     Part_0000        7701 particles successfully stored
+    ...
     Part_0001      0.010019           110      110      26.96  28-07-2020 12:59:48
 
-A line ``Particles out: n (total: m)`` after a part line, when the solver printed one, gives
-that part's ``nout`` / ``nout_total``. ``Run.out`` may list more parts than a (trimmed) run
-directory holds; compare with the ``Part_XXXX.bi4`` files present.
+(part, physical time, total steps, steps since the previous part, run seconds per
+simulated second, finish time). Part 0 is the initial state, at time 0. Lines such as
+``Particles out: 3  (total: 3)`` after a part line give the particles excluded there.
+The run directory may hold fewer part files than the log lists (the real 2D run logs
+parts 0..100, its ``data/`` keeps 0..20): the log is a record of the run, not of the
+directory.
+
+DualSPHysics v5.4 prints integers with thousands separators (``1,234,567``) in Run.out,
+Run.csv and RunPARTs.csv; the files use ``;`` between fields, so a ``,`` inside a number is
+always a thousands separator and is removed. The times Run.out prints have 6 decimals;
+the bi4 ``TimeStep`` values are exact.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,19 +30,62 @@ import pandas as pd
 
 from ..errors import InputError
 
-__all__ = ["read_run_out", "read_runparts_csv", "read_run_csv"]
+__all__ = [
+    "RunLog",
+    "RunSummary",
+    "read_run_out",
+    "read_runparts_csv",
+    "read_run_csv",
+    "part_times",
+]
 
 _INT = r"\d{1,3}(?:,\d{3})+|\d+"
-_FLOAT = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_PART_FIRST = re.compile(rf"^Part_(\d+)\s+({_INT})\s+particles successfully stored\s*$")
-_PART_LINE = re.compile(
-    rf"^Part_(\d+)\s+({_FLOAT})\s+({_INT})\s+({_INT})\s+({_FLOAT}|-+|inf|nan)\s*(.*?)\s*$"
+_NUM = r"[-+]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d*)?(?:[eE][-+]?\d+)?"
+_PART0 = re.compile(rf"^\s*Part_(\d+)\s+({_INT})\s+particles successfully stored")
+_PART = re.compile(
+    rf"^\s*Part_(\d+)\s+({_NUM})\s+({_INT})\s+({_INT})(?:\s+({_NUM}))?(?:\s+(.*?))?\s*$"
 )
-_PARTS_OUT = re.compile(rf"Particles out:\s*({_INT})\s*\(total:\s*({_INT})\)", re.IGNORECASE)
+_OUT = re.compile(rf"Particles out:\s*({_INT})(?:\s*\(total:\s*({_INT})\))?")
 
 
-def _intval(text: str) -> int:
+@dataclass
+class RunLog:
+    """Per-part records of a run log.
+
+    Attributes
+    ----------
+    table : pandas.DataFrame
+        One row per part, sorted by part: ``part`` (int), ``time`` (float, s), and where
+        the file has them ``total_steps``, ``steps``, ``np`` (particles stored),
+        ``nout`` (particles excluded at that part), ``nout_total`` and any other column
+        of a RunPARTs.csv under its own name.
+    source : Path
+        The file read.
+    """
+
+    table: pd.DataFrame
+    source: Path
+    meta: dict = field(default_factory=dict)
+
+    def part_times(self) -> dict[int, float]:
+        """Map part number to physical time."""
+        return dict(zip(self.table["part"].tolist(), self.table["time"].tolist(), strict=True))
+
+
+@dataclass
+class RunSummary:
+    """The one-row ``Run.csv``: every field by its header name, numbers parsed."""
+
+    values: dict
+    source: Path
+
+
+def _to_int(text: str) -> int:
     return int(text.replace(",", ""))
+
+
+def _to_float(text: str) -> float:
+    return float(text.replace(",", ""))
 
 
 def _read_text(path: Path) -> str:
@@ -48,196 +93,206 @@ def _read_text(path: Path) -> str:
         raw = path.read_bytes()
     except OSError as exc:
         raise InputError(path, f"cannot read: {exc.strerror or exc}") from exc
-    if b"\x00" in raw:
-        raise InputError(path, "binary data in a text log")
+    if b"\x00" in raw[:4096]:
+        raise InputError(path, "a binary file, not a text log")
     return raw.decode("utf-8", errors="replace")
 
 
-def read_run_out(path: str | Path) -> pd.DataFrame:
-    """Per-part table from a DualSPHysics ``Run.out``.
+def _check_table(path: Path, rows: list[dict], what: str) -> pd.DataFrame:
+    if not rows:
+        raise InputError(path, f"no part records found ({what})")
+    table = pd.DataFrame(rows)
+    dup = table["part"][table["part"].duplicated()]
+    if len(dup):
+        raise InputError(path, f"part {int(dup.iloc[0])} is listed twice")
+    table = table.sort_values("part", kind="stable").reset_index(drop=True)
+    times = table["time"].to_numpy(dtype=float)
+    if not np.all(np.isfinite(times)):
+        raise InputError(path, "a part time is not a finite number")
+    if np.any(np.diff(times) < 0):
+        k = int(np.nonzero(np.diff(times) < 0)[0][0])
+        raise InputError(
+            path,
+            f"part times go backwards: part {int(table['part'][k + 1])} at {times[k + 1]} s "
+            f"after part {int(table['part'][k])} at {times[k]} s",
+        )
+    return table
+
+
+def read_run_out(path: str | Path) -> RunLog:
+    """Read the part lines of a ``Run.out``.
 
     Returns
     -------
-    pandas.DataFrame
-        Columns ``part`` (int), ``time`` (physical time [s], 0 for part 0),
-        ``total_steps``, ``steps`` (steps since the previous part), ``seconds_per_part``
-        (the ``Time/Sec`` column; NaN for part 0), ``finish`` (text), ``np`` (particles
-        stored, part 0 only, else -1), ``nout`` and ``nout_total`` (-1 when not printed).
-        ``attrs['path']`` is the file.
+    RunLog
+        ``part``, ``time``, ``total_steps``, ``steps``, ``np`` (part 0 only, from the
+        "particles successfully stored" line), ``nout`` / ``nout_total`` where the log
+        reports excluded particles.
 
     Raises
     ------
     InputError
-        Unreadable file, no part lines, a ``Part_`` line in neither format, part numbers
-        that repeat or go backwards.
+        No part line, a part listed twice, or times that go backwards.
     """
     path = Path(path)
-    text = _read_text(path)
     rows: list[dict] = []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        m_out = _PARTS_OUT.search(s)
-        if m_out and rows and not s.startswith("Part_"):
-            rows[-1]["nout"] = _intval(m_out.group(1))
-            rows[-1]["nout_total"] = _intval(m_out.group(2))
+    for line in _read_text(path).splitlines():
+        m = _PART0.match(line)
+        if m:
+            rows.append(
+                {"part": int(m.group(1)), "time": 0.0, "total_steps": 0, "np": _to_int(m.group(2))}
+            )
             continue
-        if not s.startswith("Part_") or not s[5:6].isdigit():
+        m = _PART.match(line)
+        if m:
+            row = {
+                "part": int(m.group(1)),
+                "time": _to_float(m.group(2)),
+                "total_steps": _to_int(m.group(3)),
+                "steps": _to_int(m.group(4)),
+            }
+            if m.group(5) is not None:
+                row["run_seconds_per_second"] = _to_float(m.group(5))
+            rows.append(row)
             continue
-        m0 = _PART_FIRST.match(s)
-        m = _PART_LINE.match(s) if m0 is None else None
-        if m0 is not None:
-            row = dict(
-                part=int(m0.group(1)),
-                time=0.0,
-                total_steps=0,
-                steps=0,
-                seconds_per_part=float("nan"),
-                finish="",
-                np=_intval(m0.group(2)),
-            )
-        elif m is not None:
-            tsec = m.group(5)
-            row = dict(
-                part=int(m.group(1)),
-                time=float(m.group(2)),
-                total_steps=_intval(m.group(3)),
-                steps=_intval(m.group(4)),
-                seconds_per_part=float(tsec) if re.fullmatch(_FLOAT, tsec) else float("nan"),
-                finish=m.group(6),
-                np=-1,
-            )
-        else:
-            raise InputError(path, f"line {lineno}: unrecognised part line {s[:80]!r}")
-        row.setdefault("nout", -1)
-        row.setdefault("nout_total", -1)
-        if rows and row["part"] <= rows[-1]["part"]:
-            raise InputError(
-                path,
-                f"line {lineno}: Part_{row['part']:04d} after Part_{rows[-1]['part']:04d} "
-                "(part numbers must increase)",
-            )
-        rows.append(row)
-    if not rows:
-        raise InputError(path, "no 'Part_XXXX' lines: not a DualSPHysics Run.out")
-    df = pd.DataFrame(rows)
-    df = df.astype(
-        {
-            "part": np.int64,
-            "total_steps": np.int64,
-            "steps": np.int64,
-            "np": np.int64,
-            "nout": np.int64,
-            "nout_total": np.int64,
-        }
-    )
-    df.attrs["path"] = str(path)
-    return df
+        m = _OUT.search(line)
+        if m and rows:
+            rows[-1]["nout"] = _to_int(m.group(1))
+            if m.group(2) is not None:
+                rows[-1]["nout_total"] = _to_int(m.group(2))
+    table = _check_table(path, rows, "no 'Part_XXXX ...' lines: not a DualSPHysics Run.out")
+    for col in ("total_steps", "steps", "np", "nout", "nout_total"):
+        if col in table:
+            table[col] = table[col].astype("Int64")
+    return RunLog(table=table, source=path)
 
 
-def _read_table(path: Path, text: str, header_at: int) -> pd.DataFrame:
-    lines = text.splitlines()
-    header = lines[header_at].lstrip("#").lstrip("/").strip()
-    sep = ";" if header.count(";") >= header.count(",") else ","
-    body = "\n".join([header, *[ln for ln in lines[header_at + 1 :] if ln.strip()]])
-    try:
-        df = pd.read_csv(
-            io.StringIO(body),
-            sep=sep,
-            thousands="," if sep == ";" else None,
-            quoting=csv.QUOTE_NONE,
-            dtype=str,
-            keep_default_na=False,
-            skipinitialspace=True,
-        )
-    except (pd.errors.ParserError, ValueError) as exc:
-        raise InputError(path, f"malformed table: {exc}") from None
-    df = df.loc[:, [c for c in df.columns if c.strip() and not c.startswith("Unnamed:")]]
-    df.columns = [c.strip() for c in df.columns]
-    for col in df.columns:
-        df[col] = _convert(df[col], sep)
-    return df
+_NUMBER = re.compile(rf"^\s*{_NUM}\s*$")
 
 
-def _convert(col: pd.Series, sep: str) -> pd.Series:
-    s = col.str.strip()
-    ints = s.str.replace(",", "", regex=False) if sep == ";" else s
-    if len(s) and ints.str.fullmatch(r"[-+]?\d+").all():
-        if sep == ";" and not s.str.fullmatch(rf"[-+]?(?:{_INT})").all():
-            return s  # commas in the wrong places: not a number, keep the text
-        return ints.astype(np.int64)
-    num = pd.to_numeric(s, errors="coerce")
-    if len(s) and num.notna().all():
-        return num.astype(np.float64)
+def _parse_field(text: str):
+    """Parse one CSV field: int, float (thousands separators removed) or the text."""
+    s = text.strip()
+    if _NUMBER.match(s):
+        plain = s.replace(",", "")
+        try:
+            return int(plain)
+        except ValueError:
+            return float(plain)
     return s
 
 
-def read_runparts_csv(path: str | Path) -> pd.DataFrame:
-    """Per-part table from v5.4's ``RunPARTs.csv``.
-
-    The header row is the first whose first field is ``Part``; every column is kept under
-    its own name (``TimeStep [s]``, ``Steps``, ``Np``, ...) as int, float or text, integers
-    with thousands separators converted. Three normalised columns are added when their
-    source exists: ``part`` (from ``Part``), ``time`` (the first column whose name starts
-    with ``TimeStep`` or ``PartTime`` or ``Time``), ``steps`` (from ``Steps``).
-
-    Raises
-    ------
-    InputError
-        No ``Part`` header, a malformed table, non-integer part numbers.
-    """
-    path = Path(path)
-    text = _read_text(path)
-    lines = text.splitlines()
-    header_at = None
-    for i, ln in enumerate(lines):
-        first = re.split(r"[;,]", ln.lstrip("#").lstrip("/").strip(), maxsplit=1)[0].strip()
-        if first.lower() == "part":
-            header_at = i
-            break
-    if header_at is None:
-        raise InputError(path, "no header row starting with 'Part': not a RunPARTs.csv")
-    df = _read_table(path, text, header_at)
-    if df.empty:
-        raise InputError(path, "the table has a header and no rows")
-    part_col = next(c for c in df.columns if c.lower() == "part")
-    if df[part_col].dtype.kind not in "iu":
-        raise InputError(path, f"column '{part_col}' holds non-integer part numbers")
-    df["part"] = df[part_col]
-    tcol = next(
-        (c for c in df.columns if c.split(" ")[0] in ("TimeStep", "PartTime", "Time")), None
-    )
-    if tcol is not None:
-        if df[tcol].dtype.kind not in "fiu":
-            raise InputError(path, f"column '{tcol}' holds non-numeric times")
-        df["time"] = df[tcol].astype(np.float64)
-    if "Steps" in df.columns:
-        df["steps"] = df["Steps"]
-    df.attrs["path"] = str(path)
-    return df
+def _split_csv(path: Path) -> tuple[list[str], list[list[str]]]:
+    lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
+    if not lines:
+        raise InputError(path, "the file is empty")
+    header = lines[0].lstrip("#").rstrip(";").split(";")
+    if len(header) < 2:
+        raise InputError(path, "no ';'-separated header line")
+    rows = []
+    for k, ln in enumerate(lines[1:], start=2):
+        fields = (
+            ln.rstrip(";").split(";")
+            if ln.endswith(";") and len(ln.split(";")) > len(header)
+            else ln.split(";")
+        )
+        if len(fields) != len(header):
+            raise InputError(path, f"line {k} has {len(fields)} fields, the header {len(header)}")
+        rows.append(fields)
+    return [h.strip() for h in header], rows
 
 
-def read_run_csv(path: str | Path) -> pd.DataFrame:
-    """Read the run summary ``Run.csv``: a ``#RunName;...`` header and one row per run.
+#: RunPARTs.csv column names (lower case) -> RunLog column.
+_PARTS_COLUMNS = {
+    "part": "part",
+    "cpart": "part",
+    "parttime": "time",
+    "timestep": "time",
+    "time": "time",
+    "totalsteps": "total_steps",
+    "steps": "steps",
+    "np": "np",
+    "npok": "np",
+    "nout": "nout",
+}
 
-    Columns keep DualSPHysics's names (``Np``, ``Steps``, ``PhysicalTime``, ``PartFiles``,
-    ``PartsOut``, ``Nbound``, ``Nfixed``, ``Dp``, ``H``, ...), converted to int / float
-    where every row is numeric (thousands separators removed).
+
+def read_runparts_csv(path: str | Path) -> RunLog:
+    """Read a ``RunPARTs.csv``: one ``;``-separated row per part.
+
+    The part and time columns are found by name (``Part`` / ``Cpart``; ``PartTime`` /
+    ``TimeStep`` / ``Time``, any case, units in brackets ignored); ``TotalSteps``,
+    ``Steps``, ``Np`` / ``Npok`` and ``Nout`` map to the RunLog names, every other column
+    keeps its name. Integers may carry thousands separators (v5.4).
 
     Raises
     ------
     InputError
-        No ``RunName`` header, a malformed table, or no rows.
+        No part or time column, a row with the wrong number of fields, a part or time
+        that is not a number, duplicate parts, times that go backwards.
     """
     path = Path(path)
-    text = _read_text(path)
-    lines = text.splitlines()
-    header_at = next(
-        (i for i, ln in enumerate(lines) if ln.lstrip("#").strip().startswith("RunName")), None
-    )
-    if header_at is None:
-        raise InputError(path, "no '#RunName;...' header: not a DualSPHysics Run.csv")
-    df = _read_table(path, text, header_at)
-    if df.empty:
-        raise InputError(path, "the table has a header and no rows")
-    df.attrs["path"] = str(path)
-    return df
+    header, rows = _split_csv(path)
+    names = []
+    for h in header:
+        key = re.sub(r"\s*\[.*?\]\s*$", "", h).strip().lower()
+        names.append(_PARTS_COLUMNS.get(key, h))
+    if "part" not in names or "time" not in names:
+        raise InputError(path, f"no Part and PartTime columns in the header {header}")
+    out = []
+    for k, fields in enumerate(rows, start=2):
+        row = {}
+        for name, text in zip(names, fields, strict=True):
+            val = _parse_field(text)
+            if name in ("part", "time") and isinstance(val, str):
+                raise InputError(path, f"line {k}: {name} is '{text}', not a number")
+            row[name] = val
+        if isinstance(row["part"], float):
+            raise InputError(path, f"line {k}: part is '{row['part']}', not an integer")
+        out.append(row)
+    table = _check_table(path, out, "the file has a header and no rows")
+    table["time"] = table["time"].astype(float)
+    return RunLog(table=table, source=path)
+
+
+def read_run_csv(path: str | Path) -> RunSummary:
+    """Read the one-row ``Run.csv`` summary (Np, PhysicalTime, PartFiles, PartsOut, Dp, ...).
+
+    Raises
+    ------
+    InputError
+        Not a ``;``-separated header and one value row of the same length.
+    """
+    path = Path(path)
+    header, rows = _split_csv(path)
+    if len(rows) != 1:
+        raise InputError(path, f"expected one row of values, found {len(rows)}")
+    values = {h: _parse_field(v) for h, v in zip(header, rows[0], strict=True)}
+    return RunSummary(values=values, source=path)
+
+
+def part_times(path: str | Path) -> dict[int, float]:
+    """Map part number to physical time from ``Run.out`` or ``RunPARTs.csv``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``Run.out`` (any name not ending in ``.csv``), a ``RunPARTs.csv``, or a run
+        directory holding one of them (RunPARTs.csv preferred: more digits).
+
+    Raises
+    ------
+    InputError
+        No usable log, or the log is not valid (see the readers).
+    """
+    path = Path(path)
+    if path.is_dir():
+        for name in ("RunPARTs.csv", "Run.out"):
+            if (path / name).is_file():
+                return part_times(path / name)
+        raise InputError(path, "no RunPARTs.csv or Run.out in the directory")
+    if path.suffix.lower() == ".csv":
+        if path.name.lower() == "run.csv":
+            raise InputError(path, "Run.csv is a one-line summary with no per-part times")
+        return read_runparts_csv(path).part_times()
+    return read_run_out(path).part_times()
