@@ -191,11 +191,9 @@ def _split_csv(path: Path) -> tuple[list[str], list[list[str]]]:
         raise InputError(path, "no ';'-separated header line")
     rows = []
     for k, ln in enumerate(lines[1:], start=2):
-        fields = (
-            ln.rstrip(";").split(";")
-            if ln.endswith(";") and len(ln.split(";")) > len(header)
-            else ln.split(";")
-        )
+        fields = ln.split(";")
+        if len(fields) == len(header) + 1 and fields[-1].strip() == "":
+            fields = fields[:-1]  # a row that ends with the separator, like the header
         if len(fields) != len(header):
             raise InputError(path, f"line {k} has {len(fields)} fields, the header {len(header)}")
         rows.append(fields)
