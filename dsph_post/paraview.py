@@ -1,0 +1,728 @@
+"""A ready-made ParaView view of a ``dsph-post run`` output directory.
+
+:func:`write_view_script` writes ``OUT/view_<case>.py``, a ParaView Python script that uses
+only ``paraview.simple``. It opens ``OUT/<case>.pvd`` as one time series, colours the particles
+by an array with a colour map and range chosen from the data (over every part, ignoring NaN
+and the ``-1`` fill of stage arrays on boundary particles), optionally keeps only flagged or
+coherent particles, and for 2D runs looks along the y axis at the x-z plane. The same script
+runs in the GUI (``paraview --script=view_<case>.py``: it only sets up the view) and in
+``pvbatch`` (``pvbatch view_<case>.py --png DIR``: one PNG per part).
+:func:`run_view_script` runs it with ``pvbatch``, through ``xvfb-run -a`` when there is no
+display.
+
+Everything the script needs is decided here, at generation time, from ``OUT/manifest.json``
+and the ``.vtp`` files, so a bad request (unknown array, ``coherent`` threshold on a run
+without a ``coherent`` array, no manifest) fails here with a clear message, not later inside
+ParaView.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import DsphPostError, InputError, SettingsError
+
+#: Codes of the ``disc_status`` array and their labels (shown on the colour bar).
+DISC_STATUS_LABELS = {-1: "not fluid", 0: "ok", 1: "too_short", 2: "degenerate", 3: "isolated"}
+_DISC_STATUS_RGB = {
+    -1: (0.6, 0.6, 0.6),
+    0: (0.30, 0.69, 0.29),
+    1: (1.0, 0.50, 0.0),
+    2: (0.60, 0.31, 0.64),
+    3: (0.89, 0.10, 0.11),
+}
+#: Values accepted by ``threshold``.
+THRESHOLDS = ("flagged", "coherent")
+#: Integer arrays with at most this many distinct values in their range get a discrete map.
+MAX_DISCRETE_VALUES = 16
+#: Fill value of integer stage arrays on particles a stage does not cover.
+INT_FILL = -1
+
+_SEQUENTIAL = "Viridis (matplotlib)"
+_DISCRETE = "Viridis (matplotlib)"
+_DIVERGING = "Cool to Warm"
+_CATEGORICAL = "Brewer Qualitative Set1"
+_COMPONENTS = {"x": 0, "y": 1, "z": 2}
+_SIGNED_NAMES = ("vor", "vort", "omega")
+
+
+@dataclass(frozen=True)
+class RunOutput:
+    """What a ``dsph-post run`` output directory holds, read from its manifest.
+
+    Attributes
+    ----------
+    out_dir : Path
+        The output directory.
+    case : str
+        Case name; the series is ``out_dir / f"{case}.pvd"``.
+    dim : int
+        2 or 3.
+    data2d_posy : float or None
+        The y position of a 2D run's particles.
+    parts : list of dict
+        The manifest's parts, each with at least ``part``, ``time``, ``vtp``, ``n_particles``.
+    stage_arrays : dict of str to list of str
+        The point arrays each stage produced.
+    """
+
+    out_dir: Path
+    case: str
+    dim: int
+    data2d_posy: float | None
+    parts: list[dict]
+    stage_arrays: dict[str, list[str]]
+
+    @property
+    def pvd(self) -> Path:
+        """The ParaView collection file of the series."""
+        return self.out_dir / f"{self.case}.pvd"
+
+    @property
+    def manifest(self) -> Path:
+        """The manifest file."""
+        return self.out_dir / "manifest.json"
+
+    def vtp(self, part: dict) -> Path:
+        """Return the ``.vtp`` file of one part."""
+        return self.out_dir / part["vtp"]
+
+    def all_stage_arrays(self) -> list[str]:
+        """Every stage array name, in manifest order, without repeats."""
+        names: list[str] = []
+        for arrays in self.stage_arrays.values():
+            names.extend(a for a in arrays if a not in names)
+        return names
+
+
+def read_output(out_dir: str | Path) -> RunOutput:
+    """Read and check the manifest of a ``dsph-post run`` output directory.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Directory written by ``dsph-post run PATH -o OUT``.
+
+    Returns
+    -------
+    RunOutput
+
+    Raises
+    ------
+    InputError
+        When the directory, its ``manifest.json``, the ``.pvd`` or a part's ``.vtp`` is
+        missing, or the manifest lacks a required key.
+    """
+    out = Path(out_dir)
+    manifest = out / "manifest.json"
+    if not out.is_dir():
+        raise InputError(out, "not a directory; expected the output of `dsph-post run -o OUT`")
+    if not manifest.is_file():
+        raise InputError(out, "no manifest.json; is this the output of `dsph-post run -o OUT`?")
+    try:
+        data = json.loads(manifest.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(manifest, f"unreadable manifest: {exc}") from exc
+    if not isinstance(data, dict):
+        raise InputError(manifest, "manifest is not a JSON object")
+    for key in ("case", "dim", "parts", "arrays"):
+        if key not in data:
+            raise InputError(manifest, f"manifest has no {key!r}")
+    if data["dim"] not in (2, 3):
+        raise InputError(manifest, f"manifest 'dim' is {data['dim']!r}, expected 2 or 3")
+    parts = data["parts"]
+    if not isinstance(parts, list) or not parts:
+        raise InputError(manifest, "manifest lists no parts")
+    for i, part in enumerate(parts):
+        for key in ("part", "time", "vtp", "n_particles"):
+            if not isinstance(part, dict) or key not in part:
+                raise InputError(manifest, f"parts[{i}] has no {key!r}")
+    arrays = data["arrays"]
+    if not isinstance(arrays, dict) or not all(isinstance(v, list) for v in arrays.values()):
+        raise InputError(manifest, "manifest 'arrays' must map stage names to lists of arrays")
+    posy = data.get("data2d_posy")
+    result = RunOutput(
+        out_dir=out.resolve(),
+        case=str(data["case"]),
+        dim=int(data["dim"]),
+        data2d_posy=None if posy is None else float(posy),
+        parts=parts,
+        stage_arrays={str(k): [str(a) for a in v] for k, v in arrays.items()},
+    )
+    if not result.pvd.is_file():
+        raise InputError(result.pvd, "the series file named by the manifest's case is missing")
+    for part in parts:
+        if not result.vtp(part).is_file():
+            raise InputError(result.vtp(part), f"part {part['part']} listed in manifest is missing")
+    return result
+
+
+def _vtp_reader(path: Path, arrays: list[str]):
+    """Return a VTK reader of ``path`` that has loaded only the point arrays ``arrays``."""
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
+
+    reader = vtkXMLPolyDataReader()
+    reader.SetFileName(str(path))
+    reader.UpdateInformation()
+    selection = reader.GetPointDataArraySelection()
+    selection.DisableAllArrays()
+    for name in arrays:
+        selection.EnableArray(name)
+    reader.Update()
+    if reader.GetErrorCode() != 0 or reader.GetOutput() is None:
+        raise InputError(path, "VTK could not read this .vtp file")
+    return reader
+
+
+def point_arrays(run: RunOutput) -> dict[str, tuple[int, str]]:
+    """Map the first part's point arrays to (number of components, numpy dtype name)."""
+    from vtkmodules.util.numpy_support import get_numpy_array_type
+
+    path = run.vtp(run.parts[0])
+    reader = _vtp_reader(path, [])
+    names = [reader.GetPointArrayName(i) for i in range(reader.GetNumberOfPointArrays())]
+    reader = _vtp_reader(path, names)
+    pd = reader.GetOutput().GetPointData()
+    out = {}
+    for name in names:
+        arr = pd.GetArray(name)
+        if arr is None:
+            continue
+        dtype = np.dtype(get_numpy_array_type(arr.GetDataType())).name
+        out[name] = (arr.GetNumberOfComponents(), dtype)
+    return out
+
+
+def _values(run: RunOutput, part: dict, name: str, component: int | None) -> np.ndarray:
+    """Return one array of one part as flat float64 values (a component or the magnitude)."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    path = run.vtp(part)
+    arr = _vtp_reader(path, [name]).GetOutput().GetPointData().GetArray(name)
+    if arr is None:
+        raise InputError(path, f"point array {name!r} missing (present in the first part)")
+    values = np.asarray(vtk_to_numpy(arr), dtype=np.float64)
+    if values.ndim == 2:
+        values = values[:, component] if component is not None else np.linalg.norm(values, axis=1)
+    return values
+
+
+def _parse_array(spec: str, arrays: dict[str, tuple[int, str]]) -> tuple[str, int | None]:
+    """Split ``NAME`` or ``NAME:X|Y|Z|0..n-1|Magnitude`` into the name and a component."""
+    name, _, comp = spec.partition(":")
+    if name not in arrays:
+        raise SettingsError(
+            f"unknown array {name!r}; the outputs have: {', '.join(sorted(arrays))}"
+        )
+    ncomp = arrays[name][0]
+    if not comp:
+        return name, None
+    if ncomp == 1:
+        raise SettingsError(f"array {name!r} has one component; drop ':{comp}'")
+    key = comp.strip().lower()
+    if key in ("magnitude", "mag"):
+        return name, None
+    index = _COMPONENTS.get(key, int(key) if key.isdigit() else None)
+    if index is None or index >= ncomp:
+        raise SettingsError(
+            f"component {comp!r} of {name!r}: use X, Y, Z, 0..{ncomp - 1} or Magnitude"
+        )
+    return name, index
+
+
+def _estimate_spacing(run: RunOutput) -> float:
+    """Estimate the particle spacing: median nearest-neighbour distance in the first part."""
+    from scipy.spatial import cKDTree
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    if "dp" in _manifest_extra(run):
+        return float(_manifest_extra(run)["dp"])
+    out = _vtp_reader(run.vtp(run.parts[0]), []).GetOutput()
+    if out.GetNumberOfPoints() < 2:
+        return 1.0
+    pts = vtk_to_numpy(out.GetPoints().GetData()).astype(np.float64)
+    rng = np.random.default_rng(0)
+    sample = pts if len(pts) <= 5000 else pts[rng.choice(len(pts), 5000, replace=False)]
+    dist, _ = cKDTree(pts).query(sample, k=2)
+    d = dist[:, 1]
+    d = d[d > 0]
+    return float(np.median(d)) if d.size else 1.0
+
+
+def _manifest_extra(run: RunOutput) -> dict:
+    return json.loads(run.manifest.read_text(encoding="utf-8"))
+
+
+def _bounds(run: RunOutput) -> list[float]:
+    """Bounds (xmin, xmax, ymin, ymax, zmin, zmax) of the first part."""
+    out = _vtp_reader(run.vtp(run.parts[0]), []).GetOutput()
+    return [float(b) for b in out.GetBounds()]
+
+
+@dataclass(frozen=True)
+class ColorSpec:
+    """How the script colours the particles.
+
+    Attributes
+    ----------
+    kind : str
+        ``"categorical"``, ``"discrete"``, ``"diverging"`` or ``"sequential"``.
+    preset : str
+        ParaView colour map preset name.
+    vmin, vmax : float
+        Colour range.
+    n_values : int or None
+        Number of colour bands of a discrete map.
+    annotations : tuple of (float, str, (r, g, b))
+        Values, labels and colours of a categorical map.
+    below_range_grey : bool
+        Draw values below the range grey (the ``-1`` fill of integer stage arrays).
+    """
+
+    kind: str
+    preset: str
+    vmin: float
+    vmax: float
+    n_values: int | None = None
+    annotations: tuple[tuple[float, str, tuple[float, float, float]], ...] = ()
+    below_range_grey: bool = False
+
+
+def color_spec(
+    run: RunOutput, name: str, component: int | None, colormap: str | None = None
+) -> ColorSpec:
+    """Choose colour map kind, preset and range for an array from its values over all parts.
+
+    NaN values are ignored, and so is the ``-1`` fill of integer stage arrays (those
+    particles are drawn grey). ``disc_status`` is categorical with its code labels; other
+    integer arrays spanning at most :data:`MAX_DISCRETE_VALUES` values are discrete; arrays
+    with values of both signs (or named like vorticity) get a diverging map symmetric about
+    zero; everything else a sequential map from the 0.5th to the 99.5th percentile.
+
+    Parameters
+    ----------
+    run : RunOutput
+    name : str
+        Point array name.
+    component : int or None
+        Component of a vector array, None for its magnitude.
+    colormap : str, optional
+        ParaView preset to use instead of the chosen one.
+
+    Returns
+    -------
+    ColorSpec
+    """
+    arrays = point_arrays(run)
+    ncomp, dtype = arrays[name]
+    is_int = np.issubdtype(np.dtype(dtype), np.integer) and (ncomp == 1 or component is not None)
+    is_stage = name in run.all_stage_arrays()
+    lo, hi, plo, phi, amax = math.inf, -math.inf, math.inf, -math.inf, 0.0
+    for part in run.parts:
+        v = _values(run, part, name, component)
+        v = v[np.isfinite(v)]
+        if is_int and is_stage and name != "disc_status":
+            v = v[v != INT_FILL]
+        if v.size == 0:
+            continue
+        lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
+        if not is_int:
+            p = np.percentile(v, [0.5, 99.5])
+            plo, phi = min(plo, float(p[0])), max(phi, float(p[1]))
+            amax = max(amax, float(np.percentile(np.abs(v), 99.5)))
+    if not math.isfinite(lo):  # no valid value anywhere: any range will do
+        lo, hi, plo, phi, amax = 0.0, 1.0, 0.0, 1.0, 1.0
+    if name == "disc_status":
+        labels = tuple((float(k), v, _DISC_STATUS_RGB[k]) for k, v in DISC_STATUS_LABELS.items())
+        spec = ColorSpec("categorical", _CATEGORICAL, -1.0, 3.0, None, labels)
+    elif is_int and hi - lo + 1 <= MAX_DISCRETE_VALUES:
+        n = int(hi - lo) + 1
+        spec = ColorSpec("discrete", _DISCRETE, lo - 0.5, hi + 0.5, n, (), is_stage)
+    elif is_int:
+        spec = ColorSpec("sequential", _SEQUENTIAL, lo, hi, None, (), is_stage)
+    elif (ncomp == 1 or component is not None) and (
+        (lo < 0.0 < hi) or name.lower().startswith(_SIGNED_NAMES)
+    ):
+        a = amax if amax > 0 else max(abs(lo), abs(hi), 1e-30)
+        spec = ColorSpec("diverging", _DIVERGING, -a, a)
+    else:
+        if not phi > plo:
+            plo, phi = (lo, hi) if hi > lo else (lo - 0.5, lo + 0.5)
+        spec = ColorSpec("sequential", _SEQUENTIAL, plo, phi)
+    if colormap:
+        spec = dataclasses.replace(spec, preset=colormap)
+    return spec
+
+
+def _threshold(run: RunOutput, threshold: str | None, arrays: dict) -> tuple | None:
+    """Check a threshold request against the manifest; return (array, lower, upper) kept."""
+    if threshold is None:
+        return None
+    if threshold not in THRESHOLDS:
+        raise SettingsError(f"threshold {threshold!r}: use one of {', '.join(THRESHOLDS)}")
+    name, lower, upper = {
+        "flagged": ("disc_count", 1.0, None),
+        "coherent": ("coherent", 1.0, 1.0),
+    }[threshold]
+    if name not in run.all_stage_arrays():
+        have = ", ".join(run.all_stage_arrays()) or "none"
+        raise SettingsError(
+            f"threshold {threshold!r} needs the stage array {name!r}, which this run did not "
+            f"produce (manifest {run.manifest} lists: {have})"
+        )
+    if name not in arrays:
+        raise InputError(run.vtp(run.parts[0]), f"stage array {name!r} missing from the file")
+    return (name, lower, upper)
+
+
+def write_view_script(
+    out_dir: str | Path,
+    array: str = "disc_count",
+    colormap: str | None = None,
+    threshold: str | None = None,
+    png_dir: str | Path | None = None,
+) -> Path:
+    """Write ``OUT/view_<case>.py``, a ParaView script showing the run's particles.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output directory of ``dsph-post run``.
+    array : str
+        Point array to colour by; ``NAME:X`` (``Y``, ``Z``, an index or ``Magnitude``) picks a
+        component of a vector array, whose magnitude is used otherwise.
+    colormap : str, optional
+        ParaView colour map preset name; by default chosen from the array (see
+        :func:`color_spec`).
+    threshold : {None, "flagged", "coherent"}
+        Keep only particles with ``disc_count >= 1`` or ``coherent == 1``; the others are
+        drawn light grey for context.
+    png_dir : str or Path, optional
+        Written into the script as its default PNG directory; under ``pvbatch`` it then saves
+        one PNG per part there (``--png DIR`` on the script's command line overrides it).
+
+    Returns
+    -------
+    Path
+        The script written.
+
+    Raises
+    ------
+    InputError
+        When ``out_dir`` is not a complete ``dsph-post run`` output.
+    SettingsError
+        For an unknown array or component, an unknown threshold, or a threshold whose array
+        the run did not produce.
+    """
+    run = read_output(out_dir)
+    arrays = point_arrays(run)
+    name, component = _parse_array(array, arrays)
+    thr = _threshold(run, threshold, arrays)
+    spec = color_spec(run, name, component, colormap)
+    ncomp = arrays[name][0]
+    comp_label = None
+    if ncomp > 1:
+        comp_label = "Magnitude" if component is None else ("X", "Y", "Z")[component]
+        if component is not None and ncomp != 3:
+            comp_label = str(component)
+    bounds = _bounds(run)
+    spacing = _estimate_spacing(run)
+    if run.dim == 2:
+        w, h = bounds[1] - bounds[0], bounds[5] - bounds[4]
+    else:
+        w, h = 4.0, 3.0
+    aspect = w / h if w > 0 and h > 0 else 16 / 9
+    width = 1600
+    height = int(min(1600, max(500, round(width / (aspect * 1.15) + 120))))
+    height += height % 2  # even sizes suit video encoders
+    title = name if comp_label is None else f"{name} {comp_label}"
+    settings = {
+        "CASE": run.case,
+        "PVD_NAME": run.pvd.name,
+        "PVD_PATH": str(run.pvd),
+        "ARRAY": name,
+        "COMPONENT": comp_label,
+        "TITLE": title,
+        "COLORMAP": spec.preset,
+        "KIND": spec.kind,
+        "RANGE": [spec.vmin, spec.vmax],
+        "N_VALUES": spec.n_values,
+        "ANNOTATIONS": [[v, label, list(rgb)] for v, label, rgb in spec.annotations],
+        "BELOW_RANGE_GREY": spec.below_range_grey,
+        "THRESHOLD": list(thr) if thr else None,
+        "DIM": run.dim,
+        "POINT_RADIUS": 0.5 * spacing,
+        "PARTS": [int(p["part"]) for p in run.parts],
+        "RESOLUTION": [width, height],
+        "PNG_PREFIX": f"{run.case}_{name}" + (f"_{threshold}" if threshold else ""),
+    }
+    png = None if png_dir is None else str(Path(png_dir).resolve())
+    lines = [
+        f"# ParaView view of dsph-post run {run.case!r}, written by dsph-post {__version__}.",
+        "#   GUI:  paraview --script=THIS_FILE",
+        "#   PNGs: pvbatch THIS_FILE --png DIR   (xvfb-run -a pvbatch ... without a display)",
+        "# Edit the settings below freely; they were chosen from the data when written.",
+        f"PNG_DIR = {png!r}",
+    ]
+    lines += [f"{k} = {v!r}" for k, v in settings.items()]
+    text = "\n".join(lines) + "\n" + _SCRIPT_BODY
+    compile(text, "view script", "exec")  # a bug here must never reach the user's ParaView
+    path = run.out_dir / f"view_{run.case}.py"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+_SCRIPT_BODY = r"""
+import os
+import sys
+
+import paraview.simple
+from paraview.simple import *  # noqa: F401,F403
+
+paraview.simple._DisableFirstRenderCameraReset()
+
+
+def _png_dir():
+    argv = list(getattr(sys, "argv", []) or [])
+    if "--png" in argv:
+        i = argv.index("--png")
+        if i + 1 >= len(argv):
+            raise SystemExit("--png needs a directory")
+        return argv[i + 1]
+    return PNG_DIR
+
+
+def _is_batch():
+    try:
+        from paraview.modules.vtkRemotingCore import vtkProcessModule
+    except ImportError:
+        return False
+    pm = vtkProcessModule.GetProcessModule()
+    return pm is not None and pm.GetProcessType() == vtkProcessModule.PROCESS_BATCH
+
+
+def _pvd():
+    # Prefer the series beside this script, so the output directory can be moved.
+    here = globals().get("__file__")
+    if here:
+        candidate = os.path.join(os.path.dirname(os.path.abspath(here)), PVD_NAME)
+        if os.path.isfile(candidate):
+            return candidate
+    if os.path.isfile(PVD_PATH):
+        return PVD_PATH
+    raise SystemExit("cannot find %s next to this script nor at %s" % (PVD_NAME, PVD_PATH))
+
+
+reader = PVDReader(registrationName=PVD_NAME, FileName=_pvd())
+times = list(reader.TimestepValues) if reader.TimestepValues else [0.0]
+scene = GetAnimationScene()
+scene.UpdateAnimationUsingDataTimeSteps()
+view = GetActiveViewOrCreate("RenderView")
+view.Background = [1.0, 1.0, 1.0]
+try:
+    view.UseColorPaletteForBackground = 0
+except AttributeError:
+    pass
+view.OrientationAxesVisibility = 1
+view.OrientationAxesLabelColor = [0.1, 0.1, 0.1]
+
+
+def _particles(source, radius):
+    display = Show(source, view)
+    display.SetRepresentationType("Point Gaussian")
+    display.ShaderPreset = "Plain circle"
+    display.GaussianRadius = radius
+    display.ScaleByArray = 0
+    return display
+
+
+if THRESHOLD:
+    context = _particles(reader, POINT_RADIUS * 0.8)
+    context.ColorArrayName = ["POINTS", ""]
+    context.AmbientColor = context.DiffuseColor = [0.82, 0.82, 0.82]
+    kept = Threshold(registrationName="%s %s" % (THRESHOLD[0], "kept"), Input=reader)
+    kept.Scalars = ["POINTS", THRESHOLD[0]]
+    if THRESHOLD[2] is None:
+        kept.ThresholdMethod = "Above Upper Threshold"
+        kept.UpperThreshold = THRESHOLD[1]
+    else:
+        kept.ThresholdMethod = "Between"
+        kept.LowerThreshold, kept.UpperThreshold = THRESHOLD[1], THRESHOLD[2]
+    shown = kept
+else:
+    shown = reader
+display = _particles(shown, POINT_RADIUS)
+if COMPONENT is None:
+    ColorBy(display, ("POINTS", ARRAY))
+else:
+    ColorBy(display, ("POINTS", ARRAY, COMPONENT))
+lut = GetColorTransferFunction(ARRAY)
+if not lut.ApplyPreset(COLORMAP, True):
+    raise SystemExit("ParaView has no colour map preset named %r" % COLORMAP)
+lut.AutomaticRescaleRangeMode = "Never"
+lut.RescaleTransferFunction(RANGE[0], RANGE[1])
+lut.NanColor = [0.6, 0.6, 0.6]
+lut.UseBelowRangeColor = 1 if BELOW_RANGE_GREY else 0
+lut.BelowRangeColor = [0.6, 0.6, 0.6]
+if KIND == "categorical":
+    lut.InterpretValuesAsCategories = 1
+    lut.Annotations = [str(x) for pair in ANNOTATIONS for x in (repr(int(pair[0])), pair[1])]
+    lut.IndexedColors = [c for pair in ANNOTATIONS for c in pair[2]]
+elif KIND == "discrete":
+    lut.Discretize = 1
+    lut.NumberOfTableValues = N_VALUES
+GetOpacityTransferFunction(ARRAY).RescaleTransferFunction(RANGE[0], RANGE[1])
+display.SetScalarBarVisibility(view, True)
+bar = GetScalarBar(lut, view)
+bar.Title = TITLE
+bar.ComponentTitle = ""
+bar.TitleColor = bar.LabelColor = [0.1, 0.1, 0.1]
+bar.TitleFontSize = 18
+bar.LabelFontSize = 16
+bar.WindowLocation = "Any Location"
+bar.Orientation = "Vertical"
+bar.Position = [0.90, 0.12]
+bar.ScalarBarLength = 0.7
+if KIND == "discrete":
+    bar.AutomaticLabelFormat = 0
+    bar.LabelFormat = "%.0f"
+    bar.RangeLabelFormat = "%.0f"
+    bar.AddRangeLabels = 0
+    bar.UseCustomLabels = 1
+    step = max(1, N_VALUES // 8)
+    bar.CustomLabels = [RANGE[0] + 0.5 + i for i in range(0, N_VALUES, step)]
+
+clock = AnnotateTime(registrationName="time")
+clock.Format = CASE + "   t = {time:.4f} s" + ("   (x-z plane)" if DIM == 2 else "")
+clock_display = Show(clock, view)
+clock_display.Color = [0.1, 0.1, 0.1]
+clock_display.FontSize = 16
+clock_display.WindowLocation = "Upper Left Corner"
+
+scene.AnimationTime = times[0]
+view.ViewSize = RESOLUTION
+view.Update()
+info = reader.GetDataInformation().GetBounds()
+center = [0.5 * (info[0] + info[1]), 0.5 * (info[2] + info[3]), 0.5 * (info[4] + info[5])]
+size = max(info[1] - info[0], info[3] - info[2], info[5] - info[4], 1e-9)
+if DIM == 2:
+    # Look along +y at the x-z plane: x to the right, z up, no perspective.
+    view.CameraParallelProjection = 1
+    view.CameraFocalPoint = center
+    view.CameraPosition = [center[0], center[1] - 5.0 * size, center[2]]
+    view.CameraViewUp = [0.0, 0.0, 1.0]
+    view.InteractionMode = "2D"
+    view.OrientationAxesVisibility = 0  # it would sit on the tank; the title says x-z
+else:
+    view.CameraFocalPoint = center
+    view.CameraPosition = [center[0] + 1.2 * size, center[1] - 1.8 * size, center[2] + 1.0 * size]
+    view.CameraViewUp = [0.0, 0.0, 1.0]
+if DIM == 2:
+    # Fit the x-z extent in the left 85 % of the image; the colour bar takes the rest.
+    aspect = float(RESOLUTION[0]) / RESOLUTION[1]
+    dx, dz = info[1] - info[0], info[5] - info[4]
+    scale = 0.5 * max(dz, dx / (0.85 * aspect), 1e-9) * 1.08 + POINT_RADIUS
+    view.CameraParallelScale = scale
+    shift = 0.075 * 2.0 * scale * aspect
+    view.CameraFocalPoint = [center[0] + shift, center[1], center[2]]
+    view.CameraPosition = [center[0] + shift, center[1] - 5.0 * size, center[2]]
+else:
+    view.ResetCamera(False)
+Render(view)
+
+png_dir = _png_dir()
+if png_dir and _is_batch():
+    os.makedirs(png_dir, exist_ok=True)
+    for i, t in enumerate(times):
+        scene.AnimationTime = t
+        part = PARTS[i] if i < len(PARTS) else i
+        name = os.path.join(png_dir, "%s_%04d.png" % (PNG_PREFIX, part))
+        SaveScreenshot(name, view, ImageResolution=RESOLUTION, TransparentBackground=0)
+    print("wrote %d PNG(s) to %s" % (len(times), png_dir))
+elif png_dir:
+    print("PNG output needs pvbatch; the view is set up, not saved")
+"""
+
+
+def _pvbatch_command() -> list[str]:
+    """Return the command that runs ``pvbatch`` here (via ``xvfb-run -a`` when headless)."""
+    pvbatch = shutil.which("pvbatch")
+    if pvbatch is None:
+        raise DsphPostError(
+            "pvbatch (ParaView's batch renderer) is not installed or not on PATH; "
+            "on Debian/Ubuntu: apt-get install --no-install-recommends paraview "
+            "python3-paraview xvfb"
+        )
+    if os.environ.get("DISPLAY") or sys.platform in ("win32", "darwin"):
+        return [pvbatch]
+    xvfb = shutil.which("xvfb-run")
+    if xvfb is None:
+        raise DsphPostError(
+            "no display (DISPLAY is unset) and xvfb-run is missing, so pvbatch cannot render; "
+            "install xvfb (apt-get install xvfb) or run under a display"
+        )
+    return [xvfb, "-a", pvbatch]
+
+
+def run_view_script(
+    script: str | Path, png_dir: str | Path | None = None, timeout: float | None = 3600
+) -> list[Path]:
+    """Run a view script with ``pvbatch`` (through ``xvfb-run -a`` when there is no display).
+
+    Parameters
+    ----------
+    script : str or Path
+        A script written by :func:`write_view_script`.
+    png_dir : str or Path, optional
+        Save one PNG per part here (passed as ``--png DIR``).
+    timeout : float, optional
+        Seconds before pvbatch is stopped.
+
+    Returns
+    -------
+    list of Path
+        The PNG files in ``png_dir`` written by this run, sorted (empty without ``png_dir``).
+
+    Raises
+    ------
+    DsphPostError
+        When pvbatch (or, without a display, xvfb-run) is missing, fails or times out.
+    """
+    script = Path(script)
+    if not script.is_file():
+        raise InputError(script, "view script not found")
+    cmd = [*_pvbatch_command(), str(script.resolve())]
+    before: dict[Path, float] = {}
+    if png_dir is not None:
+        png = Path(png_dir).resolve()
+        png.mkdir(parents=True, exist_ok=True)
+        before = {p: p.stat().st_mtime_ns for p in png.glob("*.png")}
+        cmd += ["--png", str(png)]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired as exc:
+        raise DsphPostError(f"pvbatch did not finish within {timeout} s: {script}") from exc
+    if proc.returncode != 0:
+        tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-15:])
+        raise DsphPostError(f"pvbatch failed (exit {proc.returncode}) on {script}:\n{tail}")
+    if png_dir is None:
+        return []
+    written = [
+        p
+        for p in sorted(Path(png_dir).resolve().glob("*.png"))
+        if before.get(p) != p.stat().st_mtime_ns
+    ]
+    if not written:
+        raise DsphPostError(f"pvbatch ran but wrote no PNG to {png_dir}")
+    return written
