@@ -153,6 +153,7 @@ class _Parser:
         self.buf = buf
         self.pos = 0
         self.binary = True
+        self.last_offset = 0
 
     # -- errors -----------------------------------------------------------------------------
     def error(self, problem: str, offset: int | None = None) -> InputError:
@@ -214,7 +215,7 @@ class _Parser:
         """``count`` values of ``dtype`` from the current position, in native byte order."""
         if self.binary:
             nbytes = count * dtype.itemsize
-            start = self.pos
+            start = self.last_offset = self.pos
             have = len(self.buf) - start
             if nbytes > have:
                 raise self.error(
@@ -233,7 +234,7 @@ class _Parser:
                 )
             return big.astype(dtype.newbyteorder("="))
         self.pos = _WHITESPACE.match(self.buf, self.pos).end()
-        start = self.pos
+        start = self.last_offset = self.pos
         words = self.buf[start:].split(None, count) if count else []
         if len(words) < count:
             raise self.error(
@@ -246,7 +247,11 @@ class _Parser:
         try:
             if dtype.kind == "f":
                 return text.astype(dtype)
-            return text.astype(np.int64).astype(dtype)
+            wide = text.astype(np.uint64 if dtype == np.uint64 else np.int64)
+            info = np.iinfo(dtype)
+            if wide.size and (wide.min() < info.min or wide.max() > info.max):
+                raise OverflowError
+            return wide.astype(dtype)
         except (ValueError, OverflowError):
             # Error path only: find the first bad value to name it.
             for i, word in enumerate(words[:count]):
@@ -282,8 +287,14 @@ def read(path: str | Path) -> RawPart:
         types (float32 stays float32). ``time`` is None (PartVTK files do not hold it);
         ``part`` comes from a trailing ``_NNNN`` in the file name. ``meta`` holds ``names``
         (the file's array names in file order), ``vtk_types`` (name -> VTK type),
-        ``encoding`` (``binary`` / ``ascii``), ``title`` and ``scalars`` (the names given as
-        SCALARS / VECTORS / NORMALS entries).
+        ``encoding`` (``binary`` / ``ascii``), ``title``, ``scalars`` (the names given as
+        SCALARS / VECTORS / NORMALS entries) and ``offsets`` (name or ``pos`` -> byte offset
+        of its payload).
+
+    Notes
+    -----
+    Legacy VTK declares no total length: a file cut exactly at the end of an array's payload
+    is a valid file with fewer arrays, and reads as such.
 
     Raises
     ------
@@ -326,6 +337,7 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
     names: list[str] = []
     vtk_types: dict[str, str] = {}
     scalars: list[str] = []
+    offsets: dict[str, int] = {}
     npoints: int | None = None
     npoint_data: int | None = None
 
@@ -334,6 +346,7 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
         if name in vtk_types or key in arrays:
             raise p.error(f"array '{name}' appears twice (or twice under another name)", offset)
         arrays[key] = values
+        offsets[name] = p.last_offset
         names.append(name)
         vtk_types[name] = vtk_type
 
@@ -355,6 +368,7 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
                 raise p.error(f"POINTS {npoints} disagrees with POINT_DATA {npoint_data}", off)
             dt = p.dtype(words[2], "POINTS", off)
             arrays["pos"] = p.payload(3 * npoints, dt, "POINTS").reshape(-1, 3)
+            offsets["pos"] = p.last_offset
             vtk_types["pos"] = words[2].lower()
         elif key in ("VERTICES", "LINES", "POLYGONS", "TRIANGLE_STRIPS"):
             if len(words) != 3:
@@ -441,6 +455,10 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
 
     if npoints is None:
         raise p.error("no POINTS section")
+    if npoint_data is None:
+        raise p.error("no POINT_DATA section: the file has points but no particle arrays")
+    if not names:
+        raise p.error("POINT_DATA is followed by no arrays (truncated?)")
     return RawPart(
         path=path,
         arrays=arrays,
@@ -453,6 +471,7 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
             "encoding": "binary" if p.binary else "ascii",
             "title": title.decode("ascii"),
             "scalars": scalars,
+            "offsets": offsets,
         },
     )
 
