@@ -1,13 +1,172 @@
-"""The command line: ``dsph-post``. The only place that prints and sets exit codes."""
+"""The command line: ``dsph-post``. The only place that prints and sets exit codes.
+
+Exit codes: 0 success; 1 some parts failed (the rest were written); 2 bad input or
+settings (one-line message naming the file and the problem, no traceback).
+"""
 
 from __future__ import annotations
 
+import functools
+import logging
+import math
+import sys
+from pathlib import Path
+
 import click
+import numpy as np
 
 from . import __version__
+from .errors import DsphPostError
+from .frame import TYPE_NAMES
+
+EXIT_PARTS_FAILED = 1
+EXIT_BAD_INPUT = 2
+
+
+def _errors_to_messages(func):
+    """Turn library exceptions into a one-line message and exit code 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        try:
+            return func(*args, **kwargs)
+        except DsphPostError as exc:
+            click.echo(f"dsph-post: error: {exc}", err=True)
+            sys.exit(EXIT_BAD_INPUT)
+        except (OSError, MemoryError) as exc:
+            where = getattr(exc, "filename", None)
+            msg = f"{where}: {exc.strerror or exc}" if where else str(exc)
+            click.echo(f"dsph-post: error: {msg}", err=True)
+            sys.exit(EXIT_BAD_INPUT)
+
+    return wrapper
 
 
 @click.group()
 @click.version_option(__version__, prog_name="dsph-post")
-def main() -> None:
+@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+def main(verbose: int) -> None:
     """Post-process DualSPHysics outputs: discontinuities, coherent vorticity, movement."""
+    level = logging.WARNING - 10 * min(verbose, 2)
+    logging.basicConfig(level=level, format="dsph-post: %(levelname)s: %(message)s")
+
+
+def _fmt_time(t: float) -> str:
+    return "?" if not math.isfinite(t) else f"{t:.6g} s"
+
+
+@main.command()
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("--source", default="", help="Series to read: bi4, partvtk, partcsv or a prefix.")
+@_errors_to_messages
+def info(path: Path, source: str) -> None:
+    """Describe a run directory, a folder of part files, or one part file."""
+    from .io.discover import FLUID_ONLY_WARNING, discover, fluid_only
+
+    run = discover(path, source=source or None)
+    c = run.constants
+    out = click.echo
+    out(f"case        {run.case_name}")
+    out(f"location    {run.root}")
+    if c is not None:
+        plane = f" (x-z plane, y = {c.data2d_posy:g})" if c.data2d else ""
+        out(f"dimension   {c.dim}D{plane}")
+        out(f"constants   from {c.source or run.constants_source}")
+        out(
+            f"            h={c.h:g} m  dp={c.dp:g} m  B={c.b:g} Pa  gamma={c.gamma:g}  "
+            f"rho0={c.rho0:g} kg/m^3  cs0={c.cs0:.6g} m/s"
+        )
+        out(
+            f"            massfluid={c.massfluid:g} kg  massbound={c.massbound:g} kg  "
+            f"gravity=({', '.join(f'{g:g}' for g in c.gravity)}) m/s^2"
+        )
+        out(
+            f"            kernel={c.kernel_name}  Visco={c.visco:g}  "
+            f"ViscoBoundFactor={c.visco_bound_factor:g}"
+        )
+        out(
+            f"            case particles: {c.casenfixed} fixed, {c.casenmoving} moving, "
+            f"{c.casenfloat} floating, {c.casenfluid} fluid"
+        )
+    else:
+        out("constants   none found (case XML or Part_Head.ibi4)")
+    nums = [p.number for p in run.parts]
+    times = [p.time for p in run.parts]
+    out(f"series      {', '.join(s.label + f' ({len(s.files)})' for s in run.series)}")
+    out(f"reading     {run.primary.label}" + (" + extras merged by Idp" if any(
+        p.secondary for p in run.parts) and run.merge_extra else ""))
+    out(
+        f"parts       {len(nums)}: {nums[0]:04d} .. {nums[-1]:04d}, "
+        f"t = {_fmt_time(times[0])} .. {_fmt_time(times[-1])}"
+        f" (times from {run.parts[0].time_source})"
+    )
+    first = run.load(run.parts[0])
+    counts = first.counts_by_type()
+    out(
+        f"part {first.part:04d}   {first.n} particles: "
+        + ", ".join(f"{counts[name]} {name}" for name in TYPE_NAMES.values())
+    )
+    fields = sorted(set(first.arrays()) | {"Pos"})
+    out(f"fields      {' '.join(fields)}")
+    out(f"            pressure from {first.press_source}, mass from {first.mass_source}")
+    warnings = list(run.warnings)
+    if fluid_only(first):
+        warnings.append(FLUID_ONLY_WARNING)
+    warnings.extend(first.notes)
+    for w in warnings:
+        out(f"warning     {w}")
+
+
+@main.command()
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Output folder (vtp/, <case>.pvd, summary.csv, parts/, manifest.json).")
+@click.option("--parts", default=None, help="Parts to process: 3, 2-7, 5-, 0,4,9 (default all).")
+@click.option("--stages", "stages", default=None,
+              help="Comma-separated stages or output arrays; only what they need runs.")
+@click.option("--settings", "settings_file", default=None, type=click.Path(path_type=Path),
+              help="TOML settings file (see README).")
+@click.option("--source", default=None, help="Series to read: bi4, partvtk, partcsv or a prefix.")
+@click.option("--force", is_flag=True, help="Recompute parts the manifest says are unchanged.")
+@_errors_to_messages
+def run(path: Path, out_dir: Path, parts: str | None, stages: str | None,
+        settings_file: Path | None, source: str | None, force: bool) -> None:
+    """Run the pipeline over every part of PATH and write results for ParaView."""
+    from tqdm import tqdm
+
+    from .pipeline import run_pipeline
+    from .settings import load_settings
+
+    settings = load_settings(settings_file)
+    if source:
+        settings.input.source = source
+    requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
+    bar = tqdm(total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(),
+               desc="dsph-post")
+
+    def on_part(outcome) -> None:
+        bar.update(1)
+        if outcome.status == "failed":
+            tqdm.write(f"dsph-post: part {outcome.part:04d} failed: {outcome.message}",
+                       file=sys.stderr)
+
+    try:
+        result = run_pipeline(path, out_dir, settings, parts=parts, requests=requests,
+                              force=force, on_part=on_part)
+    finally:
+        bar.close()
+    counts = result.counts()
+    rows = [o.row for o in result.outcomes if o.row]
+    flagged = [r["pct_disc"] for r in rows if "pct_disc" in r and r["pct_disc"] is not None]
+    extra = ""
+    if flagged:
+        extra = f"; {np.median(flagged):.1f}% of fluid particles flagged (median over parts)"
+    for w in sorted(set(result.run.warnings)):
+        click.echo(f"dsph-post: warning: {w}", err=True)
+    click.echo(
+        f"dsph-post: {counts['done']} part(s) processed, {counts['skipped']} unchanged, "
+        f"{counts['failed']} failed, stages {'+'.join(s.name for s in result.stages)}, "
+        f"{result.seconds:.2f} s{extra} -> {result.out_dir}"
+    )
+    if result.failed:
+        sys.exit(EXIT_PARTS_FAILED)

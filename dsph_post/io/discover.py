@@ -1,0 +1,355 @@
+"""Run-directory discovery: which parts exist, in which formats, at which physical times.
+
+A user points dsph-post at one of:
+
+- the solver's ``<Case>_out/`` directory (``<Case>.xml``, ``Run.out``, ``data/Part_XXXX.bi4``,
+  ``data/Part_Head.ibi4``, and often PartVTK output in a sub-folder such as ``particles/``);
+- a folder of PartVTK / CSV part files (``PartFluid_0000.vtk`` ...), with or without the
+  case XML beside it or in its parent;
+- a single part file.
+
+**Which files are used.** Part files form *series*: files in one folder whose names are
+``<prefix>_NNNN.<ext>`` with the same prefix and extension. The primary series is, in this
+order: the one the user asked for (``source``), else the bi4 series (it has every particle
+type, so walls and bodies take part as neighbours, and it stores the physical time), else the
+PartVTK series with the most particles (``PartAll`` before ``PartFluid``), else a CSV series.
+Extra arrays that only a secondary series has (PartVTK's ``Vor``, ``Ace``, ``Press``...) are
+merged into the primary frame by Idp when ``merge_extra`` is on and the positions agree.
+
+**Constants** come from the case XML when there is one (it has the mk blocks), else from
+``Part_Head.ibi4``. **Times** come from the part file (bi4), else ``Run.out`` /
+``RunPARTs.csv``, else ``TimeOut`` times the part number (with a warning), else NaN.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..frame import FLUID, CaseConstants, Frame, build_frame
+from . import read_raw, reader_for
+
+log = logging.getLogger(__name__)
+
+PART_NAME = re.compile(r"^(?P<prefix>.*?)_?(?P<num>\d{4,})$")
+PART_SUFFIXES = {".bi4": "bi4", ".vtk": "partvtk", ".csv": "partcsv"}
+#: Files that look like parts by name but are not.
+NOT_PARTS = re.compile(r"^(Part_Head|PartInfo|PartOut_\d+|Run|RunPARTs|CfgInit_.*)$", re.I)
+#: Positions of the same particle in two files of one part may differ by float32 rounding.
+MERGE_POS_TOL = 1e-5
+
+
+@dataclass
+class Series:
+    """Part files of one format and name prefix in one folder."""
+
+    folder: Path
+    prefix: str
+    fmt: str
+    files: dict[int, Path]
+
+    @property
+    def label(self) -> str:
+        """A short name for messages: ``data/Part_*.bi4``."""
+        ext = next(iter(self.files.values())).suffix
+        return f"{self.folder.name}/{self.prefix}*{ext}"
+
+
+@dataclass
+class PartEntry:
+    """One part of the run: its number, physical time and the file that provides it."""
+
+    number: int
+    time: float
+    path: Path
+    time_source: str
+    secondary: list[Path] = field(default_factory=list)
+
+
+@dataclass
+class RunDir:
+    """What discovery found in a run directory."""
+
+    root: Path
+    case_name: str
+    constants: CaseConstants | None
+    constants_source: Path | None
+    primary: Series | None
+    series: list[Series]
+    parts: list[PartEntry]
+    gaps: list[int]
+    warnings: list[str]
+    merge_extra: bool = True
+
+    @property
+    def fmt(self) -> str:
+        """Format of the primary series."""
+        return self.primary.fmt if self.primary else ""
+
+    def select(self, spec: str | None) -> list[PartEntry]:
+        """Parts matching ``spec``: None (all), ``"3"``, ``"2-7"``, ``"0,4,9"``, ``"5-"``."""
+        if not spec:
+            return list(self.parts)
+        wanted: set[int] = set()
+        last = max(p.number for p in self.parts) if self.parts else 0
+        for chunk in spec.split(","):
+            chunk = chunk.strip()
+            m = re.fullmatch(r"(\d+)?\s*-\s*(\d+)?|(\d+)", chunk)
+            if not m:
+                raise InputError(None, f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
+            if m.group(3) is not None:
+                wanted.add(int(m.group(3)))
+            else:
+                lo = int(m.group(1)) if m.group(1) else 0
+                hi = int(m.group(2)) if m.group(2) else last
+                wanted.update(range(lo, hi + 1))
+        chosen = [p for p in self.parts if p.number in wanted]
+        if not chosen:
+            raise InputError(self.root, f"no part matches --parts {spec}")
+        return chosen
+
+    def load(self, entry: PartEntry) -> Frame:
+        """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
+        raw = read_raw(entry.path)
+        if raw.time is None and np.isfinite(entry.time):
+            raw.time = entry.time
+        if raw.part is None:
+            raw.part = entry.number
+        frame = build_frame(raw, self.constants)
+        if self.merge_extra:
+            for other in entry.secondary:
+                _merge_extras(frame, other, self.constants)
+        return frame
+
+
+def _merge_extras(frame: Frame, path: Path, constants: CaseConstants | None) -> None:
+    """Copy arrays that only ``path`` has into ``frame``, matched by Idp (NaN where absent)."""
+    other = build_frame(read_raw(path), constants)
+    have = set(frame.arrays()) | {"Pos"}
+    new = {name: arr for name, arr in other.extra.items() if name not in have}
+    if other.press_source == "file" and frame.press_source != "file":
+        new["Press"] = other.press
+    if not new:
+        return
+    where = np.searchsorted(frame.idp, other.idp)
+    where = np.clip(where, 0, frame.n - 1)
+    found = frame.idp[where] == other.idp
+    if not found.all():
+        raise InputError(path, f"{np.count_nonzero(~found)} Idp values are not in {frame.source}")
+    scale = max(float(np.max(np.abs(frame.pos))), 1.0)
+    worst = float(np.max(np.abs(frame.pos[where] - other.pos)))
+    if worst > MERGE_POS_TOL * scale:
+        msg = (
+            f"positions differ from {frame.source.name} by up to {worst:.3g} m: "
+            "not the same instant, extra arrays not merged"
+        )
+        frame.notes.append(f"{path}: {msg}")
+        log.warning("%s: %s", path, msg)
+        return
+    for name, arr in new.items():
+        if name == "Press":
+            frame.press = frame.press.copy()
+            frame.press[where] = arr
+            if len(where) == frame.n:
+                frame.press_source = "file"
+            continue
+        fill = np.full((frame.n,) + arr.shape[1:], np.nan if arr.dtype.kind == "f" else 0)
+        fill = fill.astype(arr.dtype if arr.dtype.kind == "f" else np.float64)
+        fill[where] = arr
+        frame.extra[name] = fill
+
+
+def _series_in(folder: Path) -> list[Series]:
+    groups: dict[tuple[str, str], dict[int, Path]] = {}
+    for path in sorted(folder.iterdir()):
+        fmt = PART_SUFFIXES.get(path.suffix.lower())
+        if fmt is None or not path.is_file():
+            continue
+        m = PART_NAME.match(path.stem)
+        if not m or NOT_PARTS.match(path.stem):
+            continue
+        groups.setdefault((m.group("prefix"), fmt), {})[int(m.group("num"))] = path
+    return [Series(folder, prefix, fmt, files) for (prefix, fmt), files in groups.items()]
+
+
+def _find_case_xml(folders: list[Path]) -> Path | None:
+    for folder in folders:
+        if not folder.is_dir():
+            continue
+        for xml in sorted(folder.glob("*.xml")):
+            if xml.name.endswith("_Def.xml"):
+                continue
+            try:
+                head = xml.read_bytes()[:4096]
+            except OSError:
+                continue
+            if b"<case" in head:
+                return xml
+    return None
+
+
+def _load_constants(folders: list[Path], warnings: list[str]):
+    from . import bi4, casexml
+
+    xml = _find_case_xml(folders)
+    if xml is not None:
+        return casexml.read_case_xml(xml), xml
+    for folder in folders:
+        for head in (folder / "Part_Head.ibi4", folder / "data" / "Part_Head.ibi4"):
+            if head.is_file():
+                return bi4.read_head(head), head
+    warnings.append("no case XML or Part_Head.ibi4 found: constants unknown")
+    return None, None
+
+
+def _part_times(folders: list[Path]) -> tuple[dict[int, float], Path | None]:
+    from . import runlog
+
+    for folder in folders:
+        for name in ("RunPARTs.csv", "Run.out"):
+            path = folder / name
+            if path.is_file():
+                try:
+                    return runlog.part_times(path), path
+                except InputError as exc:
+                    log.warning("%s", exc)
+    return {}, None
+
+
+def _rank(series: Series) -> tuple:
+    order = {"bi4": 0, "partvtk": 1, "partcsv": 2}[series.fmt]
+    # More particles first: PartAll before PartFluid; judged by file size.
+    size = sum(p.stat().st_size for p in series.files.values()) / max(len(series.files), 1)
+    return (order, -size, series.prefix)
+
+
+def discover(
+    path: str | Path, source: str | None = None, merge_extra: bool = True
+) -> RunDir:
+    """Describe the run at ``path`` (a run directory, a folder of parts, or one part file).
+
+    Parameters
+    ----------
+    path : str or Path
+        What the user pointed at.
+    source : {"bi4", "partvtk", "partcsv"} or a series prefix, optional
+        Use this series as the primary one instead of the default rule (module docstring).
+    merge_extra : bool
+        Merge arrays that only a secondary series has into the primary frames.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file or directory")
+    warnings: list[str] = []
+    if path.is_file():
+        reader_for(path)  # fails early on a file that is not a part
+        root = path.parent
+        m = PART_NAME.match(path.stem)
+        num = int(m.group("num")) if m else 0
+        fmt = PART_SUFFIXES.get(path.suffix.lower(), reader_for(path).FORMAT)
+        series = [Series(root, m.group("prefix") if m else path.stem, fmt, {num: path})]
+        folders = [root, root.parent]
+    else:
+        root = path
+        subfolders = sorted(p for p in root.iterdir() if p.is_dir())
+        series = []
+        for folder in [root, *subfolders]:
+            series.extend(_series_in(folder))
+        # A folder of parts inside a run directory (data/, particles/) finds the case in
+        # its parent; the run directory itself looks no higher.
+        folders = [root] if (root / "data").is_dir() else [root, root.parent]
+    if not series:
+        raise InputError(path, "no DualSPHysics part files (Part_XXXX.bi4, *_XXXX.vtk, *_XXXX.csv)")
+
+    constants, constants_source = _load_constants(folders, warnings)
+    if source:
+        chosen = [s for s in series if source in (s.fmt, s.prefix)]
+        if not chosen:
+            labels = ", ".join(s.label for s in series)
+            raise InputError(path, f"no series matches source '{source}' (found: {labels})")
+        primary = sorted(chosen, key=_rank)[0]
+    else:
+        primary = sorted(series, key=_rank)[0]
+    secondary = [s for s in sorted(series, key=_rank) if s is not primary]
+
+    times, times_source = _part_times(folders)
+    parts: list[PartEntry] = []
+    for number in sorted(primary.files):
+        file = primary.files[number]
+        if primary.fmt == "bi4":
+            time, tsrc = float("nan"), "file"
+        elif number in times:
+            time, tsrc = times[number], times_source.name
+        elif constants is not None and constants.time_out:
+            time, tsrc = number * constants.time_out, "TimeOut x part"
+        else:
+            time, tsrc = float("nan"), "unknown"
+        extra = [s.files[number] for s in secondary if number in s.files]
+        parts.append(PartEntry(number, time, file, tsrc, extra))
+    if primary.fmt == "bi4":
+        for entry in parts:
+            entry.time = _bi4_time(entry.path)
+    if any(p.time_source == "TimeOut x part" for p in parts):
+        warnings.append("part times taken as TimeOut x part number (no Run.out / RunPARTs.csv)")
+    if any(p.time_source == "unknown" for p in parts):
+        warnings.append("physical times unknown for some parts (no Run.out, no TimeOut)")
+
+    numbers = sorted(primary.files)
+    gaps = sorted(set(range(numbers[0], numbers[-1] + 1)) - set(numbers))
+    if gaps:
+        warnings.append(f"{len(gaps)} part(s) missing from the numbering: {_ranges(gaps)}")
+    if constants is not None and constants.periodic:
+        vecs = "; ".join("(" + ", ".join(f"{c:g}" for c in v) + ")" for v in constants.periodic)
+        warnings.append(f"periodic domain, period vector(s) {vecs}: neighbours found across it")
+    case_name = (
+        constants.case_name
+        if constants is not None and constants.case_name
+        else (root.name[:-4] if root.name.endswith("_out") else root.name)
+    )
+    return RunDir(
+        root=root,
+        case_name=case_name,
+        constants=constants,
+        constants_source=constants_source,
+        primary=primary,
+        series=sorted(series, key=_rank),
+        parts=parts,
+        gaps=gaps,
+        warnings=warnings,
+        merge_extra=merge_extra,
+    )
+
+
+def _bi4_time(path: Path) -> float:
+    raw = read_raw(path)
+    if raw.time is None:
+        raise InputError(path, "the bi4 part has no TimeStep value")
+    return float(raw.time)
+
+
+def _ranges(numbers: list[int]) -> str:
+    out, start, prev = [], numbers[0], numbers[0]
+    for n in [*numbers[1:], None]:
+        if n is not None and n == prev + 1:
+            prev = n
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if n is not None:
+            start = prev = n
+    return ", ".join(out)
+
+
+FLUID_ONLY_WARNING = (
+    "fluid-only input: no wall or body particles, so neighbourhoods at walls are truncated "
+    "(use the bi4 parts, or PartVTK with -onlytype:all, for full neighbourhoods)"
+)
+
+
+def fluid_only(frame: Frame) -> bool:
+    """True when the frame holds no boundary particle (truncated wall neighbourhoods)."""
+    return bool(np.all(frame.ptype == FLUID))

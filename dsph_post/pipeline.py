@@ -1,0 +1,353 @@
+"""The batch over a run directory: read each part, run the requested stages, write outputs.
+
+Outputs (METHOD.md section 7), all written atomically (temporary file, then rename):
+
+- ``OUT/vtp/<case>_NNNN.vtp``: every input array and every stage array, ``TimeValue``;
+- ``OUT/<case>.pvd``: the ParaView time series with the physical times;
+- ``OUT/summary.csv``: one row per part;
+- ``OUT/parts/<case>_NNNN_<table>.csv``: per-part tables (the flagged particles, ...);
+- ``OUT/manifest.json``: tool version, settings, input fingerprints and each part's
+  summary row, rewritten after every part so an interrupted batch resumes where it stopped
+  and an unchanged part is skipped on a re-run.
+
+A part that cannot be read is reported (``status = failed`` with the message) and the
+batch goes on; the caller decides the exit code. Inputs are only ever opened for reading.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .errors import InputError, SettingsError
+from .frame import FLUID
+from .io.atomic import atomic_path, write_text_atomic
+from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_only
+from .io.vtp import write_pvd, write_vtp
+from .settings import Settings
+from .stages import PartContext, Stage, plan, run_stages
+
+log = logging.getLogger(__name__)
+
+MANIFEST = "manifest.json"
+SUMMARY = "summary.csv"
+
+
+@dataclass
+class PartOutcome:
+    """What happened to one part."""
+
+    part: int
+    status: str  # "done", "skipped" (unchanged), "failed"
+    message: str = ""
+    row: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    """What a batch did."""
+
+    out_dir: Path
+    run: RunDir
+    stages: list[Stage]
+    outcomes: list[PartOutcome]
+    pvd: Path | None
+    summary: Path
+    seconds: float
+
+    @property
+    def failed(self) -> list[PartOutcome]:
+        """The parts that could not be processed."""
+        return [o for o in self.outcomes if o.status == "failed"]
+
+    def counts(self) -> dict[str, int]:
+        """Parts per status."""
+        out = {"done": 0, "skipped": 0, "failed": 0}
+        for o in self.outcomes:
+            out[o.status] += 1
+        return out
+
+
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes (the input fingerprint)."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _inputs_of(run: RunDir, entry: PartEntry) -> dict[str, str]:
+    files = [entry.path, *entry.secondary]
+    if run.constants_source is not None:
+        files.append(run.constants_source)
+    return {str(p.resolve()): file_digest(p) for p in files}
+
+
+def _check_out_dir(run: RunDir, out_dir: Path) -> None:
+    out = out_dir.resolve()
+    inputs = {p.resolve() for s in run.series for p in s.files.values()}
+    if run.constants_source is not None:
+        inputs.add(run.constants_source.resolve())
+    if out in {p.parent for p in inputs}:
+        raise SettingsError(
+            f"output folder {out_dir} holds input files: choose another -o so inputs stay untouched"
+        )
+
+
+def _load_manifest(out_dir: Path) -> dict[str, Any] | None:
+    path = out_dir / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        log.warning("%s: unreadable manifest (%s); every part is recomputed", path, exc)
+        return None
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _constants_dict(run: RunDir) -> dict[str, Any]:
+    c = run.constants
+    if c is None:
+        return {}
+    keys = ("h", "dp", "b", "gamma", "rho0", "massfluid", "massbound", "visco")
+    out = {k: getattr(c, k) for k in keys}
+    out.update(
+        cs0=c.cs0,
+        visco_bound_factor=c.visco_bound_factor,
+        kernel=c.kernel_name,
+        gravity=list(c.gravity),
+        periodic=[list(v) for v in c.periodic],
+    )
+    return out
+
+
+def process_part(
+    run: RunDir, entry: PartEntry, settings: Settings, stages: list[Stage]
+) -> PartContext:
+    """Read one part and run ``stages`` on it (no output written)."""
+    if run.constants is None:
+        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+    start = time.perf_counter()
+    frame = run.load(entry)
+    ctx = PartContext(frame=frame, constants=run.constants, settings=settings)
+    ctx.seconds["read"] = time.perf_counter() - start
+    if not np.any(frame.ptype == FLUID):
+        ctx.stats["note"] = "no fluid particles"
+    return run_stages(ctx, stages)
+
+
+def _summary_row(ctx: PartContext, entry: PartEntry) -> dict[str, Any]:
+    frame = ctx.frame
+    row: dict[str, Any] = {
+        "part": entry.number,
+        "time": frame.time,
+        "n_particles": frame.n,
+        "n_fluid": int(np.count_nonzero(frame.fluid)),
+        "fluid_only": fluid_only(frame),
+        "press_source": frame.press_source,
+        "mass_source": frame.mass_source,
+    }
+    row.update(ctx.stats)
+    for name, sec in ctx.seconds.items():
+        row[f"seconds_{name}"] = round(sec, 6)
+    return row
+
+
+def _write_part_outputs(
+    out_dir: Path, case: str, ctx: PartContext, entry: PartEntry, settings: Settings
+) -> dict[str, str]:
+    frame = ctx.frame
+    written: dict[str, str] = {}
+    stem = f"{case}_{entry.number:04d}"
+    if settings.output.vtp:
+        rel = f"vtp/{stem}.vtp"
+        arrays = {**frame.arrays(), **ctx.arrays}
+        fields = {
+            "TimeValue": np.array([frame.time], dtype=np.float64),
+            "PartNumber": np.array([entry.number], dtype=np.int32),
+        }
+        write_vtp(out_dir / rel, frame.pos, arrays, fields)
+        written["vtp"] = rel
+    if settings.output.flagged_csv:
+        for name, table in ctx.tables.items():
+            rel = f"parts/{stem}_{name}.csv"
+            with atomic_path(out_dir / rel) as tmp:
+                table.to_csv(tmp, index=False, float_format="%.9g")
+            written[name] = rel
+    return written
+
+
+def run_pipeline(
+    path: str | Path,
+    out_dir: str | Path,
+    settings: Settings | None = None,
+    parts: str | None = None,
+    requests: Iterable[str] | None = None,
+    force: bool = False,
+    on_part: Callable[[PartOutcome], None] | None = None,
+) -> RunResult:
+    """Process the parts of the run at ``path`` into ``out_dir``.
+
+    Parameters
+    ----------
+    path : str or Path
+        A run directory, a folder of part files, or one part file.
+    out_dir : str or Path
+        Where the outputs go (created; must not be a folder holding input files).
+    settings : Settings, optional
+        Defaults when None.
+    parts : str, optional
+        Part selection (``"3"``, ``"2-7"``, ``"0,4,9"``).
+    requests : iterable of str, optional
+        Stage or array names; only the stages they need run. None: every stage.
+    force : bool
+        Recompute parts even when the manifest says they are unchanged.
+    on_part : callable, optional
+        Called with each part's :class:`PartOutcome` (the CLI's progress bar).
+    """
+    start = time.perf_counter()
+    settings = (settings or Settings()).validate()
+    out_dir = Path(out_dir)
+    run = discover(path, source=settings.input.source or None, merge_extra=settings.input.merge_extra)
+    if run.constants is None:
+        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+    stages = plan(requests)
+    _check_out_dir(run, out_dir)
+    entries = run.select(parts)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    stage_names = [s.name for s in stages]
+    old = _load_manifest(out_dir)
+    reusable: dict[int, dict[str, Any]] = {}
+    if (
+        old is not None
+        and not force
+        and old.get("version") == __version__
+        and old.get("settings_fingerprint") == settings.fingerprint()
+        and old.get("stages") == stage_names
+    ):
+        reusable = {p["part"]: p for p in old.get("parts", []) if p.get("status") == "done"}
+    manifest: dict[str, Any] = {
+        "tool": "dsph-post",
+        "version": __version__,
+        "case": run.case_name,
+        "input": str(run.root.resolve()),
+        "source_format": run.fmt,
+        "source_series": run.primary.label if run.primary else "",
+        "dim": run.constants.dim,
+        "data2d_posy": run.constants.data2d_posy,
+        "constants": _constants_dict(run),
+        "settings": settings.to_dict(),
+        "settings_fingerprint": settings.fingerprint(),
+        "stages": stage_names,
+        "arrays": {s.name: list(s.arrays) for s in stages},
+        "warnings": list(run.warnings),
+        "parts": [],
+    }
+    # Parts of an earlier batch that this one does not touch stay in the series.
+    kept = {n: p for n, p in reusable.items() if n not in {e.number for e in entries}}
+    records: dict[int, dict[str, Any]] = dict(kept)
+    outcomes: list[PartOutcome] = []
+
+    def save_manifest() -> None:
+        manifest["parts"] = [records[n] for n in sorted(records)]
+        write_text_atomic(out_dir / MANIFEST, json.dumps(_json_safe(manifest), indent=1))
+
+    warned_fluid_only = False
+    for entry in entries:
+        inputs = _inputs_of(run, entry)
+        prev = reusable.get(entry.number)
+        if (
+            prev is not None
+            and prev.get("inputs") == inputs
+            and all((out_dir / rel).is_file() for rel in prev.get("outputs", {}).values())
+        ):
+            records[entry.number] = prev
+            outcome = PartOutcome(entry.number, "skipped", "unchanged", prev.get("summary", {}))
+        else:
+            try:
+                ctx = process_part(run, entry, settings, stages)
+                written = _write_part_outputs(out_dir, run.case_name, ctx, entry, settings)
+            except InputError as exc:
+                records[entry.number] = {
+                    "part": entry.number,
+                    "time": entry.time,
+                    "status": "failed",
+                    "error": str(exc),
+                    "inputs": inputs,
+                }
+                outcome = PartOutcome(entry.number, "failed", str(exc))
+            else:
+                row = _summary_row(ctx, entry)
+                if row["fluid_only"] and not warned_fluid_only:
+                    manifest["warnings"].append(FLUID_ONLY_WARNING)
+                    warned_fluid_only = True
+                for note in ctx.frame.notes:
+                    if note not in manifest["warnings"]:
+                        manifest["warnings"].append(note)
+                records[entry.number] = {
+                    "part": entry.number,
+                    "time": ctx.frame.time,
+                    "status": "done",
+                    "n_particles": ctx.frame.n,
+                    "vtp": written.get("vtp"),
+                    "inputs": inputs,
+                    "outputs": written,
+                    "summary": row,
+                }
+                outcome = PartOutcome(entry.number, "done", "", row)
+        save_manifest()
+        outcomes.append(outcome)
+        if on_part is not None:
+            on_part(outcome)
+
+    done = [records[n] for n in sorted(records) if records[n].get("status") == "done"]
+    pvd = None
+    if settings.output.vtp and done:
+        pvd = out_dir / f"{run.case_name}.pvd"
+        write_pvd(pvd, [(r["time"], r["vtp"]) for r in done if r.get("vtp")])
+    summary = out_dir / SUMMARY
+    frame_rows = [r["summary"] for r in done]
+    failed_rows = [
+        {"part": r["part"], "time": r.get("time"), "error": r["error"]}
+        for r in records.values()
+        if r.get("status") == "failed"
+    ]
+    table = pd.DataFrame(frame_rows + failed_rows)
+    if not table.empty:
+        table = table.sort_values("part", kind="stable")
+    with atomic_path(summary) as tmp:
+        table.to_csv(tmp, index=False, float_format="%.9g")
+    return RunResult(
+        out_dir=out_dir,
+        run=run,
+        stages=stages,
+        outcomes=outcomes,
+        pvd=pvd,
+        summary=summary,
+        seconds=time.perf_counter() - start,
+    )

@@ -1,0 +1,42 @@
+"""Stage ``neighbours`` (METHOD.md section 1): every particle within 2h of each fluid particle."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..sph.neighbours import find_neighbours
+from . import PartContext, Stage, StageOutput
+
+
+def run(ctx: PartContext) -> StageOutput:
+    """Neighbours of every fluid particle, all particle types as neighbours, sorted by (r, Idp)."""
+    frame, const = ctx.frame, ctx.constants
+    centres = np.flatnonzero(frame.fluid)
+    neigh = find_neighbours(
+        frame.pos,
+        2.0 * const.h,
+        centres,
+        dim=const.dim,
+        periodic=const.periodic,
+        domain_min=const.domain_min,
+        domain_max=const.domain_max,
+        idp=frame.idp,
+    )
+    counts = np.diff(neigh.offsets)
+    stats = {
+        "n_fluid": int(centres.size),
+        "n_particles": frame.n,
+        "n_isolated": int(np.count_nonzero(counts == 0)),
+        "neighbours_mean": float(counts.mean()) if counts.size else float("nan"),
+        "neighbours_max": int(counts.max()) if counts.size else 0,
+    }
+    return StageOutput(result=neigh, stats=stats)
+
+
+STAGE = Stage(
+    name="neighbours",
+    needs=(),
+    arrays=(),
+    run=run,
+    doc="every particle j != i with r_ij <= 2h of each fluid particle i, sorted by (r_ij, Idp_j)",
+)
