@@ -402,7 +402,9 @@ def read_jbd(path: str | Path, code: str | None = None) -> Item:
     if rd.pos == len(data):
         raise InputError(path, "the file holds a header and no data")
     roots = [_read_item(rd)]
-    while rd.pos < len(data):
+    if roots[0].name == fcode and rd.pos < len(data):
+        raise InputError(path, f"{len(data) - rd.pos} stray bytes after the data")
+    while rd.pos < len(data):  # a list file (PartInfo.ibi4): records appended one by one
         roots.append(_read_item(rd))
     if len(roots) == 1 and roots[0].name == fcode:
         return roots[0]
