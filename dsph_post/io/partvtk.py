@@ -211,8 +211,11 @@ class _Parser:
         return np.dtype(code)
 
     # -- payloads ---------------------------------------------------------------------------
-    def payload(self, count: int, dtype: np.dtype, what: str) -> np.ndarray:
-        """``count`` values of ``dtype`` from the current position, in native byte order."""
+    def payload(self, count: int, dtype: np.dtype, what: str, copy: bool = True) -> np.ndarray:
+        """``count`` values of ``dtype`` from the current position, in native byte order.
+
+        With ``copy=False`` a binary payload comes back as a read-only big-endian view.
+        """
         if self.binary:
             nbytes = count * dtype.itemsize
             start = self.last_offset = self.pos
@@ -232,7 +235,7 @@ class _Parser:
                     f"(the payload is longer or shorter than declared)",
                     self.pos,
                 )
-            return big.astype(dtype.newbyteorder("="))
+            return big.astype(dtype.newbyteorder("=")) if copy else big
         self.pos = _WHITESPACE.match(self.buf, self.pos).end()
         start = self.last_offset = self.pos
         words = self.buf[start:].split(None, count) if count else []
@@ -375,7 +378,7 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
                 raise p.error(f"expected '{key} ncells size', found '{' '.join(words)}'", off)
             ncells = p.integer(words[1], f"the {key} cell count", off)
             size = p.integer(words[2], f"the {key} size", off)
-            cells = p.payload(size, np.dtype("i4"), key)
+            cells = p.payload(size, np.dtype("i4"), key, copy=False)
             if size == 2 * ncells and ncells and np.any(cells[0::2] != 1):
                 raise p.error(f"{key}: {ncells} cells of size {size} are not single points", off)
         elif key == "POINT_DATA":

@@ -1,0 +1,36 @@
+"""Run every ``benchmarks/bench_*.py`` module's ``main()``, or the ones named on argv.
+
+Usage: ``python -m benchmarks`` or ``python -m benchmarks read_vtk bench_other``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+from pathlib import Path
+
+
+def available() -> list[str]:
+    here = Path(__file__).resolve().parent
+    return sorted(p.stem for p in here.glob("bench_*.py"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    names = available()
+    wanted = [a if a.startswith("bench_") else f"bench_{a}" for a in argv] or names
+    unknown = [w for w in wanted if w not in names]
+    if unknown:
+        print(f"unknown benchmark(s): {', '.join(unknown)}; have: {', '.join(names)}")
+        return 2
+    for name in wanted:
+        print(f"== {name}")
+        start = time.perf_counter()
+        importlib.import_module(f"benchmarks.{name}").main()
+        print(f"== {name} done in {time.perf_counter() - start:.1f} s\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
