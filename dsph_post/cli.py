@@ -93,8 +93,14 @@ def info(path: Path, source: str) -> None:
     nums = [p.number for p in run.parts]
     times = [p.time for p in run.parts]
     out(f"series      {', '.join(s.label + f' ({len(s.files)})' for s in run.series)}")
-    out(f"reading     {run.primary.label}" + (" + extras merged by Idp" if any(
-        p.secondary for p in run.parts) and run.merge_extra else ""))
+    out(
+        f"reading     {run.primary.label}"
+        + (
+            " + extras merged by Idp"
+            if any(p.secondary for p in run.parts) and run.merge_extra
+            else ""
+        )
+    )
     out(
         f"parts       {len(nums)}: {nums[0]:04d} .. {nums[-1]:04d}, "
         f"t = {_fmt_time(times[0])} .. {_fmt_time(times[-1])}"
@@ -119,18 +125,40 @@ def info(path: Path, source: str) -> None:
 
 @main.command()
 @click.argument("path", type=click.Path(path_type=Path))
-@click.option("-o", "--out", "out_dir", required=True, type=click.Path(path_type=Path),
-              help="Output folder (vtp/, <case>.pvd, summary.csv, parts/, manifest.json).")
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Output folder (vtp/, <case>.pvd, summary.csv, parts/, manifest.json).",
+)
 @click.option("--parts", default=None, help="Parts to process: 3, 2-7, 5-, 0,4,9 (default all).")
-@click.option("--stages", "stages", default=None,
-              help="Comma-separated stages or output arrays; only what they need runs.")
-@click.option("--settings", "settings_file", default=None, type=click.Path(path_type=Path),
-              help="TOML settings file (see README).")
+@click.option(
+    "--stages",
+    "stages",
+    default=None,
+    help="Comma-separated stages or output arrays; only what they need runs.",
+)
+@click.option(
+    "--settings",
+    "settings_file",
+    default=None,
+    type=click.Path(path_type=Path),
+    help="TOML settings file (see README).",
+)
 @click.option("--source", default=None, help="Series to read: bi4, partvtk, partcsv or a prefix.")
 @click.option("--force", is_flag=True, help="Recompute parts the manifest says are unchanged.")
 @_errors_to_messages
-def run(path: Path, out_dir: Path, parts: str | None, stages: str | None,
-        settings_file: Path | None, source: str | None, force: bool) -> None:
+def run(
+    path: Path,
+    out_dir: Path,
+    parts: str | None,
+    stages: str | None,
+    settings_file: Path | None,
+    source: str | None,
+    force: bool,
+) -> None:
     """Run the pipeline over every part of PATH and write results for ParaView."""
     from tqdm import tqdm
 
@@ -141,18 +169,21 @@ def run(path: Path, out_dir: Path, parts: str | None, stages: str | None,
     if source:
         settings.input.source = source
     requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
-    bar = tqdm(total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(),
-               desc="dsph-post")
+    bar = tqdm(
+        total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"
+    )
 
     def on_part(outcome) -> None:
         bar.update(1)
         if outcome.status == "failed":
-            tqdm.write(f"dsph-post: part {outcome.part:04d} failed: {outcome.message}",
-                       file=sys.stderr)
+            tqdm.write(
+                f"dsph-post: part {outcome.part:04d} failed: {outcome.message}", file=sys.stderr
+            )
 
     try:
-        result = run_pipeline(path, out_dir, settings, parts=parts, requests=requests,
-                              force=force, on_part=on_part)
+        result = run_pipeline(
+            path, out_dir, settings, parts=parts, requests=requests, force=force, on_part=on_part
+        )
     finally:
         bar.close()
     counts = result.counts()

@@ -222,7 +222,9 @@ class Frame:
 
     def counts_by_type(self) -> dict[str, int]:
         """Particle counts per type name."""
-        return {name: int(np.count_nonzero(self.ptype == code)) for code, name in TYPE_NAMES.items()}
+        return {
+            name: int(np.count_nonzero(self.ptype == code)) for code, name in TYPE_NAMES.items()
+        }
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Every per-particle array under its output name (inputs first, then extras)."""

@@ -232,7 +232,9 @@ def run_pipeline(
     start = time.perf_counter()
     settings = (settings or Settings()).validate()
     out_dir = Path(out_dir)
-    run = discover(path, source=settings.input.source or None, merge_extra=settings.input.merge_extra)
+    run = discover(
+        path, source=settings.input.source or None, merge_extra=settings.input.merge_extra
+    )
     if run.constants is None:
         raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
     stages = plan(requests)

@@ -10,6 +10,7 @@ The settings file has one table per section, e.g.::
     sigma = "particle"      # or "pooled" (one noise level over the frame's fluid)
     fdr_quantile = "normal" # or "t" (Student-t, m - 1 degrees of freedom)
     coefficients = "inside" # or "all" (the paper's literal reading; see METHOD.md 3.3)
+    backend = "fast"        # or "reference" (the per-particle loop the tests compare with)
 
 Unknown sections or keys are errors, so a typo never silently falls back to a default.
 """
@@ -43,6 +44,7 @@ class DiscontinuitySettings:
     sigma: str = "particle"
     fdr_quantile: str = "normal"
     coefficients: str = "inside"
+    backend: str = "fast"
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
@@ -51,6 +53,7 @@ class DiscontinuitySettings:
         _choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
         _choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t"))
         _choice("discontinuities.coefficients", self.coefficients, ("inside", "all"))
+        _choice("discontinuities.backend", self.backend, ("fast", "reference"))
 
 
 @dataclass

@@ -228,9 +228,7 @@ def _rank(series: Series) -> tuple:
     return (order, -size, series.prefix)
 
 
-def discover(
-    path: str | Path, source: str | None = None, merge_extra: bool = True
-) -> RunDir:
+def discover(path: str | Path, source: str | None = None, merge_extra: bool = True) -> RunDir:
     """Describe the run at ``path`` (a run directory, a folder of parts, or one part file).
 
     Parameters

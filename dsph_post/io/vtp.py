@@ -79,8 +79,12 @@ def read_vtp(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray], dict[
         raise InputError(path, "not a readable VTK XML PolyData file")
     points = vtk_to_numpy(poly.GetPoints().GetData())
     pd, fd = poly.GetPointData(), poly.GetFieldData()
-    parrays = {pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())}
-    farrays = {fd.GetArrayName(i): vtk_to_numpy(fd.GetArray(i)) for i in range(fd.GetNumberOfArrays())}
+    parrays = {
+        pd.GetArrayName(i): vtk_to_numpy(pd.GetArray(i)) for i in range(pd.GetNumberOfArrays())
+    }
+    farrays = {
+        fd.GetArrayName(i): vtk_to_numpy(fd.GetArray(i)) for i in range(fd.GetNumberOfArrays())
+    }
     return points, parrays, farrays
 
 
@@ -92,8 +96,6 @@ def write_pvd(path: str | Path, datasets: list[tuple[float, str]]) -> None:
         "  <Collection>",
     ]
     for time, file in datasets:
-        lines.append(
-            f'    <DataSet timestep="{time!r}" group="" part="0" file={quoteattr(file)}/>'
-        )
+        lines.append(f'    <DataSet timestep="{time!r}" group="" part="0" file={quoteattr(file)}/>')
     lines += ["  </Collection>", "</VTKFile>", ""]
     write_text_atomic(path, "\n".join(lines))
