@@ -291,7 +291,12 @@ def discover(path: str | Path, source: str | None = None, merge_extra: bool = Tr
         parts.append(PartEntry(number, time, file, tsrc, extra))
     if primary.fmt == "bi4":
         for entry in parts:
-            entry.time = _bi4_time(entry.path)
+            try:
+                entry.time = _bi4_time(entry.path)
+            except InputError as exc:
+                # Reported when the part is processed; one broken part does not stop the rest.
+                entry.time, entry.time_source = float("nan"), "unreadable"
+                warnings.append(str(exc))
     if any(p.time_source == "TimeOut x part" for p in parts):
         warnings.append("part times taken as TimeOut x part number (no Run.out / RunPARTs.csv)")
     if any(p.time_source == "unknown" for p in parts):

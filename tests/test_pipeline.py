@@ -1,0 +1,229 @@
+"""The batch: discovery, stage planning, outputs, manifest skip/resume, failures."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dsph_post.errors import InputError, SettingsError
+from dsph_post.io.discover import discover
+from dsph_post.io.vtp import read_vtp
+from dsph_post.pipeline import run_pipeline
+from dsph_post.settings import Settings, load_settings
+from dsph_post.stages import plan
+
+DISC_ARRAYS = ["seq_len", "disc_count", "disc_first", "disc_sigma", "disc_threshold", "disc_status"]
+
+
+@pytest.fixture()
+def small_run(run2d: Path, tmp_path: Path) -> Path:
+    """A copy of the real 2D run with parts 0-3 only (bi4 and PartVTK)."""
+    dst = tmp_path / "CaseOpenFtMove_out"
+    (dst / "data").mkdir(parents=True)
+    (dst / "particles").mkdir()
+    for name in ("CaseOpenFtMove.xml", "Run.out", "Run.csv"):
+        shutil.copy(run2d / name, dst / name)
+    shutil.copy(run2d / "data" / "Part_Head.ibi4", dst / "data")
+    for k in range(4):
+        shutil.copy(run2d / "data" / f"Part_{k:04d}.bi4", dst / "data")
+        shutil.copy(run2d / "particles" / f"PartFluid_{k:04d}.vtk", dst / "particles")
+    return dst
+
+
+def _digests(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_plan_runs_only_what_is_needed():
+    assert [s.name for s in plan(["neighbours"])] == ["neighbours"]
+    assert [s.name for s in plan(["disc_count"])] == ["neighbours", "sequences", "discontinuities"]
+    assert [s.name for s in plan(["sequences", "neighbours"])] == ["neighbours", "sequences"]
+    with pytest.raises(SettingsError, match="unknown stage or array 'vorticty'"):
+        plan(["vorticty"])
+
+
+def test_discovery_of_the_real_run(run2d: Path):
+    run = discover(run2d)
+    assert run.fmt == "bi4"
+    assert [p.number for p in run.parts] == list(range(21))
+    assert run.parts[0].time == 0.0
+    # bi4 times agree with Run.out's part table to its 6 printed decimals
+    assert run.parts[3].time == pytest.approx(0.030065, abs=1e-6)
+    assert all(p.secondary for p in run.parts), "PartVTK files are secondary to bi4"
+    assert run.constants.periodic, "the case is periodic in x"
+    vtk_only = discover(run2d / "particles")
+    assert vtk_only.fmt == "partvtk"
+    assert vtk_only.parts[3].time == pytest.approx(0.030065, abs=1e-9)  # from Run.out
+    assert vtk_only.constants is not None  # case XML found in the parent
+
+
+def test_part_selection(run2d: Path):
+    run = discover(run2d)
+    assert [p.number for p in run.select("3")] == [3]
+    assert [p.number for p in run.select("2-4,9")] == [2, 3, 4, 9]
+    assert [p.number for p in run.select("19-")] == [19, 20]
+    with pytest.raises(InputError, match="no part matches"):
+        run.select("50-60")
+    with pytest.raises(InputError, match="cannot read"):
+        run.select("a-b")
+
+
+def test_outputs_match_the_contract(small_run: Path, tmp_path: Path):
+    before = _digests(small_run)
+    out = tmp_path / "out"
+    result = run_pipeline(small_run, out)
+    assert result.counts() == {"done": 4, "skipped": 0, "failed": 0}
+    assert _digests(small_run) == before, "inputs must never be modified"
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["arrays"]["discontinuities"] == DISC_ARRAYS
+    assert manifest["dim"] == 2
+    run = discover(small_run)
+    pvd = ET.parse(out / "CaseOpenFtMove.pvd").getroot()
+    sets = pvd.findall("./Collection/DataSet")
+    assert [float(s.get("timestep")) for s in sets] == [p.time for p in run.parts]
+
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary["part"]) == [0, 1, 2, 3]
+    for ds, (_, row) in zip(sets, summary.iterrows(), strict=True):
+        points, arrays, fields = read_vtp(out / ds.get("file"))
+        n = points.shape[0]
+        assert n == row["n_particles"] == 7701
+        for name in DISC_ARRAYS + ["Idp", "Vel", "Rhop", "Press", "Mass", "Type"]:
+            assert arrays[name].shape[0] == n, name
+        assert fields["TimeValue"][0] == pytest.approx(float(ds.get("timestep")))
+        fluid = arrays["Type"] == 3
+        assert np.all(arrays["disc_status"][~fluid] == -1)
+        assert np.all(arrays["seq_len"][fluid] >= 0)
+        flagged = np.count_nonzero(arrays["disc_count"] >= 1)
+        assert row["n_disc"] == flagged
+        assert row["pct_disc"] == pytest.approx(100.0 * flagged / fluid.sum())
+        part = int(row["part"])
+        table = pd.read_csv(out / "parts" / f"CaseOpenFtMove_{part:04d}_flagged.csv")
+        assert len(table) == flagged
+        by_idp = dict(zip(arrays["Idp"], arrays["disc_first"], strict=True))
+        assert all(by_idp[i] == f for i, f in zip(table["Idp"], table["disc_first"], strict=True))
+        # disc_first is the first break
+        assert np.array_equal(table["disc_first"].to_numpy(), table["break_1"].to_numpy())
+
+
+def test_rerun_skips_unchanged_and_recomputes_what_changed(small_run: Path, tmp_path: Path):
+    out = tmp_path / "out"
+    run_pipeline(small_run, out)
+    vtp = out / "vtp" / "CaseOpenFtMove_0002.vtp"
+    stamp = vtp.stat().st_mtime_ns
+    again = run_pipeline(small_run, out)
+    assert again.counts() == {"done": 0, "skipped": 4, "failed": 0}
+    assert vtp.stat().st_mtime_ns == stamp
+    assert len(pd.read_csv(out / "summary.csv")) == 4
+
+    # A changed input recomputes that part only.
+    part = small_run / "data" / "Part_0002.bi4"
+    data = bytearray(part.read_bytes())
+    data[-1] ^= 0x01  # last byte: a Rhop value's low mantissa bit
+    part.write_bytes(bytes(data))
+    third = run_pipeline(small_run, out)
+    assert {o.part: o.status for o in third.outcomes} == {
+        0: "skipped",
+        1: "skipped",
+        2: "done",
+        3: "skipped",
+    }
+    # Changed settings recompute everything.
+    settings = Settings()
+    settings.discontinuities.q = 0.05
+    fourth = run_pipeline(small_run, out, settings)
+    assert fourth.counts()["done"] == 4
+
+
+def test_interrupted_batch_resumes(small_run: Path, tmp_path: Path):
+    out = tmp_path / "out"
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(outcome):
+        if outcome.part == 1:
+            raise Stop
+
+    with pytest.raises(Stop):
+        run_pipeline(small_run, out, on_part=stop_after_two)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [p["part"] for p in manifest["parts"]] == [0, 1]
+    assert not list(out.rglob("*.tmp")), "no half-written file is left"
+    resumed = run_pipeline(small_run, out)
+    assert {o.part: o.status for o in resumed.outcomes} == {
+        0: "skipped",
+        1: "skipped",
+        2: "done",
+        3: "done",
+    }
+
+
+def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
+    part = small_run / "data" / "Part_0001.bi4"
+    part.write_bytes(part.read_bytes()[:5000])
+    result = run_pipeline(small_run, tmp_path / "out")
+    status = {o.part: o.status for o in result.outcomes}
+    assert status == {0: "done", 1: "failed", 2: "done", 3: "done"}
+    assert "Part_0001.bi4" in result.failed[0].message
+    summary = pd.read_csv(tmp_path / "out" / "summary.csv")
+    assert summary.loc[summary["part"] == 1, "error"].str.contains("Part_0001.bi4").all()
+    pvd = (tmp_path / "out" / "CaseOpenFtMove.pvd").read_text()
+    assert "_0001.vtp" not in pvd
+
+
+def test_output_folder_must_not_hold_inputs(small_run: Path):
+    with pytest.raises(SettingsError, match="holds input files"):
+        run_pipeline(small_run / "data", small_run / "data")
+
+
+def test_only_requested_stages_run(small_run: Path, tmp_path: Path):
+    result = run_pipeline(small_run, tmp_path / "out", parts="0", requests=["neighbours"])
+    assert [s.name for s in result.stages] == ["neighbours"]
+    row = result.outcomes[0].row
+    assert "seconds_neighbours" in row and "seconds_discontinuities" not in row
+    _, arrays, _ = read_vtp(tmp_path / "out" / "vtp" / "CaseOpenFtMove_0000.vtp")
+    assert "disc_count" not in arrays
+
+
+def test_reference_backend_gives_identical_outputs(small_run: Path, tmp_path: Path):
+    fast = run_pipeline(small_run, tmp_path / "fast", parts="3")
+    settings = Settings()
+    settings.discontinuities.backend = "reference"
+    ref = run_pipeline(small_run, tmp_path / "ref", parts="3", settings=settings)
+    _, a, _ = read_vtp(tmp_path / "fast" / "vtp" / "CaseOpenFtMove_0003.vtp")
+    _, b, _ = read_vtp(tmp_path / "ref" / "vtp" / "CaseOpenFtMove_0003.vtp")
+    for name in DISC_ARRAYS:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert fast.outcomes[0].row["n_disc"] == ref.outcomes[0].row["n_disc"]
+
+
+def test_settings_file(tmp_path: Path):
+    good = tmp_path / "good.toml"
+    good.write_text('[discontinuities]\nq = 0.05\nsigma = "pooled"\n')
+    s = load_settings(good)
+    assert s.discontinuities.q == 0.05 and s.discontinuities.sigma == "pooled"
+    for text, match in [
+        ("[discontinuities]\nqq = 1\n", "unknown key discontinuities.qq"),
+        ("[discontinuity]\nq = 1\n", r"unknown section \[discontinuity\]"),
+        ('[discontinuities]\nq = "x"\n', "must be a number"),
+        ("[discontinuities]\nq = 2\n", r"must be in \(0, 1\)"),
+        ('[discontinuities]\nsigma = "global"\n', "must be one of particle, pooled"),
+        ("[discontinuities\n", "not valid TOML"),
+    ]:
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text)
+        with pytest.raises(SettingsError, match=match):
+            load_settings(bad)
