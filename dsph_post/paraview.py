@@ -246,8 +246,10 @@ def _estimate_spacing(run: RunOutput) -> float:
     from scipy.spatial import cKDTree
     from vtkmodules.util.numpy_support import vtk_to_numpy
 
-    if "dp" in _manifest_extra(run):
-        return float(_manifest_extra(run)["dp"])
+    extra = _manifest_extra(run)
+    for dp in (extra.get("dp"), (extra.get("constants") or {}).get("dp")):
+        if isinstance(dp, (int, float)) and dp > 0:
+            return float(dp)
     out = _vtp_reader(run.vtp(run.parts[0]), []).GetOutput()
     if out.GetNumberOfPoints() < 2:
         return 1.0
