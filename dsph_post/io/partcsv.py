@@ -65,6 +65,10 @@ _INT_TYPES = {"idp": np.uint32, "type": np.uint8, "mk": np.uint16}
 _COLUMN_RE = re.compile(r"^\s*(?P<name>[^\[\]]*?)\s*(?:\[(?P<unit>[^\[\]]*)\])?\s*$")
 _COMPONENTS = ("x", "y", "z")
 
+#: pandas >= 3 parses floats correctly rounded by default (and deprecates the option); older
+#: versions need ``float_precision="round_trip"`` for that.
+_EXACT_FLOATS = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+
 
 @dataclass
 class CsvHeader:
@@ -332,7 +336,8 @@ def _as_int(path: Path, hdr: CsvHeader, name: str, values: np.ndarray, dtype) ->
             row = int(np.flatnonzero(frac)[0])
             raise InputError(
                 path,
-                f"line {hdr.data_line + row}, column '{name}': {values[row]!r} is not an integer",
+                f"line {hdr.data_line + row}, column '{name}': {float(values[row])!r} "
+                "is not an integer",
             )
     info = np.iinfo(dtype)
     out = (values < info.min) | (values > info.max)
@@ -387,7 +392,7 @@ def read(path: str | Path) -> RawPart:
                 names=list(range(ncols + int(hdr.trailing_sep))),
                 usecols=list(range(ncols)),
                 engine="c",
-                float_precision="round_trip",
+                **_EXACT_FLOATS,
                 skipinitialspace=True,
                 keep_default_na=False,
                 na_values=[""],
