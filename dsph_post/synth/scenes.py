@@ -377,8 +377,9 @@ def _tank(
 ) -> _Tank:
     fluid, walls = tank_lattice(width, fill, dp, wall_layers=wall_layers, height=height, lid=lid)
     z_top = float(fluid[:, 1].max())
-    fluid = fluid + _jitter(rng, fluid.shape[0], dp, jitter)
-    return _Tank(fluid0=fluid, walls0=walls, z_top=z_top, surface=z_top + 0.5 * dp)
+    # float32 from the start: every truth is evaluated at the positions the files hold
+    fluid = _f32(fluid + _jitter(rng, fluid.shape[0], dp, jitter))
+    return _Tank(fluid0=fluid, walls0=_f32(walls), z_top=z_top, surface=z_top + 0.5 * dp)
 
 
 def _case_constants(
@@ -665,7 +666,7 @@ def scene_rotation(
     times = part_times(parts, time_out, g_time)
     positions, velocities = [], []
     for t in times:
-        d = _rotate_xz(xz0 - centre, np.full(xz0.shape[0], omega * t))
+        d = _f32(_rotate_xz(xz0 - centre, np.full(xz0.shape[0], omega * t)) + centre) - centre
         positions.append(_xz_to_3d(d + centre))
         velocities.append(_vel3(_swirl(d, np.full(xz0.shape[0], omega))))
     constants = _case_constants(
@@ -745,7 +746,7 @@ def scene_lamb_oseen(
     positions, velocities, truths = [], [], []
     zero_w = np.zeros((nw, 2))
     for t in times:
-        fl = _rotate_xz(d0, ang * t) + np.asarray(centre)
+        fl = _f32(_rotate_xz(d0, ang * t) + np.asarray(centre))
         positions.append(_xz_to_3d(np.vstack([tank.walls0, fl])))
         velocities.append(
             _vel3(np.vstack([zero_w, lamb_oseen_velocity(fl, centre, circulation, core)]))
@@ -855,7 +856,7 @@ def scene_hydrostatic(
     seed: int = 0,
     width: float = 0.4,
     fill: float = 0.2,
-    jitter: float = 0.02,
+    jitter: float = 0.0,
     wall_layers: int = 3,
     time_out: float = 0.01,
     coefh: float = 1.0,
@@ -872,7 +873,9 @@ def scene_hydrostatic(
     pressure gradient) wherever the SPH sum is complete, flagged by ``interior``: fluid
     particles with no wall particle within ``2 h`` and at least ``2 h`` (plus the jitter)
     below the top layer. The SPH estimate there is zero up to the discretisation error of
-    the jittered lattice.
+    the lattice: measured 1.7% of g (coefh 1, dp 0.01) on GenCase's perfect lattice, the
+    default (``jitter = 0``); with 2% jitter the ``(p_i + p_j)`` form leaves up to 0.8 g,
+    because ``p_i sum_j grad W_ij`` no longer cancels.
     """
     _common_params(dp, parts, seed)
     g_jit, g_time = _streams(seed, 2)
@@ -1107,8 +1110,9 @@ def scene_sloshing(
     ``press_noise`` times ``rho0 |g| fill`` (SPH-like noise), drawn afresh every part;
     density from the inverse equation of state.
 
-    Truth: ``vorticity`` (the vortices' exact vorticity; the wave adds none),
-    ``pressure_smooth`` (without noise), ``pressure_noise`` (the sample), ``vortices`` (rows:
+    Truth (float32, to keep the committed sample small; it is a benchmark, not a physics
+    test): ``vorticity`` (the vortices' exact vorticity; the wave adds none),
+    ``pressure_smooth`` (without noise), ``pressure_noise_sigma`` [Pa], ``vortices`` (rows:
     x, z, angular velocity, core).
     """
     _common_params(dp, parts, seed)
@@ -1141,6 +1145,7 @@ def scene_sloshing(
             d = fl - np.asarray(centre)
             ang = om * np.exp(-np.sum(d * d, axis=1) / (core * core)) * t
             fl = _rotate_xz(d, ang) + np.asarray(centre)
+        fl = _f32(fl)
         X = fl[:, 0] + 0.5 * width
         Z = fl[:, 1] - 0.5 * dp
         c = math.cos(w * t)
@@ -1162,9 +1167,9 @@ def scene_sloshing(
         pressures.append(smooth + noise)
         truths.append(
             {
-                "vorticity": np.concatenate([np.full(nw, np.nan), wf]),
-                "pressure_smooth": smooth,
-                "pressure_noise": noise,
+                "vorticity": np.concatenate([np.full(nw, np.nan), wf]).astype(np.float32),
+                "pressure_smooth": smooth.astype(np.float32),
+                "pressure_noise_sigma": np.array(press_noise * scale),
                 "vortices": np.array([[c_[0], c_[1], s, a] for c_, s, a in vort]),
             }
         )
