@@ -435,7 +435,7 @@ def check_corrupt(corrupt_case, data: bytes, flipped: dict[int, int]):
     except InputError as exc:
         assert exc.path == path
         return "error"
-    names = [n for n in ["pos", *raw.meta["names"]]]
+    names = ["pos", *raw.meta["names"]]
     got_names = ["pos", *got.meta["names"]]
     if len(got_names) < len(names):
         # Only a cut exactly at the end of a payload can leave a valid shorter file.
