@@ -201,3 +201,59 @@ def run(
     )
     if result.failed:
         sys.exit(EXIT_PARTS_FAILED)
+
+
+@main.group()
+def plot() -> None:
+    """Figures from a run's outputs."""
+
+
+@plot.command("sequence")
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option("--part", required=True, type=int, help="Part number.")
+@click.option("--idp", required=True, type=int, help="Idp of a fluid particle.")
+@click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@_errors_to_messages
+def plot_sequence_cmd(out_dir: Path, part: int, idp: int, png: Path | None) -> None:
+    """A particle's sequence with its breaks and its DWT coefficients (paper figs 2, 3)."""
+    from .plots import plot_sequence
+
+    click.echo(plot_sequence(out_dir, part, idp, png))
+
+
+@main.command()
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option(
+    "--array",
+    default="disc_count",
+    show_default=True,
+    help="Point array to colour by (NAME or NAME:x|y|z|magnitude for vectors).",
+)
+@click.option("--colormap", default=None, help="ParaView colour map preset (default by array).")
+@click.option(
+    "--threshold",
+    type=click.Choice(["flagged", "coherent"]),
+    default=None,
+    help="Show only flagged (disc_count >= 1) or coherent particles.",
+)
+@click.option(
+    "--png",
+    "png_dir",
+    default=None,
+    type=click.Path(path_type=Path),
+    help="Also render every part to PNGs in this folder (runs pvbatch).",
+)
+@_errors_to_messages
+def paraview(
+    out_dir: Path, array: str, colormap: str | None, threshold: str | None, png_dir: Path | None
+) -> None:
+    """Write a ParaView script that opens OUT's series (paraview --script=... or pvbatch)."""
+    from .paraview import run_view_script, write_view_script
+
+    script = write_view_script(
+        out_dir, array=array, colormap=colormap, threshold=threshold, png_dir=png_dir
+    )
+    click.echo(f"dsph-post: wrote {script}  (open with: paraview --script={script})")
+    if png_dir is not None:
+        pngs = run_view_script(script, png_dir=png_dir)
+        click.echo(f"dsph-post: rendered {len(pngs)} PNG(s) to {png_dir}")

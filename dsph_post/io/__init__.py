@@ -39,6 +39,9 @@ def reader_for(path: str | Path) -> ModuleType:
     for module in modules:
         if module.sniff(head):
             return module
+    if head.startswith(b"#FileJBD"):
+        code = head[9:60].split(b"\0")[0].decode("latin-1", "replace").strip()
+        raise InputError(path, f"a JBinaryData '{code}' file (such as Part_Head.ibi4), not a part")
     suffix = path.suffix.lower()
     for module in modules:
         if suffix in module.SUFFIXES:
