@@ -106,7 +106,8 @@ def test_scene_structure(name):
     scene = SCENES[name](**SMALL[name], seed=3)
     c = scene.constants
     assert len(scene.frames) == SMALL[name]["parts"] == len(scene.truth)
-    assert c.h == pytest.approx(c.h / c.dp * c.dp) and c.data2d
+    coefh = scene.params.get("coefh", 0.91924)  # the sloshing case definition's coefh
+    assert c.h == pytest.approx(coefh * math.sqrt(2.0) * c.dp, rel=1e-12) and c.data2d
     assert c.massfluid == pytest.approx(c.rho0 * c.dp**2)
     assert c.b == pytest.approx(c.cs0**2 * c.rho0 / c.gamma)
     times = scene.times
@@ -123,8 +124,10 @@ def test_scene_structure(name):
         for arr in (frame.pos, frame.vel, frame.rho):
             np.testing.assert_array_equal(arr, arr.astype(np.float32).astype(np.float64))
         np.testing.assert_allclose(frame.press, c.eos_pressure(frame.rho), rtol=0, atol=1e-9)
+        small = {"centre", "line_point", "line_normal", "vortices"}
         for key, arr in truth.items():
-            assert arr.ndim == 0 or arr.shape[0] in (frame.n, arr.shape[0]), key
+            if arr.ndim and key not in small:
+                assert arr.shape[0] == frame.n, key
 
 
 def test_sloshing_at_paper_scale_builds_quickly():
