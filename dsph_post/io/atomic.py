@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 
@@ -23,6 +23,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    # mkstemp makes the file private (0600); give it the mode a plain open() would.
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_path, 0o666 & ~umask)
     try:
         yield tmp_path
         os.replace(tmp_path, path)
@@ -31,10 +35,16 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         raise
 
 
+def write_atomic(path: str | Path, chunks: Iterable[bytes]) -> None:
+    """Write the byte ``chunks`` to ``path`` atomically."""
+    with atomic_path(path) as tmp, tmp.open("wb") as fh:
+        for chunk in chunks:
+            fh.write(chunk)
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+    write_atomic(path, [data])
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

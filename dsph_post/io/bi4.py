@@ -26,9 +26,7 @@ sizes the file declares, so a truncated or corrupted file raises
 from __future__ import annotations
 
 import math
-import os
 import struct
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..frame import FIXED, FLOATING, FLUID, MOVING, CaseConstants, Frame, MkBlock, RawPart
+from .atomic import write_atomic
 
 __all__ = [
     "FORMAT",
@@ -885,19 +884,6 @@ def _header(code: str) -> bytes:
     return title + b"\n\x00" + bytes([0, 0, 0, 0])  # little-endian, 32-bit sizes
 
 
-def _write_atomic(path: Path, chunks: list[bytes]) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            for chunk in chunks:
-                fh.write(chunk)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_jbd(path: str | Path, root: Item, code: str | None = None) -> None:
     """Write an item tree as a JBinaryData file (little-endian, 32-bit sizes), atomically.
 
@@ -924,7 +910,7 @@ def write_jbd(path: str | Path, root: Item, code: str | None = None) -> None:
         body = [c for child in root.items for c in _item_chunks(child)]
     else:
         body = _item_chunks(root)
-    _write_atomic(Path(path), [_header(code), *body])
+    write_atomic(Path(path), [_header(code), *body])
 
 
 def _vec(v) -> tuple[float, float, float]:

@@ -27,13 +27,12 @@ particles (``hswl auto``). They are not well defined without running GenCase, so
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from ..errors import InputError
 from ..frame import FIXED, FLOATING, FLUID, MOVING, CaseConstants, MkBlock
+from .atomic import write_bytes_atomic
 
 __all__ = ["read_case_xml", "write_case_xml", "period_vector"]
 
@@ -373,12 +372,4 @@ def write_case_xml(path: str | Path, constants: CaseConstants) -> None:
         ET.SubElement(consts, tag, value=_r(val))
     ET.indent(case, space="    ")
     data = b'<?xml version="1.0" encoding="UTF-8" ?>\n' + ET.tostring(case) + b"\n"
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_bytes_atomic(path, data)

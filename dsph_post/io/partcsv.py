@@ -27,7 +27,8 @@ import pandas as pd
 
 from ..errors import InputError
 from ..frame import FIXED, FLOATING, FLUID, MOVING, Frame, RawPart
-from .partvtk import CANONICAL_NAMES, default_arrays, part_number, write_atomic
+from .atomic import write_atomic
+from .partvtk import CANONICAL_NAMES, default_arrays, part_number
 
 __all__ = [
     "FORMAT",

@@ -34,16 +34,15 @@ Array names map to the canonical keys of :data:`dsph_post.frame.CANONICAL` (see
 
 from __future__ import annotations
 
-import os
 import re
-import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
 from ..frame import Frame, RawPart
+from .atomic import write_atomic
 
 __all__ = [
     "CANONICAL_NAMES",
@@ -482,23 +481,6 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
 # ---------------------------------------------------------------------------------------------
 # Writing
 # ---------------------------------------------------------------------------------------------
-
-
-def write_atomic(path: str | Path, chunks: Iterable[bytes]) -> None:
-    """Write ``chunks`` to ``path`` through a temporary file in the same folder + rename.
-
-    An interrupted write leaves the old file (or none), never a half-written one.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
-    try:
-        with open(tmp, "xb") as fh:
-            for chunk in chunks:
-                fh.write(chunk)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def default_arrays(frame: Frame) -> list[str]:
