@@ -23,6 +23,11 @@ EXIT_PARTS_FAILED = 1
 EXIT_BAD_INPUT = 2
 
 
+def _one_line(text: str) -> str:
+    """Escape control characters (corrupted bytes may hold any) so a message is one line."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
+
+
 def _errors_to_messages(func):
     """Turn library exceptions into a one-line message and exit code 2."""
 
@@ -31,12 +36,12 @@ def _errors_to_messages(func):
         try:
             return func(*args, **kwargs)
         except DsphPostError as exc:
-            click.echo(f"dsph-post: error: {exc}", err=True)
+            click.echo(f"dsph-post: error: {_one_line(str(exc))}", err=True)
             sys.exit(EXIT_BAD_INPUT)
         except (OSError, MemoryError) as exc:
             where = getattr(exc, "filename", None)
             msg = f"{where}: {exc.strerror or exc}" if where else str(exc)
-            click.echo(f"dsph-post: error: {msg}", err=True)
+            click.echo(f"dsph-post: error: {_one_line(msg)}", err=True)
             sys.exit(EXIT_BAD_INPUT)
 
     return wrapper
@@ -64,8 +69,10 @@ def info(path: Path, source: str) -> None:
     from .io.discover import FLUID_ONLY_WARNING, discover, fluid_only
 
     run = discover(path, source=source or None)
+    first = run.load(run.parts[0])  # fails before anything is printed
     c = run.constants
-    out = click.echo
+    lines: list[str] = []
+    out = lines.append
     out(f"case        {run.case_name}")
     out(f"location    {run.root}")
     if c is not None:
@@ -106,7 +113,6 @@ def info(path: Path, source: str) -> None:
         f"t = {_fmt_time(times[0])} .. {_fmt_time(times[-1])}"
         f" (times from {run.parts[0].time_source})"
     )
-    first = run.load(run.parts[0])
     counts = first.counts_by_type()
     out(
         f"part {first.part:04d}   {first.n} particles: "
@@ -121,6 +127,7 @@ def info(path: Path, source: str) -> None:
     warnings.extend(first.notes)
     for w in warnings:
         out(f"warning     {w}")
+    click.echo("\n".join(lines))
 
 
 @main.command()
@@ -257,3 +264,55 @@ def paraview(
     if png_dir is not None:
         pngs = run_view_script(script, png_dir=png_dir)
         click.echo(f"dsph-post: rendered {len(pngs)} PNG(s) to {png_dir}")
+
+
+def _scene_names() -> list[str]:
+    from .synth.scenes import SCENES
+
+    return sorted(SCENES)
+
+
+@main.command()
+@click.argument("name", type=click.Choice(_scene_names()))
+@click.option(
+    "-o",
+    "--out",
+    "out_dir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Run directory to create.",
+)
+@click.option("--dp", type=float, default=None, help="Particle spacing [m] (scene default).")
+@click.option("--parts", type=int, default=None, help="Number of parts (scene default).")
+@click.option("--seed", type=int, default=None, help="Random seed (scene default).")
+@click.option(
+    "--formats",
+    default="vtk,bi4",
+    show_default=True,
+    help="Comma-separated part formats: vtk, bi4, csv.",
+)
+@click.option("--overwrite", is_flag=True, help="Replace an existing run directory.")
+@_errors_to_messages
+def synth(
+    name: str,
+    out_dir: Path,
+    dp: float | None,
+    parts: int | None,
+    seed: int | None,
+    formats: str,
+    overwrite: bool,
+) -> None:
+    """Write a synthetic DualSPHysics run directory with known answers (docs/scenes.md)."""
+    from .errors import SettingsError
+    from .synth.rundir import write_run
+    from .synth.scenes import SCENES
+
+    given = {k: v for k, v in (("dp", dp), ("parts", parts), ("seed", seed)) if v is not None}
+    wanted = tuple(f.strip() for f in formats.split(",") if f.strip())
+    try:
+        scene = SCENES[name](**given)
+    except ValueError as exc:
+        raise SettingsError(f"synth {name}: {exc}") from exc
+    root = write_run(scene, out_dir, formats=wanted, overwrite=overwrite)
+    n = scene.frames[0].n
+    click.echo(f"dsph-post: wrote {name} ({len(scene.frames)} parts, {n} particles) to {root}")
