@@ -63,12 +63,19 @@ def _fmt_time(t: float) -> str:
 @main.command()
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--source", default="", help="Series to read: bi4, partvtk, partcsv or a prefix.")
+@click.option(
+    "--case",
+    "case",
+    default=None,
+    type=click.Path(path_type=Path),
+    help="Case XML or Part_Head.ibi4 with the constants (default: found beside).",
+)
 @_errors_to_messages
-def info(path: Path, source: str) -> None:
+def info(path: Path, source: str, case: Path | None) -> None:
     """Describe a run directory, a folder of part files, or one part file."""
     from .io.discover import FLUID_ONLY_WARNING, discover, fluid_only
 
-    run = discover(path, source=source or None)
+    run = discover(path, source=source or None, case=case)
     first = run.load(run.parts[0])  # fails before anything is printed
     c = run.constants
     lines: list[str] = []
@@ -155,6 +162,13 @@ def info(path: Path, source: str) -> None:
     help="TOML settings file (see README).",
 )
 @click.option("--source", default=None, help="Series to read: bi4, partvtk, partcsv or a prefix.")
+@click.option(
+    "--case",
+    "case",
+    default=None,
+    type=click.Path(path_type=Path),
+    help="Case XML or Part_Head.ibi4 with the constants (default: found beside).",
+)
 @click.option("--force", is_flag=True, help="Recompute parts the manifest says are unchanged.")
 @_errors_to_messages
 def run(
@@ -164,6 +178,7 @@ def run(
     stages: str | None,
     settings_file: Path | None,
     source: str | None,
+    case: Path | None,
     force: bool,
 ) -> None:
     """Run the pipeline over every part of PATH and write results for ParaView."""
@@ -175,6 +190,8 @@ def run(
     settings = load_settings(settings_file)
     if source:
         settings.input.source = source
+    if case:
+        settings.input.case = str(case.resolve())
     requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
     bar = tqdm(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"

@@ -233,7 +233,10 @@ def run_pipeline(
     settings = (settings or Settings()).validate()
     out_dir = Path(out_dir)
     run = discover(
-        path, source=settings.input.source or None, merge_extra=settings.input.merge_extra
+        path,
+        source=settings.input.source or None,
+        merge_extra=settings.input.merge_extra,
+        case=settings.input.case or None,
     )
     if run.constants is None:
         raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")

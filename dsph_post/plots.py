@@ -50,7 +50,12 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
     except json.JSONDecodeError as exc:
         raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
     settings = _settings_from(manifest)
-    run = discover(manifest["input"], source=settings.input.source or None)
+    run = discover(
+        manifest["input"],
+        source=settings.input.source or None,
+        merge_extra=settings.input.merge_extra,
+        case=settings.input.case or None,
+    )
     entries = [p for p in run.parts if p.number == part]
     if not entries:
         raise SettingsError(f"part {part} is not in {run.root}")

@@ -4,6 +4,7 @@ The settings file has one table per section, e.g.::
 
     [input]
     source = "bi4"          # or "partvtk", "partcsv", or a series prefix like "PartAll"
+    case = ""               # case XML or Part_Head.ibi4 (default: found beside the parts)
 
     [discontinuities]
     q = 0.025               # FDR rate
@@ -34,6 +35,7 @@ class InputSettings:
 
     source: str = ""
     merge_extra: bool = True
+    case: str = ""
 
 
 @dataclass

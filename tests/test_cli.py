@@ -148,3 +148,16 @@ def test_corrupted_real_files_never_traceback(allvars: Path, tmp_path_factory, d
     if result.exit_code != 0:
         assert_one_line_error(result, name)
     assert (allvars / name).read_bytes() == original
+
+
+def test_case_option_supplies_constants(allvars: Path, run2d: Path, tmp_path: Path):
+    """A folder of parts copied away from its run needs --case for h; without it, one line."""
+    result = invoke("run", allvars, "-o", tmp_path / "no")
+    assert_one_line_error(result, "no case constants")
+    xml = run2d / "CaseOpenFtMove.xml"
+    result = invoke("run", allvars, "-o", tmp_path / "yes", "--case", xml)
+    assert result.exit_code == 0, result.output
+    assert "1 part(s) processed" in result.output
+    info = invoke("info", allvars, "--case", xml)
+    assert "pressure from file" in info.output  # PartVTK's Press merged into the bi4 frame
+    assert "Vor" in info.output and "Ace" in info.output

@@ -193,9 +193,16 @@ def _find_case_xml(folders: list[Path]) -> Path | None:
     return None
 
 
-def _load_constants(folders: list[Path], warnings: list[str]):
+def _load_constants(folders: list[Path], warnings: list[str], case: Path | None = None):
     from . import bi4, casexml
 
+    if case is not None:
+        case = Path(case)
+        if not case.is_file():
+            raise InputError(case, "case file not found")
+        if case.suffix.lower() == ".ibi4":
+            return bi4.read_head(case), case
+        return casexml.read_case_xml(case), case
     xml = _find_case_xml(folders)
     if xml is not None:
         return casexml.read_case_xml(xml), xml
@@ -228,7 +235,12 @@ def _rank(series: Series) -> tuple:
     return (order, -size, series.prefix)
 
 
-def discover(path: str | Path, source: str | None = None, merge_extra: bool = True) -> RunDir:
+def discover(
+    path: str | Path,
+    source: str | None = None,
+    merge_extra: bool = True,
+    case: str | Path | None = None,
+) -> RunDir:
     """Describe the run at ``path`` (a run directory, a folder of parts, or one part file).
 
     Parameters
@@ -239,6 +251,9 @@ def discover(path: str | Path, source: str | None = None, merge_extra: bool = Tr
         Use this series as the primary one instead of the default rule (module docstring).
     merge_extra : bool
         Merge arrays that only a secondary series has into the primary frames.
+    case : str or Path, optional
+        The case XML or ``Part_Head.ibi4`` to take the constants from, instead of looking
+        beside the parts (for a folder of parts copied away from its run).
     """
     path = Path(path)
     if not path.exists():
@@ -264,7 +279,7 @@ def discover(path: str | Path, source: str | None = None, merge_extra: bool = Tr
     if not series:
         raise InputError(path, "no DualSPHysics part files (Part_XXXX.bi4, *_XXXX.vtk, *_XXXX.csv)")
 
-    constants, constants_source = _load_constants(folders, warnings)
+    constants, constants_source = _load_constants(folders, warnings, case)
     if source:
         chosen = [s for s in series if source in (s.fmt, s.prefix)]
         if not chosen:
