@@ -1,0 +1,63 @@
+"""The real-run table of docs/results.md: percent of fluid particles flagged, per part.
+
+Runs ``dsph-post run`` on the real 2D run (``$DSPH_DATA``, default ../shared/dualsphysics)
+with the detector's options side by side and prints a Markdown table:
+
+- ``inside``: the default (bi4 input: walls and bodies are neighbours);
+- ``all``: the paper's literal reading, every padded detail coefficient;
+- ``pooled``: one noise level over the frame's fluid;
+- ``vtk``: the default on PartVTK's fluid-only files (wall neighbourhoods truncated).
+
+Usage: ``python -m benchmarks.report_real_runs [OUT_DIR]``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from dsph_post.pipeline import run_pipeline
+from dsph_post.settings import Settings
+
+VARIANTS = {
+    "inside": {},
+    "all": {"discontinuities": {"coefficients": "all"}},
+    "pooled": {"discontinuities": {"sigma": "pooled"}},
+    "vtk": {"input": {"source": "partvtk"}},
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    root = Path(__file__).resolve().parents[1]
+    data = Path(os.environ.get("DSPH_DATA", root.parent / "shared" / "dualsphysics"))
+    run = data / "v5.0-CaseOpenFtMove_out"
+    out_root = Path(argv[0]) if argv else Path(tempfile.mkdtemp(prefix="dsph_real_"))
+    columns = {}
+    seconds = {}
+    for name, values in VARIANTS.items():
+        result = run_pipeline(run, out_root / name, Settings().update(values), force=True)
+        table = pd.read_csv(result.summary).set_index("part")
+        columns[name] = table["pct_disc"]
+        seconds[name] = result.seconds
+        if name == "inside":
+            base = table[["time", "n_fluid", "neighbours_mean"]]
+    frame = base.join(pd.DataFrame(columns))
+    print("| part | time [s] | fluid | mean neighbours | % inside | % all | % pooled | % vtk |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for part, row in frame.iterrows():
+        print(
+            f"| {part} | {row['time']:.4f} | {int(row['n_fluid'])} | {row['neighbours_mean']:.1f} "
+            f"| {row['inside']:.1f} | {row['all']:.1f} | {row['pooled']:.1f} | {row['vtk']:.1f} |"
+        )
+    med = frame[list(VARIANTS)].median()
+    print("| median | | | | " + " | ".join(f"{med[name]:.1f}" for name in VARIANTS) + " |")
+    print("\nbatch seconds: " + ", ".join(f"{k} {v:.2f}" for k, v in seconds.items()))
+
+
+if __name__ == "__main__":
+    main()
