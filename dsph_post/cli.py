@@ -22,6 +22,17 @@ from .frame import TYPE_NAMES
 EXIT_PARTS_FAILED = 1
 EXIT_BAD_INPUT = 2
 
+SOURCE_OPTION = click.option(
+    "--source", default=None, help="Series to read: bi4, partvtk, partcsv or a file prefix."
+)
+CASE_OPTION = click.option(
+    "--case",
+    "case",
+    default=None,
+    type=click.Path(path_type=Path),
+    help="Case XML or Part_Head.ibi4 with the constants (default: found beside).",
+)
+
 
 def _one_line(text: str) -> str:
     """Escape control characters (corrupted bytes may hold any) so a message is one line."""
@@ -62,16 +73,10 @@ def _fmt_time(t: float) -> str:
 
 @main.command()
 @click.argument("path", type=click.Path(path_type=Path))
-@click.option("--source", default="", help="Series to read: bi4, partvtk, partcsv or a prefix.")
-@click.option(
-    "--case",
-    "case",
-    default=None,
-    type=click.Path(path_type=Path),
-    help="Case XML or Part_Head.ibi4 with the constants (default: found beside).",
-)
+@SOURCE_OPTION
+@CASE_OPTION
 @_errors_to_messages
-def info(path: Path, source: str, case: Path | None) -> None:
+def info(path: Path, source: str | None, case: Path | None) -> None:
     """Describe a run directory, a folder of part files, or one part file."""
     from .io.discover import FLUID_ONLY_WARNING, discover, fluid_only
 
@@ -161,14 +166,8 @@ def info(path: Path, source: str, case: Path | None) -> None:
     type=click.Path(path_type=Path),
     help="TOML settings file (see README).",
 )
-@click.option("--source", default=None, help="Series to read: bi4, partvtk, partcsv or a prefix.")
-@click.option(
-    "--case",
-    "case",
-    default=None,
-    type=click.Path(path_type=Path),
-    help="Case XML or Part_Head.ibi4 with the constants (default: found beside).",
-)
+@SOURCE_OPTION
+@CASE_OPTION
 @click.option("--force", is_flag=True, help="Recompute parts the manifest says are unchanged.")
 @_errors_to_messages
 def run(

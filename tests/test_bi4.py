@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from vtkref import vtk_module_arrays
 
 from dsph_post.errors import InputError
 from dsph_post.frame import FIXED, FLOATING, FLUID, MOVING, CaseConstants, MkBlock, build_frame
@@ -200,33 +201,15 @@ def test_bad_header_byte_order(tmp_path):
 # ------------------------------------------------------------------------------------------
 
 
-def _vtk_arrays(path: Path) -> dict[str, np.ndarray]:
-    import vtk
-    from vtk.util.numpy_support import vtk_to_numpy
-
-    reader = vtk.vtkPolyDataReader()
-    reader.SetFileName(str(path))
-    reader.ReadAllScalarsOn()
-    reader.ReadAllVectorsOn()
-    reader.ReadAllFieldsOn()
-    reader.Update()
-    poly = reader.GetOutput()
-    out = {"Pos": vtk_to_numpy(poly.GetPoints().GetData())}
-    pd_ = poly.GetPointData()
-    for i in range(pd_.GetNumberOfArrays()):
-        out[pd_.GetArrayName(i)] = vtk_to_numpy(pd_.GetArray(i))
-    return out
-
-
 def test_part50_matches_partvtk_particle_by_particle(allvars):
     raw = bi4.read(allvars / "Part_0050.bi4")
-    vtk_ = _vtk_arrays(allvars / "vtkAll_0050.vtk")
+    vtk_ = vtk_module_arrays(allvars / "vtkAll_0050.vtk")
     assert len(vtk_["Idp"]) == len(raw.arrays["idp"]) == 7701
     a = np.argsort(raw.arrays["idp"])
     b = np.argsort(vtk_["Idp"])
     np.testing.assert_array_equal(raw.arrays["idp"][a], vtk_["Idp"][b])
     # PartVTK copies the float32 values it read from this very file: they must be identical.
-    np.testing.assert_array_equal(raw.arrays["pos"][a], vtk_["Pos"][b])
+    np.testing.assert_array_equal(raw.arrays["pos"][a], vtk_["pos"][b])
     np.testing.assert_array_equal(raw.arrays["vel"][a], vtk_["Vel"][b])
     np.testing.assert_array_equal(raw.arrays["rho"][a], vtk_["Rhop"][b])
     # The file is in cell order, not Idp order (README), and the types follow from Idp.

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from vtkref import vtk_module_arrays
 
 from dsph_post.errors import SettingsError
 from dsph_post.sph.neighbours import find_neighbours, reference_neighbours
@@ -13,21 +14,9 @@ PERIOD_2D = 3.02  # Run.out: PeriodicXinc=(-3.02,0,0), the x extent of the map
 
 
 def read_vtk(path: Path) -> dict[str, np.ndarray]:
-    """Legacy PartVTK file with vtk's own reader (until dsph_post.io.partvtk lands)."""
-    import vtk
-    from vtk.util.numpy_support import vtk_to_numpy
-
-    reader = vtk.vtkPolyDataReader()
-    reader.SetFileName(str(path))
-    reader.ReadAllScalarsOn()
-    reader.ReadAllVectorsOn()
-    reader.ReadAllFieldsOn()
-    reader.Update()
-    poly = reader.GetOutput()
-    out = {"pos": vtk_to_numpy(poly.GetPoints().GetData()).astype(np.float64)}
-    data = poly.GetPointData()
-    for k in range(data.GetNumberOfArrays()):
-        out[data.GetArrayName(k)] = vtk_to_numpy(data.GetArray(k))
+    """A real PartVTK file read with vtk's own reader, sorted by Idp, positions as float64."""
+    out = vtk_module_arrays(path)
+    out["pos"] = out["pos"].astype(np.float64)
     order = np.argsort(out["Idp"], kind="stable")
     return {k: v[order] for k, v in out.items()}
 

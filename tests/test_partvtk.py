@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from vtkref import vtk_module_arrays
 
 from dsph_post.errors import InputError
 from dsph_post.frame import CaseConstants, build_frame
@@ -349,25 +350,6 @@ def real_path(run2d: Path, allvars: Path, name: str) -> Path:
     if name.startswith("vtkAll"):
         return allvars / f"{name}.vtk"
     return run2d / "particles" / f"{name}.vtk"
-
-
-def vtk_module_arrays(path: Path) -> dict[str, np.ndarray]:
-    import vtk
-    from vtk.util.numpy_support import vtk_to_numpy
-
-    reader = vtk.vtkPolyDataReader()
-    reader.SetFileName(str(path))
-    reader.ReadAllScalarsOn()
-    reader.ReadAllVectorsOn()
-    reader.ReadAllFieldsOn()
-    reader.Update()
-    poly = reader.GetOutput()
-    out = {"pos": vtk_to_numpy(poly.GetPoints().GetData())}
-    pd = poly.GetPointData()
-    for i in range(pd.GetNumberOfArrays()):
-        arr = pd.GetArray(i)
-        out[arr.GetName()] = vtk_to_numpy(arr)
-    return out
 
 
 @pytest.mark.realdata

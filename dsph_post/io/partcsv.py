@@ -28,7 +28,7 @@ import pandas as pd
 from ..errors import InputError
 from ..frame import FIXED, FLOATING, FLUID, MOVING, Frame, RawPart
 from .atomic import write_atomic
-from .partvtk import CANONICAL_NAMES, default_arrays, part_number
+from .partvtk import CANONICAL_NAMES, check_order, default_arrays, part_number
 
 __all__ = [
     "FORMAT",
@@ -541,14 +541,7 @@ def write_partcsv(
     if missing:
         raise ValueError(f"frame has no array(s) {missing}; it has {sorted(available)}")
     n = frame.n
-    if order is not None:
-        order = np.asarray(order)
-        if (
-            order.ndim != 1
-            or order.dtype.kind not in "iu"
-            or (order.size and (order.min() < 0 or order.max() >= n))
-        ):
-            raise ValueError("order must be a 1-D array of particle indices into the frame")
+    order = check_order(order, n)
     n_out = n if order is None else order.size
 
     header: list[str] = []

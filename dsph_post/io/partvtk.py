@@ -483,6 +483,20 @@ def _parse(path: Path, buf: bytes) -> RawPart:  # noqa: C901 - one linear walk o
 # ---------------------------------------------------------------------------------------------
 
 
+def check_order(order, n: int) -> np.ndarray | None:
+    """Validate a writer's ``order`` (indices into the Idp-sorted frame); None stays None."""
+    if order is None:
+        return None
+    order = np.asarray(order)
+    if (
+        order.ndim != 1
+        or order.dtype.kind not in "iu"
+        or (order.size and (order.min() < 0 or order.max() >= n))
+    ):
+        raise ValueError("order must be a 1-D array of particle indices into the frame")
+    return order
+
+
 def default_arrays(frame: Frame) -> list[str]:
     """Return the arrays PartVTK would write for ``frame``, in PartVTK's order.
 
@@ -589,14 +603,7 @@ def write_partvtk(
     if len(set(names)) != len(names):
         raise ValueError(f"array names repeat: {names}")
     n = frame.n
-    if order is not None:
-        order = np.asarray(order)
-        if (
-            order.ndim != 1
-            or order.dtype.kind not in "iu"
-            or (order.size and (order.min() < 0 or order.max() >= n))
-        ):
-            raise ValueError("order must be a 1-D array of particle indices into the frame")
+    order = check_order(order, n)
     n_out = n if order is None else order.size
 
     def take(values: np.ndarray) -> np.ndarray:
