@@ -549,19 +549,25 @@ def _particles(source, radius):
     return display
 
 
+def _threshold(name, invert):
+    out = Threshold(registrationName=name, Input=reader)
+    out.Scalars = ["POINTS", THRESHOLD[0]]
+    if THRESHOLD[2] is None:
+        out.ThresholdMethod = "Above Upper Threshold"
+        out.UpperThreshold = THRESHOLD[1]
+    else:
+        out.ThresholdMethod = "Between"
+        out.LowerThreshold, out.UpperThreshold = THRESHOLD[1], THRESHOLD[2]
+    out.Invert = 1 if invert else 0
+    return out
+
+
 if THRESHOLD:
-    context = _particles(reader, POINT_RADIUS * 0.8)
+    # The other particles stay visible in light grey, as context (not drawn under the kept).
+    context = _particles(_threshold("others", True), POINT_RADIUS * 0.8)
     context.ColorArrayName = ["POINTS", ""]
     context.AmbientColor = context.DiffuseColor = [0.82, 0.82, 0.82]
-    kept = Threshold(registrationName="%s %s" % (THRESHOLD[0], "kept"), Input=reader)
-    kept.Scalars = ["POINTS", THRESHOLD[0]]
-    if THRESHOLD[2] is None:
-        kept.ThresholdMethod = "Above Upper Threshold"
-        kept.UpperThreshold = THRESHOLD[1]
-    else:
-        kept.ThresholdMethod = "Between"
-        kept.LowerThreshold, kept.UpperThreshold = THRESHOLD[1], THRESHOLD[2]
-    shown = kept
+    shown = _threshold("%s kept" % THRESHOLD[0], False)
 else:
     shown = reader
 display = _particles(shown, POINT_RADIUS)
@@ -613,7 +619,8 @@ clock_display.FontSize = 16
 clock_display.WindowLocation = "Upper Left Corner"
 
 scene.AnimationTime = times[0]
-view.ViewSize = RESOLUTION
+if _is_batch():
+    view.ViewSize = RESOLUTION  # the GUI keeps its window's size
 view.Update()
 info = reader.GetDataInformation().GetBounds()
 center = [0.5 * (info[0] + info[1]), 0.5 * (info[2] + info[3]), 0.5 * (info[4] + info[5])]
@@ -632,7 +639,8 @@ else:
     view.CameraViewUp = [0.0, 0.0, 1.0]
 if DIM == 2:
     # Fit the x-z extent in the left 85 % of the image; the colour bar takes the rest.
-    aspect = float(RESOLUTION[0]) / RESOLUTION[1]
+    width, height = view.ViewSize if min(view.ViewSize) > 0 else RESOLUTION
+    aspect = float(width) / height
     dx, dz = info[1] - info[0], info[5] - info[4]
     scale = 0.5 * max(dz, dx / (0.85 * aspect), 1e-9) * 1.08 + POINT_RADIUS
     view.CameraParallelScale = scale
