@@ -273,10 +273,8 @@ def paraview(
     """Write a ParaView script that opens OUT's series (paraview --script=... or pvbatch)."""
     from .paraview import run_view_script, write_view_script
 
-    script = write_view_script(
-        out_dir, array=array, colormap=colormap, threshold=threshold, png_dir=png_dir
-    )
-    click.echo(f"dsph-post: wrote {script}  (open with: paraview --script={script})")
+    script = write_view_script(out_dir, array=array, colormap=colormap, threshold=threshold)
+    click.echo(f"dsph-post: wrote {script}  (open it with: paraview --script={script})")
     if png_dir is not None:
         pngs = run_view_script(script, png_dir=png_dir)
         click.echo(f"dsph-post: rendered {len(pngs)} PNG(s) to {png_dir}")
