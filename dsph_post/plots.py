@@ -96,6 +96,7 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
             used = (k_all >= lo) & (k_all < int(hi))
         else:
             used = np.ones(detail.size, bool)
+        ax2.axvspan(length + 0.5, n + 0.5, color="0.92", label="padding (repeated last value)")
         ax2.stem(centre[used], np.abs(detail[used]), basefmt=" ", label="|d| taking part")
         if (~used).any():
             ax2.plot(centre[~used], np.abs(detail[~used]), "x", color="0.6", label="not used")

@@ -161,3 +161,28 @@ def test_case_option_supplies_constants(allvars: Path, run2d: Path, tmp_path: Pa
     info = invoke("info", allvars, "--case", xml)
     assert "pressure from file" in info.output  # PartVTK's Press merged into the bi4 frame
     assert "Vor" in info.output and "Ace" in info.output
+
+
+def test_plot_sequence_of_a_flagged_particle(run2d: Path, tmp_path: Path):
+    import matplotlib.image as mpimg
+    import pandas as pd
+
+    out = tmp_path / "out"
+    assert invoke("run", run2d, "-o", out, "--parts", "5").exit_code == 0
+    flagged = pd.read_csv(out / "parts" / "CaseOpenFtMove_0005_flagged.csv")
+    idp = int(flagged["Idp"].iloc[0])
+    png = tmp_path / "seq.png"
+    result = invoke("plot", "sequence", out, "--part", "5", "--idp", idp, "--png", png)
+    assert result.exit_code == 0, result.output
+    image = mpimg.imread(png)
+    assert image.shape[0] > 300 and image[..., :3].std() > 0.05
+    # a boundary particle has no sequence; a missing one is named
+    assert_one_line_error(
+        invoke("plot", "sequence", out, "--part", "5", "--idp", "3"), "not a fluid particle"
+    )
+    assert_one_line_error(
+        invoke("plot", "sequence", out, "--part", "5", "--idp", "999999"), "no particle"
+    )
+    assert_one_line_error(
+        invoke("plot", "sequence", tmp_path, "--part", "5", "--idp", idp), "no manifest.json"
+    )

@@ -227,3 +227,57 @@ def test_settings_file(tmp_path: Path):
         bad.write_text(text)
         with pytest.raises(SettingsError, match=match):
             load_settings(bad)
+
+
+def _scene_ctx(name: str, settings: Settings | None = None, **params):
+    from dsph_post.stages import PartContext, run_stages
+    from dsph_post.synth.scenes import SCENES
+
+    scene = SCENES[name](**params)
+    ctx = PartContext(scene.frames[0], scene.constants, settings or Settings())
+    return scene, run_stages(ctx, plan(["discontinuities"]))
+
+
+def test_fast_equals_reference_on_the_sloshing_scene():
+    _, ctx = _scene_ctx("sloshing", dp=0.004, parts=1, seed=3)
+    settings = Settings()
+    settings.discontinuities.backend = "reference"
+    from dsph_post.stages import run_stages
+
+    ref = run_stages(
+        type(ctx)(ctx.frame, ctx.constants, settings), plan(["discontinuities"])
+    ).results["discontinuities"]
+    fast = ctx.results["discontinuities"]
+    assert fast.flagged.any(), "the scene's pressure noise gives flags to compare"
+    for name in ("disc_count", "disc_first", "disc_status", "break_offsets", "breaks"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+    np.testing.assert_array_equal(fast.disc_threshold, ref.disc_threshold)
+
+
+def test_pressure_step_scene_sequences_and_the_noise_free_rule():
+    """The scene's exact break indices match the eqn-3 sequences the pipeline builds.
+
+    The pressure is noise-free, so a sequence with at most one jump is piecewise constant:
+    the median detail is 0, sigma = 0 and METHOD.md's rule (sigma <= 1e-12 x scale) makes
+    it degenerate, never flagged. Only sequences whose neighbours interleave the two sides
+    (several jumps) have a nonzero sigma."""
+    scene, ctx = _scene_ctx("pressure-step", dp=0.01, parts=1, seed=0)
+    truth = scene.truth[0]
+    neigh, res = ctx.results["neighbours"], ctx.results["discontinuities"]
+    values = ctx.results["sequences"]
+    c = neigh.centres
+    np.testing.assert_array_equal(res.seq_len, truth["seq_len"][c])
+    # the first jump of each sequence is where the truth says it is
+    rows = np.flatnonzero(truth["break_count"][c] > 0)
+    assert rows.size > 50
+    first = truth["break_first"][c][rows]
+    start = neigh.offsets[rows]
+    before, after = values[start + first - 1], values[start + first]
+    assert np.all(before != after)
+    # segment 1 is constant (a Python loop over a few dozen test rows, not over particles)
+    seg_const = [np.all(values[s : s + f] == values[s]) for s, f in zip(start, first, strict=True)]
+    assert all(seg_const)
+    count = truth["break_count"][c]
+    assert np.all(res.disc_status[count <= 1] == 2)
+    assert not res.flagged[count <= 1].any()
+    assert np.any(res.disc_status[count >= 4] == 0)
