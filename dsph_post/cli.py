@@ -211,11 +211,11 @@ def run(
         bar.close()
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
-    flagged = [r["pct_disc"] for r in rows if "pct_disc" in r and r["pct_disc"] is not None]
+    flagged = [r["pct_disc"] for r in rows if math.isfinite(r.get("pct_disc", math.nan))]
     extra = ""
     if flagged:
         extra = f"; {np.median(flagged):.1f}% of fluid particles flagged (median over parts)"
-    for w in sorted(set(result.run.warnings)):
+    for w in result.warnings:
         click.echo(f"dsph-post: warning: {w}", err=True)
     click.echo(
         f"dsph-post: {counts['done']} part(s) processed, {counts['skipped']} unchanged, "

@@ -65,6 +65,7 @@ class RunResult:
     pvd: Path | None
     summary: Path
     seconds: float
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def failed(self) -> list[PartOutcome]:
@@ -157,6 +158,7 @@ def process_part(
     ctx.seconds["read"] = time.perf_counter() - start
     if not np.any(frame.ptype == FLUID):
         ctx.stats["note"] = "no fluid particles"
+        frame.notes.append(f"{entry.path.name}: no fluid particles, nothing to analyse")
     return run_stages(ctx, stages)
 
 
@@ -355,4 +357,5 @@ def run_pipeline(
         pvd=pvd,
         summary=summary,
         seconds=time.perf_counter() - start,
+        warnings=list(manifest["warnings"]),
     )
