@@ -281,3 +281,32 @@ def test_pressure_step_scene_sequences_and_the_noise_free_rule():
     assert np.all(res.disc_status[count <= 1] == 2)
     assert not res.flagged[count <= 1].any()
     assert np.any(res.disc_status[count >= 4] == 0)
+
+
+def test_fluid_only_extras_merge_into_the_bi4_frame(allvars: Path, run2d: Path, tmp_path: Path):
+    """PartVTK fluid-only Vor/Press merged by Idp: NaN on walls, the file's values on fluid."""
+    from dsph_post.io import read_frame
+    from dsph_post.io.partvtk import write_partvtk
+
+    run = tmp_path / "Case_out"
+    (run / "data").mkdir(parents=True)
+    (run / "particles").mkdir()
+    shutil.copy(run2d / "CaseOpenFtMove.xml", run)
+    shutil.copy(allvars / "Part_0050.bi4", run / "data")
+    full = read_frame(allvars / "vtkAll_0050.vtk")
+    fluid = np.flatnonzero(full.fluid)
+    write_partvtk(
+        run / "particles" / "PartFluid_0050.vtk",
+        full,
+        arrays=["Idp", "Vel", "Rhop", "Press", "Vor", "Type"],
+        order=fluid,
+    )
+    found = discover(run)
+    assert found.fmt == "bi4" and found.parts[0].secondary
+    frame = found.load(found.parts[0])
+    assert frame.n == full.n
+    vor = frame.extra["Vor"]
+    np.testing.assert_array_equal(vor[fluid], full.extra["Vor"][fluid])
+    assert np.isnan(vor[~full.fluid]).all()
+    np.testing.assert_array_equal(frame.press[fluid], full.press[fluid])
+    assert frame.press_source == "file (where present), eos"

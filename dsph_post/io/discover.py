@@ -151,15 +151,18 @@ def _merge_extras(frame: Frame, path: Path, constants: CaseConstants | None) -> 
         frame.notes.append(f"{path}: {msg}")
         log.warning("%s: %s", path, msg)
         return
+    complete = other.n == frame.n
     for name, arr in new.items():
         if name == "Press":
             frame.press = frame.press.copy()
             frame.press[where] = arr
-            if len(where) == frame.n:
-                frame.press_source = "file"
+            frame.press_source = "file" if complete else "file (where present), eos"
             continue
-        fill = np.full((frame.n,) + arr.shape[1:], np.nan if arr.dtype.kind == "f" else 0)
-        fill = fill.astype(arr.dtype if arr.dtype.kind == "f" else np.float64)
+        if complete:  # same Idp set, both sorted by Idp: rows align, dtype kept
+            frame.extra[name] = arr
+            continue
+        # Particles the secondary file lacks (walls, for fluid-only PartVTK) get NaN.
+        fill = np.full((frame.n,) + arr.shape[1:], np.nan)
         fill[where] = arr
         frame.extra[name] = fill
 
