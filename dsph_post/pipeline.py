@@ -254,6 +254,8 @@ def run_pipeline(
         old is not None
         and not force
         and old.get("version") == __version__
+        and old.get("input") == str(run.root.resolve())
+        and old.get("source_series") == (run.primary.label if run.primary else "")
         and old.get("settings_fingerprint") == settings.fingerprint()
         and old.get("stages") == stage_names
     ):

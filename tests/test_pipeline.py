@@ -310,3 +310,15 @@ def test_fluid_only_extras_merge_into_the_bi4_frame(allvars: Path, run2d: Path, 
     assert np.isnan(vor[~full.fluid]).all()
     np.testing.assert_array_equal(frame.press[fluid], full.press[fluid])
     assert frame.press_source == "file (where present), eos"
+
+
+def test_another_run_into_the_same_output_replaces_the_series(small_run: Path, tmp_path: Path):
+    other = tmp_path / "other"
+    shutil.copytree(small_run, other)
+    out = tmp_path / "out"
+    run_pipeline(small_run, out, parts="0-3")
+    second = run_pipeline(other, out, parts="1")
+    assert second.counts() == {"done": 1, "skipped": 0, "failed": 0}
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [p["part"] for p in manifest["parts"]] == [1], "no part of the first run is kept"
+    assert manifest["input"] == str(other.resolve())
