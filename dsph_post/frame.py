@@ -332,6 +332,13 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
         ptype = _as_scalar(path, "Type", ptype_raw, n)[order].astype(np.uint8)
         if np.any(ptype > FLUID):
             raise InputError(path, f"array 'Type' has codes outside 0..3: {np.unique(ptype)}")
+        if constants is not None and constants.casenp:
+            differ = int(np.count_nonzero(constants.type_from_idp(idp) != ptype))
+            if differ:
+                notes.append(
+                    f"Type of {differ} particle(s) disagrees with the Idp ranges of the case "
+                    f"{constants.case_name!r}: are these constants this run's?"
+                )
     elif constants is not None:
         ptype = constants.type_from_idp(idp)
     else:

@@ -139,3 +139,11 @@ def test_sod_exact_solution():
     assert shock == pytest.approx(0.8504, abs=2e-4)
     plateau = p[(x > 0.6) & (x < 0.8)]
     np.testing.assert_allclose(plateau, p_star, rtol=1e-9)
+
+
+def test_types_disagreeing_with_the_case_are_noted(allvars: Path, run2d: Path, run3d: Path):
+    right = read_case_xml(run2d / "CaseOpenFtMove.xml")
+    assert not read_frame(allvars / "vtkAll_0050.vtk", right).notes
+    wrong = read_case_xml(run3d / "CasePendulum.xml")
+    notes = read_frame(allvars / "vtkAll_0050.vtk", wrong).notes
+    assert any("disagrees with the Idp ranges" in n for n in notes)
