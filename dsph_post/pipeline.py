@@ -192,7 +192,7 @@ def _write_part_outputs(
             "TimeValue": np.array([frame.time], dtype=np.float64),
             "PartNumber": np.array([entry.number], dtype=np.int32),
         }
-        write_vtp(out_dir / rel, frame.pos, arrays, fields)
+        write_vtp(out_dir / rel, frame.pos, arrays, fields, compressor=settings.output.compressor)
         written["vtp"] = rel
     if settings.output.flagged_csv:
         for name, table in ctx.tables.items():

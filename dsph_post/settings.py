@@ -64,6 +64,11 @@ class OutputSettings:
 
     vtp: bool = True
     flagged_csv: bool = True
+    compressor: str = "lz4"
+
+    def validate(self) -> None:
+        """Raise :class:`SettingsError` for an unknown compressor."""
+        _choice("output.compressor", self.compressor, ("lz4", "zlib", "none"))
 
 
 @dataclass
@@ -77,6 +82,7 @@ class Settings:
     def validate(self) -> Settings:
         """Check every section; returns self."""
         self.discontinuities.validate()
+        self.output.validate()
         return self
 
     def to_dict(self) -> dict[str, Any]:

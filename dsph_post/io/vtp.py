@@ -29,10 +29,13 @@ def write_vtp(
     points: np.ndarray,
     point_arrays: dict[str, np.ndarray],
     field_arrays: dict[str, np.ndarray] | None = None,
+    compressor: str = "lz4",
 ) -> None:
     """Write one part: a vertex cell per particle, ``point_arrays`` as point data.
 
-    ``field_arrays`` (e.g. ``TimeValue``) go to the field data. Written atomically.
+    ``field_arrays`` (e.g. ``TimeValue``) go to the field data. ``compressor`` is ``lz4``
+    (default: fast, read by ParaView 5.2 and newer), ``zlib`` (smaller, slower) or
+    ``none``. Written atomically.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
@@ -59,7 +62,14 @@ def write_vtp(
         writer.SetInputData(poly)
         writer.SetDataModeToAppended()
         writer.EncodeAppendedDataOff()
-        writer.SetCompressorTypeToZLib()
+        if compressor == "lz4":
+            writer.SetCompressorTypeToLZ4()
+        elif compressor == "zlib":
+            writer.SetCompressorTypeToZLib()
+        elif compressor == "none":
+            writer.SetCompressorTypeToNone()
+        else:
+            raise ValueError(f"unknown compressor {compressor!r}: lz4, zlib or none")
         if writer.Write() != 1:
             raise OSError(f"{path}: VTK failed to write the file")
 
