@@ -530,9 +530,9 @@ def test_sloshing_moves_consistently_and_stays_in_the_tank(written):
 # --------------------------------------------------------------------------------------
 
 
-@pytest.mark.skipif(not SAMPLE.is_dir(), reason="sample_data not generated yet")
 def test_sample_data_regenerates_byte_for_byte(tmp_path):
     # the Makefile's command: dsph-post synth sloshing --dp 0.004 --parts 10 --seed 1
+    assert SAMPLE.is_dir(), "sample_data/CaseSloshing_out is committed; make sample-data"
     fresh = write_run(scene_sloshing(dp=0.004, parts=10, seed=1), tmp_path / "CaseSloshing_out")
     assert digests(fresh) == digests(SAMPLE)
     size = sum(p.stat().st_size for p in SAMPLE.rglob("*") if p.is_file())
