@@ -362,11 +362,6 @@ def test_period_between_2h_and_4h_in_3d_counts_each_particle_once():
     assert np.unique(key).size == key.size
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="image selection box lo = min - support is rounded: an image exactly at r = 2h "
-    "across the period is dropped by the fast search (and only one side sees the pair)",
-)
 def test_periodic_pair_at_exactly_support_is_kept():
     # r_ij == support exactly (in float64, through the image); METHOD.md: r_ij <= 2h inclusive
     sup, period = 0.07055103220053213, 2.851930605204402
@@ -434,3 +429,18 @@ def test_stages_on_a_mixed_frame():
         assert np.all(arr[name][ptype != 3] == -1), name
     np.testing.assert_array_equal(arr["disc_sigma"][fluid], res.disc_sigma)
     assert np.isnan(arr["disc_sigma"][ptype != 3]).all()
+
+
+def test_one_very_long_sequence_needs_memory_in_proportion():
+    """The FDR table is one row per distinct m, not (n/2)^2: L = 17,000 stays small and fast."""
+    import tracemalloc
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=17_000)
+    x[9_000:] += 40.0
+    tracemalloc.start()
+    res = fdr.detect(x, np.array([0, x.size]))
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 100e6, peak
+    assert 9_000 in res.breaks_of(0)

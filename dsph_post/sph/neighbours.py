@@ -265,8 +265,11 @@ def find_neighbours(
     pts = [p]
     src = [np.arange(n, dtype=np.int64)]
     if shifts and n:
-        lo = p.min(axis=0) - support
-        hi = p.max(axis=0) + support
+        # Grown by the same margin as the query: an image at exactly r = support must not
+        # be lost to the rounding of the box edge (the exact r <= support test follows).
+        grow = support * (1 + _QUERY_MARGIN)
+        lo = p.min(axis=0) - grow
+        hi = p.max(axis=0) + grow
         for shift in shifts:
             q = p + shift
             keep = np.all((q >= lo) & (q <= hi), axis=1)

@@ -358,10 +358,13 @@ def detect(
         # FDR step: |d| sorted descending (ties by index), thresholds t_k = sigma z(qk/2m)
         order = np.argsort(np.where(use, -absd, np.inf), axis=1, kind="stable")
         dsort = np.take_along_axis(absd, order, axis=1)
-        ztab = np.full((half + 1, half), np.nan)
-        for mm in np.unique(m):  # one table row per distinct m, not per particle
-            ztab[mm, :mm] = fdr_quantiles(int(mm), q, fdr_quantile)
-        t = sig[:, None] * ztab[m]
+        # one table row per distinct m (not per particle, and not one per possible m, which
+        # would be quadratic in the padded length)
+        m_values, m_row = np.unique(m, return_inverse=True)
+        ztab = np.full((m_values.size, half), np.nan)
+        for i, mm in enumerate(m_values):
+            ztab[i, :mm] = fdr_quantiles(int(mm), q, fdr_quantile)
+        t = sig[:, None] * ztab[m_row]
         kk = np.arange(1, half + 1)[None, :]
         crit = (dsort >= t) & ~degenerate[:, None]  # NaN thresholds (k > m) compare False
         k_f = np.max(np.where(crit, kk, 0), axis=1)
