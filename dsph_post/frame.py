@@ -106,6 +106,46 @@ class CaseConstants:
     domain_max: tuple[float, float, float] | None = None
     source: Path | None = None
 
+    def validated(self) -> CaseConstants:
+        """Check every constant a stage uses; returns self.
+
+        Raises
+        ------
+        InputError
+            Naming :attr:`source`: a non-finite value, h, dp, B, gamma, rho0 or a mass that
+            is not positive, a negative viscosity or TimeOut, an unknown kernel, a negative
+            particle count.
+        """
+        positive = {
+            "h": self.h,
+            "dp": self.dp,
+            "b": self.b,
+            "gamma": self.gamma,
+            "rhop0": self.rho0,
+            "massfluid": self.massfluid,
+            "massbound": self.massbound,
+        }
+        non_negative = {"Visco": self.visco, "ViscoBoundFactor": self.visco_bound_factor}
+        if self.time_out is not None:
+            non_negative["TimeOut"] = self.time_out
+        for name, value in {**positive, **non_negative, "gravity": sum(self.gravity)}.items():
+            if not math.isfinite(value):
+                raise InputError(self.source, f"case constant {name} is not a finite number")
+        for name, value in positive.items():
+            if value <= 0:
+                raise InputError(self.source, f"case constant {name} = {value:g} must be positive")
+        for name, value in non_negative.items():
+            if value < 0:
+                raise InputError(self.source, f"case constant {name} = {value:g} is negative")
+        if self.kernel not in KERNEL_NAMES:
+            raise InputError(
+                self.source, f"unknown kernel {self.kernel} (1 cubic spline, 2 Wendland)"
+            )
+        counts = (self.casenfixed, self.casenmoving, self.casenfloat, self.casenfluid)
+        if min(counts) < 0:
+            raise InputError(self.source, f"negative particle counts {counts}")
+        return self
+
     @property
     def cs0(self) -> float:
         """Speed of sound at rest, ``sqrt(gamma b / rho0)``."""

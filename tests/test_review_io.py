@@ -136,11 +136,6 @@ def test_vtp_has_every_array_and_the_bi4_time(run2d: Path, tmp_path: Path):
 # --------------------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="b < 0 or rhop0 = 0: math error in CaseConstants.cs0, "
-    "traceback and exit 1; the XML reader does not check signs",
-)
 @pytest.mark.parametrize("tag,value", [("b", "-549360"), ("rhop0", "0")])
 def test_negative_b_or_zero_rho0_is_a_clean_error(run2d, tmp_path, tag, value):
     run = copy_run(run2d, tmp_path / "run", parts=[0])
@@ -148,22 +143,12 @@ def test_negative_b_or_zero_rho0_is_a_clean_error(run2d, tmp_path, tag, value):
     assert_clean_error(invoke("info", run), EXIT_BAD_INPUT, f"{CASE}.xml", tag)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="h = 0 is accepted by info and the XML reader; run "
-    "fails later with 'support radius must be positive' that names no file",
-)
 def test_zero_h_names_the_case_file(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0])
     edit_constant(run / f"{CASE}.xml", "h", "0")
     assert_clean_error(invoke("info", run), EXIT_BAD_INPUT, f"{CASE}.xml", "h")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="massfluid = 0 is blamed on every part file "
-    "('array Mass has zero or negative values'), exit 1, not on the XML",
-)
 def test_zero_massfluid_names_the_case_file(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0, 1])
     edit_constant(run / f"{CASE}.xml", "massfluid", "0")

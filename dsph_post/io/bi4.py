@@ -702,7 +702,7 @@ def read_head(path: str | Path) -> CaseConstants:
         domain_min=tuple(float(c) for c in pmin) if pmin is not None else None,
         domain_max=tuple(float(c) for c in pmax) if pmax is not None else None,
         source=path,
-    )
+    ).validated()
 
 
 @dataclass

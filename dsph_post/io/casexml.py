@@ -174,6 +174,8 @@ def read_case_xml(path: str | Path) -> CaseConstants:
     if kernel not in (1, 2):
         raise InputError(path, f"parameter Kernel is {kernel}, expected 1 (cubic) or 2 (Wendland)")
     dp = const("dp")
+    if dp <= 0:
+        raise InputError(path, f"case constant dp = {dp:g} must be positive")
     data2d_el = consts.find("data2d")
     data2d = _bool(data2d_el.get("value")) if data2d_el is not None else False
     posy_el = consts.find("data2dposy")
@@ -275,7 +277,7 @@ def read_case_xml(path: str | Path) -> CaseConstants:
         domain_min=pos_min,  # type: ignore[arg-type]
         domain_max=pos_max,  # type: ignore[arg-type]
         source=path,
-    )
+    ).validated()
 
 
 def _r(v: float) -> str:
