@@ -110,13 +110,17 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
     else:
         out("constants   none found (case XML or Part_Head.ibi4)")
     nums = [p.number for p in run.parts]
+    in_parts = {f for p in run.parts for f in p.secondary}
+    secondary = [
+        s.label for s in run.series if s is not run.primary and in_parts & set(s.files.values())
+    ]
     times = [p.time for p in run.parts]
     out(f"series      {', '.join(s.label + f' ({len(s.files)})' for s in run.series)}")
     out(
         f"reading     {run.primary.label}"
         + (
-            " + extras merged by Idp"
-            if any(p.secondary for p in run.parts) and run.merge_extra
+            "; arrays only in " + ", ".join(secondary) + " are merged by Idp"
+            if secondary and run.merge_extra
             else ""
         )
     )
@@ -223,7 +227,8 @@ def run(
         f"{result.seconds:.2f} s{extra} -> {result.out_dir}"
     )
     if result.failed:
-        sys.exit(EXIT_PARTS_FAILED)
+        # Nothing usable written: that is bad input, not a partial success.
+        sys.exit(EXIT_BAD_INPUT if counts["done"] + counts["skipped"] == 0 else EXIT_PARTS_FAILED)
 
 
 @main.group()

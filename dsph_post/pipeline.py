@@ -90,10 +90,17 @@ def file_digest(path: Path) -> str:
 
 
 def _inputs_of(run: RunDir, entry: PartEntry) -> dict[str, str]:
+    """Fingerprints of what a part's results depend on.
+
+    Its files, the constants, and its time (which may come from Run.out or TimeOut, so a
+    new Run.out changes it).
+    """
     files = [entry.path, *entry.secondary]
     if run.constants_source is not None:
         files.append(run.constants_source)
-    return {str(p.resolve()): file_digest(p) for p in files}
+    inputs = {str(p.resolve()): file_digest(p) for p in files}
+    inputs["time"] = f"{entry.time!r} ({entry.time_source})"
+    return inputs
 
 
 def _check_out_dir(run: RunDir, out_dir: Path) -> None:
@@ -112,10 +119,14 @@ def _load_manifest(out_dir: Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         log.warning("%s: unreadable manifest (%s); every part is recomputed", path, exc)
         return None
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts", []), list):
+        log.warning("%s: not a dsph-post manifest; every part is recomputed", path)
+        return None
+    return manifest
 
 
 def _json_safe(value: Any) -> Any:
@@ -245,21 +256,28 @@ def run_pipeline(
     stages = plan(requests)
     _check_out_dir(run, out_dir)
     entries = run.select(parts)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise SettingsError(f"{out_dir}: -o names an existing file, not a folder")
     out_dir.mkdir(parents=True, exist_ok=True)
 
     stage_names = [s.name for s in stages]
     old = _load_manifest(out_dir)
-    reusable: dict[int, dict[str, Any]] = {}
+    earlier: dict[int, dict[str, Any]] = {}
     if (
         old is not None
-        and not force
         and old.get("version") == __version__
         and old.get("input") == str(run.root.resolve())
         and old.get("source_series") == (run.primary.label if run.primary else "")
         and old.get("settings_fingerprint") == settings.fingerprint()
         and old.get("stages") == stage_names
     ):
-        reusable = {p["part"]: p for p in old.get("parts", []) if p.get("status") == "done"}
+        earlier = {
+            p["part"]: p
+            for p in old["parts"]
+            if isinstance(p, dict) and p.get("status") == "done" and isinstance(p.get("part"), int)
+        }
+    # --force recomputes the selected parts; the others of the same run stay in the series.
+    reusable = {} if force else earlier
     manifest: dict[str, Any] = {
         "tool": "dsph-post",
         "version": __version__,
@@ -278,7 +296,7 @@ def run_pipeline(
         "parts": [],
     }
     # Parts of an earlier batch that this one does not touch stay in the series.
-    kept = {n: p for n, p in reusable.items() if n not in {e.number for e in entries}}
+    kept = {n: p for n, p in earlier.items() if n not in {e.number for e in entries}}
     records: dict[int, dict[str, Any]] = dict(kept)
     outcomes: list[PartOutcome] = []
 
@@ -286,7 +304,6 @@ def run_pipeline(
         manifest["parts"] = [records[n] for n in sorted(records)]
         write_text_atomic(out_dir / MANIFEST, json.dumps(_json_safe(manifest), indent=1))
 
-    warned_fluid_only = False
     for entry in entries:
         inputs = _inputs_of(run, entry)
         prev = reusable.get(entry.number)
@@ -297,6 +314,9 @@ def run_pipeline(
         ):
             records[entry.number] = prev
             outcome = PartOutcome(entry.number, "skipped", "unchanged", prev.get("summary", {}))
+            notes = list(prev.get("notes", []))
+            if prev.get("summary", {}).get("fluid_only"):
+                notes.insert(0, FLUID_ONLY_WARNING)
         else:
             try:
                 ctx = process_part(run, entry, settings, stages)
@@ -310,14 +330,12 @@ def run_pipeline(
                     "inputs": inputs,
                 }
                 outcome = PartOutcome(entry.number, "failed", str(exc))
+                notes = []
             else:
                 row = _summary_row(ctx, entry)
-                if row["fluid_only"] and not warned_fluid_only:
-                    manifest["warnings"].append(FLUID_ONLY_WARNING)
-                    warned_fluid_only = True
-                for note in ctx.frame.notes:
-                    if note not in manifest["warnings"]:
-                        manifest["warnings"].append(note)
+                notes = list(ctx.frame.notes)
+                if row["fluid_only"]:
+                    notes.insert(0, FLUID_ONLY_WARNING)
                 records[entry.number] = {
                     "part": entry.number,
                     "time": ctx.frame.time,
@@ -327,8 +345,12 @@ def run_pipeline(
                     "inputs": inputs,
                     "outputs": written,
                     "summary": row,
+                    "notes": list(ctx.frame.notes),
                 }
                 outcome = PartOutcome(entry.number, "done", "", row)
+        for note in notes:
+            if note not in manifest["warnings"]:
+                manifest["warnings"].append(note)
         save_manifest()
         outcomes.append(outcome)
         if on_part is not None:

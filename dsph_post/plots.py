@@ -49,6 +49,8 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("input"), str):
+        raise InputError(manifest_path, "not a dsph-post manifest (no 'input' run directory)")
     settings = _settings_from(manifest)
     run = discover(
         manifest["input"],

@@ -89,14 +89,9 @@ class Settings:
         """Plain nested dict (for the manifest)."""
         return dataclasses.asdict(self)
 
-    def analysis_dict(self) -> dict[str, Any]:
-        """The settings that change a part's results (the manifest's skip key)."""
-        out = self.to_dict()
-        return {"input": out["input"], "discontinuities": out["discontinuities"]}
-
     def fingerprint(self) -> str:
-        """Hash of :meth:`analysis_dict`."""
-        text = json.dumps(self.analysis_dict(), sort_keys=True)
+        """Hash of every setting: the manifest's skip key (outputs depend on all of them)."""
+        text = json.dumps(self.to_dict(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def update(self, values: dict[str, Any], origin: str = "settings") -> Settings:
@@ -140,7 +135,15 @@ def load_settings(path: str | Path | None = None) -> Settings:
             values = tomllib.loads(path.read_text(encoding="utf-8"))
         except OSError as exc:
             raise SettingsError(f"{path}: cannot read settings file: {exc.strerror}") from exc
+        except UnicodeDecodeError as exc:
+            raise SettingsError(
+                f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+            ) from exc
         except tomllib.TOMLDecodeError as exc:
             raise SettingsError(f"{path}: not valid TOML: {exc}") from exc
         settings.update(values, origin=str(path))
+        try:
+            return settings.validate()
+        except SettingsError as exc:
+            raise SettingsError(f"{path}: {exc}") from exc
     return settings.validate()

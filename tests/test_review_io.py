@@ -1,5 +1,5 @@
 """Adversarial review of the input side and the batch (run directories in odd shapes, bad
-constants, manifest skip/resume). Tests marked xfail(strict=True) demonstrate open bugs."""
+constants, manifest skip/resume). Each finding of the review is a test here; all were fixed."""
 
 from __future__ import annotations
 
@@ -157,11 +157,6 @@ def test_zero_massfluid_names_the_case_file(run2d, tmp_path):
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a settings file that is not UTF-8: UnicodeDecodeError "
-    "traceback (load_settings catches only OSError and TOMLDecodeError)",
-)
 def test_binary_settings_file_is_a_clean_error(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0])
     bad = tmp_path / "s.toml"
@@ -171,11 +166,6 @@ def test_binary_settings_file_is_a_clean_error(run2d, tmp_path):
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a manifest.json that is valid JSON but not an object: "
-    "AttributeError traceback in run_pipeline (_load_manifest)",
-)
 def test_non_object_manifest_is_ignored_or_a_clean_error(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0])
     out = tmp_path / "out"
@@ -186,11 +176,6 @@ def test_non_object_manifest_is_ignored_or_a_clean_error(run2d, tmp_path):
     assert res.exit_code in (0, EXIT_BAD_INPUT), res.output
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="every part failed but exit code is 1 ('some parts "
-    "failed, the others are written'): nothing was written, should be 2",
-)
 def test_a_batch_where_every_part_fails_exits_2(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0, 1])
     for k in (0, 1):
@@ -224,33 +209,18 @@ def _partall_and_rich_partfluid(run2d: Path, dst: Path, extra_in_partall: bool) 
     return run
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="series ranked by average file size, not particle "
-    "count: a PartFluid with many arrays beats PartAll and the run is fluid-only",
-)
 def test_partall_is_primary_over_a_larger_partfluid(run2d, tmp_path):
     run = _partall_and_rich_partfluid(run2d, tmp_path / "run", extra_in_partall=False)
     rd = discover(run)
     assert rd.primary.prefix == "PartAll", rd.primary.label
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="_merge_extras raises when the secondary has particles "
-    "the primary lacks: --source PartFluid with PartAll beside fails every part",
-)
 def test_source_partfluid_with_a_partall_secondary(run2d, tmp_path):
     run = _partall_and_rich_partfluid(run2d, tmp_path / "run", extra_in_partall=True)
     res = invoke("run", run, "-o", tmp_path / "out", "--source", "PartFluid")
     assert res.exit_code == 0, res.output
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a bi4 file whose Cpart disagrees with its file name is "
-    "used silently: the .pvd gets two datasets at the same time, out of order",
-)
 def test_part_file_holding_another_part_is_caught(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0, 1, 2])
     shutil.copy(run2d / "data" / "Part_0001.bi4", run / "data" / "Part_0003.bi4")
@@ -271,11 +241,6 @@ def test_csv_time_reported_by_info_is_the_time_used(allvars, run2d, tmp_path):
     assert pvd_entries(tmp_path / "out")[0][0] == "0.500056"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="discover ignores the CSV TimeStep: info reports "
-    "TimeOut x part (0.5 s) and warns of it, while the run uses 0.500056 s",
-)
 def test_info_on_csv_reports_the_file_time(allvars, run2d, tmp_path):
     run = tmp_path / "csv"
     run.mkdir()
@@ -291,11 +256,6 @@ def test_info_on_csv_reports_the_file_time(allvars, run2d, tmp_path):
 # --------------------------------------------------------------------------------------
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="output settings are not in the skip key: vtp = false, "
-    "then a re-run with vtp = true skips every part, writes no .vtp, empty .pvd",
-)
 def test_rerun_after_turning_vtp_on_writes_the_vtp(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0, 1])
     off = tmp_path / "off.toml"
@@ -305,11 +265,6 @@ def test_rerun_after_turning_vtp_on_writes_the_vtp(run2d, tmp_path):
     assert len(pvd_entries(tmp_path / "out")) == 2
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="--force with --parts drops every other part from the "
-    ".pvd, summary and manifest (their .vtp stay on disk, unreferenced)",
-)
 def test_force_one_part_keeps_the_others_in_the_series(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=range(3))
     out = tmp_path / "out"
@@ -318,11 +273,6 @@ def test_force_one_part_keeps_the_others_in_the_series(run2d, tmp_path):
     assert len(pvd_entries(out)) == 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Run.out is not an input fingerprint: a Run.out added or "
-    "changed after a PartVTK run leaves the old (TimeOut x part) times in place",
-)
 def test_rerun_after_run_out_appears_updates_the_times(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0, 1], vtk=True, bi=False)
     (run / "Run.out").unlink()
@@ -334,11 +284,6 @@ def test_rerun_after_run_out_appears_updates_the_times(run2d, tmp_path):
     assert pvd_entries(out)[1][0] == "0.010019"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="unknown times (no Run.out, no TimeOut: Part_Head only) "
-    'give timestep="nan" in the .pvd, and "None" for parts skipped on a re-run',
-)
 def test_unknown_times_never_reach_the_pvd_as_nan_or_none(run2d, tmp_path):
     run = tmp_path / "nt"
     (run / "particles").mkdir(parents=True)
@@ -352,11 +297,6 @@ def test_unknown_times_never_reach_the_pvd_as_nan_or_none(run2d, tmp_path):
         assert t not in ("nan", "None")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the fluid-only warning is added only when a part is "
-    "processed: a re-run that skips every part drops it from manifest and summary",
-)
 def test_fluid_only_warning_survives_a_rerun(run2d, tmp_path):
     run = copy_run(run2d, tmp_path / "run", parts=[0], vtk=True, bi=False)
     out = tmp_path / "out"

@@ -69,6 +69,7 @@ class PartEntry:
     path: Path
     time_source: str
     secondary: list[Path] = field(default_factory=list)
+    problem: str = ""  # set when discovery already knows the part cannot be used
 
 
 @dataclass
@@ -115,6 +116,8 @@ class RunDir:
 
     def load(self, entry: PartEntry) -> Frame:
         """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
+        if entry.problem:
+            raise InputError(entry.path, entry.problem)
         raw = read_raw(entry.path)
         if raw.time is None and np.isfinite(entry.time):
             raw.time = entry.time
@@ -140,18 +143,27 @@ def _merge_extras(frame: Frame, path: Path, constants: CaseConstants | None) -> 
     where = np.clip(where, 0, frame.n - 1)
     found = frame.idp[where] == other.idp
     if not found.all():
-        raise InputError(path, f"{np.count_nonzero(~found)} Idp values are not in {frame.source}")
+        # The secondary has particles the primary lacks (PartAll beside a PartFluid primary):
+        # merge those both have.
+        frame.notes.append(
+            f"{path}: {np.count_nonzero(~found)} particle(s) not in {frame.source.name} "
+            "left out of the merge"
+        )
+        where = where[found]
+        other_pos = other.pos[found]
+        new = {name: arr[found] for name, arr in new.items()}
+    else:
+        other_pos = other.pos
     scale = max(float(np.max(np.abs(frame.pos))), 1.0)
-    worst = float(np.max(np.abs(frame.pos[where] - other.pos)))
+    worst = float(np.max(np.abs(frame.pos[where] - other_pos))) if where.size else 0.0
     if worst > MERGE_POS_TOL * scale:
         msg = (
             f"positions differ from {frame.source.name} by up to {worst:.3g} m: "
             "not the same instant, extra arrays not merged"
         )
         frame.notes.append(f"{path}: {msg}")
-        log.warning("%s: %s", path, msg)
         return
-    complete = other.n == frame.n
+    complete = where.size == frame.n
     for name, arr in new.items():
         if name == "Press":
             frame.press = frame.press.copy()
@@ -231,11 +243,32 @@ def _part_times(folders: list[Path]) -> tuple[dict[int, float], Path | None]:
     return {}, None
 
 
+def _particle_count(series: Series) -> int:
+    """Particles in the series' first file, from its header (0 when it cannot tell)."""
+    from . import partcsv
+
+    path = series.files[min(series.files)]
+    try:
+        if series.fmt == "partvtk":
+            with path.open("rb") as fh:
+                m = re.search(rb"\nPOINTS\s+(\d+)", fh.read(4096))
+            return int(m.group(1)) if m else 0
+        if series.fmt == "partcsv":
+            summary = partcsv.read_header(path).summary or {}
+            if "Np" in summary:
+                return int(summary["Np"])
+            with path.open("rb") as fh:
+                return sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
+    except (OSError, ValueError, InputError):
+        return 0
+    return 0
+
+
 def _rank(series: Series) -> tuple:
+    """bi4 first, then PartVTK, then CSV; within a format the most particles (PartAll)."""
     order = {"bi4": 0, "partvtk": 1, "partcsv": 2}[series.fmt]
-    # More particles first: PartAll before PartFluid; judged by file size.
-    size = sum(p.stat().st_size for p in series.files.values()) / max(len(series.files), 1)
-    return (order, -size, series.prefix)
+    count = 0 if series.fmt == "bi4" else _particle_count(series)
+    return (order, -count, series.prefix)
 
 
 def discover(
@@ -296,29 +329,32 @@ def discover(
     times, times_source = _part_times(folders)
     parts: list[PartEntry] = []
     for number in sorted(primary.files):
-        file = primary.files[number]
-        if primary.fmt == "bi4":
-            time, tsrc = float("nan"), "file"
-        elif number in times:
-            time, tsrc = times[number], times_source.name
-        elif constants is not None and constants.time_out:
-            time, tsrc = number * constants.time_out, "TimeOut x part"
-        else:
-            time, tsrc = float("nan"), "unknown"
         extra = [s.files[number] for s in secondary if number in s.files]
-        parts.append(PartEntry(number, time, file, tsrc, extra))
-    if primary.fmt == "bi4":
-        for entry in parts:
-            try:
-                entry.time = _bi4_time(entry.path)
-            except InputError as exc:
-                # Reported when the part is processed; one broken part does not stop the rest.
-                entry.time, entry.time_source = float("nan"), "unreadable"
-                warnings.append(str(exc))
-    if any(p.time_source == "TimeOut x part" for p in parts):
-        warnings.append("part times taken as TimeOut x part number (no Run.out / RunPARTs.csv)")
-    if any(p.time_source == "unknown" for p in parts):
-        warnings.append("physical times unknown for some parts (no Run.out, no TimeOut)")
+        parts.append(PartEntry(number, float("nan"), primary.files[number], "unknown", extra))
+    for entry in parts:
+        _set_time(entry, primary.fmt, times, times_source, constants, warnings)
+    sources = {p.time_source for p in parts}
+    if "TimeOut x part" in sources:
+        warnings.append(
+            "some part times are TimeOut x part number (not in the part files, Run.out or "
+            "RunPARTs.csv)"
+        )
+    if "part number" in sources:
+        warnings.append(
+            "physical times unknown for some parts (no time in the files, no Run.out, no "
+            "TimeOut): the part number is used as the time"
+        )
+    timed = [p for p in parts if np.isfinite(p.time) and not p.problem]
+    back = [b.number for a, b in zip(timed, timed[1:], strict=False) if b.time <= a.time]
+    if back:
+        warnings.append(
+            f"part times do not increase with the part number at part(s) {_ranges(back)}"
+        )
+    if constants_source is not None and constants_source.suffix.lower() == ".ibi4":
+        warnings.append(
+            "constants from Part_Head.ibi4, which holds no kernel and no floating masses: "
+            "Wendland and massbound assumed (give --case <Case>.xml to be exact)"
+        )
 
     numbers = sorted(primary.files)
     gaps = sorted(set(range(numbers[0], numbers[-1] + 1)) - set(numbers))
@@ -346,11 +382,46 @@ def discover(
     )
 
 
-def _bi4_time(path: Path) -> float:
-    raw = read_raw(path)
-    if raw.time is None:
-        raise InputError(path, "the bi4 part has no TimeStep value")
-    return float(raw.time)
+def _set_time(
+    entry: PartEntry,
+    fmt: str,
+    times: dict[int, float],
+    times_source: Path | None,
+    constants: CaseConstants | None,
+    warnings: list[str],
+) -> None:
+    """Physical time of a part: the file's own, else Run.out, else TimeOut x part, else N."""
+    from . import partcsv
+
+    try:
+        if fmt == "bi4":
+            raw = read_raw(entry.path)
+            if raw.time is None:
+                raise InputError(entry.path, "the bi4 part has no TimeStep value")
+            if raw.part is not None and raw.part != entry.number:
+                entry.problem = (
+                    f"the file name says part {entry.number} but the file holds part "
+                    f"{raw.part} (t = {raw.time:g} s): a misnamed copy?"
+                )
+            entry.time, entry.time_source = float(raw.time), "file"
+            return
+        if fmt == "partcsv":
+            time = partcsv.read_header(entry.path).time
+            if time is not None:
+                entry.time, entry.time_source = float(time), "file"
+                return
+    except InputError as exc:
+        # Reported when the part is processed; one broken part does not stop the rest.
+        entry.problem = exc.problem
+        entry.time_source = "unreadable"
+        warnings.append(str(exc))
+        return
+    if entry.number in times:
+        entry.time, entry.time_source = times[entry.number], times_source.name
+    elif constants is not None and constants.time_out:
+        entry.time, entry.time_source = entry.number * constants.time_out, "TimeOut x part"
+    else:
+        entry.time, entry.time_source = float(entry.number), "part number"
 
 
 def _ranges(numbers: list[int]) -> str:
