@@ -431,6 +431,9 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
         if arr.shape[:1] != (n,):
             raise InputError(path, f"array '{name}' has {arr.shape[0]} rows, expected {n}")
         extra[name] = arr[order]
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            bad = int(np.count_nonzero(~np.isfinite(arr).reshape(n, -1).all(axis=1)))
+            notes.append(f"array '{name}' has NaN or infinite values for {bad} particle(s)")
 
     time = raw.time if raw.time is not None else float("nan")
     for note in notes:

@@ -147,3 +147,10 @@ def test_types_disagreeing_with_the_case_are_noted(allvars: Path, run2d: Path, r
     wrong = read_case_xml(run3d / "CasePendulum.xml")
     notes = read_frame(allvars / "vtkAll_0050.vtk", wrong).notes
     assert any("disagrees with the Idp ranges" in n for n in notes)
+
+
+def test_nan_in_an_extra_array_is_noted():
+    vor = np.zeros((4, 3), np.float32)
+    vor[2, 1] = np.nan
+    f = build_frame(raw(Vor=vor))
+    assert any("'Vor' has NaN or infinite values for 1 particle" in n for n in f.notes)
