@@ -84,6 +84,21 @@ TYPES: dict[int, tuple[str, int]] = {
     T_FLOAT3: ("f4", 3),
     T_DOUBLE3: ("f8", 3),
 }
+
+#: struct format character of each numpy base type (reading and writing values).
+_STRUCT = {
+    "i1": "b",
+    "u1": "B",
+    "i2": "h",
+    "u2": "H",
+    "i4": "i",
+    "u4": "I",
+    "i8": "q",
+    "u8": "Q",
+    "f4": "f",
+    "f8": "d",
+}
+
 TYPE_NAMES = {
     T_TEXT: "text",
     T_BOOL: "bool",
@@ -255,18 +270,7 @@ def _read_value(rd: _Reader, code: int, name: str):
     if code not in TYPES:
         raise rd.fail(f"value '{name}' has unknown type code {code}")
     base, ncomp = TYPES[code]
-    fmt = {
-        "i1": "b",
-        "u1": "B",
-        "i2": "h",
-        "u2": "H",
-        "i4": "i",
-        "u4": "I",
-        "i8": "q",
-        "u8": "Q",
-        "f4": "f",
-        "f8": "d",
-    }[base]
+    fmt = _STRUCT[base]
     vals = rd.unpack(fmt * ncomp, what)
     return vals[0] if ncomp == 1 else tuple(vals)
 
@@ -797,19 +801,6 @@ def read_partout(path: str | Path) -> PartOut:
 # ---------------------------------------------------------------------------------------
 # Writing
 # ---------------------------------------------------------------------------------------
-
-_STRUCT = {
-    "i1": "b",
-    "u1": "B",
-    "i2": "h",
-    "u2": "H",
-    "i4": "i",
-    "u4": "I",
-    "i8": "q",
-    "u8": "Q",
-    "f4": "f",
-    "f8": "d",
-}
 
 
 def _s(text: str | bytes) -> bytes:
