@@ -249,3 +249,13 @@ def test_real_part_fast_equals_reference(allvars):
     # METHOD.md 3.3: the literal reading flags many more particles than the inside one
     assert flagged["all"] > 1.5 * flagged["inside"]
     assert 0.0 < flagged["inside"] < 0.6
+
+
+def test_operating_point_for_the_accuracy_targets():
+    """512-sample scene-1 signals: recall >= 0.9 at 12 sigma with false alarms <= 5% holds at
+    q = 0.04 with pooled sigma (docs/detector.md); METHOD.md's default q = 0.025 stays below
+    0.9 at 12 sigma (the coif1 response bound above), which this pins too."""
+    point = {"q": 0.04, "sigma": "pooled"}
+    assert run_trials(512, 12.0, 4000, 11, point, lo=2) >= 0.9
+    assert run_trials(512, 0.0, 4000, 12, point) <= 0.05
+    assert run_trials(512, 12.0, 4000, 11, {}, lo=2) < 0.9
