@@ -200,16 +200,28 @@ def run(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"
     )
 
+    def on_start(total: int) -> None:
+        bar.total = total
+        bar.refresh()
+
     def on_part(outcome) -> None:
         bar.update(1)
         if outcome.status == "failed":
             tqdm.write(
-                f"dsph-post: part {outcome.part:04d} failed: {outcome.message}", file=sys.stderr
+                f"dsph-post: part {outcome.part:04d} failed: {_one_line(outcome.message)}",
+                file=sys.stderr,
             )
 
     try:
         result = run_pipeline(
-            path, out_dir, settings, parts=parts, requests=requests, force=force, on_part=on_part
+            path,
+            out_dir,
+            settings,
+            parts=parts,
+            requests=requests,
+            force=force,
+            on_part=on_part,
+            on_start=on_start,
         )
     finally:
         bar.close()

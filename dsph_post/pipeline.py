@@ -222,6 +222,7 @@ def run_pipeline(
     requests: Iterable[str] | None = None,
     force: bool = False,
     on_part: Callable[[PartOutcome], None] | None = None,
+    on_start: Callable[[int], None] | None = None,
 ) -> RunResult:
     """Process the parts of the run at ``path`` into ``out_dir``.
 
@@ -241,6 +242,8 @@ def run_pipeline(
         Recompute parts even when the manifest says they are unchanged.
     on_part : callable, optional
         Called with each part's :class:`PartOutcome` (the CLI's progress bar).
+    on_start : callable, optional
+        Called once with the number of parts selected, before the first is processed.
     """
     start = time.perf_counter()
     settings = (settings or Settings()).validate()
@@ -299,6 +302,8 @@ def run_pipeline(
     kept = {n: p for n, p in earlier.items() if n not in {e.number for e in entries}}
     records: dict[int, dict[str, Any]] = dict(kept)
     outcomes: list[PartOutcome] = []
+    if on_start is not None:
+        on_start(len(entries))
 
     def save_manifest() -> None:
         manifest["parts"] = [records[n] for n in sorted(records)]
