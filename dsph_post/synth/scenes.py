@@ -258,15 +258,16 @@ def tank_lattice(
     top = nzt if lid else nzt
     # wall lattice indices (i along x from the left inner wall, k along z from the floor)
     i_all = np.arange(-(wall_layers - 1), nxc + wall_layers)
-    bottom = [(i, -m) for m in layers for i in i_all]
     cols_k = np.arange(1, top + (1 if not lid else 0))
-    sides = [(-m, k) for m in layers for k in cols_k] + [
-        (nxc + m, k) for m in layers for k in cols_k
-    ]
-    cells = np.array(bottom + sides, dtype=np.int64)
+
+    def grid(i, k):  # every (i, k) pair, as rows
+        ii_, kk_ = np.meshgrid(np.asarray(i), np.asarray(k))
+        return np.column_stack([ii_.ravel(), kk_.ravel()]).astype(np.int64)
+
+    parts = [grid(i_all, -layers), grid(-layers, cols_k), grid(nxc + layers, cols_k)]
     if lid:
-        lid_cells = np.array([(i, top + m) for m in layers for i in i_all], dtype=np.int64)
-        cells = np.vstack([cells, lid_cells])
+        parts.append(grid(i_all, top + layers))
+    cells = np.vstack(parts)
     order = np.lexsort((cells[:, 0], cells[:, 1]))
     cells = cells[order]
     walls = np.column_stack([x0 + cells[:, 0] * dp, cells[:, 1] * dp])
