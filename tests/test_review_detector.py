@@ -15,6 +15,7 @@ import pywt
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
+from test_detector import FIELDS
 
 from dsph_post.frame import CaseConstants, Frame
 from dsph_post.settings import Settings
@@ -22,18 +23,6 @@ from dsph_post.sph.neighbours import find_neighbours, reference_neighbours
 from dsph_post.sph.sequences import sequences
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.wavelets import fdr
-
-FIELDS = (
-    "seq_len",
-    "disc_count",
-    "disc_first",
-    "disc_sigma",
-    "disc_threshold",
-    "disc_status",
-    "n_coeffs",
-    "break_offsets",
-    "breaks",
-)
 
 
 def csr(seqs):
