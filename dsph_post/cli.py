@@ -173,6 +173,9 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
 @SOURCE_OPTION
 @CASE_OPTION
 @click.option("--force", is_flag=True, help="Recompute parts the manifest says are unchanged.")
+@click.option(
+    "-j", "--jobs", type=click.IntRange(min=1), default=None, help="Parts processed at once."
+)
 @_errors_to_messages
 def run(
     path: Path,
@@ -183,6 +186,7 @@ def run(
     source: str | None,
     case: Path | None,
     force: bool,
+    jobs: int | None,
 ) -> None:
     """Run the pipeline over every part of PATH and write results for ParaView."""
     from tqdm import tqdm
@@ -195,6 +199,8 @@ def run(
         settings.input.source = source
     if case:
         settings.input.case = str(case.resolve())
+    if jobs:
+        settings.run.jobs = jobs
     requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
     bar = tqdm(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"

@@ -22,6 +22,7 @@ import logging
 import math
 import time
 from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -214,6 +215,51 @@ def _write_part_outputs(
     return written
 
 
+def compute_part(
+    run: RunDir,
+    entry: PartEntry,
+    inputs: dict[str, str],
+    settings: Settings,
+    stages: list[Stage],
+    out_dir: Path,
+) -> dict[str, Any]:
+    """Process one part and write its outputs; returns its manifest record.
+
+    A part that cannot be read gives a ``failed`` record with the message. Runs in a worker
+    process when ``run.jobs > 1``, so it touches only this part's own files.
+    """
+    try:
+        ctx = process_part(run, entry, settings, stages)
+        written = _write_part_outputs(out_dir, run.case_name, ctx, entry, settings)
+    except InputError as exc:
+        return {
+            "part": entry.number,
+            "time": entry.time,
+            "status": "failed",
+            "error": str(exc),
+            "inputs": inputs,
+        }
+    return {
+        "part": entry.number,
+        "time": ctx.frame.time,
+        "status": "done",
+        "n_particles": ctx.frame.n,
+        "vtp": written.get("vtp"),
+        "inputs": inputs,
+        "outputs": written,
+        "summary": _summary_row(ctx, entry),
+        "notes": list(ctx.frame.notes),
+    }
+
+
+def _part_warnings(record: dict[str, Any]) -> list[str]:
+    """The run-summary warnings a part's record carries (also for a skipped part)."""
+    notes = list(record.get("notes", []))
+    if record.get("summary", {}).get("fluid_only"):
+        notes.insert(0, FLUID_ONLY_WARNING)
+    return notes
+
+
 def run_pipeline(
     path: str | Path,
     out_dir: str | Path,
@@ -309,6 +355,16 @@ def run_pipeline(
         manifest["parts"] = [records[n] for n in sorted(records)]
         write_text_atomic(out_dir / MANIFEST, json.dumps(_json_safe(manifest), indent=1))
 
+    def finish(outcome: PartOutcome, notes: list[str]) -> None:
+        for note in notes:
+            if note not in manifest["warnings"]:
+                manifest["warnings"].append(note)
+        save_manifest()
+        outcomes.append(outcome)
+        if on_part is not None:
+            on_part(outcome)
+
+    todo: list[tuple[PartEntry, dict[str, str]]] = []
     for entry in entries:
         inputs = _inputs_of(run, entry)
         prev = reusable.get(entry.number)
@@ -318,48 +374,38 @@ def run_pipeline(
             and all((out_dir / rel).is_file() for rel in prev.get("outputs", {}).values())
         ):
             records[entry.number] = prev
-            outcome = PartOutcome(entry.number, "skipped", "unchanged", prev.get("summary", {}))
-            notes = list(prev.get("notes", []))
-            if prev.get("summary", {}).get("fluid_only"):
-                notes.insert(0, FLUID_ONLY_WARNING)
+            finish(
+                PartOutcome(entry.number, "skipped", "unchanged", prev.get("summary", {})),
+                _part_warnings(prev),
+            )
         else:
+            todo.append((entry, inputs))
+
+    def done_with(record: dict[str, Any]) -> None:
+        records[record["part"]] = record
+        if record["status"] == "done":
+            outcome = PartOutcome(record["part"], "done", "", record["summary"])
+        else:
+            outcome = PartOutcome(record["part"], "failed", record["error"])
+        finish(outcome, _part_warnings(record))
+
+    jobs = max(1, min(settings.run.jobs, len(todo)))
+    if jobs == 1:
+        for entry, inputs in todo:
+            done_with(compute_part(run, entry, inputs, settings, stages, out_dir))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = [
+                pool.submit(compute_part, run, entry, inputs, settings, stages, out_dir)
+                for entry, inputs in todo
+            ]
             try:
-                ctx = process_part(run, entry, settings, stages)
-                written = _write_part_outputs(out_dir, run.case_name, ctx, entry, settings)
-            except InputError as exc:
-                records[entry.number] = {
-                    "part": entry.number,
-                    "time": entry.time,
-                    "status": "failed",
-                    "error": str(exc),
-                    "inputs": inputs,
-                }
-                outcome = PartOutcome(entry.number, "failed", str(exc))
-                notes = []
-            else:
-                row = _summary_row(ctx, entry)
-                notes = list(ctx.frame.notes)
-                if row["fluid_only"]:
-                    notes.insert(0, FLUID_ONLY_WARNING)
-                records[entry.number] = {
-                    "part": entry.number,
-                    "time": ctx.frame.time,
-                    "status": "done",
-                    "n_particles": ctx.frame.n,
-                    "vtp": written.get("vtp"),
-                    "inputs": inputs,
-                    "outputs": written,
-                    "summary": row,
-                    "notes": list(ctx.frame.notes),
-                }
-                outcome = PartOutcome(entry.number, "done", "", row)
-        for note in notes:
-            if note not in manifest["warnings"]:
-                manifest["warnings"].append(note)
-        save_manifest()
-        outcomes.append(outcome)
-        if on_part is not None:
-            on_part(outcome)
+                for future in as_completed(futures):
+                    done_with(future.result())
+            except BaseException:
+                for future in futures:
+                    future.cancel()
+                raise
 
     done = [records[n] for n in sorted(records) if records[n].get("status") == "done"]
     pvd = None

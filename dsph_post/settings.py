@@ -13,6 +13,9 @@ The settings file has one table per section, e.g.::
     coefficients = "inside" # or "all" (the paper's literal reading; see METHOD.md 3.3)
     backend = "fast"        # or "reference" (the per-particle loop the tests compare with)
 
+    [run]
+    jobs = 1                # parts processed at once (separate processes)
+
 Unknown sections or keys are errors, so a typo never silently falls back to a default.
 """
 
@@ -72,17 +75,31 @@ class OutputSettings:
 
 
 @dataclass
+class RunSettings:
+    """How the batch runs (not part of the results)."""
+
+    jobs: int = 1
+
+    def validate(self) -> None:
+        """Raise :class:`SettingsError` for a job count below 1."""
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+            raise SettingsError(f"run.jobs must be a whole number >= 1, got {self.jobs!r}")
+
+
+@dataclass
 class Settings:
     """All settings of a run."""
 
     input: InputSettings = field(default_factory=InputSettings)
     discontinuities: DiscontinuitySettings = field(default_factory=DiscontinuitySettings)
     output: OutputSettings = field(default_factory=OutputSettings)
+    run: RunSettings = field(default_factory=RunSettings)
 
     def validate(self) -> Settings:
         """Check every section; returns self."""
         self.discontinuities.validate()
         self.output.validate()
+        self.run.validate()
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -90,8 +107,10 @@ class Settings:
         return dataclasses.asdict(self)
 
     def fingerprint(self) -> str:
-        """Hash of every setting: the manifest's skip key (outputs depend on all of them)."""
-        text = json.dumps(self.to_dict(), sort_keys=True)
+        """Hash of every setting that shapes the outputs: the manifest's skip key."""
+        values = self.to_dict()
+        values.pop("run")  # how many processes made a part does not change it
+        text = json.dumps(values, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def update(self, values: dict[str, Any], origin: str = "settings") -> Settings:
@@ -115,6 +134,9 @@ class Settings:
                     if isinstance(value, bool) or not isinstance(value, int | float):
                         raise SettingsError(f"{origin}: {section}.{key} must be a number")
                     value = float(value)
+                elif isinstance(current, int):
+                    if isinstance(value, bool) or not isinstance(value, int):
+                        raise SettingsError(f"{origin}: {section}.{key} must be a whole number")
                 elif isinstance(current, str) and not isinstance(value, str):
                     raise SettingsError(f"{origin}: {section}.{key} must be a string")
                 setattr(target, key, value)

@@ -322,3 +322,26 @@ def test_another_run_into_the_same_output_replaces_the_series(small_run: Path, t
     manifest = json.loads((out / "manifest.json").read_text())
     assert [p["part"] for p in manifest["parts"]] == [1], "no part of the first run is kept"
     assert manifest["input"] == str(other.resolve())
+
+
+def test_two_jobs_give_the_same_outputs_as_one(small_run: Path, tmp_path: Path):
+    one = run_pipeline(small_run, tmp_path / "one")
+    settings = Settings()
+    settings.run.jobs = 2
+    two = run_pipeline(small_run, tmp_path / "two", settings)
+    assert two.counts() == one.counts() == {"done": 4, "skipped": 0, "failed": 0}
+    a = pd.read_csv(tmp_path / "one" / "summary.csv")
+    b = pd.read_csv(tmp_path / "two" / "summary.csv")
+    same = [c for c in a.columns if not c.startswith("seconds_")]
+    pd.testing.assert_frame_equal(a[same], b[same])
+    for k in range(4):
+        _, x, _ = read_vtp(tmp_path / "one" / "vtp" / f"CaseOpenFtMove_{k:04d}.vtp")
+        _, y, _ = read_vtp(tmp_path / "two" / "vtp" / f"CaseOpenFtMove_{k:04d}.vtp")
+        for name in DISC_ARRAYS:
+            np.testing.assert_array_equal(x[name], y[name])
+    # the job count is not part of the skip key
+    again = run_pipeline(small_run, tmp_path / "one", settings)
+    assert again.counts()["skipped"] == 4
+    (tmp_path / "bad.toml").write_text("[run]\njobs = 0\n")
+    with pytest.raises(SettingsError, match="run.jobs"):
+        load_settings(tmp_path / "bad.toml")
