@@ -345,3 +345,54 @@ def test_two_jobs_give_the_same_outputs_as_one(small_run: Path, tmp_path: Path):
     (tmp_path / "bad.toml").write_text("[run]\njobs = 0\n")
     with pytest.raises(SettingsError, match="run.jobs"):
         load_settings(tmp_path / "bad.toml")
+
+
+def test_a_3d_run_end_to_end(tmp_path: Path):
+    """A small 3D box of fluid on a wall layer: bi4 + head + case XML, then the batch."""
+    from dataclasses import replace
+
+    from dsph_post.frame import FIXED, FLUID, Frame
+    from dsph_post.io.bi4 import write_head_bi4, write_part_bi4
+    from dsph_post.io.casexml import write_case_xml
+    from dsph_post.synth.scenes import gencase_constants
+
+    dp = 0.01
+    g = np.arange(8) * dp
+    x, y, z = np.meshgrid(g, g, g, indexing="ij")
+    fluid = np.column_stack([x.ravel(), y.ravel(), z.ravel() + dp])
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    wall = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    pos = np.vstack([wall, fluid])
+    n, nb = pos.shape[0], wall.shape[0]
+    const = gencase_constants(
+        "Box3D", dp, hswl=0.08, casenfixed=nb, casenfluid=n - nb, time_out=0.01
+    )
+    const = replace(const, data2d=False, h=1.3 * dp)  # 3D: the test sets h/dp = 1.3 itself
+    rng = np.random.default_rng(0)
+    ptype = np.r_[np.full(nb, FIXED), np.full(n - nb, FLUID)].astype(np.uint8)
+    rho = 1000.0 + rng.normal(0, 0.05, n)
+    frame = Frame(
+        idp=np.arange(n, dtype=np.uint32), pos=pos, vel=np.zeros((n, 3)), rho=rho,
+        press=const.eos_pressure(rho), mass=np.full(n, 1000 * dp**3), ptype=ptype, mk=None,
+        time=0.0, part=0, source=Path("mem"),
+    )  # fmt: skip
+    run = tmp_path / "Box3D_out"
+    (run / "data").mkdir(parents=True)
+    write_case_xml(run / "Box3D.xml", const)
+    write_head_bi4(run / "data" / "Part_Head.ibi4", const)
+    for k in range(2):
+        write_part_bi4(run / "data" / f"Part_{k:04d}.bi4", frame, const, part=k, time=0.01 * k)
+    result = run_pipeline(run, tmp_path / "out")
+    assert result.counts()["done"] == 2
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert manifest["dim"] == 3
+    _, arrays, _ = read_vtp(tmp_path / "out" / "vtp" / "Box3D_0000.vtp")
+    seq = arrays["seq_len"][arrays["Type"] == FLUID]
+    # an interior particle of the cubic lattice has every lattice point within 2h = 2.6 dp
+    # as a neighbour (80 of them, counted here independently)
+    offsets = np.arange(-3, 4)
+    ii, jj, kk = np.meshgrid(offsets, offsets, offsets, indexing="ij")
+    r = np.sqrt(ii**2 + jj**2 + kk**2)
+    interior = int(np.count_nonzero((r > 0) & (r <= 2.6 + 1e-9)))
+    assert seq.max() == interior
+    assert np.all(arrays["disc_status"][arrays["Type"] == FLUID] != 1)  # never too_short
