@@ -306,3 +306,11 @@ def test_fluid_only_warning_survives_a_rerun(run2d, tmp_path):
     assert any(
         "fluid-only" in w for w in json.loads((out / "manifest.json").read_text())["warnings"]
     )
+
+
+def test_a_broken_symlink_part_is_named(run2d, tmp_path):
+    run = copy_run(run2d, tmp_path / "run", parts=[0])
+    (run / "data" / "Part_0001.bi4").symlink_to(tmp_path / "gone.bi4")
+    rd = discover(run)
+    assert [p.number for p in rd.parts] == [0]
+    assert any("Part_0001.bi4: a broken symbolic link" in w for w in rd.warnings)

@@ -179,11 +179,16 @@ def _merge_extras(frame: Frame, path: Path, constants: CaseConstants | None) -> 
         frame.extra[name] = fill
 
 
-def _series_in(folder: Path) -> list[Series]:
+def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     groups: dict[tuple[str, str], dict[int, Path]] = {}
     for path in sorted(folder.iterdir()):
         fmt = PART_SUFFIXES.get(path.suffix.lower())
-        if fmt is None or not path.is_file():
+        if fmt is None:
+            continue
+        if path.is_symlink() and not path.exists():
+            warnings.append(f"{path}: a broken symbolic link, left out")
+            continue
+        if not path.is_file():
             continue
         m = PART_NAME.match(path.stem)
         if not m or NOT_PARTS.match(path.stem):
@@ -308,7 +313,7 @@ def discover(
         subfolders = sorted(p for p in root.iterdir() if p.is_dir())
         series = []
         for folder in [root, *subfolders]:
-            series.extend(_series_in(folder))
+            series.extend(_series_in(folder, warnings))
         # A folder of parts inside a run directory (data/, particles/) finds the case in
         # its parent; the run directory itself looks no higher.
         folders = [root] if (root / "data").is_dir() else [root, root.parent]
