@@ -158,12 +158,16 @@ def _constants_dict(run: RunDir) -> dict[str, Any]:
     return out
 
 
+def _require_constants(run: RunDir) -> None:
+    if run.constants is None:
+        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+
+
 def process_part(
     run: RunDir, entry: PartEntry, settings: Settings, stages: list[Stage]
 ) -> PartContext:
     """Read one part and run ``stages`` on it (no output written)."""
-    if run.constants is None:
-        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+    _require_constants(run)
     start = time.perf_counter()
     frame = run.load(entry)
     ctx = PartContext(frame=frame, constants=run.constants, settings=settings)
@@ -300,8 +304,7 @@ def run_pipeline(
         merge_extra=settings.input.merge_extra,
         case=settings.input.case or None,
     )
-    if run.constants is None:
-        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+    _require_constants(run)
     stages = plan(requests)
     _check_out_dir(run, out_dir)
     entries = run.select(parts)
