@@ -127,8 +127,13 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
     out(
         f"parts       {len(nums)}: {nums[0]:04d} .. {nums[-1]:04d}, "
         f"t = {_fmt_time(times[0])} .. {_fmt_time(times[-1])}"
-        f" (times from {run.parts[0].time_source})"
+        f" (times from {run.time_sources()})"
     )
+    only = run.secondary_only_note()
+    if only:
+        out(f"not read    {only}")
+    for s in run.not_parts:
+        out(f"not parts   {s.label} ({len(s.files)}): {s.note}")
     counts = first.counts_by_type()
     out(
         f"part {first.part:04d}   {first.n} particles: "
@@ -239,10 +244,11 @@ def run(
         extra = f"; {np.median(flagged):.1f}% of fluid particles flagged (median over parts)"
     for w in result.warnings:
         click.echo(f"dsph-post: warning: {w}", err=True)
+    only = result.run.secondary_only_note()
     click.echo(
         f"dsph-post: {counts['done']} part(s) processed, {counts['skipped']} unchanged, "
         f"{counts['failed']} failed, stages {'+'.join(s.name for s in result.stages)}, "
-        f"{result.seconds:.2f} s{extra} -> {result.out_dir}"
+        f"{result.seconds:.2f} s{extra} -> {result.out_dir}" + (f"; {only}" if only else "")
     )
     if result.failed:
         # Nothing usable written: that is bad input, not a partial success.

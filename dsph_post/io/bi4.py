@@ -142,6 +142,10 @@ class Item:
         The type code of each value and array, so a writer can reproduce the file.
     hide, hide_values, array_hide, fmt_float, fmt_double
         The remaining stored fields, kept for exact re-writing.
+    appended : bool
+        Set on the synthetic root of a file of records appended one after another
+        (``PartInfo.ibi4``, ``PartMotionRef.ibi4``): ``items`` are those records, written
+        back one after another, not nested in a root item.
     """
 
     name: str
@@ -155,6 +159,7 @@ class Item:
     hide_values: bool = False
     fmt_float: str = "%.7E"
     fmt_double: str = "%.15E"
+    appended: bool = False
 
     def item(self, name: str) -> Item | None:
         """Return the first child item called ``name``, or None."""
@@ -386,8 +391,10 @@ def read_jbd(path: str | Path, code: str | None = None) -> Item:
     -------
     Item
         The root item; ``root.name`` is the file code. Files made of several appended
-        root items (``PartInfo.ibi4``) return a synthetic root named after the file code
-        whose ``items`` are those roots.
+        root items return a synthetic root named after the file code, with ``appended``
+        set, whose ``items`` are those roots: ``PartInfo.ibi4`` (``PART_xxxx`` records
+        only) and ``PartMotionRef.ibi4`` (v5.4: a ``JPartMotRefBi4`` item with the mk
+        table, then one ``PART_xxxx`` record of reference positions per part).
 
     Raises
     ------
@@ -406,12 +413,17 @@ def read_jbd(path: str | Path, code: str | None = None) -> Item:
         raise InputError(path, "the file holds a header and no data")
     roots = [_read_item(rd)]
     if roots[0].name == fcode and rd.pos < len(data):
-        raise InputError(path, f"{len(data) - rd.pos} stray bytes after the data")
+        # Records may follow a main item (PartMotionRef.ibi4); anything else is garbage.
+        stray = len(data) - rd.pos
+        try:
+            roots.append(_read_item(rd))
+        except InputError:
+            raise InputError(path, f"{stray} stray bytes after the data") from None
     while rd.pos < len(data):  # a list file (PartInfo.ibi4): records appended one by one
         roots.append(_read_item(rd))
     if len(roots) == 1 and roots[0].name == fcode:
         return roots[0]
-    return Item(fcode, items=roots)
+    return Item(fcode, items=roots, appended=True)
 
 
 def sniff(head: bytes) -> bool:
@@ -880,7 +892,8 @@ def write_jbd(path: str | Path, root: Item, code: str | None = None) -> None:
 
     ``write_jbd(p, read_jbd(real))`` reproduces a real little-endian DualSPHysics file byte
     for byte (tested on the real part, head and PartOut files). A root read from a file of
-    appended records (``PartInfo.ibi4``) is written back as those records.
+    appended records (``PartInfo.ibi4``, ``PartMotionRef.ibi4``: ``root.appended``) is
+    written back as those records.
 
     Parameters
     ----------
@@ -892,12 +905,7 @@ def write_jbd(path: str | Path, root: Item, code: str | None = None) -> None:
         File code for the header.
     """
     code = code or root.name
-    if (
-        code == root.name
-        and root.items
-        and not (root.values or root.arrays)
-        and code.endswith("_Info")
-    ):
+    if root.appended:
         body = [c for child in root.items for c in _item_chunks(child)]
     else:
         body = _item_chunks(root)

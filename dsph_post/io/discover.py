@@ -15,6 +15,17 @@ type, so walls and bodies take part as neighbours, and it stores the physical ti
 PartVTK series with the most particles (``PartAll`` before ``PartFluid``), else a CSV series.
 Extra arrays that only a secondary series has (PartVTK's ``Vor``, ``Ace``, ``Press``...) are
 merged into the primary frame by Idp when ``merge_extra`` is on and the positions agree.
+Parts that only a secondary series has (bi4 every 10th part, PartVTK every part) are not
+read; :meth:`RunDir.secondary_only` names them and the option that includes them.
+
+**Only particle files form series.** A real run directory also holds numbered files that
+are not particle parts: gauge and MeasureTool output (``gauges_vtk/GaugesSWL_*_0000.vtk``,
+one point, no particle arrays), IsoSurface and FlowSurface meshes, PartVTKOut's excluded
+particles (``PartFluidOut_0060.vtk``). They are recognised by name (:data:`NOT_PARTICLE_NAMES`)
+or by content (a VTK file with no ``POINT_DATA``, a CSV without particle columns, a bi4 that
+is not ``JPartDataBi4``), listed in :attr:`RunDir.not_parts` with the reason, and never
+read. A series is judged on up to three of its files, so one damaged file of a real series
+still fails its part alone.
 
 **Constants** come from the case XML when there is one (it has the mk blocks), else from
 ``Part_Head.ibi4``. **Times** come from the part file (bi4), else ``Run.out`` /
@@ -40,6 +51,14 @@ PART_NAME = re.compile(r"^(?P<prefix>.*?)_?(?P<num>\d{4,})$")
 PART_SUFFIXES = {".bi4": "bi4", ".vtk": "partvtk", ".csv": "partcsv"}
 #: Files that look like parts by name but are not.
 NOT_PARTS = re.compile(r"^(Part_Head|PartInfo|PartOut_\d+|Run|RunPARTs|CfgInit_.*)$", re.I)
+#: Series prefixes of DualSPHysics outputs that are numbered like parts but hold no
+#: particle parts, with what they are.
+NOT_PARTICLE_NAMES = (
+    (re.compile(r"^Gauges?", re.I), "gauge output (MeasureTool / gauges)"),
+    (re.compile(r"^Measure", re.I), "MeasureTool output"),
+    (re.compile(r"^(Iso)?Surface|^IsoSurface|^FlowSurface|^Slices?", re.I), "a surface mesh"),
+    (re.compile(r"FluidOut$|^PartOut", re.I), "excluded particles (PartVTKOut), not a part"),
+)
 #: Positions of the same particle in two files of one part may differ by float32 rounding.
 MERGE_POS_TOL = 1e-5
 
@@ -52,6 +71,7 @@ class Series:
     prefix: str
     fmt: str
     files: dict[int, Path]
+    note: str = ""  # why the files are not particle parts ("" for a particle series)
 
     @property
     def label(self) -> str:
@@ -86,6 +106,7 @@ class RunDir:
     gaps: list[int]
     warnings: list[str]
     merge_extra: bool = True
+    not_parts: list[Series] = field(default_factory=list)
 
     @property
     def fmt(self) -> str:
@@ -93,10 +114,15 @@ class RunDir:
         return self.primary.fmt if self.primary else ""
 
     def select(self, spec: str | None) -> list[PartEntry]:
-        """Parts matching ``spec``: None (all), ``"3"``, ``"2-7"``, ``"0,4,9"``, ``"5-"``."""
+        """Parts matching ``spec``: None (all), ``"3"``, ``"2-7"``, ``"0,4,9"``, ``"5-"``.
+
+        Asked-for parts the primary series lacks are named in :attr:`warnings`; a reversed
+        range (``"7-2"``) and a selection that matches nothing are errors.
+        """
         if not spec:
             return list(self.parts)
         wanted: set[int] = set()
+        explicit: set[int] = set()  # parts named by number or by a closed range
         last = max(p.number for p in self.parts) if self.parts else 0
         for chunk in spec.split(","):
             chunk = chunk.strip()
@@ -105,14 +131,77 @@ class RunDir:
                 raise InputError(None, f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
             if m.group(3) is not None:
                 wanted.add(int(m.group(3)))
-            else:
-                lo = int(m.group(1)) if m.group(1) else 0
-                hi = int(m.group(2)) if m.group(2) else last
-                wanted.update(range(lo, hi + 1))
+                explicit.add(int(m.group(3)))
+                continue
+            lo = int(m.group(1)) if m.group(1) else 0
+            hi = int(m.group(2)) if m.group(2) else last
+            if m.group(1) and m.group(2) and lo > hi:
+                raise InputError(
+                    None, f"--parts: '{chunk}' is a reversed range (did you mean {hi}-{lo}?)"
+                )
+            wanted.update(range(lo, hi + 1))
+            if m.group(1) and m.group(2):
+                explicit.update(range(lo, hi + 1))
+        have = {p.number for p in self.parts}
         chosen = [p for p in self.parts if p.number in wanted]
         if not chosen:
-            raise InputError(self.root, f"no part matches --parts {spec}")
+            raise InputError(self.root, f"no part matches --parts {spec}{self._range_note()}")
+        absent = sorted(explicit - have)
+        if absent:
+            label = self.primary.label if self.primary else "the run"
+            self.warnings.append(
+                f"--parts {spec}: {len(absent)} part(s) not in {label}: {_ranges(absent)}"
+            )
         return chosen
+
+    def _range_note(self) -> str:
+        if not self.parts:
+            return ""
+        nums = [p.number for p in self.parts]
+        return f" (the run has {len(nums)} part(s), {nums[0]}..{nums[-1]})"
+
+    def secondary_only(self) -> dict[str, list[int]]:
+        """Part numbers that only a secondary series has, by series label (not read)."""
+        have = {p.number for p in self.parts}
+        out: dict[str, list[int]] = {}
+        for s in self.series:
+            if s is self.primary:
+                continue
+            extra = sorted(set(s.files) - have)
+            if extra:
+                out[s.label] = extra
+        return out
+
+    def secondary_only_note(self) -> str:
+        """One sentence on the parts only a secondary series has, with the option ("" if none).
+
+        Only the series with the most such parts is named with its option; it includes the
+        parts of every series of that format.
+        """
+        only = self.secondary_only()
+        if not only:
+            return ""
+        label = max(only, key=lambda k: len(only[k]))
+        series = next(s for s in self.series if s.label == label)
+        # --source <format> picks this series when it ranks first in its format.
+        first = min((s for s in self.series if s.fmt == series.fmt), key=_rank)
+        option = f"--source {series.fmt if first is series else series.prefix}"
+        nums = only[label]
+        note = (
+            f"{len(nums)} part(s) only in {label} ({_ranges(nums)}) not read: {option} reads them"
+        )
+        more = sorted({n for k, v in only.items() if k != label for n in v} - set(nums))
+        if more:
+            note += f"; {len(more)} more only in other series ({_ranges(more)})"
+        return note
+
+    def time_sources(self) -> str:
+        """Where the part times came from, with counts: ``"RunPARTs.csv (101)"``."""
+        counts: dict[str, int] = {}
+        for p in self.parts:
+            counts[p.time_source] = counts.get(p.time_source, 0) + 1
+        names = {"file": "the part files"}
+        return ", ".join(f"{names.get(k, k)} ({n})" for k, n in counts.items())
 
     def load(self, entry: PartEntry) -> Frame:
         """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
@@ -179,6 +268,50 @@ def _merge_extras(frame: Frame, path: Path, constants: CaseConstants | None) -> 
         frame.extra[name] = fill
 
 
+def _has_point_data(path: Path) -> bool:
+    """True when a legacy VTK file has a ``POINT_DATA`` section (particle arrays)."""
+    import mmap
+
+    with path.open("rb") as fh:
+        size = path.stat().st_size
+        if size == 0:
+            return False
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            return mm.find(b"\nPOINT_DATA") >= 0
+
+
+def _is_particle_file(path: Path, fmt: str) -> bool:
+    """Tell from its content whether one file holds particles (False when unreadable)."""
+    from . import bi4, partcsv
+
+    try:
+        if fmt == "bi4":
+            with path.open("rb") as fh:
+                return bi4.sniff(fh.read(64))
+        if fmt == "partvtk":
+            return _has_point_data(path)
+        header = partcsv.read_header(path)
+        return any(c.lower().startswith("pos") for c in header.columns)
+    except (OSError, ValueError, InputError):
+        return False
+
+
+def _not_particle_note(series: Series) -> str:
+    """Why a series holds no particle parts, or "" when it does."""
+    for pattern, what in NOT_PARTICLE_NAMES:
+        if pattern.search(series.prefix):
+            return what
+    numbers = sorted(series.files)
+    probe = {numbers[0], numbers[len(numbers) // 2], numbers[-1]}
+    if any(_is_particle_file(series.files[n], series.fmt) for n in sorted(probe)):
+        return ""
+    return {
+        "bi4": "JBinaryData files that are not particle parts",
+        "partvtk": "VTK files with no particle arrays (no POINT_DATA)",
+        "partcsv": "CSV files with no particle columns",
+    }[series.fmt]
+
+
 def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     groups: dict[tuple[str, str], dict[int, Path]] = {}
     for path in sorted(folder.iterdir()):
@@ -194,7 +327,10 @@ def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
         if not m or NOT_PARTS.match(path.stem):
             continue
         groups.setdefault((m.group("prefix"), fmt), {})[int(m.group("num"))] = path
-    return [Series(folder, prefix, fmt, files) for (prefix, fmt), files in groups.items()]
+    series = [Series(folder, prefix, fmt, files) for (prefix, fmt), files in groups.items()]
+    for one in series:
+        one.note = _not_particle_note(one)
+    return series
 
 
 def _find_case_xml(folders: list[Path]) -> Path | None:
@@ -317,14 +453,27 @@ def discover(
         # A folder of parts inside a run directory (data/, particles/) finds the case in
         # its parent; the run directory itself looks no higher.
         folders = [root] if (root / "data").is_dir() else [root, root.parent]
+    not_parts = [s for s in series if s.note]
+    series = [s for s in series if not s.note]
     if not series:
-        raise InputError(path, "no DualSPHysics part files (Part_XXXX.bi4, *_XXXX.vtk, *_XXXX.csv)")
+        found = ""
+        if not_parts:
+            found = "; found only " + ", ".join(f"{s.label} ({s.note})" for s in not_parts)
+        raise InputError(
+            path, f"no DualSPHysics part files (Part_XXXX.bi4, *_XXXX.vtk, *_XXXX.csv){found}"
+        )
 
     constants, constants_source = _load_constants(folders, warnings, case)
     if source:
         chosen = [s for s in series if source in (s.fmt, s.prefix)]
         if not chosen:
             labels = ", ".join(s.label for s in series)
+            odd = [s for s in not_parts if source in (s.fmt, s.prefix)]
+            if odd:
+                raise InputError(
+                    path,
+                    f"source '{source}': {odd[0].label} holds {odd[0].note}, not particle parts",
+                )
             raise InputError(path, f"no series matches source '{source}' (found: {labels})")
         primary = sorted(chosen, key=_rank)[0]
     else:
@@ -363,8 +512,14 @@ def discover(
 
     numbers = sorted(primary.files)
     gaps = sorted(set(range(numbers[0], numbers[-1] + 1)) - set(numbers))
-    if gaps:
-        warnings.append(f"{len(gaps)} part(s) missing from the numbering: {_ranges(gaps)}")
+    elsewhere = {n for s in secondary for n in s.files}
+    missing = [n for n in gaps if n not in elsewhere]  # in no series at all
+    if missing:
+        warnings.append(f"{len(missing)} part(s) missing from the numbering: {_ranges(missing)}")
+    if constants is not None and constants.casenfluid == 0:
+        warnings.append(
+            "the case has no fluid particles (CaseNfluid = 0): the stages have nothing to analyse"
+        )
     if constants is not None and constants.periodic:
         vecs = "; ".join("(" + ", ".join(f"{c:g}" for c in v) + ")" for v in constants.periodic)
         warnings.append(f"periodic domain, period vector(s) {vecs}: neighbours found across it")
@@ -384,6 +539,7 @@ def discover(
         gaps=gaps,
         warnings=warnings,
         merge_extra=merge_extra,
+        not_parts=not_parts,
     )
 
 

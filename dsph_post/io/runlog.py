@@ -9,6 +9,18 @@
 (part, physical time, total steps, steps since the previous part, run seconds per
 simulated second, finish time). Part 0 is the initial state, at time 0. Lines such as
 ``Particles out: 3  (total: 3)`` after a part line give the particles excluded there.
+
+DualSPHysics v5.4 prints the part table without the ``Part_`` prefix, under a header that
+names its columns, and part 0 with the share of particles stored::
+
+    Part_0000        5,632 (100.0%) particles successfully stored
+    PART   PartTime   TotalSteps   Steps    Particles    Cells        Time/Sec   Finish time
+    =====  =========  ===========  =======  ===========  ===========  =========  ===========
+    00001   0.020005          522      522        5,632          968     161.05  13-12-2026 02:53:18
+      Particles out: 12  (total out: 12)  -  Current np: 5,489
+
+A bare-number line is read as a part only below such a header, with the header's columns.
+``RunPARTs.csv`` of v5.4 ends with ``#`` lines explaining its columns; they are skipped.
 The run directory may hold fewer part files than the log lists (the real 2D run logs
 parts 0..100, its ``data/`` keeps 0..20): the log is a record of the run, not of the
 directory.
@@ -41,11 +53,25 @@ __all__ = [
 
 _INT = r"\d{1,3}(?:,\d{3})+|\d+"
 _NUM = r"[-+]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d*)?(?:[eE][-+]?\d+)?"
-_PART0 = re.compile(rf"^\s*Part_(\d+)\s+({_INT})\s+particles successfully stored")
+_PART0 = re.compile(
+    rf"^\s*Part_(\d+)\s+({_INT})\s+(?:\(\s*[\d.]+\s*%\)\s+)?particles successfully stored"
+)
 _PART = re.compile(
     rf"^\s*Part_(\d+)\s+({_NUM})\s+({_INT})\s+({_INT})(?:\s+({_NUM}))?(?:\s+(.*?))?\s*$"
 )
-_OUT = re.compile(rf"Particles out:\s*({_INT})(?:\s*\(total:\s*({_INT})\))?")
+_OUT = re.compile(rf"Particles out:\s*({_INT})(?:\s*\(total(?: out)?:\s*({_INT})\))?")
+#: v5.4 part table: its header line, and a row (5-digit part number, no ``Part_``).
+_TABLE_HEAD = re.compile(r"^\s*PART\s+PartTime\s")
+_ROW54 = re.compile(rf"^\s*(\d+)\s+({_NUM}(?:\s+{_NUM})*)(?:\s+(\d\d-\d\d-\d{{4}}.*?))?\s*$")
+#: v5.4 part-table header names -> RunLog column.
+_TABLE_COLUMNS = {
+    "PartTime": "time",
+    "TotalSteps": "total_steps",
+    "Steps": "steps",
+    "Particles": "np",
+    "Cells": "cells",
+    "Time/Sec": "run_seconds_per_second",
+}
 
 
 @dataclass
@@ -136,7 +162,16 @@ def read_run_out(path: str | Path) -> RunLog:
     """
     path = Path(path)
     rows: list[dict] = []
+    columns: list[str] | None = None  # the v5.4 part table's columns, once its header is seen
     for line in _read_text(path).splitlines():
+        if _TABLE_HEAD.match(line):
+            columns = _table_columns(line)
+            continue
+        if columns is not None:
+            row = _table_row(path, line, columns)
+            if row is not None:
+                rows.append(row)
+                continue
         m = _PART0.match(line)
         if m:
             rows.append(
@@ -160,11 +195,37 @@ def read_run_out(path: str | Path) -> RunLog:
             rows[-1]["nout"] = _to_int(m.group(1))
             if m.group(2) is not None:
                 rows[-1]["nout_total"] = _to_int(m.group(2))
-    table = _check_table(path, rows, "no 'Part_XXXX ...' lines: not a DualSPHysics Run.out")
-    for col in ("total_steps", "steps", "np", "nout", "nout_total"):
+    table = _check_table(
+        path, rows, "no 'Part_XXXX ...' lines nor a PART table: not a DualSPHysics Run.out"
+    )
+    for col in ("total_steps", "steps", "np", "cells", "nout", "nout_total"):
         if col in table:
             table[col] = table[col].astype("Int64")
     return RunLog(table=table, source=path)
+
+
+def _table_columns(header: str) -> list[str]:
+    """RunLog names of a v5.4 part-table header (``PART  PartTime  TotalSteps ...``)."""
+    names = re.split(r"\s{2,}", header.strip())
+    return [_TABLE_COLUMNS.get(name, name) for name in names[1:] if name != "Finish time"]
+
+
+def _table_row(path: Path, line: str, columns: list[str]) -> dict | None:
+    """One row of the v5.4 part table, or None when ``line`` is not one."""
+    m = _ROW54.match(line)
+    if not m:
+        return None
+    fields = m.group(2).split()
+    if len(fields) != len(columns) or "time" not in columns:
+        return None
+    row: dict = {"part": int(m.group(1))}
+    for name, text in zip(columns, fields, strict=True):
+        row[name] = (
+            _to_float(text) if name in ("time", "run_seconds_per_second") else _parse_field(text)
+        )
+    if m.group(3):
+        row["finish"] = m.group(3)
+    return row
 
 
 _NUMBER = re.compile(rf"^\s*{_NUM}\s*$")
@@ -186,6 +247,8 @@ def _split_csv(path: Path) -> tuple[list[str], list[list[str]]]:
     lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
     if not lines:
         raise InputError(path, "the file is empty")
+    # v5.4 RunPARTs.csv explains its columns in '#' lines after the rows.
+    lines = lines[:1] + [ln for ln in lines[1:] if not ln.lstrip().startswith("#")]
     header = lines[0].lstrip("#").rstrip(";").split(";")
     if len(header) < 2:
         raise InputError(path, "no ';'-separated header line")
@@ -211,7 +274,9 @@ _PARTS_COLUMNS = {
     "steps": "steps",
     "np": "np",
     "npok": "np",
+    "npsave": "np",
     "nout": "nout",
+    "npout": "nout",
 }
 
 
