@@ -320,7 +320,7 @@ def run_pipeline(
         and old.get("version") == __version__
         and old.get("input") == str(run.root.resolve())
         and old.get("source_series") == (run.primary.label if run.primary else "")
-        and old.get("settings_fingerprint") == settings.fingerprint()
+        and old.get("settings_fingerprint") == settings.fingerprint(stage_names)
         and old.get("stages") == stage_names
     ):
         earlier = {
@@ -341,7 +341,7 @@ def run_pipeline(
         "data2d_posy": run.constants.data2d_posy,
         "constants": _constants_dict(run),
         "settings": settings.to_dict(),
-        "settings_fingerprint": settings.fingerprint(),
+        "settings_fingerprint": settings.fingerprint(stage_names),
         "stages": stage_names,
         "arrays": {s.name: list(s.arrays) for s in stages},
         "warnings": list(run.warnings),

@@ -1,22 +1,22 @@
 """Every option of a run, with its default, read from a TOML file and the command line.
 
-The settings file has one table per section, e.g.::
+The settings file has one table per section. Three sections belong to the batch
+(``[input]``, ``[output]``, ``[run]``, defined here); every other section belongs to one
+pipeline stage and is defined in that stage's own module (its ``Stage.options`` dataclass),
+so a new stage brings its options with it. For example::
 
     [input]
     source = "bi4"          # or "partvtk", "partcsv", or a series prefix like "PartAll"
     case = ""               # case XML or Part_Head.ibi4 (default: found beside the parts)
 
-    [discontinuities]
+    [discontinuities]       # dsph_post/stages/discontinuities.py
     q = 0.025               # FDR rate
-    sigma = "particle"      # or "pooled" (one noise level over the frame's fluid)
-    fdr_quantile = "normal" # or "t" (Student-t, m - 1 degrees of freedom)
-    coefficients = "inside" # or "all" (the paper's literal reading; see METHOD.md 3.3)
-    backend = "fast"        # or "reference" (the per-particle loop the tests compare with)
 
     [run]
     jobs = 1                # parts processed at once (separate processes)
 
 Unknown sections or keys are errors, so a typo never silently falls back to a default.
+``dsph-post run --help`` and the README list every section and key.
 """
 
 from __future__ import annotations
@@ -25,11 +25,15 @@ import dataclasses
 import hashlib
 import json
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from .errors import SettingsError
+
+#: Sections of the batch itself (every other section belongs to a stage).
+BATCH_SECTIONS = ("input", "output", "run")
 
 
 @dataclass
@@ -42,26 +46,6 @@ class InputSettings:
 
 
 @dataclass
-class DiscontinuitySettings:
-    """The coiflet-DWT + FDR detector (METHOD.md section 3)."""
-
-    q: float = 0.025
-    sigma: str = "particle"
-    fdr_quantile: str = "normal"
-    coefficients: str = "inside"
-    backend: str = "fast"
-
-    def validate(self) -> None:
-        """Raise :class:`SettingsError` for an option outside its allowed values."""
-        if not 0 < self.q < 1:
-            raise SettingsError(f"discontinuities.q must be in (0, 1), got {self.q}")
-        _choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
-        _choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t"))
-        _choice("discontinuities.coefficients", self.coefficients, ("inside", "all"))
-        _choice("discontinuities.backend", self.backend, ("fast", "reference"))
-
-
-@dataclass
 class OutputSettings:
     """What is written besides the summary and the manifest."""
 
@@ -71,7 +55,7 @@ class OutputSettings:
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an unknown compressor."""
-        _choice("output.compressor", self.compressor, ("lz4", "zlib", "none"))
+        choice("output.compressor", self.compressor, ("lz4", "zlib", "none"))
 
 
 @dataclass
@@ -86,64 +70,102 @@ class RunSettings:
             raise SettingsError(f"run.jobs must be a whole number >= 1, got {self.jobs!r}")
 
 
+def _stage_sections() -> dict[str, Any]:
+    """A fresh options object for every registered stage that has options."""
+    from .stages import registry  # stages import this module: resolve at call time
+
+    return {name: s.options() for name, s in registry().items() if s.options is not None}
+
+
 @dataclass
 class Settings:
-    """All settings of a run."""
+    """All settings of a run: the batch's sections and one section per stage.
+
+    A stage's section is reached as an attribute named after the stage
+    (``settings.discontinuities.q``), like the batch's own sections.
+    """
 
     input: InputSettings = field(default_factory=InputSettings)
-    discontinuities: DiscontinuitySettings = field(default_factory=DiscontinuitySettings)
     output: OutputSettings = field(default_factory=OutputSettings)
     run: RunSettings = field(default_factory=RunSettings)
+    stages: dict[str, Any] = field(default_factory=_stage_sections)
+
+    def __getattr__(self, name: str) -> Any:
+        # Only called when normal lookup fails: the stage sections.
+        stages = self.__dict__.get("stages")
+        if stages is not None and name in stages:
+            return stages[name]
+        raise AttributeError(f"{type(self).__name__} has no section {name!r}")
+
+    def sections(self) -> dict[str, Any]:
+        """Every section by name: the batch's, then the stages' in registry order."""
+        return {**{name: getattr(self, name) for name in BATCH_SECTIONS}, **self.stages}
 
     def validate(self) -> Settings:
         """Check every section; returns self."""
-        self.discontinuities.validate()
-        self.output.validate()
-        self.run.validate()
+        for section in self.sections().values():
+            check = getattr(section, "validate", None)
+            if check is not None:
+                check()
         return self
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain nested dict (for the manifest)."""
-        return dataclasses.asdict(self)
+        """Plain nested dict ``{section: {key: value}}`` (for the manifest)."""
+        return {name: dataclasses.asdict(sec) for name, sec in self.sections().items()}
 
-    def fingerprint(self) -> str:
-        """Hash of every setting that shapes the outputs: the manifest's skip key."""
+    def fingerprint(self, stages: Iterable[str] | None = None) -> str:
+        """Hash of every setting that shapes the outputs: the manifest's skip key.
+
+        ``stages`` limits the stage sections to those of the stages that run (None: all),
+        so an option of a stage that did not run never invalidates a finished part.
+        """
         values = self.to_dict()
         values.pop("run")  # how many processes made a part does not change it
+        if stages is not None:
+            keep = set(stages)
+            values = {k: v for k, v in values.items() if k in BATCH_SECTIONS or k in keep}
         text = json.dumps(values, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def update(self, values: dict[str, Any], origin: str = "settings") -> Settings:
         """Apply ``{"section": {"key": value}}`` with type checks; returns self."""
+        sections = self.sections()
         for section, table in values.items():
-            if not any(f.name == section for f in dataclasses.fields(self)):
-                raise SettingsError(f"{origin}: unknown section [{section}]")
+            if section not in sections:
+                known = ", ".join(sections)
+                raise SettingsError(f"{origin}: unknown section [{section}] (known: {known})")
             if not isinstance(table, dict):
                 raise SettingsError(f"{origin}: [{section}] must be a table")
-            target = getattr(self, section)
+            target = sections[section]
             known = {f.name: f for f in dataclasses.fields(target)}
             for key, value in table.items():
                 if key not in known:
                     allowed = ", ".join(known)
                     raise SettingsError(f"{origin}: unknown key {section}.{key} (known: {allowed})")
-                current = getattr(target, key)
-                if isinstance(current, bool):
-                    if not isinstance(value, bool):
-                        raise SettingsError(f"{origin}: {section}.{key} must be true or false")
-                elif isinstance(current, float):
-                    if isinstance(value, bool) or not isinstance(value, int | float):
-                        raise SettingsError(f"{origin}: {section}.{key} must be a number")
-                    value = float(value)
-                elif isinstance(current, int):
-                    if isinstance(value, bool) or not isinstance(value, int):
-                        raise SettingsError(f"{origin}: {section}.{key} must be a whole number")
-                elif isinstance(current, str) and not isinstance(value, str):
-                    raise SettingsError(f"{origin}: {section}.{key} must be a string")
+                value = _typed(getattr(target, key), value, f"{section}.{key}", origin)
                 setattr(target, key, value)
         return self
 
 
-def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+def _typed(current: Any, value: Any, name: str, origin: str) -> Any:
+    """``value`` checked against the type of the default ``current``."""
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise SettingsError(f"{origin}: {name} must be true or false")
+    elif isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise SettingsError(f"{origin}: {name} must be a number")
+        value = float(value)
+    elif isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SettingsError(f"{origin}: {name} must be a whole number")
+    elif isinstance(current, str) and not isinstance(value, str):
+        raise SettingsError(f"{origin}: {name} must be a string")
+    return value
+
+
+def choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    """Raise :class:`SettingsError` unless ``value`` is one of ``allowed``."""
     if value not in allowed:
         raise SettingsError(f"{name} must be one of {', '.join(allowed)}; got '{value}'")
 

@@ -1,10 +1,11 @@
 """Pipeline stages and the registry that runs only what a request needs.
 
 Each stage module defines one :class:`Stage`: its name, the stages it needs, the
-per-particle arrays it produces and a function ``run(ctx) -> StageOutput``. A request names
-stages or output arrays; :func:`plan` resolves it to the stages to run, in dependency
-order, each once. Later stages (vorticity, coherent, movement) plug in by adding a module
-to :data:`STAGE_MODULES`.
+per-particle arrays and per-part statistics it produces, its own options (a dataclass whose
+fields are the keys of the stage's section in the settings file) and a function
+``run(ctx) -> StageOutput``. A request names stages or output arrays; :func:`plan` resolves
+it to the stages to run, each once, ordered by their dependencies. A new stage plugs in by
+adding its module to :data:`STAGE_MODULES`; nothing else needs to know about it.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from ..errors import SettingsError
 from ..frame import CaseConstants, Frame
 from ..settings import Settings
 
-#: Stage modules in this package, in a valid dependency order.
+#: Stage modules in this package (the registry's order; :func:`plan` orders by dependencies).
 STAGE_MODULES = ("neighbours", "sequences", "discontinuities")
 
 
@@ -56,23 +57,47 @@ class PartContext:
 
 @dataclass(frozen=True)
 class Stage:
-    """One pipeline stage."""
+    """One pipeline stage.
+
+    Attributes
+    ----------
+    name : str
+        The stage's name (also its section in the settings file).
+    needs : tuple of str
+        Stages whose ``result`` it reads.
+    arrays : tuple of str
+        The per-particle arrays it returns (checked by :func:`run_stages`).
+    run : callable
+        ``run(ctx) -> StageOutput``.
+    doc : str
+        One line for ``--help`` and the docs.
+    options : type, optional
+        A dataclass of the stage's options with their defaults; it may define
+        ``validate()`` raising :class:`SettingsError`.
+    stats : tuple of str
+        The per-part statistics it may return (the summary columns it owns).
+    """
 
     name: str
     needs: tuple[str, ...]
     arrays: tuple[str, ...]
     run: Callable[[PartContext], StageOutput]
     doc: str = ""
+    options: type | None = None
+    stats: tuple[str, ...] = ()
+
+
+_REGISTRY: dict[str, Stage] = {}
 
 
 def registry() -> dict[str, Stage]:
-    """Every stage by name, in dependency order."""
-    stages = {}
-    for name in STAGE_MODULES:
-        module = importlib.import_module(f"{__name__}.{name}")
-        stage: Stage = module.STAGE
-        stages[stage.name] = stage
-    return stages
+    """Every stage by name, in the order of :data:`STAGE_MODULES`."""
+    if not _REGISTRY:
+        for name in STAGE_MODULES:
+            module = importlib.import_module(f"{__name__}.{name}")
+            stage: Stage = module.STAGE
+            _REGISTRY[stage.name] = stage
+    return dict(_REGISTRY)
 
 
 def plan(requests: Iterable[str] | None = None) -> list[Stage]:
@@ -92,7 +117,19 @@ def plan(requests: Iterable[str] | None = None) -> list[Stage]:
         if name not in wanted:
             wanted.add(name)
             todo.extend(stages[name].needs)
-    return [s for s in stages.values() if s.name in wanted]
+    ordered: list[Stage] = []
+    placed: set[str] = set()
+    pending = [s for s in stages.values() if s.name in wanted]
+    while pending:
+        ready = [s for s in pending if set(s.needs) <= placed]
+        if not ready:
+            names = ", ".join(s.name for s in pending)
+            raise SettingsError(f"stages {names} depend on each other in a cycle")
+        for stage in ready:
+            ordered.append(stage)
+            placed.add(stage.name)
+        pending = [s for s in pending if s.name not in placed]
+    return ordered
 
 
 def run_stages(ctx: PartContext, stages: list[Stage]) -> PartContext:
@@ -101,11 +138,27 @@ def run_stages(ctx: PartContext, stages: list[Stage]) -> PartContext:
         start = time.perf_counter()
         out = stage.run(ctx)
         ctx.seconds[stage.name] = time.perf_counter() - start
+        _check_output(stage, out, ctx.frame.n)
         ctx.results[stage.name] = out.result
         ctx.arrays.update(out.arrays)
         ctx.stats.update(out.stats)
         ctx.tables.update(out.tables)
     return ctx
+
+
+def _check_output(stage: Stage, out: StageOutput, n: int) -> None:
+    """A stage returns exactly the arrays it declares, one value per particle."""
+    if set(out.arrays) != set(stage.arrays):
+        got, want = sorted(out.arrays), sorted(stage.arrays)
+        raise RuntimeError(f"stage {stage.name} returned arrays {got}, declares {want}")
+    for name, arr in out.arrays.items():
+        if np.shape(arr)[:1] != (n,):
+            raise RuntimeError(
+                f"stage {stage.name}: array {name} has shape {np.shape(arr)}, expected ({n}, ...)"
+            )
+    extra = set(out.stats) - set(stage.stats)
+    if extra:
+        raise RuntimeError(f"stage {stage.name} returned undeclared stats {sorted(extra)}")
 
 
 def fluid_fill(n: int, centres: np.ndarray, values: np.ndarray, fill: Any) -> np.ndarray:

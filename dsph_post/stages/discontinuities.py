@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
+from ..errors import SettingsError
+from ..settings import choice
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES
 from . import PartContext, Stage, StageOutput, fluid_fill
 
@@ -12,10 +16,49 @@ from . import PartContext, Stage, StageOutput, fluid_fill
 NOT_FLUID = -1
 
 
+@dataclass
+class DiscontinuityOptions:
+    """Section ``[discontinuities]``: the coiflet-DWT + FDR detector (METHOD.md section 3).
+
+    Attributes
+    ----------
+    q : float
+        FDR rate.
+    sigma : {"particle", "pooled"}
+        Noise level per particle (paper) or one over the frame's fluid.
+    fdr_quantile : {"normal", "t"}
+        Upper quantile of the FDR thresholds (Student-t with m - 1 degrees of freedom).
+    coefficients : {"inside", "all"}
+        Only details whose support lies inside the real samples, or all (the paper's
+        literal reading; see METHOD.md 3.3).
+    backend : {"fast", "reference"}
+        The vectorised detector or the per-particle loop the tests compare with.
+    """
+
+    q: float = 0.025
+    sigma: str = "particle"
+    fdr_quantile: str = "normal"
+    coefficients: str = "inside"
+    backend: str = "fast"
+
+    def validate(self) -> None:
+        """Raise :class:`SettingsError` for an option outside its allowed values."""
+        if not 0 < self.q < 1:
+            raise SettingsError(f"discontinuities.q must be in (0, 1), got {self.q}")
+        choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
+        choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t"))
+        choice("discontinuities.coefficients", self.coefficients, ("inside", "all"))
+        choice("discontinuities.backend", self.backend, ("fast", "reference"))
+
+
+#: The per-part quantiles of sigma, threshold and sequence length in the summary.
+QUANTILES = ("median", "p90")
+
+
 def _quantiles(values: np.ndarray, prefix: str) -> dict[str, float]:
     values = values[np.isfinite(values)]
     if values.size == 0:
-        return {f"{prefix}_median": float("nan"), f"{prefix}_p90": float("nan")}
+        return {f"{prefix}_{name}": float("nan") for name in QUANTILES}
     med, p90 = np.percentile(values, [50, 90])
     return {f"{prefix}_median": float(med), f"{prefix}_p90": float(p90)}
 
@@ -97,6 +140,14 @@ STAGE = Stage(
     needs=("sequences",),
     arrays=("seq_len", "disc_count", "disc_first", "disc_sigma", "disc_threshold", "disc_status"),
     run=run,
+    options=DiscontinuityOptions,
+    stats=(
+        "n_disc",
+        "pct_disc",
+        "disc_breaks_total",
+        *(f"n_{name}" for name in STATUS_NAMES.values()),
+        *(f"{v}_{p}" for v in ("disc_sigma", "disc_threshold", "seq_len") for p in QUANTILES),
+    ),
     doc="coif1 DWT + FDR threshold per sequence; status codes "
     + ", ".join(f"{c} {n}" for c, n in STATUS_NAMES.items())
     + f", {NOT_FLUID} not fluid",

@@ -38,5 +38,6 @@ STAGE = Stage(
     needs=(),
     arrays=(),
     run=run,
+    stats=("n_fluid", "n_particles", "n_isolated", "neighbours_mean", "neighbours_max"),
     doc="every particle j != i with r_ij <= 2h of each fluid particle i, sorted by (r_ij, Idp_j)",
 )
