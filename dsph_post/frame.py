@@ -32,6 +32,9 @@ KERNEL_NAMES = {KERNEL_CUBIC: "cubic", KERNEL_WENDLAND: "wendland"}
 #: under the file's own name (``Vor``, ``Ace``, ``Vol``, ...) and lands in :attr:`Frame.extra`.
 CANONICAL = ("idp", "pos", "vel", "rho", "press", "mass", "type", "mk")
 
+#: The largest Idp DualSPHysics can write (unsigned 32-bit).
+IDP_MAX = 2**32 - 1
+
 #: Relative disagreement between a file's pressure and the equation of state that is warned of.
 EOS_TOLERANCE = 1e-3
 
@@ -309,6 +312,31 @@ def _check_finite(path: Path, name: str, arr: np.ndarray) -> None:
             )
 
 
+def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> list[str]:
+    """Named warnings for values no run of ``constants`` can hold (METHOD.md section 0).
+
+    Idp at or beyond the case's particle count (possible only with inlets, which create
+    particles) and a 2D part whose y is not constant. (Positions are not checked against the
+    case XML's limits: those are GenCase's initial particle box, which a flow may leave.)
+    """
+    notes = []
+    if constants.casenp and int(idp[-1]) >= constants.casenp:
+        k = int(np.count_nonzero(idp >= constants.casenp))
+        notes.append(
+            f"{k} particle(s) with Idp >= the case's particle count {constants.casenp} "
+            f"(first {int(idp[np.argmax(idp >= constants.casenp)])}): an inlet, or constants "
+            f"of another case?"
+        )
+    if constants.data2d:
+        y = pos[:, 1]
+        if float(np.ptp(y)) > 1e-6 * max(float(np.max(np.abs(y))), 1.0):
+            notes.append(
+                f"the case is 2D (x-z plane) but y varies from {y.min():.6g} to {y.max():.6g} m: "
+                f"y is ignored, are these constants this run's?"
+            )
+    return notes
+
+
 def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     """Validate a reader's arrays and build a :class:`Frame` sorted by Idp.
 
@@ -342,6 +370,11 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
         raise InputError(path, f"array 'Idp' has non-integer type {idp.dtype}")
     if idp.dtype.kind == "i" and np.any(idp < 0):
         raise InputError(path, "array 'Idp' has negative values")
+    if idp.size and int(idp.max()) > IDP_MAX:
+        # DualSPHysics stores Idp as unsigned 32-bit: a larger one is not a particle id.
+        raise InputError(
+            path, f"array 'Idp' has a value {int(idp.max())} beyond 2^32 - 1 (DualSPHysics' range)"
+        )
     idp = idp.astype(np.uint32)
 
     pos = _as_vector(path, "Pos", arrays.pop("pos"), n)
@@ -369,9 +402,13 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
 
     ptype_raw = arrays.pop("type", None)
     if ptype_raw is not None:
-        ptype = _as_scalar(path, "Type", ptype_raw, n)[order].astype(np.uint8)
-        if np.any(ptype > FLUID):
-            raise InputError(path, f"array 'Type' has codes outside 0..3: {np.unique(ptype)}")
+        ptype_any = _as_scalar(path, "Type", ptype_raw, n)[order]
+        # Check before the cast: a code 259 must not wrap to 3 (fluid).
+        bad_type = ~np.isin(ptype_any, list(TYPE_NAMES))
+        if np.any(bad_type):
+            codes = np.unique(ptype_any[bad_type])[:5]
+            raise InputError(path, f"array 'Type' has codes outside 0..3: {codes.tolist()}")
+        ptype = ptype_any.astype(np.uint8)
         if constants is not None and constants.casenp:
             differ = int(np.count_nonzero(constants.type_from_idp(idp) != ptype))
             if differ:
@@ -420,10 +457,20 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
                     f"{worst:.2e} (relative to max |p|); the file's pressure is used"
                 )
     elif constants is not None:
-        press = constants.eos_pressure(rho)
+        with np.errstate(over="ignore", invalid="ignore"):
+            press = constants.eos_pressure(rho)
+        if not np.all(np.isfinite(press)):
+            bad = np.flatnonzero(~np.isfinite(press))
+            raise InputError(
+                path,
+                f"{bad.size} particle(s) with a density whose equation-of-state pressure is "
+                f"not finite (first Idp {int(idp[bad[0]])}, Rhop {rho[bad[0]]:.3g})",
+            )
         press_source = "eos"
     else:
         raise InputError(path, "no Press array and no case constants for the equation of state")
+    if constants is not None:
+        notes.extend(_implausible(idp, pos, constants))
 
     extra: dict[str, np.ndarray] = {}
     for name, arr in arrays.items():
