@@ -1,7 +1,9 @@
 """The command line: ``dsph-post``. The only place that prints and sets exit codes.
 
 Exit codes: 0 success; 1 some parts failed (the rest were written); 2 bad input or
-settings (one-line message naming the file and the problem, no traceback).
+settings (one-line message naming the file and the problem, no traceback); 130 / 143 the
+batch was interrupted by SIGINT (Ctrl-C) / SIGTERM (the finished parts are saved and the
+same command resumes). docs/outputs.md documents them with the output folder.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from .frame import TYPE_NAMES
 
 EXIT_PARTS_FAILED = 1
 EXIT_BAD_INPUT = 2
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
 
 SOURCE_OPTION = click.option(
     "--source", default=None, help="Series to read: bi4, partvtk, partcsv or a file prefix."
@@ -60,7 +64,12 @@ def _errors_to_messages(func):
 
 @click.group()
 @click.version_option(__version__, prog_name="dsph-post")
-@click.option("-v", "--verbose", count=True, help="More log output (-vv for debug).")
+@click.option(
+    "-v",
+    "--verbose",
+    count=True,
+    help="-v: each part's seconds per stage; -vv: also every file read.",
+)
 def main(verbose: int) -> None:
     """Post-process DualSPHysics outputs: discontinuities, coherent vorticity, movement."""
     level = logging.WARNING - 10 * min(verbose, 2)
@@ -151,7 +160,26 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
     click.echo("\n".join(lines))
 
 
-@main.command()
+class _RunCommand(click.Command):
+    """``run``: its help ends with the registered stages and their arrays (built lazily)."""
+
+    def format_epilog(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        from .stages import registry
+
+        rows = []
+        for stage in registry().values():
+            needs = f" (needs {', '.join(stage.needs)})" if stage.needs else ""
+            arrays = ", ".join(stage.arrays) if stage.arrays else "no arrays"
+            rows.append((stage.name, f"{stage.doc}{needs}. Arrays: {arrays}."))
+        with formatter.section("Stages (for --stages; an array name runs its stage)"):
+            formatter.write_dl(rows)
+        formatter.write_paragraph()
+        formatter.write_text(
+            "Outputs, summary.csv columns, exit codes and the output-folder rules: docs/outputs.md."
+        )
+
+
+@main.command(cls=_RunCommand)
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option(
     "-o",
@@ -166,7 +194,7 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
     "--stages",
     "stages",
     default=None,
-    help="Comma-separated stages or output arrays; only what they need runs.",
+    help="Comma-separated stages or output arrays; only what they need runs (listed below).",
 )
 @click.option(
     "--settings",
@@ -177,7 +205,11 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
 )
 @SOURCE_OPTION
 @CASE_OPTION
-@click.option("--force", is_flag=True, help="Recompute parts the manifest says are unchanged.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Recompute the selected parts; replace the results of a folder made with other settings.",
+)
 @click.option(
     "-j", "--jobs", type=click.IntRange(min=1), default=None, help="Parts processed at once."
 )
@@ -194,9 +226,11 @@ def run(
     jobs: int | None,
 ) -> None:
     """Run the pipeline over every part of PATH and write results for ParaView."""
+    import signal
+
     from tqdm import tqdm
 
-    from .pipeline import run_pipeline
+    from .pipeline import BatchInterrupted, Terminated, run_pipeline
     from .settings import load_settings
 
     settings = load_settings(settings_file)
@@ -223,6 +257,15 @@ def run(
                 file=sys.stderr,
             )
 
+    def on_term(signum, frame) -> None:
+        raise Terminated()
+
+    # Ctrl-C / kill -INT raise KeyboardInterrupt even where the shell started us with SIGINT
+    # ignored (a background job); SIGTERM stops the batch the same way.
+    previous = {
+        signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+        signal.SIGTERM: signal.signal(signal.SIGTERM, on_term),
+    }
     try:
         result = run_pipeline(
             path,
@@ -234,8 +277,16 @@ def run(
             on_part=on_part,
             on_start=on_start,
         )
+    except BatchInterrupted as stop:
+        bar.close()
+        for w in stop.result.warnings:
+            click.echo(f"dsph-post: warning: {w}", err=True)
+        click.echo(f"dsph-post: {stop} -> {stop.result.out_dir}", err=True)
+        sys.exit(EXIT_SIGINT if stop.signal_name == "SIGINT" else EXIT_SIGTERM)
     finally:
         bar.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
     flagged = [r["pct_disc"] for r in rows if math.isfinite(r.get("pct_disc", math.nan))]

@@ -36,7 +36,7 @@ from .frame import FLUID
 from .io.atomic import atomic_path, write_text_atomic
 from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_only
 from .io.vtp import write_pvd, write_vtp
-from .settings import Settings
+from .settings import BATCH_SECTIONS, Settings
 from .stages import PartContext, Stage, plan, run_stages
 
 log = logging.getLogger(__name__)
@@ -160,7 +160,11 @@ def _constants_dict(run: RunDir) -> dict[str, Any]:
 
 def _require_constants(run: RunDir) -> None:
     if run.constants is None:
-        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+        raise InputError(
+            run.root,
+            "no case constants (case XML or Part_Head.ibi4): h is unknown; give "
+            "--case <Case>.xml (or its Part_Head.ibi4)",
+        )
 
 
 def process_part(
@@ -264,6 +268,186 @@ def _part_warnings(record: dict[str, Any]) -> list[str]:
     return notes
 
 
+class Terminated(BaseException):
+    """Raised in the main process on SIGTERM (the CLI installs the handler), like Ctrl-C."""
+
+
+class BatchInterrupted(Exception):
+    """The batch was stopped by SIGINT or SIGTERM; the finished parts were saved.
+
+    Attributes
+    ----------
+    result : RunResult
+        What was saved: the ``.pvd`` and ``summary.csv`` list exactly those parts.
+    signal_name : str
+        ``"SIGINT"`` or ``"SIGTERM"``.
+    total : int
+        The number of parts the batch was asked for.
+    """
+
+    def __init__(self, result: RunResult, signal_name: str, total: int):
+        self.result, self.signal_name, self.total = result, signal_name, total
+        saved = sum(1 for r in result.outcomes if r.status != "failed")
+        self.saved = saved
+        super().__init__(
+            f"interrupted ({signal_name}): {saved} of {total} parts saved; the same command resumes"
+        )
+
+
+def summary_columns() -> list[str]:
+    """The columns of ``summary.csv``, the same on every run (docs/outputs.md).
+
+    Base columns, then every registered stage's declared statistics in registry order,
+    then ``seconds_read`` and ``seconds_<stage>`` for every registered stage, then
+    ``error``. A stage that did not run leaves its columns empty.
+    """
+    from .stages import registry
+
+    stages = registry()
+    cols = list(BASE_COLUMNS)
+    for stage in stages.values():
+        cols.extend(c for c in stage.stats if c not in cols)
+    cols.append("seconds_read")
+    cols.extend(f"seconds_{name}" for name in stages)
+    cols.append("error")
+    return cols
+
+
+#: The first columns of ``summary.csv`` (docs/outputs.md).
+BASE_COLUMNS = (
+    "part",
+    "time",
+    "status",
+    "n_particles",
+    "n_fluid",
+    "fluid_only",
+    "press_source",
+    "mass_source",
+    "note",
+)
+
+
+def _flatten(values: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(values, dict):
+        return {prefix: values}
+    out: dict[str, Any] = {}
+    for k, v in values.items():
+        out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def _identity(run: RunDir, settings: Settings, stage_names: list[str]) -> dict[str, Any]:
+    """What must be equal for two batches to share an output folder."""
+    return {
+        "version": __version__,
+        "input": str(run.root.resolve()),
+        "source_series": run.primary.label if run.primary else "",
+        "stages": stage_names,
+        "settings_fingerprint": settings.fingerprint(stage_names),
+    }
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) -> list[str]:
+    """Human-readable list of what differs between an old manifest and this batch."""
+    out = []
+    if old.get("version") != new["version"]:
+        out.append(f"dsph-post {old.get('version')} -> {new['version']}")
+    if old.get("input") != new["input"]:
+        out.append(f"input {old.get('input')} -> {new['input']}")
+    if old.get("source_series") != new["source_series"]:
+        out.append(f"series {old.get('source_series')} -> {new['source_series']}")
+    if old.get("stages") != new["stages"]:
+        was = "+".join(old.get("stages") or []) or "?"
+        out.append(f"stages {was} -> {'+'.join(new['stages'])}")
+    if old.get("settings_fingerprint") != new["settings_fingerprint"]:
+        keep = set(BATCH_SECTIONS) - {"run"} | set(new["stages"])
+        was = _flatten({k: v for k, v in (old.get("settings") or {}).items() if k in keep})
+        now = _flatten({k: v for k, v in settings.to_dict().items() if k in keep})
+        changed = [
+            f"{k} {was.get(k, '(unset)')!r} -> {now.get(k, '(unset)')!r}"
+            for k in sorted(set(was) | set(now))
+            if was.get(k) != now.get(k)
+        ]
+        out.extend(changed or ["settings"])
+    return out
+
+
+#: Files and folders of an output folder that a batch owns.
+_OWNED_DIRS = ("vtp", "parts")
+
+
+def _owned_files(out_dir: Path) -> list[Path]:
+    """The files of ``out_dir`` that dsph-post writes (manifest, summary, series, parts)."""
+    files = [p for p in (out_dir / MANIFEST, out_dir / SUMMARY) if p.is_file()]
+    files += sorted(out_dir.glob("*.pvd"))
+    for name in _OWNED_DIRS:
+        folder = out_dir / name
+        if folder.is_dir():
+            files += sorted(p for p in folder.iterdir() if p.is_file())
+    return files
+
+
+def _claim_out_dir(
+    out_dir: Path,
+    old: dict[str, Any] | None,
+    identity: dict[str, Any],
+    settings: Settings,
+    force: bool,
+) -> dict[str, Any] | None:
+    """Check that this batch may write into ``out_dir``; returns the manifest to build on.
+
+    One output folder holds one consistent result: a folder made by a batch with another
+    input, series, stages, settings or version is refused (nothing is touched) unless
+    ``force``, which removes its results first.
+    """
+    owned = _owned_files(out_dir) if out_dir.is_dir() else []
+    if old is None:
+        if not owned:
+            return None
+        what = "no readable manifest.json" if (out_dir / MANIFEST).exists() else "no manifest.json"
+        problem = f"holds dsph-post outputs ({len(owned)} file(s)) but {what}"
+    else:
+        diff = _differences(old, identity, settings)
+        if not diff:
+            return old
+        problem = "was made with other settings: " + "; ".join(diff)
+    if not force:
+        raise SettingsError(
+            f"output folder {out_dir} {problem}. Give --force to replace its results, or "
+            "choose a new -o folder"
+        )
+    for path in owned:
+        path.unlink()
+    return None
+
+
+def _sweep(out_dir: Path, records: dict[int, dict[str, Any]]) -> None:
+    """Remove files under ``vtp/`` and ``parts/`` that no finished part lists.
+
+    They are left by a part that failed this time, or by an interrupted write; keeping them
+    would put results the ``.pvd`` and ``summary.csv`` do not describe beside the others.
+    """
+    keep = {
+        (out_dir / rel).resolve()
+        for r in records.values()
+        if r.get("status") == "done"
+        for rel in (r.get("outputs") or {}).values()
+    }
+    for name in _OWNED_DIRS:
+        folder = out_dir / name
+        if folder.is_dir():
+            for path in folder.iterdir():
+                if path.is_file() and path.resolve() not in keep:
+                    path.unlink()
+
+
+def _ignore_sigint() -> None:
+    """Worker initialiser: Ctrl-C reaches the whole process group; the main process decides."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_pipeline(
     path: str | Path,
     out_dir: str | Path,
@@ -281,7 +465,10 @@ def run_pipeline(
     path : str or Path
         A run directory, a folder of part files, or one part file.
     out_dir : str or Path
-        Where the outputs go (created; must not be a folder holding input files).
+        Where the outputs go (created; must not be a folder holding input files). A folder
+        made by a batch with other input, series, stages, settings or tool version is
+        refused unless ``force``; one made with the same ones is added to: its ``.pvd``
+        and ``summary.csv`` then list every part it holds.
     settings : Settings, optional
         Defaults when None.
     parts : str, optional
@@ -289,11 +476,18 @@ def run_pipeline(
     requests : iterable of str, optional
         Stage or array names; only the stages they need run. None: every stage.
     force : bool
-        Recompute parts even when the manifest says they are unchanged.
+        Recompute the selected parts even when the manifest says they are unchanged, and
+        replace the results of a folder made with other settings.
     on_part : callable, optional
         Called with each part's :class:`PartOutcome` (the CLI's progress bar).
     on_start : callable, optional
         Called once with the number of parts selected, before the first is processed.
+
+    Raises
+    ------
+    BatchInterrupted
+        On SIGINT (KeyboardInterrupt) or SIGTERM (:class:`Terminated`), after the finished
+        parts' ``.pvd`` and ``summary.csv`` are written.
     """
     start = time.perf_counter()
     settings = (settings or Settings()).validate()
@@ -310,22 +504,16 @@ def run_pipeline(
     entries = run.select(parts)
     if out_dir.exists() and not out_dir.is_dir():
         raise SettingsError(f"{out_dir}: -o names an existing file, not a folder")
+    stage_names = [s.name for s in stages]
+    identity = _identity(run, settings, stage_names)
+    old = _claim_out_dir(out_dir, _load_manifest(out_dir), identity, settings, force)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    stage_names = [s.name for s in stages]
-    old = _load_manifest(out_dir)
     earlier: dict[int, dict[str, Any]] = {}
-    if (
-        old is not None
-        and old.get("version") == __version__
-        and old.get("input") == str(run.root.resolve())
-        and old.get("source_series") == (run.primary.label if run.primary else "")
-        and old.get("settings_fingerprint") == settings.fingerprint(stage_names)
-        and old.get("stages") == stage_names
-    ):
+    if old is not None:
         earlier = {
             p["part"]: p
-            for p in old["parts"]
+            for p in old.get("parts", [])
             if isinstance(p, dict) and p.get("status") == "done" and isinstance(p.get("part"), int)
         }
     # --force recomputes the selected parts; the others of the same run stay in the series.
@@ -334,14 +522,14 @@ def run_pipeline(
         "tool": "dsph-post",
         "version": __version__,
         "case": run.case_name,
-        "input": str(run.root.resolve()),
+        "input": identity["input"],
         "source_format": run.fmt,
-        "source_series": run.primary.label if run.primary else "",
+        "source_series": identity["source_series"],
         "dim": run.constants.dim,
         "data2d_posy": run.constants.data2d_posy,
         "constants": _constants_dict(run),
         "settings": settings.to_dict(),
-        "settings_fingerprint": settings.fingerprint(stage_names),
+        "settings_fingerprint": identity["settings_fingerprint"],
         "stages": stage_names,
         "arrays": {s.name: list(s.arrays) for s in stages},
         "warnings": list(run.warnings),
@@ -367,67 +555,54 @@ def run_pipeline(
         if on_part is not None:
             on_part(outcome)
 
-    todo: list[tuple[PartEntry, dict[str, str]]] = []
-    for entry in entries:
-        inputs = _inputs_of(run, entry)
-        prev = reusable.get(entry.number)
-        if (
-            prev is not None
-            and prev.get("inputs") == inputs
-            and all((out_dir / rel).is_file() for rel in prev.get("outputs", {}).values())
-        ):
-            records[entry.number] = prev
-            finish(
-                PartOutcome(entry.number, "skipped", "unchanged", prev.get("summary", {})),
-                _part_warnings(prev),
-            )
-        else:
-            todo.append((entry, inputs))
-
     def done_with(record: dict[str, Any]) -> None:
         records[record["part"]] = record
         if record["status"] == "done":
             outcome = PartOutcome(record["part"], "done", "", record["summary"])
+            timing = ", ".join(
+                f"{k[len('seconds_') :]} {v:.3f} s"
+                for k, v in record["summary"].items()
+                if k.startswith("seconds_")
+            )
+            log.info("part %04d done: %s", record["part"], timing)
         else:
             outcome = PartOutcome(record["part"], "failed", record["error"])
         finish(outcome, _part_warnings(record))
 
-    jobs = max(1, min(settings.run.jobs, len(todo)))
-    if jobs == 1:
-        for entry, inputs in todo:
-            done_with(compute_part(run, entry, inputs, settings, stages, out_dir))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = [
-                pool.submit(compute_part, run, entry, inputs, settings, stages, out_dir)
-                for entry, inputs in todo
-            ]
-            try:
-                for future in as_completed(futures):
-                    done_with(future.result())
-            except BaseException:
-                for future in futures:
-                    future.cancel()
-                raise
-
-    done = [records[n] for n in sorted(records) if records[n].get("status") == "done"]
-    pvd = None
-    if settings.output.vtp and done:
-        pvd = out_dir / f"{run.case_name}.pvd"
-        write_pvd(pvd, [(r["time"], r["vtp"]) for r in done if r.get("vtp")])
-    summary = out_dir / SUMMARY
-    frame_rows = [r["summary"] for r in done]
-    failed_rows = [
-        {"part": r["part"], "time": r.get("time"), "error": r["error"]}
-        for r in records.values()
-        if r.get("status") == "failed"
-    ]
-    table = pd.DataFrame(frame_rows + failed_rows)
-    if not table.empty:
-        table = table.sort_values("part", kind="stable")
-    with atomic_path(summary) as tmp:
-        table.to_csv(tmp, index=False, float_format="%.9g")
-    return RunResult(
+    interrupted: str | None = None
+    try:
+        todo: list[tuple[PartEntry, dict[str, str]]] = []
+        for entry in entries:
+            inputs = _inputs_of(run, entry)
+            prev = reusable.get(entry.number)
+            if (
+                prev is not None
+                and prev.get("inputs") == inputs
+                and all((out_dir / rel).is_file() for rel in prev.get("outputs", {}).values())
+            ):
+                records[entry.number] = prev
+                finish(
+                    PartOutcome(entry.number, "skipped", "unchanged", prev.get("summary", {})),
+                    _part_warnings(prev),
+                )
+            else:
+                todo.append((entry, inputs))
+        jobs = max(1, min(settings.run.jobs, len(todo)))
+        if jobs == 1:
+            for entry, inputs in todo:
+                done_with(compute_part(run, entry, inputs, settings, stages, out_dir))
+        else:
+            _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with)
+    except KeyboardInterrupt:
+        interrupted = "SIGINT"
+    except Terminated:
+        interrupted = "SIGTERM"
+    finally:
+        # Whatever happened, the folder's series and summary describe what it holds.
+        _sweep(out_dir, records)
+        save_manifest()
+        pvd, summary = _write_series(out_dir, run.case_name, records, settings)
+    result = RunResult(
         out_dir=out_dir,
         run=run,
         stages=stages,
@@ -437,3 +612,65 @@ def run_pipeline(
         seconds=time.perf_counter() - start,
         warnings=list(manifest["warnings"]),
     )
+    if interrupted:
+        raise BatchInterrupted(result, interrupted, len(entries))
+    return result
+
+
+def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with) -> None:
+    """Compute ``todo`` in ``jobs`` worker processes; on an interrupt keep what finished."""
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
+    futures = [
+        pool.submit(compute_part, run, entry, inputs, settings, stages, out_dir)
+        for entry, inputs in todo
+    ]
+    collected: set[int] = set()
+    try:
+        for k, future in _completed(futures):
+            collected.add(k)
+            done_with(future.result())
+    except BaseException:
+        for future in futures:
+            future.cancel()
+        pool.shutdown(wait=True)  # parts already running finish and are kept
+        for k, future in enumerate(futures):
+            if k not in collected and future.done() and not future.cancelled():
+                if future.exception() is None:
+                    done_with(future.result())
+        raise
+    pool.shutdown(wait=True)
+
+
+def _completed(futures):
+    """``(index, future)`` pairs in the order the futures finish."""
+    index = {id(f): k for k, f in enumerate(futures)}
+    for future in as_completed(futures):
+        yield index[id(future)], future
+
+
+def _write_series(
+    out_dir: Path, case: str, records: dict[int, dict[str, Any]], settings: Settings
+) -> tuple[Path | None, Path]:
+    """Write ``<case>.pvd`` and ``summary.csv`` for every part ``records`` holds."""
+    done = [records[n] for n in sorted(records) if records[n].get("status") == "done"]
+    pvd = None
+    entries = [(r["time"], r["vtp"]) for r in done if r.get("vtp")]
+    if settings.output.vtp and entries:
+        pvd = out_dir / f"{case}.pvd"
+        write_pvd(pvd, entries)
+    else:
+        (out_dir / f"{case}.pvd").unlink(missing_ok=True)  # it would list no file
+    rows = []
+    for n in sorted(records):
+        r = records[n]
+        if r.get("status") == "done":
+            rows.append({**r["summary"], "status": "done"})
+        else:
+            rows.append({"part": n, "time": r.get("time"), "status": "failed", "error": r["error"]})
+    columns = summary_columns()
+    extra = sorted({k for row in rows for k in row} - set(columns))
+    table = pd.DataFrame(rows, columns=columns + extra)
+    summary = out_dir / SUMMARY
+    with atomic_path(summary) as tmp:
+        table.to_csv(tmp, index=False, float_format="%.9g")
+    return pvd, summary

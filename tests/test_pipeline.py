@@ -140,10 +140,12 @@ def test_rerun_skips_unchanged_and_recomputes_what_changed(small_run: Path, tmp_
         2: "done",
         3: "skipped",
     }
-    # Changed settings recompute everything.
+    # Changed settings are refused (one folder, one result); --force recomputes everything.
     settings = Settings()
     settings.discontinuities.q = 0.05
-    fourth = run_pipeline(small_run, out, settings)
+    with pytest.raises(SettingsError, match=r"discontinuities.q 0.025 -> 0.05.*--force"):
+        run_pipeline(small_run, out, settings)
+    fourth = run_pipeline(small_run, out, settings, force=True)
     assert fourth.counts()["done"] == 4
 
 
@@ -312,12 +314,14 @@ def test_fluid_only_extras_merge_into_the_bi4_frame(allvars: Path, run2d: Path, 
     assert frame.press_source == "file (where present), eos"
 
 
-def test_another_run_into_the_same_output_replaces_the_series(small_run: Path, tmp_path: Path):
+def test_another_run_into_the_same_output_needs_force(small_run: Path, tmp_path: Path):
     other = tmp_path / "other"
     shutil.copytree(small_run, other)
     out = tmp_path / "out"
     run_pipeline(small_run, out, parts="0-3")
-    second = run_pipeline(other, out, parts="1")
+    with pytest.raises(SettingsError, match="input .* -> .*other"):
+        run_pipeline(other, out, parts="1")
+    second = run_pipeline(other, out, parts="1", force=True)
     assert second.counts() == {"done": 1, "skipped": 0, "failed": 0}
     manifest = json.loads((out / "manifest.json").read_text())
     assert [p["part"] for p in manifest["parts"]] == [1], "no part of the first run is kept"

@@ -261,7 +261,10 @@ def test_rerun_after_turning_vtp_on_writes_the_vtp(run2d, tmp_path):
     off = tmp_path / "off.toml"
     off.write_text("[output]\nvtp = false\n")
     assert invoke("run", run, "-o", tmp_path / "out", "--settings", off).exit_code == 0
-    assert invoke("run", run, "-o", tmp_path / "out").exit_code == 0
+    assert not (tmp_path / "out" / f"{CASE}.pvd").exists()
+    # other settings: refused, then replaced with --force
+    assert_clean_error(invoke("run", run, "-o", tmp_path / "out"), EXIT_BAD_INPUT, "output.vtp")
+    assert invoke("run", run, "-o", tmp_path / "out", "--force").exit_code == 0
     assert len(pvd_entries(tmp_path / "out")) == 2
 
 

@@ -207,6 +207,13 @@ class RunDir:
         """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
         if entry.problem:
             raise InputError(entry.path, entry.problem)
+        log.debug(
+            "part %04d: reading %s (t = %r s from %s)",
+            entry.number,
+            entry.path,
+            entry.time,
+            entry.time_source,
+        )
         raw = read_raw(entry.path)
         if raw.time is None and np.isfinite(entry.time):
             raw.time = entry.time
@@ -215,6 +222,7 @@ class RunDir:
         frame = build_frame(raw, self.constants)
         if self.merge_extra:
             for other in entry.secondary:
+                log.debug("part %04d: merging arrays of %s", entry.number, other)
                 _merge_extras(frame, other, self.constants)
         return frame
 
@@ -377,6 +385,7 @@ def _part_times(folders: list[Path]) -> tuple[dict[int, float], Path | None]:
         for name in ("RunPARTs.csv", "Run.out"):
             path = folder / name
             if path.is_file():
+                log.debug("part times: reading %s", path)
                 try:
                     return runlog.part_times(path), path
                 except InputError as exc:
