@@ -62,6 +62,13 @@ def _errors_to_messages(func):
     return wrapper
 
 
+class _EchoHandler(logging.Handler):
+    """Log records to the current stderr (the one click and its test runner see)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        click.echo(_one_line(self.format(record)), err=True)
+
+
 @click.group()
 @click.version_option(__version__, prog_name="dsph-post")
 @click.option(
@@ -73,7 +80,14 @@ def _errors_to_messages(func):
 def main(verbose: int) -> None:
     """Post-process DualSPHysics outputs: discontinuities, coherent vorticity, movement."""
     level = logging.WARNING - 10 * min(verbose, 2)
-    logging.basicConfig(level=level, format="dsph-post: %(levelname)s: %(message)s")
+    logger = logging.getLogger("dsph_post")
+    logger.setLevel(level)
+    for handler in [h for h in logger.handlers if isinstance(h, _EchoHandler)]:
+        logger.removeHandler(handler)
+    handler = _EchoHandler()
+    handler.setFormatter(logging.Formatter("dsph-post: %(levelname)s: %(message)s"))
+    logger.addHandler(handler)
+    logger.propagate = False
 
 
 def _fmt_time(t: float) -> str:
@@ -154,6 +168,8 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
     warnings = list(run.warnings)
     if fluid_only(first):
         warnings.append(FLUID_ONLY_WARNING)
+    if not np.any(first.fluid) and not any("no fluid" in w for w in warnings):
+        warnings.append(f"part {first.part:04d} has no fluid particles: nothing to analyse")
     warnings.extend(first.notes)
     for w in warnings:
         out(f"warning     {w}")

@@ -1,12 +1,14 @@
 """A ready-made ParaView view of a ``dsph-post run`` output directory.
 
-:func:`write_view_script` writes ``OUT/view_<case>.py``, a ParaView Python script that uses
-only ``paraview.simple``. It opens ``OUT/<case>.pvd`` as one time series, colours the particles
-by an array with a colour map and range chosen from the data (over every part, ignoring NaN
-and the ``-1`` fill of stage arrays on boundary particles), optionally keeps only flagged or
-coherent particles, and for 2D runs looks along the y axis at the x-z plane. The same script
-runs in the GUI (``paraview --script=view_<case>.py``: it only sets up the view) and in
-``pvbatch`` (``pvbatch view_<case>.py --png DIR``: one PNG per part).
+:func:`write_view_script` writes ``OUT/view_<stem>.py`` (``<stem>`` =
+``<case>_<array>[_<component>][_<threshold>]``; its PNGs are ``<stem>_NNNN.png``), a ParaView
+Python script that uses only ``paraview.simple``. It opens ``OUT/<case>.pvd`` as one time
+series, colours the particles by an array with a colour map and range chosen from the data
+(over every part, ignoring NaN and the ``-1`` fill of stage arrays on boundary particles),
+optionally keeps only flagged or coherent particles, and for 2D runs looks along the y axis
+at the x-z plane. The same script runs in the GUI (``paraview --script=view_....py``: it
+only sets up the view) and in ``pvbatch`` (``pvbatch view_....py --png DIR``: one PNG per
+part).
 :func:`run_view_script` runs it with ``pvbatch``, through ``xvfb-run -a`` when there is no
 display.
 
@@ -19,6 +21,7 @@ ParaView.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -388,6 +391,63 @@ def _threshold(run: RunOutput, threshold: str | None, arrays: dict) -> tuple | N
     return (name, lower, upper)
 
 
+_PRESETS_SCRIPT = """
+from paraview import servermanager
+p = servermanager.vtkSMTransferFunctionPresets.GetInstance()
+for i in range(p.GetNumberOfPresets()):
+    print("PRESET:" + p.GetPresetName(i))
+"""
+
+
+@functools.lru_cache(maxsize=1)
+def paraview_presets() -> tuple[str, ...] | None:
+    """The colour map presets of the ParaView installed here, or None when it is not found.
+
+    Asked once per process from ``pvbatch`` (a few seconds).
+    """
+    try:
+        cmd = _pvbatch_command()
+    except DsphPostError:
+        return None
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        script = Path(tmp) / "presets.py"
+        script.write_text(_PRESETS_SCRIPT, encoding="utf-8")
+        try:
+            proc = subprocess.run(
+                [*cmd, str(script)], capture_output=True, text=True, timeout=120, check=False
+            )
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+    names = tuple(
+        ln[len("PRESET:") :].strip() for ln in proc.stdout.splitlines() if ln.startswith("PRESET:")
+    )
+    return names or None
+
+
+def check_colormap(name: str) -> None:
+    """Raise :class:`SettingsError` when ParaView here has no colour map preset ``name``.
+
+    Without ParaView (no ``pvbatch``) the name cannot be checked here; the view script
+    refuses it when it runs.
+    """
+    presets = paraview_presets()
+    if presets is None or name in presets:
+        return
+    import difflib
+
+    same_case = [p for p in presets if p.lower() == name.lower()]
+    close = same_case or difflib.get_close_matches(name, presets, n=4, cutoff=0.5)
+    if not close:
+        close = [p for p in presets if name.lower() in p.lower()][:4]
+    hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+    raise SettingsError(
+        f"unknown colour map {name!r}: ParaView has no such preset ({len(presets)} presets, "
+        f"e.g. {_SEQUENTIAL!r}, {_DIVERGING!r}, 'Turbo'){hint}"
+    )
+
+
 def write_view_script(
     out_dir: str | Path,
     array: str = "disc_count",
@@ -395,7 +455,7 @@ def write_view_script(
     threshold: str | None = None,
     png_dir: str | Path | None = None,
 ) -> Path:
-    """Write ``OUT/view_<case>.py``, a ParaView script showing the run's particles.
+    """Write ``OUT/view_<case>_<array>...py``, a ParaView script showing the run's particles.
 
     Parameters
     ----------
@@ -406,7 +466,8 @@ def write_view_script(
         component of a vector array, whose magnitude is used otherwise.
     colormap : str, optional
         ParaView colour map preset name; by default chosen from the array (see
-        :func:`color_spec`).
+        :func:`color_spec`). Checked against the presets of the ParaView installed here
+        (:func:`check_colormap`).
     threshold : {None, "flagged", "coherent"}
         Keep only particles with ``disc_count >= 1`` or ``coherent == 1``; the others are
         drawn light grey for context.
@@ -424,13 +485,15 @@ def write_view_script(
     InputError
         When ``out_dir`` is not a complete ``dsph-post run`` output.
     SettingsError
-        For an unknown array or component, an unknown threshold, or a threshold whose array
-        the run did not produce.
+        For an unknown array or component, an unknown colour map, an unknown threshold, or
+        a threshold whose array the run did not produce.
     """
     run = read_output(out_dir)
     arrays = point_arrays(run)
     name, component = _parse_array(array, arrays)
     thr = _threshold(run, threshold, arrays)
+    if colormap:
+        check_colormap(colormap)
     spec = color_spec(run, name, component, colormap)
     ncomp = arrays[name][0]
     comp_label = None
@@ -467,7 +530,7 @@ def write_view_script(
         "POINT_RADIUS": 0.5 * spacing,
         "PARTS": [int(p["part"]) for p in run.parts],
         "RESOLUTION": [width, height],
-        "PNG_PREFIX": f"{run.case}_{name}" + (f"_{threshold}" if threshold else ""),
+        "PNG_PREFIX": _output_stem(run.case, name, comp_label, threshold),
     }
     png = None if png_dir is None else str(Path(png_dir).resolve())
     lines = [
@@ -480,9 +543,19 @@ def write_view_script(
     lines += [f"{k} = {v!r}" for k, v in settings.items()]
     text = "\n".join(lines) + "\n" + _SCRIPT_BODY
     compile(text, "view script", "exec")  # a bug here must never reach the user's ParaView
-    path = run.out_dir / f"view_{run.case}.py"
+    path = run.out_dir / f"view_{settings['PNG_PREFIX']}.py"
     path.write_text(text, encoding="utf-8")
     return path
+
+
+def _output_stem(case: str, name: str, component: str | None, threshold: str | None) -> str:
+    """``<case>_<array>[_<component>][_<threshold>]``: the stem of the script and its PNGs."""
+    parts = [case, name]
+    if component is not None:
+        parts.append(component.lower())
+    if threshold:
+        parts.append(threshold)
+    return "_".join(parts)
 
 
 _SCRIPT_BODY = r"""

@@ -176,7 +176,7 @@ def _png_stats(path: Path) -> tuple[float, int]:
 
 def test_default_script_compiles_and_colours_disc_count_discretely(out2d: Path):
     script = pv.write_view_script(out2d)
-    assert script == out2d.resolve() / "view_Tank.py"
+    assert script == out2d.resolve() / "view_Tank_disc_count.py"
     text = script.read_text()
     compile(text, str(script), "exec")
     s = _settings(script)
@@ -239,7 +239,7 @@ def test_bad_requests_raise_clear_errors(out2d: Path, kwargs, error, words):
         pv.write_view_script(out2d, **kwargs)
     for word in words:
         assert word in str(info.value)
-    assert not (out2d / "view_Tank.py").exists()
+    assert not list(out2d.glob("view_*.py"))
 
 
 def test_output_without_manifest_or_parts_is_an_input_error(out2d: Path, tmp_path: Path):
@@ -277,7 +277,10 @@ def test_pvbatch_threshold_3d_png_dir_from_script(tmp_path: Path, pvbatch):
     script = pv.write_view_script(out, array="Vor:Y", threshold="coherent", png_dir=png_dir)
     assert pv.run_view_script(script) == []  # no --png: the script's own PNG_DIR is used
     pngs = sorted(png_dir.glob("*.png"))
-    assert [p.name for p in pngs] == ["Tank_Vor_coherent_0000.png", "Tank_Vor_coherent_0001.png"]
+    assert [p.name for p in pngs] == [
+        "Tank_Vor_y_coherent_0000.png",
+        "Tank_Vor_y_coherent_0001.png",
+    ]
     fraction, colours = _png_stats(pngs[-1])
     assert fraction > 0.02 and colours >= 5
 
