@@ -299,6 +299,11 @@ def run(
             click.echo(f"dsph-post: warning: {w}", err=True)
         click.echo(f"dsph-post: {stop} -> {stop.result.out_dir}", err=True)
         sys.exit(EXIT_SIGINT if stop.signal_name == "SIGINT" else EXIT_SIGTERM)
+    except (KeyboardInterrupt, Terminated) as stop:  # before the first part: nothing written
+        bar.close()
+        name = "SIGINT" if isinstance(stop, KeyboardInterrupt) else "SIGTERM"
+        click.echo(f"dsph-post: interrupted ({name}) before any part was processed", err=True)
+        sys.exit(EXIT_SIGINT if name == "SIGINT" else EXIT_SIGTERM)
     finally:
         bar.close()
         for signum, handler in previous.items():

@@ -536,7 +536,13 @@ def run_pipeline(
         "parts": [],
     }
     # Parts of an earlier batch that this one does not touch stay in the series.
-    kept = {n: p for n, p in earlier.items() if n not in {e.number for e in entries}}
+    # (Not one whose outputs were deleted since: the series lists only files present.)
+    kept = {
+        n: p
+        for n, p in earlier.items()
+        if n not in {e.number for e in entries}
+        and all((out_dir / rel).is_file() for rel in (p.get("outputs") or {}).values())
+    }
     records: dict[int, dict[str, Any]] = dict(kept)
     outcomes: list[PartOutcome] = []
     if on_start is not None:

@@ -84,6 +84,10 @@ def test_same_settings_and_fewer_parts_keep_every_part(run4: Path, tmp_path: Pat
     assert res.exit_code == 0, res.output
     assert "0 part(s) processed, 2 unchanged" in res.output
     assert_consistent(out, [0, 1, 2, 3])
+    # a .vtp deleted by hand: its part leaves the series instead of pointing at nothing
+    (out / "vtp" / f"{CASE}_0003.vtp").unlink()
+    assert invoke("run", run4, "-o", out, "--parts", "0").exit_code == 0
+    assert_consistent(out, [0, 1, 2])
 
 
 def test_other_settings_are_refused_and_change_nothing(run4: Path, tmp_path: Path, q05: Path):
