@@ -13,9 +13,17 @@ A period vector ``P`` (DualSPHysics ``PeriXinc`` ...) makes particle ``j`` also 
 kept when it lies inside the particles' bounding box grown by ``support`` (so only the
 particles within ``support`` of a boundary, measured in the box's coordinates, get images).
 A neighbour reached through an image is mapped back to the original particle's index and
-gets the image distance; when a particle is reached more than once (directly and through an
-image, possible only when a period is shorter than ``2 support``), the smallest distance
-counts (the minimum-image convention) and the particle appears once.
+gets the image distance and the image displacement; when a particle is reached more than
+once (directly and through an image, possible only when a period is shorter than
+``2 support``), the smallest distance counts (the minimum-image convention) and the
+particle appears once.
+
+Pair displacements
+------------------
+Each entry also stores ``r_ij = pos_i - pos_j`` (:attr:`Neighbours.displacements`), with
+``pos_j`` the position of the image through which j was reached, so that
+``|r_ij| == r_ij`` (the stored distance) to round-off and the SPH operators of
+:mod:`dsph_post.sph.operators` never see a 3 m "displacement" across a 3.02 m period.
 
 2D runs (``dim=2``) use x and z only; y is constant in DualSPHysics 2D output.
 """
@@ -53,6 +61,10 @@ class Neighbours:
         Index into the frame's particle arrays of the particle each list belongs to.
     support : float
         The support radius used (``2 h``).
+    displacements : ndarray of float64, shape (nnz, 3), or None
+        ``r_ij = pos_i - pos_j`` of each entry, through the period image that gave the
+        distance (module docstring); the y component is 0 in 2D runs (x-z plane). Both
+        searches fill it; None only for lists built by hand without it.
     """
 
     offsets: np.ndarray
@@ -60,6 +72,7 @@ class Neighbours:
     distances: np.ndarray
     centres: np.ndarray
     support: float = float("nan")
+    displacements: np.ndarray | None = None
 
     @property
     def n_centres(self) -> int:
@@ -84,6 +97,12 @@ class Neighbours:
         """Neighbour indices and distances of centre row ``c``."""
         sl = slice(int(self.offsets[c]), int(self.offsets[c + 1]))
         return self.indices[sl], self.distances[sl]
+
+    def displacements_of(self, c: int) -> np.ndarray:
+        """``r_ij = pos_i - pos_j`` (period images applied) of centre row ``c``, shape (L, 3)."""
+        if self.displacements is None:
+            raise SettingsError("these neighbour lists were built without displacements")
+        return self.displacements[int(self.offsets[c]) : int(self.offsets[c + 1])]
 
 
 def _coords(pos: np.ndarray, dim: int) -> tuple[np.ndarray, list[int]]:
@@ -174,23 +193,36 @@ def _check_domain(p, cols, periodic, domain_min, domain_max):
             )
 
 
-def _csr(n_centres, rows, cols, dist, idp, support, centres, dedupe) -> Neighbours:
-    """Order the (centre row, j, r_ij) triples by (row, r_ij, Idp_j) into CSR form.
+def _full3(disp: np.ndarray, cols: list[int]) -> np.ndarray:
+    """Displacements in the used coordinates as (nnz, 3), zeros in the unused (y in 2D)."""
+    out = np.zeros((disp.shape[0], 3))
+    out[:, cols] = disp
+    return out
+
+
+def _csr(n_centres, rows, cols, dist, disp, idp, support, centres, dedupe) -> Neighbours:
+    """Order the (centre row, j, r_ij, r_ij vector) entries by (row, r_ij, Idp_j) into CSR.
 
     One integer argsort on ``row * (max Idp + 1) + Idp_j`` groups the rows (and puts the
     copies of a particle reached through several images side by side, where ``dedupe`` keeps
-    the smallest distance); a stable per-row argsort of the padded ``(n_centres, Lmax)``
-    distance block then orders each row by ``r_ij`` with ``Idp_j`` as the tie-break. This is
-    about 4x faster than one three-key ``np.lexsort`` at 83k particles.
+    the one of smallest distance with its displacement); a stable per-row argsort of the
+    padded ``(n_centres, Lmax)`` distance block then orders each row by ``r_ij`` with
+    ``Idp_j`` as the tie-break. This is about 4x faster than one three-key ``np.lexsort``
+    at 83k particles.
     """
     base = int(idp.max()) + 1 if idp.size else 1
     key = rows * base + idp[cols]
     order = np.argsort(key)
-    key, cols, dist = key[order], cols[order], dist[order]
+    key, cols, dist, disp = key[order], cols[order], dist[order], disp[order]
     if dedupe and key.size:
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-        dist = np.minimum.reduceat(dist, starts)
-        key, cols = key[starts], cols[starts]
+        new = np.r_[True, key[1:] != key[:-1]]
+        starts = np.flatnonzero(new)
+        group = np.cumsum(new) - 1
+        smallest = np.minimum.reduceat(dist, starts)
+        cand = np.flatnonzero(dist == smallest[group])
+        _, first = np.unique(group[cand], return_index=True)
+        keep = cand[first]
+        key, cols, dist, disp = key[keep], cols[keep], dist[keep], disp[keep]
     rows = key // base
     counts = np.bincount(rows, minlength=n_centres)
     offsets = np.zeros(n_centres + 1, dtype=np.int64)
@@ -201,8 +233,8 @@ def _csr(n_centres, rows, cols, dist, idp, support, centres, dedupe) -> Neighbou
         block[rows, col] = dist
         perm = np.argsort(block, axis=1, kind="stable")
         src = offsets[rows] + perm[rows, col]
-        cols, dist = cols[src], dist[src]
-    return Neighbours(offsets, cols.astype(np.int64), dist, centres, float(support))
+        cols, dist, disp = cols[src], dist[src], disp[src]
+    return Neighbours(offsets, cols.astype(np.int64), dist, centres, float(support), disp)
 
 
 def find_neighbours(
@@ -300,9 +332,13 @@ def find_neighbours(
     dd = np.concatenate([d, d[both]])
     rows = row_of[ci]
     sel = (rows >= 0) & (cj != ci)
+    # r_ij = pos_i - pos_j(image): the negation of pair_distance's difference, exactly
+    fwd = allpts[u[sel[: u.size]]] - allpts[v[sel[: u.size]]]
+    back = p[v[both][sel[u.size :]]] - p[u[both][sel[u.size :]]]
+    disp = _full3(np.concatenate([fwd, back]), cols)
     rows, cj, dd = rows[sel], cj[sel], dd[sel]
     # a particle reached more than once keeps its smallest (minimum-image) distance
-    return _csr(centres.size, rows, cj, dd, idp, support, centres, bool(shifts))
+    return _csr(centres.size, rows, cj, dd, disp, idp, support, centres, bool(shifts))
 
 
 def reference_neighbours(
@@ -327,14 +363,18 @@ def reference_neighbours(
     shifts = [np.zeros(p.shape[1])] + _shifts(periodic, cols, support)
     images = [p if not np.any(s) else p + s for s in shifts]
     offsets = [0]
-    indices, distances = [], []
+    indices, distances, disps = [], [], []
     for i in centres:  # reference implementation: loop over particles on purpose
-        d = np.min(np.stack([pair_distance(img, p[i][None, :]) for img in images]), axis=0)
+        all_d = np.stack([pair_distance(img, p[i][None, :]) for img in images])
+        which = np.argmin(all_d, axis=0)  # the first image of smallest distance
+        d = all_d[which, np.arange(p.shape[0])]
         j = np.nonzero(d <= support)[0]
         j = j[j != i]
         order = np.lexsort((idp[j], d[j]))
-        indices.append(j[order])
-        distances.append(d[j][order])
+        j = j[order]
+        indices.append(j)
+        distances.append(d[j])
+        disps.append(np.array([p[i] - images[which[k]][k] for k in j]).reshape(-1, p.shape[1]))
         offsets.append(offsets[-1] + j.size)
     cat = np.concatenate if indices else (lambda _: np.zeros(0))
     return Neighbours(
@@ -343,6 +383,7 @@ def reference_neighbours(
         cat(distances).astype(np.float64),
         centres,
         float(support),
+        _full3(np.concatenate(disps) if disps else np.zeros((0, p.shape[1])), cols),
     )
 
 
