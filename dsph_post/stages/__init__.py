@@ -14,7 +14,7 @@ import importlib
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -41,13 +41,35 @@ class StageOutput:
     tables: dict[str, Any] = field(default_factory=dict)
 
 
+class Timeline(Protocol):
+    """The parts around the one being processed (stages that see the run, not only a part).
+
+    Part numbers are those of the run, in every series it has (a PartVTK part between two
+    bi4 parts counts); :func:`~dsph_post.pipeline.process_part` provides one per part.
+    """
+
+    def adjacent(self, step: int) -> int | None:
+        """The part ``step`` places after (``+1``) or before (``-1``) this one, or None."""
+
+    def time(self, part: int) -> float:
+        """Physical time [s] of ``part``."""
+
+    def positions(self, part: int) -> tuple[np.ndarray, np.ndarray]:
+        """Idp (sorted) and positions ``(n, 3)`` of ``part``'s particles."""
+
+
 @dataclass
 class PartContext:
-    """Everything the stages of one part share."""
+    """Everything the stages of one part share.
+
+    ``timeline`` is None for a lone frame; stages that need other parts (``movement``)
+    then raise a clear error.
+    """
 
     frame: Frame
     constants: CaseConstants
     settings: Settings
+    timeline: Timeline | None = None
     results: dict[str, Any] = field(default_factory=dict)
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     stats: dict[str, Any] = field(default_factory=dict)
