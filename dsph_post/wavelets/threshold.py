@@ -459,16 +459,28 @@ def coherent_vorticity(
         raise SettingsError(f"transform must be one of {_TRANSFORMS}, got {transform!r}")
     pos, volume, vort = _coherent_inputs(pos, volume, vorticity, dim)
     options = dict(
-        transform=transform, dp=dp, wavelet=wavelet, level=level, c=c, variance=variance,
-        tol=tol, max_iter=max_iter,
-    )  # fmt: skip
+        transform=transform,
+        dp=dp,
+        wavelet=wavelet,
+        level=level,
+        c=c,
+        variance=variance,
+        tol=tol,
+        max_iter=max_iter,
+    )
     if transform == "grid":
         from .grid import grid_coherent
 
-        return grid_coherent(pos, vort, dim, dp=dp, wavelet=wavelet, level=level,
-                             threshold_options=dict(c=c, variance=variance, tol=tol,
-                                                    max_iter=max_iter),
-                             options=options)  # fmt: skip
+        return grid_coherent(
+            pos,
+            vort,
+            dim,
+            dp=dp,
+            wavelet=wavelet,
+            level=level,
+            threshold_options=dict(c=c, variance=variance, tol=tol, max_iter=max_iter),
+            options=options,
+        )
     if wavelet not in (None, "haar"):
         raise SettingsError(
             f"the scattered transform is an unbalanced Haar lifting; wavelet {wavelet!r} "
@@ -479,16 +491,29 @@ def coherent_vorticity(
     n = pos.shape[0]
     k = 1 if vort.ndim == 1 else vort.shape[1]
     if n == 0:
-        thr = iterative_threshold(np.zeros((0, k)), c=c, variance=variance, tol=tol,
-                                  max_iter=max_iter)  # fmt: skip
-        return _assemble_coherent(thr, np.zeros_like(vort), np.zeros(0, np.int64), np.zeros(0),
-                                  np.zeros(0, bool), np.zeros(0, bool), vort.copy(), vort,
-                                  np.zeros(0, bool), k, "scattered", options)  # fmt: skip
+        thr = iterative_threshold(
+            np.zeros((0, k)), c=c, variance=variance, tol=tol, max_iter=max_iter
+        )
+        return _assemble_coherent(
+            thr,
+            np.zeros_like(vort),
+            np.zeros(0, np.int64),
+            np.zeros(0),
+            np.zeros(0, bool),
+            np.zeros(0, bool),
+            vort.copy(),
+            vort,
+            np.zeros(0, bool),
+            k,
+            "scattered",
+            options,
+        )
     tree = build_tree(pos, volume / np.mean(volume))
     scaling, details = forward(tree, vort)
     energy = (float(np.sum(np.square(scaling))) + float(np.sum(details * details))) / n
-    thr = iterative_threshold(details, c=c, variance=variance, tol=tol, max_iter=max_iter,
-                              energy=energy)  # fmt: skip
+    thr = iterative_threshold(
+        details, c=c, variance=variance, tol=tol, max_iter=max_iter, energy=energy
+    )
     keep = thr.coherent if details.ndim == 1 else thr.coherent[:, None]
     vort_coh = inverse(tree, scaling, np.where(keep, details, 0.0))
     coeff = per_particle(tree, scaling, details)
@@ -502,8 +527,20 @@ def coherent_vorticity(
     coh[tree.detail_particle] = thr.coherent
     high = np.ones(n, dtype=bool)
     high[tree.detail_particle] = thr.coherent_high
-    return _assemble_coherent(thr, coeff, lev, scale, coh, high, vort_coh, vort,
-                              np.ones(n, dtype=bool), k, "scattered", options)  # fmt: skip
+    return _assemble_coherent(
+        thr,
+        coeff,
+        lev,
+        scale,
+        coh,
+        high,
+        vort_coh,
+        vort,
+        np.ones(n, dtype=bool),
+        k,
+        "scattered",
+        options,
+    )
 
 
 def _assemble_coherent(
