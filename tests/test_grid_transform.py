@@ -11,6 +11,7 @@ from dsph_post.synth.scenes import SCENES
 from dsph_post.wavelets.grid import (
     bin_particles,
     bin_particles_reference,
+    block_occupied,
     coefficient_cells,
     coefficient_cells_reference,
     grid_forward,
@@ -201,3 +202,36 @@ def test_real_sloshing_run_captured_fraction(dsph_data):
     assert fractions[0] == 1.0  # GenCase's lattice
     # after a second of sloshing the particles have left the lattice (measured 0.89-0.93)
     assert all(0.8 < f < 0.97 for f in fractions[1:])
+
+
+def test_empty_cells_drag_the_iteration_to_a_collapse():
+    # a Lamb-Oseen vortex with 5% noise fills 4,661 of 8,192 cells: the empty cells' exact
+    # zero details pull the subset variance to 0 (reported, not looped); thresholding only
+    # the details of occupied blocks converges
+    scene = SCENES["lamb-oseen"](dp=0.005, parts=1, seed=0)
+    frame, truth = scene.frames[0], scene.truth[0]
+    fl = frame.fluid
+    true = truth["vorticity"][fl]
+    sigma = 0.05 * np.max(true)
+    vor = true + np.random.default_rng(0).normal(0.0, sigma, true.size)
+    vol = frame.mass[fl] / frame.rho[fl]
+    every = coherent_vorticity(frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005)
+    assert every.collapsed and not every.converged and every.low_cut == 0.0
+    assert every.coherent[every.captured].all()
+    occ = coherent_vorticity(
+        frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005, grid_details="occupied"
+    )
+    assert occ.converged and not occ.collapsed and occ.iterations <= 10
+    assert occ.n_details < every.n_details
+    assert np.corrcoef(occ.vorticity_coherent, true)[0, 1] > 0.98
+    assert occ.noise_sigma == pytest.approx(sigma, rel=0.2)
+    with pytest.raises(SettingsError, match="grid_details"):
+        coherent_vorticity(frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005, grid_details="x")
+
+
+def test_block_occupancy():
+    occ = np.zeros((8, 4), dtype=bool)
+    occ[5, 1] = True
+    np.testing.assert_array_equal(np.argwhere(block_occupied(occ, 1)), [[2, 0]])
+    np.testing.assert_array_equal(np.argwhere(block_occupied(occ, 2)), [[1, 0]])
+    assert block_occupied(occ, 2).shape == (2, 1)

@@ -50,6 +50,7 @@ __all__ = [
     "coefficient_cells_reference",
     "grid_forward",
     "grid_inverse",
+    "block_occupied",
     "grid_coherent",
 ]
 
@@ -248,13 +249,28 @@ def grid_inverse(coeffs: list, dim: int, wavelet: pywt.Wavelet) -> np.ndarray:
     return pywt.waverecn(coeffs, wavelet, mode=MODE, axes=tuple(range(dim)))
 
 
-def grid_coherent(pos, vort, dim, *, dp, wavelet, level, threshold_options, options):
+def block_occupied(occupied: np.ndarray, j: int) -> np.ndarray:
+    """Which dyadic blocks of ``2^j`` cells per axis hold at least one occupied cell.
+
+    ``occupied`` is the grid's boolean occupancy; the result has the shape of the level-``j``
+    coefficient arrays (``shape >> j``).
+    """
+    shape = occupied.shape
+    split = []
+    for s in shape:
+        split += [s >> j, 1 << j]
+    return occupied.reshape(split).any(axis=tuple(range(1, 2 * len(shape), 2)))
+
+
+def grid_coherent(pos, vort, dim, *, dp, wavelet, level, details="all", threshold_options, options):
     """The ``grid`` branch of :func:`~dsph_post.wavelets.threshold.coherent_vorticity`.
 
-    Bins the particles, transforms the grid, thresholds every detail coefficient (empty
-    cells' included), and reads back per particle: a captured particle gets its cell's
-    coefficient and classification; every particle (captured or not) gets the coherent
-    field of the cell it lies in (inverse transform of the kept coefficients).
+    Bins the particles, transforms the grid, thresholds the detail coefficients, and reads
+    back per particle: a captured particle gets its cell's coefficient and classification;
+    every particle (captured or not) gets the coherent field of the cell it lies in (inverse
+    transform of the kept coefficients). ``details="all"`` thresholds every detail of the
+    grid, the empty cells' included (METHOD.md); ``"occupied"`` only those whose dyadic block
+    holds a captured particle (the others are kept, like the approximation).
     """
     from .threshold import _assemble_coherent, iterative_threshold
 
@@ -287,22 +303,30 @@ def grid_coherent(pos, vort, dim, *, dp, wavelet, level, threshold_options, opti
     cells = coefficient_cells(binning.shape, lev)
 
     # every detail coefficient, flattened in one order with its cell and level
-    blocks, where, levels, keys = [], [], [], []
+    occupied = np.zeros(ncell, dtype=bool)
+    occupied[binning.cell[cap]] = True
+    occupied = occupied.reshape(binning.shape)
+    blocks, where, levels, keys, tested = [], [], [], [], []
     for depth, (cdict, cellsd) in enumerate(zip(coeffs[1:], cells[1:], strict=True), start=1):
+        occ = block_occupied(occupied, lev + 1 - depth).ravel()
         for key in sorted(cdict):
             blocks.append(cdict[key].reshape(-1, k))
             where.append(cellsd[key].ravel())
             levels.append(np.full(where[-1].size, depth, dtype=np.int64))
             keys.append((depth, key))
-    details = np.concatenate(blocks)
+            tested.append(occ if details == "occupied" else np.ones(occ.size, dtype=bool))
+    dcoef = np.concatenate(blocks)
+    tested = np.concatenate(tested)
     approx = coeffs[0].reshape(-1, k)
-    energy = (float(np.sum(approx * approx)) + float(np.sum(details * details))) / ncell
-    thr = iterative_threshold(
-        details if k > 1 else details[:, 0], energy=energy, **threshold_options
-    )
+    energy = (float(np.sum(approx * approx)) + float(np.sum(dcoef * dcoef))) / ncell
+    sub = dcoef[tested]
+    thr = iterative_threshold(sub if k > 1 else sub[:, 0], energy=energy, **threshold_options)
+    coherent = np.ones(dcoef.shape[0], dtype=bool)  # untested details are kept
+    coherent_high = np.ones(dcoef.shape[0], dtype=bool)
+    coherent[tested], coherent_high[tested] = thr.coherent, thr.coherent_high
 
     # coherent field: inverse transform of the approximation and the coherent details
-    kept = np.where(thr.coherent[:, None], details, 0.0)
+    kept = np.where(coherent[:, None], dcoef, 0.0)
     off = 0
     for (depth, key), blk in zip(keys, blocks, strict=True):
         coeffs[depth][key] = kept[off : off + blk.shape[0]].reshape(coeffs[depth][key].shape)
@@ -317,9 +341,9 @@ def grid_coherent(pos, vort, dim, *, dp, wavelet, level, threshold_options, opti
     acells = cells[0].ravel()
     cell_coeff[acells], cell_level[acells] = approx, 0
     dcells = np.concatenate(where)
-    cell_coeff[dcells] = details
+    cell_coeff[dcells] = dcoef
     cell_level[dcells] = np.concatenate(levels)  # 1 the coarsest details
-    cell_coh[dcells], cell_high[dcells] = thr.coherent, thr.coherent_high
+    cell_coh[dcells], cell_high[dcells] = coherent, coherent_high
     pc = binning.cell
     coeff = np.full((n, k), np.nan)
     coeff[cap] = cell_coeff[pc[cap]]

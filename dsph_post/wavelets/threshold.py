@@ -271,6 +271,7 @@ BACKENDS = {"fast": iterative_threshold, "reference": iterative_threshold_refere
 # --------------------------------------------------------------------------------------
 
 _TRANSFORMS = ("scattered", "grid")
+_GRID_DETAILS = ("all", "occupied")
 
 
 @dataclass
@@ -407,6 +408,7 @@ def coherent_vorticity(
     dp: float | None = None,
     wavelet: str | None = None,
     level: int | None = None,
+    grid_details: str = "all",
     c: float = C_PAPER,
     variance: str = "subset",
     tol: float = 1e-3,
@@ -433,6 +435,9 @@ def coherent_vorticity(
         ``scattered``: only ``"haar"`` (the default).
     level : int, optional
         ``grid``: number of decomposition levels (default pywt's maximum for the grid).
+    grid_details : {"all", "occupied"}
+        ``grid``: threshold every detail coefficient of the grid, the empty cells' included
+        (METHOD.md, the default), or only those whose dyadic block holds a particle.
     c, variance, tol, max_iter
         The threshold's settings (:func:`iterative_threshold`).
 
@@ -468,7 +473,10 @@ def coherent_vorticity(
         tol=tol,
         max_iter=max_iter,
     )
+    if grid_details not in _GRID_DETAILS:
+        raise SettingsError(f"grid_details must be one of {_GRID_DETAILS}, got {grid_details!r}")
     if transform == "grid":
+        options["grid_details"] = grid_details
         from .grid import grid_coherent
 
         return grid_coherent(
@@ -478,6 +486,7 @@ def coherent_vorticity(
             dp=dp,
             wavelet=wavelet,
             level=level,
+            details=grid_details,
             threshold_options=dict(c=c, variance=variance, tol=tol, max_iter=max_iter),
             options=options,
         )
