@@ -23,7 +23,14 @@ from ..frame import CaseConstants, Frame
 from ..settings import Settings
 
 #: Stage modules in this package (the registry's order; :func:`plan` orders by dependencies).
-STAGE_MODULES = ("neighbours", "sequences", "discontinuities", "kernel")
+STAGE_MODULES = (
+    "neighbours",
+    "sequences",
+    "discontinuities",
+    "kernel",
+    "vorticity",
+    "coherent",
+)
 
 
 @dataclass
