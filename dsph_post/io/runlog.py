@@ -17,6 +17,18 @@ DualSPHysics v5.4 prints integers with thousands separators (``1,234,567``) in R
 Run.csv and RunPARTs.csv; the files use ``;`` between fields, so a ``,`` inside a number is
 always a thousands separator and is removed. The times Run.out prints have 6 decimals;
 the bi4 ``TimeStep`` values are exact.
+
+Besides the part lines, ``Run.out`` prints the run's configuration as ``Name=value`` lines
+(``Kernel="Wendland"``, ``  Visco=0.000001``, ``Gravity=(0,0,-9.81)``, ``CaseNp=17291434``)
+and its end summary as ``Name......: value`` lines (``PART files.......: 501``); both are
+kept in :attr:`RunLog.meta` (the same layout in the v5.0 CPU/GPU, v5.2 GPU and v5.4 CPU logs
+read here).
+
+``Run.csv`` is one header line and one row. Its ``Configuration`` field is free text built
+by the solver and may hold the separator itself (v5.2: ``Shifting(NoFixed;-2;2.75;Full)``),
+so the row can have more fields than the header: the fields before ``Configuration`` are
+matched from the start of the row, those after it from the end, and what is left between
+is ``Configuration``.
 """
 
 from __future__ import annotations
@@ -36,6 +48,7 @@ __all__ = [
     "read_run_out",
     "read_runparts_csv",
     "read_run_csv",
+    "run_out_values",
     "part_times",
 ]
 
@@ -61,6 +74,10 @@ class RunLog:
         of a RunPARTs.csv under its own name.
     source : Path
         The file read.
+    meta : dict
+        Run.out only: the configuration and summary values by their printed names
+        (``Kernel``, ``Visco``, ``Gravity``, ``CaseNp``, ``PART files``...), see
+        :func:`run_out_values`.
     """
 
     table: pd.DataFrame
@@ -164,7 +181,59 @@ def read_run_out(path: str | Path) -> RunLog:
     for col in ("total_steps", "steps", "np", "nout", "nout_total"):
         if col in table:
             table[col] = table[col].astype("Int64")
-    return RunLog(table=table, source=path)
+    return RunLog(table=table, source=path, meta=run_out_values(_read_text(path)))
+
+
+#: ``Name=value`` configuration lines of Run.out (indented ones belong to the line above).
+_SETTING = re.compile(r"^\s*([A-Za-z][\w.\-]*)=(.*?)\s*$")
+#: ``Name.......: value`` lines of the summary at the end of Run.out.
+_SUMMARY = re.compile(r"^([A-Za-z][\w ()\-]*?)\.{2,}:\s*(.*?)\s*$")
+_TRIPLE = re.compile(rf"^\(\s*({_NUM})\s*,\s*({_NUM})\s*,\s*({_NUM})\s*\)")
+_LEADING_NUMBER = re.compile(rf"^({_NUM})(?:\s|$)")
+
+
+def _log_value(text: str):
+    """Parse one printed value: quoted text, ``(x,y,z)``, True/False, a number or the text.
+
+    A number keeps only its leading token: ``0.028284  (CoefficientH=1; ...)`` is 0.028284,
+    ``100871.765625 sec.`` is 100871.765625.
+    """
+    if len(text) >= 2 and text[0] == text[-1] == '"':
+        return text[1:-1]
+    if text in ("True", "False"):
+        return text == "True"
+    m = _TRIPLE.match(text)
+    if m:
+        return tuple(_to_float(g) for g in m.groups())
+    m = _LEADING_NUMBER.match(text)
+    if m:
+        return _parse_field(m.group(1))
+    return text
+
+
+def run_out_values(text: str) -> dict:
+    """The configuration and summary values printed in a ``Run.out``.
+
+    Parameters
+    ----------
+    text : str
+        The log's text.
+
+    Returns
+    -------
+    dict
+        Each ``Name=value`` line (``Kernel`` -> ``"Wendland"``, ``Visco`` -> 1e-06,
+        ``Gravity`` -> ``(0.0, 0.0, -9.81)``, ``CaseNp`` -> 17291434, ``KernelH`` ->
+        0.005196) and each ``Name.....: value`` summary line (``PART files`` -> 501,
+        ``Total Runtime`` -> 100871.765625), the first occurrence of a name kept.
+        Numbers lose their thousands separators and trailing units.
+    """
+    values: dict = {}
+    for line in text.splitlines():
+        m = _SETTING.match(line) or _SUMMARY.match(line)
+        if m and m.group(1).strip() not in values:
+            values[m.group(1).strip()] = _log_value(m.group(2))
+    return values
 
 
 _NUMBER = re.compile(rf"^\s*{_NUM}\s*$")
@@ -253,20 +322,55 @@ def read_runparts_csv(path: str | Path) -> RunLog:
     return RunLog(table=table, source=path)
 
 
+#: The Run.csv field that is free text and may hold the separator (module docstring).
+RUN_CSV_FREE_TEXT = "Configuration"
+
+
 def read_run_csv(path: str | Path) -> RunSummary:
     """Read the one-row ``Run.csv`` summary (Np, PhysicalTime, PartFiles, PartsOut, Dp, ...).
+
+    A row longer than the header has the separator inside its ``Configuration`` field: the
+    fields are matched from both ends of the row and the surplus joined back into
+    ``Configuration`` (module docstring). Empty fields (``GPIPS`` of a GPU run) are None.
 
     Raises
     ------
     InputError
-        Not a ``;``-separated header and one value row of the same length.
+        Not a ``;``-separated header and one value row; a row shorter than the header, or
+        longer with no ``Configuration`` field to hold the surplus.
     """
     path = Path(path)
-    header, rows = _split_csv(path)
-    if len(rows) != 1:
-        raise InputError(path, f"expected one row of values, found {len(rows)}")
-    values = {h: _parse_field(v) for h, v in zip(header, rows[0], strict=True)}
+    lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
+    if not lines:
+        raise InputError(path, "the file is empty")
+    header = [h.strip() for h in _fields(lines[0].lstrip("#"))]
+    if len(header) < 2:
+        raise InputError(path, "no ';'-separated header line")
+    if len(lines) != 2:
+        raise InputError(path, f"expected one row of values, found {len(lines) - 1}")
+    fields = _fields(lines[1])
+    surplus = len(fields) - len(header)
+    if surplus < 0 or (surplus > 0 and RUN_CSV_FREE_TEXT not in header):
+        raise InputError(
+            path,
+            f"line 2 has {len(fields)} fields, the header {len(header)}"
+            + (f" (and no {RUN_CSV_FREE_TEXT} field to hold the surplus)" if surplus > 0 else ""),
+        )
+    if surplus:
+        k = header.index(RUN_CSV_FREE_TEXT)
+        fields[k : k + surplus + 1] = [";".join(fields[k : k + surplus + 1])]
+    values = {
+        h: (_parse_field(v) if v.strip() else None) for h, v in zip(header, fields, strict=True)
+    }
     return RunSummary(values=values, source=path)
+
+
+def _fields(line: str) -> list[str]:
+    """Split a Run.csv line at ``;``, dropping the empty field after a trailing separator."""
+    fields = line.split(";")
+    if len(fields) > 1 and fields[-1].strip() == "":
+        fields = fields[:-1]
+    return fields
 
 
 def part_times(path: str | Path) -> dict[int, float]:
