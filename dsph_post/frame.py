@@ -56,7 +56,7 @@ class MkBlock:
 
 @dataclass
 class CaseConstants:
-    """Constants of a DualSPHysics case, from the case XML or ``Part_Head.ibi4``.
+    """Constants of a DualSPHysics case, from the case XML, ``Part_Head.ibi4`` or a bi4 part.
 
     Attributes
     ----------
@@ -78,6 +78,10 @@ class CaseConstants:
         The period vectors of a periodic domain (``PeriXinc`` ...); empty when not periodic.
     casenfixed, casenmoving, casenfloat, casenfluid : int
         Particle counts by type; Idp ranges follow in that order.
+    assumed : tuple of str
+        The constants the source does not hold and that keep DualSPHysics's defaults
+        (``"kernel"``, ``"visco"``, ``"visco_bound_factor"``, ``"visco_treatment"``,
+        ``"gravity"``, ``"masspart"`` of floating particles); empty for a case XML.
     """
 
     case_name: str
@@ -105,6 +109,7 @@ class CaseConstants:
     domain_min: tuple[float, float, float] | None = None
     domain_max: tuple[float, float, float] | None = None
     source: Path | None = None
+    assumed: tuple[str, ...] = ()
 
     def validated(self) -> CaseConstants:
         """Check every constant a stage uses; returns self.

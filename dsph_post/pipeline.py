@@ -160,7 +160,9 @@ def _constants_dict(run: RunDir) -> dict[str, Any]:
 
 def _require_constants(run: RunDir) -> None:
     if run.constants is None:
-        raise InputError(run.root, "no case constants (case XML or Part_Head.ibi4): h is unknown")
+        raise InputError(
+            run.root, "no case constants (case XML, Part_Head.ibi4 or bi4 part): h is unknown"
+        )
 
 
 def process_part(

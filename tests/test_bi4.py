@@ -274,6 +274,26 @@ def test_partinfo_and_partout(run2d):
     assert out.meta["CaseNp"] == 7701
 
 
+def test_motion_reference_list_file(dsph_data, tmp_path):
+    """PartMotionRef.ibi4 (v5.4): a first record named after the file code, then one per part.
+
+    Bytes after a part or head are still an error, and so are bytes after such a first
+    record that are not records.
+    """
+    path = dsph_data / "v5.4-CaseSloshingMotion_dp0.004_out" / "data" / "PartMotionRef.ibi4"
+    root = bi4.read_jbd(path)
+    assert root.appended and root.name == "JPartMotRefBi4"
+    first, parts = root.items[0], root.items[1:]
+    assert first.name == "JPartMotRefBi4" and first.values["TimeOut"] == 0.02
+    assert [p.name for p in parts] == [f"PART_{k:04d}" for k in range(101)]  # RunPARTs: 101
+    assert parts[10].values["TimeStep"] == bi4.read(path.parent / "Part_0010.bi4").time
+    assert parts[10].arrays["PosRef"].shape == (3, 3)  # three reference points of the tank
+    bad = tmp_path / "PartMotionRef.ibi4"
+    bad.write_bytes(path.read_bytes() + b"\x05\x00\x00\x00junk!")
+    with pytest.raises(InputError, match="stray bytes after the data"):
+        bi4.read_jbd(bad)
+
+
 # ------------------------------------------------------------------------------------------
 # Writers
 # ------------------------------------------------------------------------------------------
@@ -360,9 +380,10 @@ def test_write_head_round_trip(tmp_path):
     bi4.write_head_bi4(p, c)
     back = bi4.read_head(p)
     for f in dataclasses.fields(c):
-        if f.name in ("source", "time_out", "kernel"):
+        if f.name in ("source", "time_out", "kernel", "assumed"):
             continue
         assert getattr(back, f.name) == getattr(c, f.name), f.name
+    assert back.assumed == (("kernel", "masspart") if c.casenfloat else ("kernel",))
 
 
 def test_written_layout_matches_dualsphysics(allvars, run2d):

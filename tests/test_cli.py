@@ -151,8 +151,14 @@ def test_corrupted_real_files_never_traceback(allvars: Path, tmp_path_factory, d
 
 
 def test_case_option_supplies_constants(allvars: Path, run2d: Path, tmp_path: Path):
-    """A folder of parts copied away from its run needs --case for h; without it, one line."""
-    result = invoke("run", allvars, "-o", tmp_path / "no")
+    """PartVTK parts copied away from their run need --case for h; without it, one line.
+
+    (With the bi4 part beside them the constants come from the part: tests/test_lone_part.py.)
+    """
+    vtk_only = tmp_path / "vtk_only"
+    vtk_only.mkdir()
+    shutil.copy(allvars / "vtkAll_0050.vtk", vtk_only)
+    result = invoke("run", vtk_only, "-o", tmp_path / "no")
     assert_one_line_error(result, "no case constants")
     xml = run2d / "CaseOpenFtMove.xml"
     result = invoke("run", allvars, "-o", tmp_path / "yes", "--case", xml)

@@ -26,6 +26,7 @@ sizes the file declares, so a truncated or corrupted file raises
 from __future__ import annotations
 
 import math
+import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +44,9 @@ __all__ = [
     "sniff",
     "read",
     "read_jbd",
+    "peek_jbd",
     "read_head",
+    "read_part_constants",
     "read_partinfo",
     "read_partout",
     "write_jbd",
@@ -57,6 +60,9 @@ SUFFIXES = (".bi4",)
 MAGIC = b"#FileJBD "
 HEAD_SIZE = 64
 TITLE_SIZE = 58
+
+#: File codes of files that hold exactly one root item (bytes after it are an error).
+SINGLE_ROOT = frozenset({"JPartDataBi4", "JPartDataHead"})
 
 CODE_ITEM = b"\nITEM\n"
 CODE_VALUES = b"\nVALUES"
@@ -142,6 +148,9 @@ class Item:
         The type code of each value and array, so a writer can reproduce the file.
     hide, hide_values, array_hide, fmt_float, fmt_double
         The remaining stored fields, kept for exact re-writing.
+    appended : bool
+        True for the synthetic root :func:`read_jbd` returns for a file of appended
+        records; :func:`write_jbd` writes its items back as those records.
     """
 
     name: str
@@ -155,6 +164,7 @@ class Item:
     hide_values: bool = False
     fmt_float: str = "%.7E"
     fmt_double: str = "%.15E"
+    appended: bool = False
 
     def item(self, name: str) -> Item | None:
         """Return the first child item called ``name``, or None."""
@@ -333,9 +343,8 @@ def _read_array(rd: _Reader, item: Item) -> None:
     item.set_array(name, code, arr, hide)
 
 
-def _read_item(rd: _Reader, depth: int = 0) -> Item:
-    if depth > 64:
-        raise rd.fail("items nested too deep")
+def _read_item_definition(rd: _Reader) -> tuple[Item, int, int, int]:
+    """Read an item's definition: the empty item, its array and item counts, its values size."""
     defsize = rd.uint("an item definition size")
     start = rd.pos
     rd.code(CODE_ITEM, "ITEM")
@@ -353,6 +362,14 @@ def _read_item(rd: _Reader, depth: int = 0) -> Item:
             f"the definition of item '{name}' takes {rd.pos - start} bytes, "
             f"the file declares {defsize}"
         )
+    return item, narrays, nitems, svalues
+
+
+def _read_item(rd: _Reader, depth: int = 0) -> Item:
+    if depth > 64:
+        raise rd.fail("items nested too deep")
+    item, narrays, nitems, svalues = _read_item_definition(rd)
+    name = item.name
     left = len(rd.data) - rd.pos
     if svalues > left or narrays > left or nitems > left:
         raise rd.fail(f"item '{name}' declares more content than the file holds")
@@ -386,8 +403,10 @@ def read_jbd(path: str | Path, code: str | None = None) -> Item:
     -------
     Item
         The root item; ``root.name`` is the file code. Files made of several appended
-        root items (``PartInfo.ibi4``) return a synthetic root named after the file code
-        whose ``items`` are those roots.
+        root items (``PartInfo.ibi4``, whose first record is ``JPartDataBi4``;
+        ``PartMotionRef.ibi4``, whose first record is named after the file code) return a
+        synthetic root named after the file code, with ``appended`` set, whose ``items``
+        are those roots. Parts and heads (:data:`SINGLE_ROOT`) are one record.
 
     Raises
     ------
@@ -405,13 +424,72 @@ def read_jbd(path: str | Path, code: str | None = None) -> Item:
     if rd.pos == len(data):
         raise InputError(path, "the file holds a header and no data")
     roots = [_read_item(rd)]
-    if roots[0].name == fcode and rd.pos < len(data):
-        raise InputError(path, f"{len(data) - rd.pos} stray bytes after the data")
-    while rd.pos < len(data):  # a list file (PartInfo.ibi4): records appended one by one
-        roots.append(_read_item(rd))
-    if len(roots) == 1 and roots[0].name == fcode:
+    if len(data) == rd.pos and roots[0].name == fcode:
         return roots[0]
-    return Item(fcode, items=roots)
+    stray = f"{len(data) - rd.pos} stray bytes after the data"
+    if roots[0].name == fcode and fcode in SINGLE_ROOT:
+        raise InputError(path, stray)
+    try:  # a list file (PartInfo.ibi4, PartMotionRef.ibi4): records appended one by one
+        while rd.pos < len(data):
+            roots.append(_read_item(rd))
+    except InputError as exc:
+        if roots[0].name != fcode:
+            raise
+        # One record named after the file code, then bytes that are not records.
+        raise InputError(path, f"{stray}: {exc.problem}") from None
+    return Item(fcode, items=roots, appended=True)
+
+
+#: Bytes read at first by :func:`peek_jbd`: a root's definition and values are far smaller.
+PEEK_SIZE = 1 << 16
+
+
+def peek_jbd(path: str | Path, code: str | None = None) -> Item:
+    """Read only the root item's values of a JBinaryData file, not its arrays.
+
+    A part's case values (h, dp, B, the counts...) come before its particle arrays, so this
+    reads a few kilobytes whatever the part's size.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.bi4`` / ``.ibi4`` file.
+    code : str, optional
+        The file code the header must carry (e.g. ``JPartDataBi4``).
+
+    Returns
+    -------
+    Item
+        The root item with its ``values`` (no arrays, no child items).
+
+    Raises
+    ------
+    InputError
+        Wrong magic or file code, a definition or values block that is truncated or does
+        not fit in the file (the checks of :func:`read_jbd` on that part of the file).
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            data = fh.read(PEEK_SIZE)
+            fcode, order, si64 = _parse_header(path, data[:HEAD_SIZE])
+            if code is not None and fcode != code:
+                raise InputError(path, f"JBinaryData file code is '{fcode}', expected '{code}'")
+            if len(data) == HEAD_SIZE:
+                raise InputError(path, "the file holds a header and no data")
+            rd = _Reader(path, data, order, si64)
+            rd.pos = HEAD_SIZE
+            item, _, _, svalues = _read_item_definition(rd)
+            if rd.pos + svalues > size:
+                raise rd.fail(f"item '{item.name}' declares more content than the file holds")
+            if rd.pos + svalues > len(data):
+                rd.data = data + fh.read(rd.pos + svalues - len(data))
+    except OSError as exc:
+        raise InputError(path, f"cannot read: {exc.strerror or exc}") from exc
+    if svalues:
+        _read_values(rd, item, svalues)
+    return item
 
 
 def sniff(head: bytes) -> bool:
@@ -510,9 +588,11 @@ def read(path: str | Path) -> RawPart:
     RawPart
         Arrays ``idp``, ``pos`` (from ``Pos`` float32 or ``Posd`` float64, always
         ``(N, 3)``; 2D runs keep their constant y), ``vel``, ``rho`` (``Rhop``) in file
-        order (cell order, not Idp order), every other array under its own name; ``time``
-        from ``TimeStep``, ``part`` from ``Cpart``; ``meta`` with the case name, counts,
-        2D and periodicity values, Step, Npok, Nout and the rest.
+        order (cell order, not Idp order), every other numeric array under its own name
+        (``GradPres`` of the v5.2 KGC build: the frame's extras, written to the .vtp);
+        ``time`` from ``TimeStep``, ``part`` from ``Cpart``; ``meta`` with the case name,
+        counts, 2D and periodicity values, Step, Npok, Nout and the rest (text arrays under
+        ``text_arrays``).
 
     Raises
     ------
@@ -565,8 +645,13 @@ def read(path: str | Path) -> RawPart:
         "rho": arrays.pop("Rhop"),
         "pos": arrays.pop(pos_name),
     }
-    out.update(arrays)  # Pos when Posd is there, and any other array, under its own name
+    # Every other array under its own name (Pos when Posd is there, GradPres of v5.2 builds),
+    # so it reaches the frame's extras and the .vtp; text arrays are not particle data.
+    texts = {name: arr for name, arr in arrays.items() if types[name] == T_TEXT}
+    out.update({name: arr for name, arr in arrays.items() if name not in texts})
     meta = {key: root.values[name] for name, key in _PART_META.items() if name in root.values}
+    if texts:
+        meta["text_arrays"] = texts
     meta.update({key: part.values[name] for name, key in _STEP_META.items() if name in part.values})
     meta["pos_double"] = pos_name == "Posd"
     meta["n"] = n
@@ -601,6 +686,86 @@ def _periodic_from_values(path: Path, values: dict) -> tuple[tuple[float, float,
     return tuple(out)
 
 
+def _constant_values(path: Path, root: Item, rho0_name: str) -> dict:
+    """The constants a head and a part both hold, as :class:`CaseConstants` arguments.
+
+    h, dp, B, gamma, rho0 (``rho0_name``: ``RhopZero`` in the head, ``Rhop0`` in a part), the
+    masses, the counts by type, 2D flag and y, periodicity and the particle limits.
+    """
+    v = root.values
+
+    def num(name):
+        val = _need_value(path, root, name, (T_DOUBLE,))
+        if not math.isfinite(val):
+            raise InputError(path, f"value '{name}' is not finite: {val}")
+        return float(val)
+
+    counts = {
+        k: int(_need_value(path, root, k, (T_ULLONG, T_UINT)))
+        for k in ("CaseNfixed", "CaseNmoving", "CaseNfloat", "CaseNfluid")
+    }
+    if "CaseNp" in v and v["CaseNp"] != sum(counts.values()):
+        raise InputError(path, f"CaseNp={v['CaseNp']} is not the sum of the counts {counts}")
+    pmin = v.get("CasePosMin")
+    pmax = v.get("CasePosMax")
+    return dict(
+        case_name=str(v.get("CaseName", path.parent.name)),
+        h=num("H"),
+        dp=num("Dp"),
+        b=num("B"),
+        gamma=num("Gamma"),
+        rho0=num(rho0_name),
+        massfluid=num("MassFluid"),
+        massbound=num("MassBound"),
+        data2d=bool(v.get("Data2d", False)),
+        data2d_posy=float(v.get("Data2dPosY", 0.0)),
+        periodic=_periodic_from_values(path, v),
+        casenfixed=counts["CaseNfixed"],
+        casenmoving=counts["CaseNmoving"],
+        casenfloat=counts["CaseNfloat"],
+        casenfluid=counts["CaseNfluid"],
+        domain_min=tuple(float(c) for c in pmin) if pmin is not None else None,
+        domain_max=tuple(float(c) for c in pmax) if pmax is not None else None,
+        source=path,
+    )
+
+
+def _mk_blocks(path: Path, root: Item, counts: dict[int, int]) -> tuple[MkBlock, ...]:
+    """The head's ``MkBlocks`` item (none when absent), checked against the type counts."""
+    mkitem = root.item("MkBlocks")
+    if mkitem is None:
+        return ()
+    blocks = []
+    begin = 0
+    children = [it for it in mkitem.items if it.name.startswith("MkBlock_")]
+    if "Count" in mkitem.values and mkitem.values["Count"] != len(children):
+        raise InputError(
+            path, f"MkBlocks declares {mkitem.values['Count']} blocks, holds {len(children)}"
+        )
+    for blk in children:
+        tname = _need_value(path, blk, "Type", (T_TEXT,))
+        if tname not in _PTYPE_OF:
+            raise InputError(path, f"{blk.name} has unknown Type '{tname}'")
+        ptype = _PTYPE_OF[tname]
+        count = int(_need_value(path, blk, "Count", (T_UINT,)))
+        mktype = int(_need_value(path, blk, "MkType", (T_UINT, T_INT)))
+        blocks.append(
+            MkBlock(
+                mk=int(_need_value(path, blk, "Mk", (T_UINT, T_INT))),
+                ptype=ptype,
+                begin=begin,
+                count=count,
+                mkbound=mktype if ptype != FLUID else None,
+                mkfluid=mktype if ptype == FLUID else None,
+            )
+        )
+        begin += count
+    by_type = {t: sum(b.count for b in blocks if b.ptype == t) for t in _PTYPE_NAME}
+    if by_type != counts:
+        raise InputError(path, f"mk block counts {by_type} disagree with the case counts {counts}")
+    return tuple(blocks)
+
+
 def read_head(path: str | Path) -> CaseConstants:
     """Case constants from ``Part_Head.ibi4``.
 
@@ -609,9 +774,11 @@ def read_head(path: str | Path) -> CaseConstants:
     ViscoBoundFactor) are returned as the shortest decimal of that float32 (``-9.81``),
     which is exact for any value with up to 7 significant digits. The head holds no
     kernel, TimeOut or floating ``masspart``: ``kernel`` keeps the default (Wendland),
-    ``time_out`` and ``masspart`` are None. ``domain_min`` / ``domain_max`` are the
-    particle limits ``CasePosMin`` / ``CasePosMax``; ``periodic`` holds ``PeriXinc`` ...
-    for the axes set in ``PeriMode`` (bit 1 x, 2 y, 4 z), as stored (x negative).
+    ``time_out`` and ``masspart`` are None, and ``assumed`` names ``kernel`` (and
+    ``masspart`` when the case has floating particles: they take MassBound).
+    ``domain_min`` / ``domain_max`` are the particle limits ``CasePosMin`` /
+    ``CasePosMax``; ``periodic`` holds ``PeriXinc`` ... for the axes set in ``PeriMode``
+    (bit 1 x, 2 y, 4 z), as stored (x negative).
 
     Raises
     ------
@@ -622,91 +789,70 @@ def read_head(path: str | Path) -> CaseConstants:
     path = Path(path)
     root = read_jbd(path, code="JPartDataHead")
     v = root.values
-
-    def num(name, codes=(T_DOUBLE,)):
-        val = _need_value(path, root, name, codes)
-        if isinstance(val, tuple):
-            if not all(math.isfinite(c) for c in val):
-                raise InputError(path, f"value '{name}' is not finite: {val}")
-        elif not math.isfinite(val):
-            raise InputError(path, f"value '{name}' is not finite: {val}")
-        return val
-
+    common = _constant_values(path, root, "RhopZero")
     counts = {
-        k: int(_need_value(path, root, k, (T_ULLONG, T_UINT)))
-        for k in ("CaseNfixed", "CaseNmoving", "CaseNfloat", "CaseNfluid")
+        FIXED: common["casenfixed"],
+        MOVING: common["casenmoving"],
+        FLOATING: common["casenfloat"],
+        FLUID: common["casenfluid"],
     }
-    if "CaseNp" in v and v["CaseNp"] != sum(counts.values()):
-        raise InputError(path, f"CaseNp={v['CaseNp']} is not the sum of the counts {counts}")
-    blocks = []
-    mkitem = root.item("MkBlocks")
-    if mkitem is not None:
-        begin = 0
-        children = [it for it in mkitem.items if it.name.startswith("MkBlock_")]
-        if "Count" in mkitem.values and mkitem.values["Count"] != len(children):
-            raise InputError(
-                path, f"MkBlocks declares {mkitem.values['Count']} blocks, holds {len(children)}"
-            )
-        for blk in children:
-            tname = _need_value(path, blk, "Type", (T_TEXT,))
-            if tname not in _PTYPE_OF:
-                raise InputError(path, f"{blk.name} has unknown Type '{tname}'")
-            ptype = _PTYPE_OF[tname]
-            count = int(_need_value(path, blk, "Count", (T_UINT,)))
-            mktype = int(_need_value(path, blk, "MkType", (T_UINT, T_INT)))
-            blocks.append(
-                MkBlock(
-                    mk=int(_need_value(path, blk, "Mk", (T_UINT, T_INT))),
-                    ptype=ptype,
-                    begin=begin,
-                    count=count,
-                    mkbound=mktype if ptype != FLUID else None,
-                    mkfluid=mktype if ptype == FLUID else None,
-                )
-            )
-            begin += count
-        by_type = {t: sum(b.count for b in blocks if b.ptype == t) for t in _PTYPE_NAME}
-        want = dict(zip(_PTYPE_NAME, counts.values(), strict=True))
-        if by_type != want:
-            raise InputError(
-                path, f"mk block counts {by_type} disagree with the case counts {want}"
-            )
-    gravity = num("Gravity", (T_FLOAT3, T_DOUBLE3))
-    if root.value_types["Gravity"] == T_FLOAT3:
-        gravity = tuple(_shortest_f32(g) for g in gravity)
-    visco = float(num("ViscoValue", (T_FLOAT, T_DOUBLE)))
-    vbf = float(num("ViscoBoundFactor", (T_FLOAT, T_DOUBLE)))
-    if root.value_types["ViscoValue"] == T_FLOAT:
-        visco = _shortest_f32(visco)
-    if root.value_types["ViscoBoundFactor"] == T_FLOAT:
-        vbf = _shortest_f32(vbf)
-    pmin = v.get("CasePosMin")
-    pmax = v.get("CasePosMax")
+    blocks = _mk_blocks(path, root, counts)
+
+    def single(name, codes):
+        val = _need_value(path, root, name, codes)
+        vals = val if isinstance(val, tuple) else (val,)
+        if not all(math.isfinite(c) for c in vals):
+            raise InputError(path, f"value '{name}' is not finite: {val}")
+        if root.value_types[name] in (T_FLOAT, T_FLOAT3):
+            vals = tuple(_shortest_f32(c) for c in vals)
+        return vals if isinstance(val, tuple) else vals[0]
+
+    gravity = single("Gravity", (T_FLOAT3, T_DOUBLE3))
     return CaseConstants(
-        case_name=str(v.get("CaseName", path.parent.name)),
-        h=float(num("H")),
-        dp=float(num("Dp")),
-        b=float(num("B")),
-        gamma=float(num("Gamma")),
-        rho0=float(num("RhopZero")),
-        massfluid=float(num("MassFluid")),
-        massbound=float(num("MassBound")),
+        **common,
         gravity=tuple(float(g) for g in gravity),
-        visco=visco,
-        visco_bound_factor=vbf,
+        visco=float(single("ViscoValue", (T_FLOAT, T_DOUBLE))),
+        visco_bound_factor=float(single("ViscoBoundFactor", (T_FLOAT, T_DOUBLE))),
         visco_treatment=int(v.get("ViscoType", 1)),
-        data2d=bool(v.get("Data2d", False)),
-        data2d_posy=float(v.get("Data2dPosY", 0.0)),
-        periodic=_periodic_from_values(path, v),
-        casenfixed=counts["CaseNfixed"],
-        casenmoving=counts["CaseNmoving"],
-        casenfloat=counts["CaseNfloat"],
-        casenfluid=counts["CaseNfluid"],
-        mk_blocks=tuple(blocks),
-        domain_min=tuple(float(c) for c in pmin) if pmin is not None else None,
-        domain_max=tuple(float(c) for c in pmax) if pmax is not None else None,
-        source=path,
+        mk_blocks=blocks,
+        assumed=("kernel", "masspart") if common["casenfloat"] else ("kernel",),
     ).validated()
+
+
+#: What a part file does not hold; :func:`read_part_constants` leaves these at the defaults.
+PART_ASSUMED = ("kernel", "visco_treatment", "visco", "visco_bound_factor", "gravity")
+
+
+def read_part_constants(path: str | Path) -> CaseConstants:
+    """Case constants from a ``Part_XXXX.bi4`` itself, for a part without its case.
+
+    Every part carries h, dp, B, gamma, rho0 (``Rhop0``), MassFluid, MassBound, the counts
+    by type (so the Idp ranges of the types), the 2D flag and y, the periodicity and the
+    particle limits, as the solver used them (h and the masses float32-rounded: h
+    0.02828427031636238 where the case XML says 0.028284271247). Only the root values are
+    read (:func:`peek_jbd`), not the particles.
+
+    A part holds no kernel, viscosity (treatment, Visco, ViscoBoundFactor), gravity, mk
+    blocks, floating ``masspart`` or TimeOut (checked on the v5.0, v5.2 and v5.4 parts).
+    Those keep DualSPHysics's defaults, as the solver applies them when the case XML
+    omits them: kernel Wendland (``Kernel`` default 2), artificial viscosity
+    (``ViscoTreatment`` default 1), ViscoBoundFactor 1, gravity (0, 0, -9.81) (GenCase's
+    default); Visco, which the solver requires, takes 0.01, the value of DualSPHysics's
+    example cases. ``assumed`` names them (:data:`PART_ASSUMED`, plus ``masspart`` when the
+    case has floating particles: they take MassBound); ``mk_blocks`` is empty (no ``Mk``)
+    and ``time_out`` None.
+
+    Raises
+    ------
+    InputError
+        Not a part file, a structural problem in its definition or values, a missing,
+        mistyped or invalid constant, counts that disagree with CaseNp.
+    """
+    path = Path(path)
+    root = peek_jbd(path, code="JPartDataBi4")
+    common = _constant_values(path, root, "Rhop0")
+    assumed = PART_ASSUMED + (("masspart",) if common["casenfloat"] else ())
+    return CaseConstants(**common, assumed=assumed).validated()
 
 
 @dataclass
@@ -880,7 +1026,8 @@ def write_jbd(path: str | Path, root: Item, code: str | None = None) -> None:
 
     ``write_jbd(p, read_jbd(real))`` reproduces a real little-endian DualSPHysics file byte
     for byte (tested on the real part, head and PartOut files). A root read from a file of
-    appended records (``PartInfo.ibi4``) is written back as those records.
+    appended records (``PartInfo.ibi4``, ``PartMotionRef.ibi4``) is written back as those
+    records.
 
     Parameters
     ----------
@@ -892,7 +1039,7 @@ def write_jbd(path: str | Path, root: Item, code: str | None = None) -> None:
         File code for the header.
     """
     code = code or root.name
-    if (
+    if root.appended or (
         code == root.name
         and root.items
         and not (root.values or root.arrays)

@@ -16,9 +16,12 @@ PartVTK series with the most particles (``PartAll`` before ``PartFluid``), else 
 Extra arrays that only a secondary series has (PartVTK's ``Vor``, ``Ace``, ``Press``...) are
 merged into the primary frame by Idp when ``merge_extra`` is on and the positions agree.
 
-**Constants** come from the case XML when there is one (it has the mk blocks), else from
-``Part_Head.ibi4``. **Times** come from the part file (bi4), else ``Run.out`` /
-``RunPARTs.csv``, else ``TimeOut`` times the part number (with a warning), else NaN.
+**Constants** come from ``--case`` when given, else the case XML (it has everything, the mk
+blocks too), else ``Part_Head.ibi4`` (no kernel, no floating masses), else a bi4 part itself
+(no kernel, viscosity, gravity or mk blocks); what the source lacks keeps DualSPHysics's
+default and is named in one warning (:func:`assumed_warning`). **Times** come from the part
+file (bi4), else ``Run.out`` / ``RunPARTs.csv``, else ``TimeOut`` times the part number (with
+a warning), else NaN.
 """
 
 from __future__ import annotations
@@ -213,25 +216,136 @@ def _find_case_xml(folders: list[Path]) -> Path | None:
     return None
 
 
-def _load_constants(folders: list[Path], warnings: list[str], case: Path | None = None):
+def _load_constants(
+    folders: list[Path],
+    warnings: list[str],
+    case: Path | None = None,
+    parts: list[Path] | tuple[Path, ...] = (),
+):
+    """Find the case constants and their file.
+
+    The sources in order: ``--case``, the case XML, ``Part_Head.ibi4``, a bi4 part itself.
+    What the source lacks (:attr:`CaseConstants.assumed`) is named in ``warnings``.
+    """
     from . import bi4, casexml
 
+    constants, source = None, None
     if case is not None:
         case = Path(case)
         if not case.is_file():
             raise InputError(case, "case file not found")
-        if case.suffix.lower() == ".ibi4":
-            return bi4.read_head(case), case
-        return casexml.read_case_xml(case), case
-    xml = _find_case_xml(folders)
-    if xml is not None:
-        return casexml.read_case_xml(xml), xml
-    for folder in folders:
-        for head in (folder / "Part_Head.ibi4", folder / "data" / "Part_Head.ibi4"):
-            if head.is_file():
-                return bi4.read_head(head), head
-    warnings.append("no case XML or Part_Head.ibi4 found: constants unknown")
+        suffix = case.suffix.lower()
+        if suffix == ".ibi4":
+            constants = bi4.read_head(case)
+        elif suffix == ".bi4":
+            constants = bi4.read_part_constants(case)
+        else:
+            constants = casexml.read_case_xml(case)
+        source = case
+    if constants is None:
+        xml = _find_case_xml(folders)
+        if xml is not None:
+            constants, source = casexml.read_case_xml(xml), xml
+    if constants is None:
+        heads = [f / n for f in folders for n in ("Part_Head.ibi4", "data/Part_Head.ibi4")]
+        head = next((h for h in heads if h.is_file()), None)
+        if head is not None:
+            constants, source = bi4.read_head(head), head
+    if constants is None and parts:
+        constants, source = _constants_from_parts(parts, warnings)
+    if constants is None:
+        warnings.append(
+            "no case XML, Part_Head.ibi4 or bi4 part found: constants unknown (give --case FILE)"
+        )
+        return None, None
+    if constants.assumed:
+        warnings.append(assumed_warning(constants))
+    return constants, source
+
+
+def _constants_from_parts(parts, warnings: list[str]):
+    """Constants from the first bi4 part that gives them (every part holds the same)."""
+    from . import bi4
+
+    problems = []
+    for path in parts:
+        try:
+            return bi4.read_part_constants(path), path
+        except InputError as exc:
+            problems.append(exc)
+    if problems:
+        warnings.append(f"no constants from the bi4 parts: {problems[0]}")
     return None, None
+
+
+def _gravity_text(c: CaseConstants) -> str:
+    return "gravity (" + ", ".join(f"{g:g}" for g in c.gravity) + ") m/s^2"
+
+
+#: Each constant a source may lack (:attr:`CaseConstants.assumed`): its name in messages,
+#: the results that depend on it, and its assumed value as shown.
+ASSUMED_CONSTANTS = {
+    "kernel": ("kernel", "the vorticity", lambda c: f"kernel {c.kernel_name.capitalize()}"),
+    "visco_treatment": (
+        "viscosity treatment",
+        "the accelerations",
+        lambda c: "artificial viscosity" if c.visco_treatment == 1 else "laminar viscosity",
+    ),
+    "visco": ("Visco", "the accelerations", lambda c: f"Visco {c.visco:g}"),
+    "visco_bound_factor": (
+        "ViscoBoundFactor",
+        "the accelerations",
+        lambda c: f"ViscoBoundFactor {c.visco_bound_factor:g}",
+    ),
+    "gravity": ("gravity", "the accelerations", _gravity_text),
+    "masspart": (
+        "floating masspart",
+        "the sequences next to floating bodies",
+        lambda c: "floating particles of mass MassBound",
+    ),
+}
+
+
+def assumed_warning(constants: CaseConstants) -> str:
+    """Name what ``constants.assumed`` lists: the values taken, what they set, how to set them.
+
+    Parameters
+    ----------
+    constants : CaseConstants
+        Constants from ``Part_Head.ibi4`` or a bi4 part.
+
+    Returns
+    -------
+    str
+        One warning for the run's warnings (``info`` and the run summary), ending with the
+        way to give the real values: ``--case FILE`` (settings key ``input.case``).
+    """
+    known = [n for n in constants.assumed if n in ASSUMED_CONSTANTS] or ["kernel"]
+    labels = [ASSUMED_CONSTANTS[n][0] for n in known]
+    values = [ASSUMED_CONSTANTS[n][2](constants) for n in known]
+    affected = [ASSUMED_CONSTANTS[n][1] for n in known]
+    if "kernel" in known:
+        affected.append("the accelerations")  # the kernel's gradient enters them too
+    src = constants.source
+    if src is not None and src.suffix.lower() == ".bi4":
+        origin = f"constants from the bi4 part {src.name} itself"
+        if not constants.mk_blocks:
+            labels.append("mk blocks")
+    else:
+        origin = f"constants from {src.name if src is not None else 'the case'}"
+    return (
+        f"{origin}, which holds no {_listing(labels, 'or')}: DualSPHysics's defaults assumed "
+        f"({', '.join(values)}), which set {_listing(affected, 'and')}; give --case FILE "
+        "(the case XML, or input.case in the settings) to set them"
+    )
+
+
+def _listing(items: list[str], conjunction: str) -> str:
+    """``a, b and c`` of the distinct items, in order."""
+    items = list(dict.fromkeys(items))
+    if len(items) == 1:
+        return items[0]
+    return ", ".join(items[:-1]) + f" {conjunction} " + items[-1]
 
 
 def _part_times(folders: list[Path]) -> tuple[dict[int, float], Path | None]:
@@ -320,7 +434,8 @@ def discover(
     if not series:
         raise InputError(path, "no DualSPHysics part files (Part_XXXX.bi4, *_XXXX.vtk, *_XXXX.csv)")
 
-    constants, constants_source = _load_constants(folders, warnings, case)
+    bi4_parts = [p for s in series if s.fmt == "bi4" for _, p in sorted(s.files.items())]
+    constants, constants_source = _load_constants(folders, warnings, case, bi4_parts)
     if source:
         chosen = [s for s in series if source in (s.fmt, s.prefix)]
         if not chosen:
@@ -354,11 +469,6 @@ def discover(
     if back:
         warnings.append(
             f"part times do not increase with the part number at part(s) {_ranges(back)}"
-        )
-    if constants_source is not None and constants_source.suffix.lower() == ".ibi4":
-        warnings.append(
-            "constants from Part_Head.ibi4, which holds no kernel and no floating masses: "
-            "Wendland and massbound assumed (give --case <Case>.xml to be exact)"
         )
 
     numbers = sorted(primary.files)
