@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -146,3 +148,22 @@ def test_any_text_reads_or_fails_with_a_named_error(tmp_path_factory, text):
             reader(p)
         except InputError as exc:
             assert name in str(exc)
+
+
+def test_unreadable_logs_do_not_stop_info_or_run(dsph_data, tmp_path):
+    """A Run.out / Run.csv that cannot be read beside the parts: info and run still work."""
+    from click.testing import CliRunner
+
+    from dsph_post.cli import main
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    shutil.copy(dsph_data / "v5.2-pydsphtools-files" / "Part_0000.bi4", folder)
+    (folder / "Run.out").write_bytes(b"\x00\x01 not a log")
+    (folder / "Run.csv").write_text("#A;B\n1;2;3\n")
+    info = CliRunner().invoke(main, ["info", str(folder)])
+    assert info.exit_code == 0, info.output
+    assert "times from file" in info.output
+    run = CliRunner().invoke(main, ["run", str(folder), "-o", str(tmp_path / "out")])
+    assert run.exit_code == 0, run.output
+    assert "1 part(s) processed" in run.output

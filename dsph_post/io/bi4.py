@@ -837,8 +837,8 @@ def read_part_constants(path: str | Path) -> CaseConstants:
     Those keep DualSPHysics's defaults, as the solver applies them when the case XML
     omits them: kernel Wendland (``Kernel`` default 2), artificial viscosity
     (``ViscoTreatment`` default 1), ViscoBoundFactor 1, gravity (0, 0, -9.81) (GenCase's
-    default); Visco, which the solver requires, takes 0.01, the value of DualSPHysics's
-    example cases. ``assumed`` names them (:data:`PART_ASSUMED`, plus ``masspart`` when the
+    default); Visco, which the solver requires, takes 0.01, the value the case XML's own
+    comment calls typical for artificial viscosity. ``assumed`` names them (:data:`PART_ASSUMED`, plus ``masspart`` when the
     case has floating particles: they take MassBound); ``mk_blocks`` is empty (no ``Mk``)
     and ``time_out`` None.
 
