@@ -838,9 +838,9 @@ def read_part_constants(path: str | Path) -> CaseConstants:
     omits them: kernel Wendland (``Kernel`` default 2), artificial viscosity
     (``ViscoTreatment`` default 1), ViscoBoundFactor 1, gravity (0, 0, -9.81) (GenCase's
     default); Visco, which the solver requires, takes 0.01, the value the case XML's own
-    comment calls typical for artificial viscosity. ``assumed`` names them (:data:`PART_ASSUMED`, plus ``masspart`` when the
-    case has floating particles: they take MassBound); ``mk_blocks`` is empty (no ``Mk``)
-    and ``time_out`` None.
+    comment calls typical for artificial viscosity. ``assumed`` names them
+    (:data:`PART_ASSUMED`, plus ``masspart`` when the case has floating particles: they
+    take MassBound); ``mk_blocks`` is empty (no ``Mk``) and ``time_out`` None.
 
     Raises
     ------
