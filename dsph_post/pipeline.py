@@ -162,7 +162,7 @@ def _require_constants(run: RunDir) -> None:
     if run.constants is None:
         raise InputError(
             run.root,
-            "no case constants (case XML or Part_Head.ibi4): h is unknown; give "
+            "no case constants (case XML, Part_Head.ibi4 or bi4 part): h is unknown; give "
             "--case <Case>.xml (or its Part_Head.ibi4)",
         )
 
