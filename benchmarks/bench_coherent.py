@@ -13,10 +13,17 @@ Measured in the same run on the same points:
 The vorticity is the scene's exact vortex vorticity plus white noise of 0.5 1/s, so the
 threshold has noise to find. Medians over repetitions; the machine is a noisy shared
 2-core box, so ratios matter. ``DSPH_BENCH_QUICK=1``: a smaller scene (dp = 0.002).
+
+Then the accuracy study quoted in ``docs/coherent.md`` (:func:`study`): the coherent part
+against the known vortices of scene ``coherent-noise``, the iterations on the scenes with
+known vorticity, the grid's captured fraction on scene 6 and on the real runs, and the
+threshold on the real ``Vor`` of PartVTK (the real-data rows need ``$DSPH_DATA`` or
+``../shared/dualsphysics``; they are skipped without it).
 """
 
 from __future__ import annotations
 
+import glob
 import os
 import statistics
 import sys
@@ -25,7 +32,8 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dsph_post.synth.scenes import scene_sloshing
+from dsph_post.synth.scenes import SCENES, scene_sloshing
+from dsph_post.wavelets.grid import bin_particles
 from dsph_post.wavelets.lifting import (
     build_tree,
     build_tree_reference,
@@ -116,6 +124,108 @@ def main() -> None:
         f"threshold reference once      {t_ref_thr:7.3f} s: {t_ref_thr / t_thr:.0f}x the fast "
         f"backend; same iterations and coherent set: {same}"
     )
+    study()
+
+
+def _row(label: str, res, true=None, vort=None, vol=None) -> str:
+    out = f"  {label:<34} it {res.iterations:>2} {_status(res):<9}"
+    if true is not None:
+        z_true = float(np.sum(vol * true**2))
+        z_all = float(np.sum(vol * vort**2))
+        z_c = float(np.sum(vol * res.vorticity_coherent**2))
+        corr = np.corrcoef(res.vorticity_coherent, true)[0, 1]
+        out += f" corr {corr:.3f}  Zc/Z {z_c / z_all:.3f}  Zc/Ztrue {z_c / z_true:.3f}"
+    out += f"  coherent {100 * res.n_coherent / res.n:5.2f}%  sigma {res.noise_sigma:.3g}"
+    return out
+
+
+def _status(res) -> str:
+    return "collapsed" if res.collapsed else ("converged" if res.converged else "cap")
+
+
+def _data_dir():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    path = Path(os.environ.get("DSPH_DATA", root.parent / "shared" / "dualsphysics"))
+    return path if (path / "README.md").is_file() else None
+
+
+def study() -> None:
+    """Accuracy of the coherent extraction on scenes with known answers (docs/coherent.md)."""
+    configs = [
+        ("scattered", {}),
+        ("scattered variance=all", dict(variance="all")),
+        ("grid sym3", dict(transform="grid")),
+        ("grid sym3 occupied", dict(transform="grid", grid_details="occupied")),
+        ("grid bior1.3", dict(transform="grid", wavelet="bior1.3")),
+    ]
+    dp = 0.0025
+    for sigma in (0.5, 0.25):
+        scene = SCENES["coherent-noise"](dp=dp, parts=1, seed=0, noise_sigma=sigma)
+        frame, truth = scene.frames[0], scene.truth[0]
+        fl = frame.fluid
+        vol = frame.mass[fl] / frame.rho[fl]
+        vort, true = frame.extra["Vor"][fl, 1], truth["vorticity_coherent"][fl]
+        print(f"coherent-noise dp={dp} seed 0, {fl.sum()} fluid, noise sigma {sigma}:")
+        for c, cname in ((2.0 / 3.0, "c=2/3"), (2.0, "c=2")):
+            for label, kw in configs:
+                res = coherent_vorticity(frame.pos[fl], vol, vort, 2, dp=dp, c=c, **kw)
+                print(_row(f"{label} {cname}", res, true, vort, vol))
+
+    rng = np.random.default_rng(1)
+    print("iterations on the scenes (dp 0.005, c=2/3), noise in % of max |vorticity|:")
+    for name in ("lamb-oseen", "taylor-green", "rotation"):
+        scene = SCENES[name](dp=0.005, parts=1, seed=0)
+        frame, truth = scene.frames[0], scene.truth[0]
+        fl = frame.fluid
+        vol = frame.mass[fl] / frame.rho[fl]
+        true = truth["vorticity"][fl]
+        for pct in (0, 5, 20):
+            vort = true + rng.normal(0.0, pct / 100 * np.max(np.abs(true)), true.size)
+            for label, kw in configs[0:1] + configs[2:4]:
+                res = coherent_vorticity(frame.pos[fl], vol, vort, 2, dp=0.005, **kw)
+                smooth = np.std(true) > 0
+                args = (true, vort, vol) if smooth else ()
+                print(_row(f"{name} {pct:>2}% {label}", res, *args))
+
+    print("grid captured fraction:")
+    sc6 = scene_sloshing(dp=0.001, parts=10, seed=0)
+    fracs = [bin_particles(f.pos[f.fluid][:, [0, 2]], 0.001).captured_fraction for f in sc6.frames]
+    print(
+        f"  scene 6 dp 0.001, parts 0-9: {min(fracs):.3f} - {max(fracs):.3f} "
+        f"(part 0 {fracs[0]:.3f}); paper ~0.60"
+    )
+    poisson = np.random.default_rng(2).random((40000, 2)) * 2.0
+    print(
+        f"  uniform random cloud, 1 particle per cell: {bin_particles(poisson, 0.01).captured_fraction:.3f}"
+    )
+    data = _data_dir()
+    if data is None:
+        print("  (real data not found: real-data rows skipped)")
+        return
+    from dsph_post.io import partvtk
+
+    files = sorted(glob.glob(str(data / "v5.4-CaseSloshingMotion_dp0.004_out/particles/*.vtk")))
+    fr = np.array(
+        [bin_particles(partvtk.read(f).arrays["pos"][:, [0, 2]], 0.004).captured_fraction
+         for f in files]
+    )  # fmt: skip
+    print(
+        f"  real v5.4 sloshing dp 0.004, {len(files)} parts: part 0 {fr[0]:.3f}, median "
+        f"{np.median(fr):.3f}, min {fr.min():.3f}"
+    )
+    arr = partvtk.read(data / "v5.0-partvtk-allvars/vtkAll_0050.vtk").arrays
+    fl = arr["type"] == 3
+    vol = arr["mass"][fl] / arr["rho"][fl]
+    vort = arr["Vor"][fl, 1]
+    print(f"real Vor (PartVTK) of CaseOpenFtMove part 50, {fl.sum()} fluid, dp 0.02:")
+    for c, cname in ((2.0 / 3.0, "c=2/3"), (2.0, "c=2")):
+        for label, kw in configs:
+            res = coherent_vorticity(arr["pos"][fl], vol, vort, 2, dp=0.02, c=c, **kw)
+            z = float(np.sum(vol * res.vorticity_coherent**2) / np.sum(vol * vort**2))
+            cap = f"  captured {100 * res.captured_fraction:.1f}%" if "grid" in label else ""
+            print(_row(f"{label} {cname}", res) + f"  Zc/Z {z:.3f}{cap}")
 
 
 if __name__ == "__main__":
