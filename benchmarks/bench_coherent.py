@@ -143,6 +143,10 @@ def _status(res) -> str:
     return "collapsed" if res.collapsed else ("converged" if res.converged else "cap")
 
 
+def _xz(raw) -> np.ndarray:
+    return raw.arrays["pos"][:, [0, 2]]
+
+
 def _data_dir():
     from pathlib import Path
 
@@ -197,9 +201,8 @@ def study() -> None:
         f"(part 0 {fracs[0]:.3f}); paper ~0.60"
     )
     poisson = np.random.default_rng(2).random((40000, 2)) * 2.0
-    print(
-        f"  uniform random cloud, 1 particle per cell: {bin_particles(poisson, 0.01).captured_fraction:.3f}"
-    )
+    frac = bin_particles(poisson, 0.01).captured_fraction
+    print(f"  uniform random cloud, 1 particle per cell: {frac:.3f}")
     data = _data_dir()
     if data is None:
         print("  (real data not found: real-data rows skipped)")
@@ -207,10 +210,7 @@ def study() -> None:
     from dsph_post.io import partvtk
 
     files = sorted(glob.glob(str(data / "v5.4-CaseSloshingMotion_dp0.004_out/particles/*.vtk")))
-    fr = np.array(
-        [bin_particles(partvtk.read(f).arrays["pos"][:, [0, 2]], 0.004).captured_fraction
-         for f in files]
-    )  # fmt: skip
+    fr = np.array([bin_particles(_xz(partvtk.read(f)), 0.004).captured_fraction for f in files])
     print(
         f"  real v5.4 sloshing dp 0.004, {len(files)} parts: part 0 {fr[0]:.3f}, median "
         f"{np.median(fr):.3f}, min {fr.min():.3f}"
