@@ -236,3 +236,37 @@ def test_positions_from_a_frame_and_bad_input():
         coherent_vorticity(frame.pos[fl], vol, vor, 4)
     empty = coherent_vorticity(np.zeros((0, 3)), np.zeros(0), np.zeros(0), 2)
     assert empty.n == 0 and empty.collapsed
+
+
+@pytest.mark.parametrize("transform", ["scattered", "grid"])
+@pytest.mark.parametrize("n", [1, 2, 3])
+def test_tiny_frames(transform, n):
+    rng = np.random.default_rng(n)
+    vor = rng.normal(size=n)
+    res = coherent_vorticity(rng.random((n, 2)), np.ones(n), vor, 2, transform=transform, dp=0.1)
+    np.testing.assert_allclose(res.vorticity_coherent + res.vorticity_incoherent, vor)
+    assert res.n == n and np.isfinite(res.vorticity_coherent).all()
+
+
+@pytest.mark.realdata
+def test_real_partvtk_vorticity(allvars):
+    from dsph_post.io import partvtk
+
+    arr = partvtk.read(allvars / "vtkAll_0050.vtk").arrays
+    fl = arr["type"] == 3
+    vol = arr["mass"][fl] / arr["rho"][fl]
+    vor = arr["Vor"][fl]  # (n, 3): the 2D scalar is its y column
+    strict = coherent_vorticity(arr["pos"][fl], vol, vor, 2, c=2.0)
+    # measured: 9 iterations, 393 of 7,368 particles coherent, 93.5% of the enstrophy
+    assert strict.converged and strict.iterations <= 15
+    assert 0.02 < strict.n_coherent / fl.sum() < 0.1
+    z = np.sum(vol * vor[:, 1] ** 2)
+    assert 0.85 < np.sum(vol * strict.vorticity_coherent**2) / z < 0.99
+    # the paper's c = 2/3 on this heavy-tailed field: 43 iterations to a low cut 50x below
+    # the high cut, half the particles coherent
+    paper = coherent_vorticity(arr["pos"][fl], vol, vor, 2)
+    assert paper.converged and paper.iterations > 20
+    assert paper.low_cut < paper.high_cut / 20
+    np.testing.assert_allclose(
+        paper.vorticity_coherent + paper.vorticity_incoherent, vor[:, 1], atol=1e-12
+    )

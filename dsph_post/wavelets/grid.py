@@ -6,8 +6,9 @@ This module reproduces that:
 1. **Binning.** Cells of size ``dp`` (the particle spacing) with the grid's origin at
    ``min(pos) - dp/2`` on every axis, so a particle of the initial lattice sits near a cell
    centre; the grid has a power of two cells along every axis (the smallest that holds
-   every particle). Each cell keeps **one** particle, the one nearest the cell centre (the
-   lower index on ties); the others in that cell are ``uncaptured``. Empty cells hold 0.
+   every particle, at least 2). Each cell keeps **one** particle, the one nearest the cell
+   centre (the lower index on ties); the others in that cell are ``uncaptured``. Empty
+   cells hold 0.
 2. **Transform.** ``pywt.wavedecn`` (``pywt.wavedec2`` in 2D: the same coefficients) with
    ``'sym3'`` (option ``'bior1.3'``) and ``mode='periodization'``, to ``level`` levels
    (default ``pywt.dwt_max_level`` of the shortest axis). Periodization keeps the number of
@@ -101,7 +102,7 @@ def _grid_geometry(pos: np.ndarray, dp: float):
         raise SettingsError(f"the grid transform needs the particle spacing dp > 0, got {dp}")
     origin = pos.min(axis=0) - 0.5 * dp
     idx = np.floor((pos - origin) / dp).astype(np.int64)
-    shape = tuple(_pow2(int(m) + 1) for m in idx.max(axis=0))
+    shape = tuple(_pow2(max(int(m) + 1, 2)) for m in idx.max(axis=0))  # >= 2: one level
     return origin, idx, shape
 
 
@@ -162,9 +163,9 @@ def bin_particles_reference(pos: np.ndarray, dp: float) -> GridBinning:
 
 
 def _check_level(shape: tuple, wavelet: pywt.Wavelet, level: int | None) -> int:
-    full = int(math.log2(min(shape)))
+    full = int(math.log2(min(shape)))  # >= 1: every axis has at least 2 cells
     if level is None:
-        return max(min(pywt.dwt_max_level(min(shape), wavelet.dec_len), full), 1 if full else 0)
+        return max(min(pywt.dwt_max_level(min(shape), wavelet.dec_len), full), 1)
     level = int(level)
     if not 1 <= level <= full:
         raise SettingsError(f"grid level must lie in 1..{full} for a {shape} grid, got {level}")
@@ -357,7 +358,8 @@ def grid_coherent(pos, vort, dim, *, dp, wavelet, level, details="all", threshol
     vort_coh = coh_field[pc]
     if vort.ndim == 1:
         coeff, vort_coh = coeff[:, 0], vort_coh[:, 0]
-    options = dict(options, grid_shape=binning.shape, grid_level=lev, grid_origin=binning.origin)
+    origin = tuple(float(v) for v in binning.origin)
+    options = dict(options, grid_shape=binning.shape, grid_level=lev, grid_origin=origin)
     return _assemble_coherent(
         thr, coeff, plev, scale, coh, high, vort_coh, vort, binning.captured, k, "grid", options
     )

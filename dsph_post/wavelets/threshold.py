@@ -28,6 +28,12 @@ Coefficients with ``|d| > low cut`` are ``coherent``, with ``|d| > high cut``
 
 :func:`iterative_threshold` is vectorised over the coefficients (a loop over iterations
 only); :func:`iterative_threshold_reference` loops over the coefficients, for the tests.
+
+:func:`coherent_vorticity` is the call of the ``coherent`` stage: the transform
+(``scattered``, :mod:`dsph_post.wavelets.lifting`, or ``grid``,
+:mod:`dsph_post.wavelets.grid`), this threshold, and the inverse transform of the kept
+coefficients, returning a :class:`CoherentResult` of per-particle arrays and per-frame
+statistics (``docs/coherent.md``).
 """
 
 from __future__ import annotations
@@ -44,6 +50,8 @@ __all__ = [
     "C_DONOHO",
     "COLLAPSE_RTOL",
     "ThresholdResult",
+    "CoherentResult",
+    "coherent_vorticity",
     "iterative_threshold",
     "iterative_threshold_reference",
     "threshold_eps",
