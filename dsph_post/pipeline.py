@@ -360,7 +360,7 @@ def _differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) -
         was = "+".join(old.get("stages") or []) or "?"
         out.append(f"stages {was} -> {'+'.join(new['stages'])}")
     if old.get("settings_fingerprint") != new["settings_fingerprint"]:
-        keep = set(BATCH_SECTIONS) - {"run"} | set(new["stages"])
+        keep = set(BATCH_SECTIONS) - {"run"} | set(new["stages"]) | set(old.get("stages") or [])
         was = _flatten({k: v for k, v in (old.get("settings") or {}).items() if k in keep})
         now = _flatten({k: v for k, v in settings.to_dict().items() if k in keep})
         changed = [
@@ -368,7 +368,10 @@ def _differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) -
             for k in sorted(set(was) | set(now))
             if was.get(k) != now.get(k)
         ]
-        out.extend(changed or ["settings"])
+        if changed:
+            out.extend(changed)
+        elif old.get("stages") == new["stages"]:  # a stage change explains the fingerprint
+            out.append("settings")
     return out
 
 

@@ -52,7 +52,10 @@ def test_run_help_lists_the_stages_and_arrays():
 
 
 def test_missing_constants_suggest_case(allvars: Path, tmp_path: Path):
-    res = invoke("run", allvars, "-o", tmp_path / "o")
+    folder = tmp_path / "vtk"
+    folder.mkdir()
+    shutil.copy(allvars / "vtkAll_0050.vtk", folder / "PartAll_0050.vtk")  # no constants in it
+    res = invoke("run", folder, "-o", tmp_path / "o")
     assert res.exit_code == EXIT_BAD_INPUT
     assert "--case" in res.output
 

@@ -19,6 +19,7 @@ from click.testing import CliRunner
 
 from dsph_post.cli import EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM, main
 from dsph_post.pipeline import summary_columns
+from dsph_post.stages import plan
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = "CaseOpenFtMove"
@@ -100,7 +101,8 @@ def test_other_settings_are_refused_and_change_nothing(run4: Path, tmp_path: Pat
     assert "--force" in res.output and "new -o folder" in res.output
     res = invoke("run", run4, "-o", out, "--stages", "neighbours")
     assert res.exit_code == EXIT_BAD_INPUT, res.output
-    assert "stages neighbours+sequences+discontinuities -> neighbours" in res.output
+    every = "+".join(s.name for s in plan(None))
+    assert f"stages {every} -> neighbours. Give --force" in res.output
     assert digests(out) == before, "a refused run must not touch the folder"
 
 

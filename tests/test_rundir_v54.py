@@ -200,7 +200,7 @@ def test_info_on_v54_run_directories(which, request):
     assert res.exit_code == 0, res.output
     for bad in FALSE_WARNINGS:
         assert bad not in res.output, res.output
-    assert "times from the part files (11)" in res.output
+    assert "times from file (11)" in res.output
     assert "not read    90 part(s) only in particles/PartFluid*.vtk" in res.output
     assert ("not parts   gauges_vtk/GaugesSWL_Swl_x02*.vtk (2)" in res.output) == (
         which == "combined"

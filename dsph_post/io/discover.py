@@ -199,12 +199,14 @@ class RunDir:
         return note
 
     def time_sources(self) -> str:
-        """Where the part times came from, with counts: ``"RunPARTs.csv (101)"``."""
+        """Where the part times came from, with counts: ``"file (11)"``, ``"RunPARTs.csv (101)"``.
+
+        ``file`` is the part file itself (bi4 ``TimeStep``, PartVTK CSV summary line).
+        """
         counts: dict[str, int] = {}
         for p in self.parts:
             counts[p.time_source] = counts.get(p.time_source, 0) + 1
-        names = {"file": "the part files"}
-        return ", ".join(f"{names.get(k, k)} ({n})" for k, n in counts.items())
+        return ", ".join(f"{k} ({n})" for k, n in counts.items())
 
     def load(self, entry: PartEntry) -> Frame:
         """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
