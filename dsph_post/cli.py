@@ -154,7 +154,7 @@ def info(path: Path, source: str | None, case: Path | None) -> None:
     )
     only = run.secondary_only_note()
     if only:
-        out(f"not read    {only}")
+        out(f"note        {only}")
     for s in run.not_parts:
         out(f"not parts   {s.label} ({len(s.files)}): {s.note}")
     counts = first.counts_by_type()

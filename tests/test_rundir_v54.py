@@ -201,7 +201,7 @@ def test_info_on_v54_run_directories(which, request):
     for bad in FALSE_WARNINGS:
         assert bad not in res.output, res.output
     assert "times from file (11)" in res.output
-    assert "not read    90 part(s) only in particles/PartFluid*.vtk" in res.output
+    assert "note        90 part(s) only in particles/PartFluid*.vtk" in res.output
     assert ("not parts   gauges_vtk/GaugesSWL_Swl_x02*.vtk (2)" in res.output) == (
         which == "combined"
     )
