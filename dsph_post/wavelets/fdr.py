@@ -25,7 +25,10 @@ threshold of Abramovich, Benjamini, Donoho and Johnstone (2006):
    (``z`` the upper standard-normal quantile, or Student-t with ``m - 1`` degrees of
    freedom for ``fdr_quantile="t"``); ``k_F`` = the largest ``k`` with ``|d|_(k) >= t_k``;
    the top ``k_F`` coefficients are significant, ``disc_threshold = t_kF``. Ties in
-   ``|d|`` are ordered by coefficient index.
+   ``|d|`` are ordered by coefficient index. ``fdr_quantile="calibrated"`` (not in
+   METHOD.md; docs/detector.md) scales the normal thresholds by a factor ``c(m)`` that
+   makes the false-alarm rate ``q`` under a Student-t null fitted to the frame
+   (:func:`fit_null`).
 6. Location: a significant ``d_k`` points at the break ``b`` of its support window where
    ``|x_(b+1) - x_b|`` is largest (the first one on ties); the discontinuity lies between
    neighbours ``b`` and ``b + 1`` (1-based), and breaks found by several coefficients count
@@ -38,6 +41,7 @@ particles); :func:`detect_reference` is the obvious per-particle loop, for the t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import pywt
@@ -60,6 +64,9 @@ __all__ = [
     "inside_range",
     "support_start",
     "fdr_quantiles",
+    "fit_null",
+    "null_multiplier",
+    "NullFit",
     "BACKENDS",
 ]
 
@@ -80,7 +87,18 @@ MAD_NORMAL = 0.6745
 DEGENERATE_RTOL = 1e-12
 
 _SIGMA = ("particle", "pooled")
-_QUANTILE = ("normal", "t")
+_QUANTILE = ("normal", "t", "calibrated")
+
+#: Calibrated null: grid of ``1 / nu`` of the Student-t fit (0 is the Gaussian, 1 Cauchy).
+NULL_INV_DOF = tuple(np.round(np.linspace(0.0, 1.0, 21), 6))
+#: Calibrated null: the quantile of ``|d| / sigma`` the fit matches (the body, robust to a
+#: few percent of coefficients carrying a real jump).
+NULL_FIT_LEVEL = 0.9
+#: Calibrated null: Monte-Carlo null sequences per ``m`` (fit table, multiplier).
+NULL_FIT_ROWS = 4000
+NULL_ROWS = 20000
+#: Calibrated null: seed of the Monte-Carlo null (results are deterministic).
+NULL_SEED = 2006
 _COEFFS = ("inside", "all")
 
 
@@ -111,6 +129,8 @@ class DiscontinuityResult:
         between neighbours ``b`` and ``b + 1`` (1-based), i.e. ``b`` neighbours precede it.
     options : dict
         The settings used (``q``, ``sigma``, ``fdr_quantile``, ``coefficients``).
+    null : NullFit or None
+        The fitted null of ``fdr_quantile="calibrated"`` (None otherwise).
     """
 
     seq_len: np.ndarray
@@ -123,6 +143,7 @@ class DiscontinuityResult:
     break_offsets: np.ndarray
     breaks: np.ndarray
     options: dict = field(default_factory=dict)
+    null: NullFit | None = None
 
     @property
     def n(self) -> int:
@@ -201,6 +222,137 @@ def fdr_quantiles(m: int, q: float, kind: str) -> np.ndarray:
     return stats.t.isf(p, m - 1)
 
 
+@dataclass(frozen=True)
+class NullFit:
+    """The Student-t null of ``fdr_quantile="calibrated"``, fitted to one frame.
+
+    Attributes
+    ----------
+    dof : float
+        Degrees of freedom ``nu`` of the fitted null (``inf``: Gaussian).
+    fit_m : int
+        The number of coefficients ``m`` of the particles the fit used (per-particle sigma:
+        the most common ``m``; pooled sigma: 0, every particle).
+    fit_quantile : float
+        The frame's ``NULL_FIT_LEVEL`` quantile of ``|d| / sigma`` that the fit matched.
+    multipliers : dict
+        ``m -> c(m)``: the factor on the normal FDR thresholds for ``m`` coefficients.
+    """
+
+    dof: float
+    fit_m: int
+    fit_quantile: float
+    multipliers: dict
+
+
+def _null_draw(inv_dof: float, shape: tuple, seed: tuple) -> np.ndarray:
+    """``|e|`` for Student-t noise ``e`` with ``1 / inv_dof`` degrees of freedom (0: normal)."""
+    rng = np.random.default_rng([NULL_SEED, *seed])
+    if inv_dof == 0.0:
+        return np.abs(rng.standard_normal(shape))
+    return np.abs(rng.standard_t(1.0 / inv_dof, shape))
+
+
+def _null_scale(inv_dof: float) -> float:
+    """``median |e| / MAD_NORMAL``: the sigma the detector estimates for the null noise."""
+    if inv_dof == 0.0:
+        return float(stats.norm.isf(0.25)) / MAD_NORMAL
+    return float(stats.t.isf(0.25, 1.0 / inv_dof)) / MAD_NORMAL
+
+
+def _row_median(absd: np.ndarray) -> np.ndarray:
+    """Median of each row (the mean of the two middle values for even lengths)."""
+    return np.median(absd, axis=1)
+
+
+@lru_cache(maxsize=256)
+def _fit_table(m: int, per_particle: bool) -> np.ndarray:
+    """Model ``NULL_FIT_LEVEL`` quantile of ``|d| / sigma`` for every :data:`NULL_INV_DOF`.
+
+    Per-particle sigma: Monte-Carlo over :data:`NULL_FIT_ROWS` null sequences of ``m``
+    coefficients, each standardised by its own median (the ratio's law depends on ``m``).
+    Pooled sigma: the exact quantile of ``|t_nu|`` over its own median.
+    """
+    out = np.empty(len(NULL_INV_DOF))
+    upper = (1.0 - NULL_FIT_LEVEL) / 2
+    for i, a in enumerate(NULL_INV_DOF):
+        if per_particle:
+            absd = _null_draw(a, (NULL_FIT_ROWS, m), (m, i, 0))
+            z = absd / (_row_median(absd)[:, None] / MAD_NORMAL)
+            out[i] = np.quantile(z, NULL_FIT_LEVEL)
+        else:
+            tail = stats.norm.isf(upper) if a == 0.0 else stats.t.isf(upper, 1.0 / a)
+            out[i] = tail / _null_scale(a)
+    return out
+
+
+@lru_cache(maxsize=4096)
+def null_multiplier(m: int, q: float, inv_dof: float, per_particle: bool) -> float:
+    """Factor ``c(m)`` on the normal FDR thresholds that gives a false-alarm rate ``q``.
+
+    :data:`NULL_ROWS` null sequences of ``m`` Student-t coefficients (``1 / inv_dof``
+    degrees of freedom, 0 the Gaussian) are standardised as the detector does (their own
+    median, or the noise's exact sigma for pooled sigma). A sequence is flagged at factor
+    ``c`` when some ``|d|_(k) >= c sigma z(q k / 2m)``, i.e. when
+    ``c <= max_k |d|_(k) / (sigma z(q k / 2m))``; ``c(m)`` is the ``1 - q`` quantile of that
+    maximum, so a fraction ``q`` of null sequences is flagged (the FDR of an all-null
+    sequence is its false-alarm rate). ``m < 2`` with per-particle sigma: ``inf``.
+    """
+    if m < 1 or (per_particle and m < 2):
+        return float("inf")
+    idx = NULL_INV_DOF.index(inv_dof)
+    absd = _null_draw(inv_dof, (NULL_ROWS, m), (m, idx, 1))
+    sig = _row_median(absd)[:, None] / MAD_NORMAL if per_particle else _null_scale(inv_dof)
+    z = -np.sort(-absd / sig, axis=1)
+    ratio = np.max(z / fdr_quantiles(m, q, "normal")[None, :], axis=1)
+    return float(np.quantile(ratio, 1.0 - q))
+
+
+def fit_null(z: np.ndarray, m: np.ndarray, q: float, per_particle: bool) -> NullFit:
+    """Fit the Student-t null of ``fdr_quantile="calibrated"`` to one frame (docs/detector.md).
+
+    Parameters
+    ----------
+    z : ndarray of float
+        ``|d| / sigma`` of every tested coefficient of the frame (degenerate particles left
+        out), in any order.
+    m : ndarray of int
+        The number of coefficients of the particle each ``z`` belongs to (same length).
+    q : float
+        FDR rate.
+    per_particle : bool
+        Whether sigma is each particle's own median (True) or pooled over the frame.
+
+    Returns
+    -------
+    NullFit
+        The fitted ``nu`` (the grid :data:`NULL_INV_DOF` node whose model quantile at
+        :data:`NULL_FIT_LEVEL` is closest to the frame's) and ``c(m)`` for every ``m``.
+
+    Notes
+    -----
+    Efron's empirical null in spirit: only the body of the frame's ``|d| / sigma`` (its 90%
+    quantile) is fitted, so a few percent of coefficients carrying real jumps barely move
+    it; the tail then follows the fitted Student-t law instead of the Gaussian.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    m = np.asarray(m, dtype=np.int64)
+    if z.size == 0:
+        return NullFit(dof=float("nan"), fit_m=0, fit_quantile=float("nan"), multipliers={})
+    if per_particle:
+        values, counts = np.unique(m, return_counts=True)
+        fit_m = int(values[np.argmax(counts)])  # the m holding most coefficients
+        sample = z[m == fit_m]
+    else:
+        fit_m, sample = 0, z
+    level = float(np.quantile(sample, NULL_FIT_LEVEL))
+    table = _fit_table(max(fit_m, 1), per_particle)
+    inv_dof = NULL_INV_DOF[int(np.argmin(np.abs(table - level)))]
+    dof = float("inf") if inv_dof == 0.0 else 1.0 / inv_dof
+    mult = {int(k): null_multiplier(int(k), q, inv_dof, per_particle) for k in np.unique(m)}
+    return NullFit(dof=dof, fit_m=fit_m, fit_quantile=level, multipliers=mult)
+
+
 def _check_options(values, offsets, q, sigma, fdr_quantile, coefficients):
     if sigma not in _SIGMA:
         raise SettingsError(f"sigma must be one of {_SIGMA}, got {sigma!r}")
@@ -208,6 +360,11 @@ def _check_options(values, offsets, q, sigma, fdr_quantile, coefficients):
         raise SettingsError(f"fdr_quantile must be one of {_QUANTILE}, got {fdr_quantile!r}")
     if coefficients not in _COEFFS:
         raise SettingsError(f"coefficients must be one of {_COEFFS}, got {coefficients!r}")
+    if fdr_quantile == "calibrated" and coefficients != "inside":
+        raise SettingsError(
+            "fdr_quantile 'calibrated' models the inside coefficients only: "
+            f"it needs coefficients 'inside', got {coefficients!r}"
+        )
     try:
         q = float(q)
     except (TypeError, ValueError) as exc:
@@ -226,7 +383,7 @@ def _check_options(values, offsets, q, sigma, fdr_quantile, coefficients):
     return values, offsets, q
 
 
-def _result(n, lengths, status, sigma_out, thr, m_out, rows, brk, options):
+def _result(n, lengths, status, sigma_out, thr, m_out, rows, brk, options, null=None):
     """Assemble the result from per-particle arrays and (row, break) pairs."""
     if rows.size:
         base = int(lengths.max()) + 1
@@ -249,6 +406,7 @@ def _result(n, lengths, status, sigma_out, thr, m_out, rows, brk, options):
         break_offsets=boff,
         breaks=brk.astype(np.int64),
         options=options,
+        null=null,
     )
 
 
@@ -280,8 +438,10 @@ def detect(
         FDR rate (0.025).
     sigma : {"particle", "pooled"}
         Noise level per particle (paper) or pooled over all tested particles.
-    fdr_quantile : {"normal", "t"}
-        Quantile of the FDR thresholds: standard normal, or Student-t with ``m - 1`` dof.
+    fdr_quantile : {"normal", "t", "calibrated"}
+        Quantile of the FDR thresholds: standard normal, Student-t with ``m - 1`` dof, or
+        the normal one scaled to a false-alarm rate ``q`` under the frame's fitted Student-t
+        null (:func:`fit_null`; needs ``coefficients="inside"``).
     coefficients : {"inside", "all"}
         Only the details whose support is inside the real samples (default), or all ``n/2``.
 
@@ -339,11 +499,11 @@ def detect(
     if sigma == "pooled" and groups:
         pooled = np.median(np.concatenate([a[u] for *_, a, u in groups])) / MAD_NORMAL
 
-    brk_rows, brk_vals = [], []
-    for n, rows, length, x, absd, use in groups:
+    # noise level and degenerate test of every group (the calibrated null needs all of them)
+    sigmas = []
+    for _, rows, _, _, absd, use in groups:
         m = use.sum(axis=1)
         m_out[rows] = m
-        half = n // 2
         if sigma == "pooled":
             sig = np.full(rows.size, pooled)
         else:
@@ -354,7 +514,21 @@ def detect(
         sigma_out[rows] = sig
         degenerate = sig <= DEGENERATE_RTOL * scale[rows]
         status[rows[degenerate]] = DEGENERATE
+        sigmas.append((m, sig, degenerate))
 
+    null = None
+    if fdr_quantile == "calibrated":
+        z_all, m_all = [], []
+        for (*_, absd, use), (m, sig, degenerate) in zip(groups, sigmas, strict=True):
+            keep = use & ~degenerate[:, None]
+            z_all.append((absd / np.where(degenerate, 1.0, sig)[:, None])[keep])
+            m_all.append(np.broadcast_to(m[:, None], use.shape)[keep])
+        cat_or_empty = (lambda a: np.concatenate(a)) if z_all else (lambda a: np.zeros(0))
+        null = fit_null(cat_or_empty(z_all), cat_or_empty(m_all), q, sigma == "particle")
+
+    brk_rows, brk_vals = [], []
+    for (n, rows, length, x, absd, use), (m, sig, degenerate) in zip(groups, sigmas, strict=True):
+        half = n // 2
         # FDR step: |d| sorted descending (ties by index), thresholds t_k = sigma z(qk/2m)
         order = np.argsort(np.where(use, -absd, np.inf), axis=1, kind="stable")
         dsort = np.take_along_axis(absd, order, axis=1)
@@ -363,7 +537,11 @@ def detect(
         m_values, m_row = np.unique(m, return_inverse=True)
         ztab = np.full((m_values.size, half), np.nan)
         for i, mm in enumerate(m_values):
-            ztab[i, :mm] = fdr_quantiles(int(mm), q, fdr_quantile)
+            if null is None:
+                ztab[i, :mm] = fdr_quantiles(int(mm), q, fdr_quantile)
+            else:
+                c = null.multipliers.get(int(mm), np.inf)  # a degenerate-only m: never used
+                ztab[i, :mm] = c * fdr_quantiles(int(mm), q, "normal")
         t = sig[:, None] * ztab[m_row]
         kk = np.arange(1, half + 1)[None, :]
         crit = (dsort >= t) & ~degenerate[:, None]  # NaN thresholds (k > m) compare False
@@ -388,7 +566,7 @@ def detect(
 
     cat = (lambda a: np.concatenate(a)) if brk_rows else (lambda a: np.zeros(0, np.int64))
     return _result(
-        n_seq, lengths, status, sigma_out, thr, m_out, cat(brk_rows), cat(brk_vals), options
+        n_seq, lengths, status, sigma_out, thr, m_out, cat(brk_rows), cat(brk_vals), options, null
     )
 
 
@@ -440,17 +618,31 @@ def detect_reference(
     if sigma == "pooled" and details:
         pooled = np.median(np.concatenate([v[2] for v in details.values()])) / MAD_NORMAL
 
+    for c, (x, ks, absd) in details.items():
+        m_out[c] = ks.size
+        sigma_out[c] = pooled if sigma == "pooled" else np.median(absd) / MAD_NORMAL
+        if sigma_out[c] <= DEGENERATE_RTOL * np.max(np.abs(x[: lengths[c]])):
+            status[c] = DEGENERATE
+    null = None
+    if fdr_quantile == "calibrated":
+        z_all, m_all = [], []
+        for c, (_, ks, absd) in details.items():
+            if status[c] != DEGENERATE:
+                z_all.extend(absd / sigma_out[c])
+                m_all.extend([ks.size] * ks.size)
+        null = fit_null(np.array(z_all), np.array(m_all, dtype=np.int64), q, sigma == "particle")
+
     brk_rows, brk_vals = [], []
     for c, (x, ks, absd) in details.items():
         L, n, m = int(lengths[c]), x.size, ks.size
-        m_out[c] = m
-        sig = pooled if sigma == "pooled" else np.median(absd) / MAD_NORMAL
-        sigma_out[c] = sig
-        if sig <= DEGENERATE_RTOL * np.max(np.abs(x[:L])):
-            status[c] = DEGENERATE
+        sig = sigma_out[c]
+        if status[c] == DEGENERATE:
             continue
         order = np.argsort(-absd, kind="stable")
-        t = sig * fdr_quantiles(m, q, fdr_quantile)
+        if null is None:
+            t = sig * fdr_quantiles(m, q, fdr_quantile)
+        else:
+            t = sig * null.multipliers[m] * fdr_quantiles(m, q, "normal")
         above = np.nonzero(absd[order] >= t)[0]
         if above.size == 0:
             continue
@@ -473,6 +665,7 @@ def detect_reference(
         np.asarray(brk_rows, dtype=np.int64),
         np.asarray(brk_vals, dtype=np.int64),
         options,
+        null,
     )
 
 
