@@ -1,4 +1,14 @@
-"""Stage ``discontinuities`` (METHOD.md section 3; paper 2.1, 3.1): coiflet DWT + FDR flags."""
+"""Stage ``discontinuities`` (METHOD.md section 3; paper 2.1, 3.1): coiflet DWT + FDR flags.
+
+Besides the frame's flag rate, the summary row has it per region and per band of neighbour
+count, so runs of different dimension and resolution can be compared (docs/detector.md):
+
+- region ``wall``: fluid particles with at least one non-fluid neighbour within 2h (a wall,
+  a moving boundary or a floating body); ``interior``: the other fluid particles. With
+  fluid-only input every particle is ``interior``.
+- bands of the sequence length ``L`` by padded length: 8-15, 16-31 (2D, about 20
+  neighbours), 32-63, 64-127, 128-255 (3D, about 150), 256 and more.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import SettingsError
+from ..frame import FLUID
 from ..settings import choice
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES
 from . import PartContext, Stage, StageOutput, fluid_fill
@@ -26,8 +37,10 @@ class DiscontinuityOptions:
         FDR rate.
     sigma : {"particle", "pooled"}
         Noise level per particle (paper) or one over the frame's fluid.
-    fdr_quantile : {"normal", "t"}
-        Upper quantile of the FDR thresholds (Student-t with m - 1 degrees of freedom).
+    fdr_quantile : {"normal", "t", "calibrated"}
+        Upper quantile of the FDR thresholds: standard normal (METHOD.md), Student-t with
+        m - 1 degrees of freedom, or the normal one scaled to a false-alarm rate q under a
+        Student-t null fitted to the frame (docs/detector.md; needs coefficients "inside").
     coefficients : {"inside", "all"}
         Only details whose support lies inside the real samples, or all (the paper's
         literal reading; see METHOD.md 3.3).
@@ -46,13 +59,70 @@ class DiscontinuityOptions:
         if not 0 < self.q < 1:
             raise SettingsError(f"discontinuities.q must be in (0, 1), got {self.q}")
         choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
-        choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t"))
+        choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t", "calibrated"))
         choice("discontinuities.coefficients", self.coefficients, ("inside", "all"))
+        if self.fdr_quantile == "calibrated" and self.coefficients != "inside":
+            raise SettingsError(
+                "discontinuities.fdr_quantile 'calibrated' needs coefficients 'inside' "
+                f"(it models the inside coefficients only); got '{self.coefficients}'"
+            )
         choice("discontinuities.backend", self.backend, ("fast", "reference"))
 
 
 #: The per-part quantiles of sigma, threshold and sequence length in the summary.
 QUANTILES = ("median", "p90")
+#: Bands of the sequence length L (lower edges; each band ends below the next edge): the
+#: padded lengths 16, 32, ..., 256 and beyond.
+BAND_EDGES = (8, 16, 32, 64, 128, 256)
+#: Regions of the per-region flag rates.
+REGIONS = ("wall", "interior")
+
+
+def _band_names() -> list[str]:
+    """``L8_15``, ``L16_31``, ..., ``L256_up``: the names of :data:`BAND_EDGES`."""
+    ends = [f"{hi - 1}" for hi in BAND_EDGES[1:]] + ["up"]
+    return [f"L{lo}_{end}" for lo, end in zip(BAND_EDGES, ends, strict=True)]
+
+
+BANDS = tuple(_band_names())
+
+
+def near_boundary(neigh, ptype: np.ndarray) -> np.ndarray:
+    """Mask of the centres with at least one non-fluid neighbour within 2h (region ``wall``)."""
+    counts = np.diff(neigh.offsets)
+    other = (np.asarray(ptype)[neigh.indices] != FLUID).astype(np.int64)
+    rows = np.repeat(np.arange(counts.size), counts)
+    return np.bincount(rows, weights=other, minlength=counts.size) > 0
+
+
+def region_band_stats(flagged: np.ndarray, lengths: np.ndarray, wall: np.ndarray) -> dict:
+    """``n_<group>`` and ``pct_disc_<group>`` for every region and length band.
+
+    Parameters
+    ----------
+    flagged : ndarray of bool
+        Particles with at least one discontinuity.
+    lengths : ndarray of int
+        Their sequence lengths ``L``.
+    wall : ndarray of bool
+        Region ``wall`` (:func:`near_boundary`); the others are ``interior``.
+
+    Returns
+    -------
+    dict
+        Counts and percentages (NaN for an empty group).
+    """
+    band = np.searchsorted(BAND_EDGES, lengths, side="right") - 1  # -1: L < 8
+    groups = {"wall": wall, "interior": ~wall}
+    groups.update({name: band == i for i, name in enumerate(BANDS)})
+    out: dict[str, float | int] = {}
+    for name, mask in groups.items():
+        count = int(np.count_nonzero(mask))
+        out[f"n_{name}"] = count
+        out[f"pct_disc_{name}"] = (
+            100.0 * np.count_nonzero(flagged & mask) / count if count else float("nan")
+        )
+    return out
 
 
 def _quantiles(values: np.ndarray, prefix: str) -> dict[str, float]:
@@ -61,6 +131,18 @@ def _quantiles(values: np.ndarray, prefix: str) -> dict[str, float]:
         return {f"{prefix}_{name}": float("nan") for name in QUANTILES}
     med, p90 = np.percentile(values, [50, 90])
     return {f"{prefix}_median": float(med), f"{prefix}_p90": float(p90)}
+
+
+def _null_stats(res) -> dict[str, float]:
+    """The calibrated null's fitted ``nu`` and median threshold factor over tested particles."""
+    null = res.null
+    tested = res.n_coeffs[res.disc_status == 0]
+    if null is None or tested.size == 0:
+        return {"disc_null_dof": float("nan"), "disc_null_factor": float("nan")}
+    keys = np.array(sorted(null.multipliers))
+    factors = np.array([null.multipliers[k] for k in keys])
+    factor = np.median(factors[np.searchsorted(keys, tested)])
+    return {"disc_null_dof": float(null.dof), "disc_null_factor": float(factor)}
 
 
 def _break_columns(res, rows: np.ndarray) -> list[pd.Series]:
@@ -114,6 +196,9 @@ def run(ctx: PartContext) -> StageOutput:
     stats.update(_quantiles(res.disc_sigma, "disc_sigma"))
     stats.update(_quantiles(res.disc_threshold, "disc_threshold"))
     stats.update(_quantiles(res.seq_len[res.seq_len > 0].astype(float), "seq_len"))
+    wall = near_boundary(neigh, frame.ptype)
+    stats.update(region_band_stats(flagged, res.seq_len, wall))
+    stats.update(_null_stats(res))
 
     rows = np.flatnonzero(flagged)
     idx = centres[rows]
@@ -147,6 +232,9 @@ STAGE = Stage(
         "disc_breaks_total",
         *(f"n_{name}" for name in STATUS_NAMES.values()),
         *(f"{v}_{p}" for v in ("disc_sigma", "disc_threshold", "seq_len") for p in QUANTILES),
+        *(f"{k}_{g}" for g in REGIONS + BANDS for k in ("n", "pct_disc")),
+        "disc_null_dof",
+        "disc_null_factor",
     ),
     doc="coif1 DWT + FDR threshold per sequence; status codes "
     + ", ".join(f"{c} {n}" for c, n in STATUS_NAMES.items())

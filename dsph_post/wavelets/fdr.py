@@ -96,7 +96,11 @@ NULL_INV_DOF = tuple(np.round(np.linspace(0.0, 1.0, 21), 6))
 NULL_FIT_LEVEL = 0.9
 #: Calibrated null: Monte-Carlo null sequences per ``m`` (fit table, multiplier).
 NULL_FIT_ROWS = 4000
-NULL_ROWS = 20000
+NULL_ROWS = 10000
+#: Calibrated null: ``c(m)`` is computed exactly up to this ``m``, beyond on the nodes
+#: ``NULL_EXACT_M * NULL_M_RATIO**j`` and interpolated in ``log m``.
+NULL_EXACT_M = 16
+NULL_M_RATIO = 1.25
 #: Calibrated null: seed of the Monte-Carlo null (results are deterministic).
 NULL_SEED = 2006
 _COEFFS = ("inside", "all")
@@ -308,6 +312,35 @@ def null_multiplier(m: int, q: float, inv_dof: float, per_particle: bool) -> flo
     return float(np.quantile(ratio, 1.0 - q))
 
 
+def _m_nodes(m: int) -> tuple[int, int]:
+    """The two nodes of the geometric ``m`` grid around ``m`` (``m`` itself up to 16)."""
+    if m <= NULL_EXACT_M:
+        return m, m
+    j = np.floor(np.log(m / NULL_EXACT_M) / np.log(NULL_M_RATIO))
+    lo = int(round(NULL_EXACT_M * NULL_M_RATIO**j))
+    hi = int(round(NULL_EXACT_M * NULL_M_RATIO ** (j + 1)))
+    if lo > m:  # rounding
+        lo, hi = int(round(NULL_EXACT_M * NULL_M_RATIO ** (j - 1))), lo
+    if hi <= m:
+        lo, hi = hi, int(round(NULL_EXACT_M * NULL_M_RATIO ** (j + 2)))
+    return lo, hi
+
+
+def _multiplier(m: int, q: float, inv_dof: float, per_particle: bool) -> float:
+    """:func:`null_multiplier`, exact up to ``m = 16``, beyond interpolated in ``log m``.
+
+    ``c(m)`` varies slowly with ``m``; the nodes ``16 * 1.25**j`` keep a 3D frame (``m``
+    from about 40 to 90) to five Monte-Carlo tables instead of fifty.
+    """
+    lo, hi = _m_nodes(m)
+    c_lo = null_multiplier(lo, q, inv_dof, per_particle)
+    if hi == lo or m == lo:
+        return c_lo
+    c_hi = null_multiplier(hi, q, inv_dof, per_particle)
+    w = np.log(m / lo) / np.log(hi / lo)
+    return float((1 - w) * c_lo + w * c_hi)
+
+
 def fit_null(z: np.ndarray, m: np.ndarray, q: float, per_particle: bool) -> NullFit:
     """Fit the Student-t null of ``fdr_quantile="calibrated"`` to one frame (docs/detector.md).
 
@@ -349,7 +382,7 @@ def fit_null(z: np.ndarray, m: np.ndarray, q: float, per_particle: bool) -> Null
     table = _fit_table(max(fit_m, 1), per_particle)
     inv_dof = NULL_INV_DOF[int(np.argmin(np.abs(table - level)))]
     dof = float("inf") if inv_dof == 0.0 else 1.0 / inv_dof
-    mult = {int(k): null_multiplier(int(k), q, inv_dof, per_particle) for k in np.unique(m)}
+    mult = {int(k): _multiplier(int(k), q, inv_dof, per_particle) for k in np.unique(m)}
     return NullFit(dof=dof, fit_m=fit_m, fit_quantile=level, multipliers=mult)
 
 
@@ -642,7 +675,7 @@ def detect_reference(
         if null is None:
             t = sig * fdr_quantiles(m, q, fdr_quantile)
         else:
-            t = sig * null.multipliers[m] * fdr_quantiles(m, q, "normal")
+            t = sig * (null.multipliers[m] * fdr_quantiles(m, q, "normal"))
         above = np.nonzero(absd[order] >= t)[0]
         if above.size == 0:
             continue
