@@ -38,6 +38,7 @@ from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_
 from .io.vtp import write_pvd, write_vtp
 from .settings import BATCH_SECTIONS, Settings
 from .stages import PartContext, Stage, plan, run_stages
+from .timeline import RunTimeline
 
 log = logging.getLogger(__name__)
 
@@ -90,17 +91,31 @@ def file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def _inputs_of(run: RunDir, entry: PartEntry) -> dict[str, str]:
+def _inputs_of(run: RunDir, entry: PartEntry, stages: list[Stage]) -> dict[str, str]:
     """Fingerprints of what a part's results depend on.
 
     Its files, the constants, and its time (which may come from Run.out or TimeOut, so a
-    new Run.out changes it).
+    new Run.out changes it); with a stage that reads the parts around it (``movement``),
+    also those parts' files and times (the next part in any series and in the primary
+    one, and the previous part where there is no next).
     """
     files = [entry.path, *entry.secondary]
     if run.constants_source is not None:
         files.append(run.constants_source)
-    inputs = {str(p.resolve()): file_digest(p) for p in files}
-    inputs["time"] = f"{entry.time!r} ({entry.time_source})"
+    times = {"time": entry}
+    if any(s.reads_adjacent for s in stages):
+        timeline = RunTimeline(run, entry)
+        for same in (False, True):
+            for step in (+1, -1):
+                other = timeline.adjacent(step, same)
+                if other is not None:
+                    near = run.entry(other)
+                    files.append(near.path)
+                    times[f"time_{other:04d}"] = near
+                    break
+    inputs = {str(p.resolve()): file_digest(p) for p in dict.fromkeys(files)}
+    for key, part in times.items():
+        inputs[key] = f"{part.time!r} ({part.time_source})"
     return inputs
 
 
@@ -174,7 +189,12 @@ def process_part(
     _require_constants(run)
     start = time.perf_counter()
     frame = run.load(entry)
-    ctx = PartContext(frame=frame, constants=run.constants, settings=settings)
+    ctx = PartContext(
+        frame=frame,
+        constants=run.constants,
+        settings=settings,
+        timeline=RunTimeline(run, entry),
+    )
     ctx.seconds["read"] = time.perf_counter() - start
     if not np.any(frame.ptype == FLUID):
         ctx.stats["note"] = "no fluid particles"
@@ -207,7 +227,12 @@ def _write_part_outputs(
     stem = f"{case}_{entry.number:04d}"
     if settings.output.vtp:
         rel = f"vtp/{stem}.vtp"
-        arrays = {**frame.arrays(), **ctx.arrays}
+        arrays = frame.arrays()
+        for name, values in ctx.arrays.items():
+            if name in arrays:
+                # a stage recomputes an input array (Vor from PartVTK): keep both
+                arrays[f"{name}_input"] = arrays.pop(name)
+            arrays[name] = values
         fields = {
             "TimeValue": np.array([frame.time], dtype=np.float64),
             "PartNumber": np.array([entry.number], dtype=np.int32),
@@ -582,7 +607,7 @@ def run_pipeline(
     try:
         todo: list[tuple[PartEntry, dict[str, str]]] = []
         for entry in entries:
-            inputs = _inputs_of(run, entry)
+            inputs = _inputs_of(run, entry, stages)
             prev = reusable.get(entry.number)
             if (
                 prev is not None

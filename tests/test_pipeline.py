@@ -128,13 +128,28 @@ def test_rerun_skips_unchanged_and_recomputes_what_changed(small_run: Path, tmp_
     assert vtp.stat().st_mtime_ns == stamp
     assert len(pd.read_csv(out / "summary.csv")) == 4
 
-    # A changed input recomputes that part only.
+    # A changed input recomputes that part and the parts whose movement reads it: the one
+    # before (its next part) and the run's last part (the previous interval's time).
     part = small_run / "data" / "Part_0002.bi4"
     data = bytearray(part.read_bytes())
     data[-1] ^= 0x01  # last byte: a Rhop value's low mantissa bit
     part.write_bytes(bytes(data))
     third = run_pipeline(small_run, out)
     assert {o.part: o.status for o in third.outcomes} == {
+        0: "skipped",
+        1: "done",
+        2: "done",
+        3: "done",
+    }
+    # Without movement, a changed part recomputes only itself.
+    data[-1] ^= 0x01
+    part.write_bytes(bytes(data))
+    detector = tmp_path / "detector"
+    run_pipeline(small_run, detector, requests=["discontinuities"])
+    data[-1] ^= 0x01
+    part.write_bytes(bytes(data))
+    fifth = run_pipeline(small_run, detector, requests=["discontinuities"])
+    assert {o.part: o.status for o in fifth.outcomes} == {
         0: "skipped",
         1: "skipped",
         2: "done",

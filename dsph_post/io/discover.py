@@ -110,6 +110,8 @@ class RunDir:
     warnings: list[str]
     merge_extra: bool = True
     not_parts: list[Series] = field(default_factory=list)
+    part_times: dict[int, float] = field(default_factory=dict)
+    part_times_source: Path | None = None
 
     @property
     def fmt(self) -> str:
@@ -207,6 +209,28 @@ class RunDir:
         for p in self.parts:
             counts[p.time_source] = counts.get(p.time_source, 0) + 1
         return ", ".join(f"{k} ({n})" for k, n in counts.items())
+
+    def numbers(self, series: Series | None = None) -> list[int]:
+        """Every part number of ``series`` (None: of any series of the run), sorted."""
+        chosen = self.series if series is None else [series]
+        return sorted({n for s in chosen for n in s.files})
+
+    def entry(self, number: int) -> PartEntry:
+        """The part ``number`` from the best series that has it (the primary's entry first).
+
+        A part only a secondary series holds (PartVTK every part, bi4 every 10th) gets its
+        time the same way as a primary part: its file, Run.out / RunPARTs.csv, TimeOut.
+        """
+        for entry in self.parts:
+            if entry.number == number:
+                return entry
+        holders = [s for s in self.series if number in s.files]
+        if not holders:
+            raise InputError(self.root, f"no part {number} in any series of the run")
+        best = holders[0]  # self.series is sorted best first
+        entry = PartEntry(number, float("nan"), best.files[number], "unknown")
+        _set_time(entry, best.fmt, self.part_times, self.part_times_source, self.constants, [])
+        return entry
 
     def load(self, entry: PartEntry) -> Frame:
         """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
@@ -661,6 +685,8 @@ def discover(
         warnings=warnings,
         merge_extra=merge_extra,
         not_parts=not_parts,
+        part_times=times,
+        part_times_source=times_source,
     )
 
 

@@ -30,6 +30,7 @@ STAGE_MODULES = (
     "kernel",
     "vorticity",
     "coherent",
+    "movement",
 )
 
 
@@ -55,8 +56,11 @@ class Timeline(Protocol):
     bi4 parts counts); :func:`~dsph_post.pipeline.process_part` provides one per part.
     """
 
-    def adjacent(self, step: int) -> int | None:
-        """The part ``step`` places after (``+1``) or before (``-1``) this one, or None."""
+    def adjacent(self, step: int, same_series: bool = False) -> int | None:
+        """The part ``step`` places after (``+1``) or before (``-1``) this one, or None.
+
+        ``same_series``: only parts of the run's primary series count.
+        """
 
     def time(self, part: int) -> float:
         """Physical time [s] of ``part``."""
@@ -105,6 +109,9 @@ class Stage:
         ``validate()`` raising :class:`SettingsError`.
     stats : tuple of str
         The per-part statistics it may return (the summary columns it owns).
+    reads_adjacent : bool
+        It reads the parts around its own through ``ctx.timeline``, so their files are
+        part of its inputs (a changed next part re-runs it).
     """
 
     name: str
@@ -114,6 +121,7 @@ class Stage:
     doc: str = ""
     options: type | None = None
     stats: tuple[str, ...] = ()
+    reads_adjacent: bool = False
 
 
 _REGISTRY: dict[str, Stage] = {}

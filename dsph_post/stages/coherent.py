@@ -33,6 +33,11 @@ class CoherentOptions:
         On the particles (every fluid particle classified) or the paper's grid.
     wavelet : {"sym3", "bior1.3"}
         The grid transform's wavelet.
+    grid_details : {"occupied", "all"}
+        Which of the grid's detail coefficients the threshold sees: those of blocks that
+        hold a particle (the default, a **decision**: the exact zeros of the empty cells
+        otherwise drag sigma^2 to 0 and the iteration collapses on any partly filled
+        tank, docs/coherent.md), or all of them (the paper's literal reading).
     c : float
         The threshold's constant, eps = sqrt(c sigma^2 ln N): 2/3 as printed in the paper,
         2 the Donoho-Johnstone / Farge value.
@@ -47,6 +52,7 @@ class CoherentOptions:
 
     transform: str = "scattered"
     wavelet: str = "sym3"
+    grid_details: str = "occupied"
     c: float = 2.0 / 3.0
     variance: str = "subset"
     tol: float = 1e-3
@@ -57,6 +63,7 @@ class CoherentOptions:
         choice("coherent.transform", self.transform, ("scattered", "grid"))
         choice("coherent.wavelet", self.wavelet, ("sym3", "bior1.3"))
         choice("coherent.variance", self.variance, ("subset", "all"))
+        choice("coherent.grid_details", self.grid_details, ("occupied", "all"))
         if not self.c > 0:
             raise SettingsError(f"coherent.c must be positive, got {self.c}")
         if not 0 < self.tol < 1:
@@ -79,6 +86,7 @@ def run(ctx: PartContext) -> StageOutput:
         transform=opts.transform,
         dp=const.dp,
         wavelet=opts.wavelet if opts.transform == "grid" else None,
+        grid_details=opts.grid_details,
         c=opts.c,
         variance=opts.variance,
         tol=opts.tol,

@@ -1,0 +1,308 @@
+"""Stage ``movement`` (METHOD.md section 6; paper 2.3, 3.3): what segmentwise smoothing moves.
+
+For the selected particles (a discontinuous sequence and coherent vorticity, the paper's
+choice; option: every particle with a discontinuity) the full acceleration of paper eqn 1
+(``acc``, computed for every fluid particle) is compared with the segmentwise one
+(``acc_segment``: the same sum over segment 1 only, the kernel rescaled to ``h1``). The
+movement change over the time to the next part is ``delta = 0.5 |a1 - a| dt^2``; the
+reference movement ``D`` is the particle's displacement to the next part, matched by Idp
+(``|v| dt`` when the particle is gone, or for the run's last part, whose dt is the previous
+interval), and ``movement_rel = delta / D``. Regions split the fluid at a height (default the
+median z of the frame's fluid): 0 lower, 1 upper.
+
+Arrays: a particle without a discontinuity has ``acc_segment = acc`` and ``movement_delta =
+movement_rel = 0`` exactly (segment 1 is its whole neighbourhood; the segmentwise sum is
+never computed for it); a discontinuous particle that is not selected has NaN (not
+computed); ``region`` is -1 for every particle that is not selected. The histograms
+(``<case>_NNNN_movement_hist.csv``) count the selected particles' delta per region over
+``[0, hist_max]`` and the tail ``[hist_max / 2, hist_max]``, plus an overflow row.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..errors import InputError, SettingsError
+from ..frame import FLUID
+from ..settings import choice
+from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
+from . import PartContext, Stage, StageOutput, fluid_fill
+
+#: ``region`` codes.
+LOWER, UPPER, NOT_SELECTED = 0, 1, -1
+REGION_NAMES = {LOWER: "lower", UPPER: "upper"}
+#: Per-part quantiles of delta and of the relative change in the summary.
+QUANTILES = {"median": 50, "p90": 90, "p99": 99, "max": 100}
+
+
+@dataclass
+class MovementOptions:
+    """Section ``[movement]``.
+
+    Attributes
+    ----------
+    select : {"coherent", "discontinuous"}
+        ``disc_count >= 1`` and coherent (paper), or every particle with a discontinuity.
+    next_part : {"any", "same_series"}
+        The reference movement and dt go to the next part of any series of the run (the
+        closest in time: PartVTK's part 11 after bi4 part 10), or of the primary series
+        only (bi4 part 20).
+    segment_norm : {"analytic", "shepard"}
+        The rescaled kernel keeps its analytic normalisation, or is also divided by the
+        Shepard sum over segment 1.
+    alpha : float
+        Artificial viscosity alpha; negative (the default): the case's ``Visco``.
+    tensile : bool
+        The cubic spline's tensile correction (cubic kernel only).
+    split : {"median", "height"}
+        Where the lower region ends: the median z of the frame's fluid (default), or
+        ``split_height``.
+    split_height : float
+        Height [m] between the lower and the upper region when ``split = "height"``.
+    hist_max : float
+        Upper end [m] of the delta histograms (the paper's 2e-4 m); the tail histogram
+        covers [hist_max / 2, hist_max].
+    bins : int
+        Bins of each histogram.
+    """
+
+    select: str = "coherent"
+    next_part: str = "any"
+    segment_norm: str = "analytic"
+    alpha: float = -1.0
+    tensile: bool = False
+    split: str = "median"
+    split_height: float = 0.0
+    hist_max: float = 2e-4
+    bins: int = 40
+
+    def validate(self) -> None:
+        """Raise :class:`SettingsError` for an option outside its allowed values."""
+        choice("movement.select", self.select, ("coherent", "discontinuous"))
+        choice("movement.next_part", self.next_part, ("any", "same_series"))
+        choice("movement.split", self.split, ("median", "height"))
+        choice("movement.segment_norm", self.segment_norm, SEGMENT_NORMS)
+        if not self.hist_max > 0:
+            raise SettingsError(f"movement.hist_max must be positive, got {self.hist_max}")
+        if self.bins < 1:
+            raise SettingsError(f"movement.bins must be >= 1, got {self.bins}")
+
+
+def _quantile_stats(values: np.ndarray, prefix: str) -> dict[str, float]:
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {f"{prefix}_{name}": math.nan for name in QUANTILES}
+    got = np.percentile(values, list(QUANTILES.values()))
+    return {f"{prefix}_{name}": float(v) for name, v in zip(QUANTILES, got, strict=True)}
+
+
+def _min_image(d: np.ndarray, periodic, dim: int) -> np.ndarray:
+    """Displacements ``d`` (n, 3) folded through the period vectors to their shortest image."""
+    cols = [0, 2] if dim == 2 else [0, 1, 2]
+    for vec in periodic:
+        p = np.zeros(3)
+        p[cols] = np.asarray(vec, dtype=np.float64)[cols]
+        for sign in (-1.0, 1.0):
+            cand = d + sign * p
+            shorter = np.einsum("ij,ij->i", cand, cand) < np.einsum("ij,ij->i", d, d)
+            d = np.where(shorter[:, None], cand, d)
+    return d
+
+
+def reference_movement(ctx: PartContext, centres: np.ndarray, dt: float, nxt) -> np.ndarray:
+    """``D_i = |x_i(next) - x_i|`` matched by Idp; ``|v_i| dt`` where it is gone (or no next)."""
+    frame, const = ctx.frame, ctx.constants
+    speed = np.sqrt(np.einsum("ij,ij->i", frame.vel[centres], frame.vel[centres])) * dt
+    if nxt is None:
+        return speed
+    idp_next, pos_next = nxt
+    where = np.searchsorted(idp_next, frame.idp[centres])
+    where = np.minimum(where, max(idp_next.size - 1, 0))
+    found = idp_next.size > 0
+    found = (idp_next[where] == frame.idp[centres]) if found else np.zeros(centres.size, bool)
+    d = np.zeros((centres.size, 3))
+    d[found] = pos_next[where[found]] - frame.pos[centres[found]]
+    d = _min_image(d, const.periodic, const.dim)
+    out = np.sqrt(np.einsum("ij,ij->i", d, d))
+    return np.where(found, out, speed)
+
+
+def _histograms(delta, region, opts: MovementOptions) -> pd.DataFrame:
+    rows = []
+    for code, name in REGION_NAMES.items():
+        values = delta[(region == code) & np.isfinite(delta)]
+        for kind, lo in (("all", 0.0), ("tail", opts.hist_max / 2)):
+            counts, edges = np.histogram(values, bins=opts.bins, range=(lo, opts.hist_max))
+            for k in range(opts.bins):
+                rows.append((name, kind, edges[k], edges[k + 1], int(counts[k])))
+            # the overflow bin, so every selected particle is counted once per histogram
+            rows.append((name, kind, opts.hist_max, np.inf, int(np.sum(values > opts.hist_max))))
+    return pd.DataFrame(rows, columns=["region", "histogram", "delta_lo", "delta_hi", "count"])
+
+
+def _not_computed(ctx: PartContext) -> StageOutput:
+    """NaN arrays (region -1) and NaN statistics: a part whose movement has no time scale."""
+    n = ctx.frame.n
+    arrays = {
+        "acc": np.full((n, 3), np.nan),
+        "acc_segment": np.full((n, 3), np.nan),
+        "movement_delta": np.full(n, np.nan),
+        "movement_rel": np.full(n, np.nan),
+        "region": np.full(n, NOT_SELECTED, dtype=np.int8),
+    }
+    return StageOutput(arrays=arrays, stats={"n_selected": 0})
+
+
+def _time_step(ctx: PartContext, timeline, same: bool):
+    """``(dt, next part or None, its (idp, pos) or None)``; ``dt`` NaN when there is none.
+
+    The next part gives dt and the reference movement; when it cannot be read, D falls back
+    to ``|v| dt``; without a usable next part (the run's last, or its time unknown) dt is
+    the previous interval. Every fallback is a note on the part, never a failed part: the
+    other stages' results of this part stand.
+    """
+    frame = ctx.frame
+    nxt_part = timeline.adjacent(+1, same)
+    dt, nxt = math.nan, None
+    if nxt_part is not None:
+        dt = timeline.time(nxt_part) - frame.time
+        if math.isfinite(dt) and dt > 0:
+            try:
+                nxt = timeline.positions(nxt_part)
+            except InputError as exc:
+                frame.notes.append(
+                    f"movement of part {frame.part}: next part {nxt_part} unreadable ({exc}); "
+                    "reference movement |v| dt"
+                )
+            return dt, nxt_part, nxt
+        frame.notes.append(
+            f"movement of part {frame.part}: next part {nxt_part} has no usable time "
+            f"(dt = {dt!r} s); the previous interval and |v| dt are used"
+        )
+    prev = timeline.adjacent(-1, same)
+    if prev is None and nxt_part is None:
+        frame.notes.append(
+            f"movement not computed for part {frame.part}: the run has no other part "
+            "(it needs the time to the next part)"
+        )
+        return math.nan, None, None
+    if prev is not None:
+        dt = frame.time - timeline.time(prev)
+    if not (math.isfinite(dt) and dt > 0):
+        frame.notes.append(
+            f"movement not computed for part {frame.part}: no usable time step to an "
+            f"adjacent part (t = {frame.time!r} s; part times must increase)"
+        )
+        return math.nan, None, None
+    return dt, None, None
+
+
+def run(ctx: PartContext) -> StageOutput:
+    """Full and segmentwise accelerations, the movement change and its statistics."""
+    opts = ctx.settings.movement
+    frame, const = ctx.frame, ctx.constants
+    neigh = ctx.results["neighbours"]
+    disc = ctx.results["discontinuities"]
+    kernel = ctx.results["kernel"]
+    centres = neigh.centres
+    n = frame.n
+    timeline = ctx.timeline
+    if timeline is None:
+        frame.notes.append(
+            "movement not computed: a lone frame has no next part (its time and positions); "
+            "analyse a run"
+        )
+        return _not_computed(ctx)
+    dt, nxt_part, nxt = _time_step(ctx, timeline, opts.next_part == "same_series")
+    if not math.isfinite(dt):
+        return _not_computed(ctx)
+    alpha = const.visco if opts.alpha < 0 else opts.alpha
+    common = dict(
+        vel=frame.vel,
+        press=frame.press,
+        mass=frame.mass,
+        rho=frame.rho,
+        boundary=frame.ptype != FLUID,
+        kernel=kernel,
+        cs0=const.cs0,
+        alpha=alpha,
+        visco_bound_factor=const.visco_bound_factor,
+        gravity=const.gravity,
+        tensile=opts.tensile,
+    )
+    acc = acceleration(neigh, h=const.h, **common)
+
+    chosen = disc.disc_count >= 1
+    if opts.select == "coherent":
+        coherent = ctx.results["coherent"].coherent
+        chosen &= coherent == 1
+    rows = np.flatnonzero(chosen)
+    a1, h1 = segment_acceleration(
+        neigh, disc.disc_first, rows=rows, segment_norm=opts.segment_norm, **common
+    )
+    delta_rows = 0.5 * np.sqrt(np.sum((a1 - acc[rows]) ** 2, axis=1)) * dt * dt
+    moved = reference_movement(ctx, centres[rows], dt, nxt)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel_rows = np.where(moved > 0, delta_rows / moved, np.nan)
+
+    z = frame.pos[centres, 2]
+    split = float(np.median(z)) if opts.split == "median" else opts.split_height
+    region_fluid = np.where(z >= split, UPPER, LOWER).astype(np.int8)
+
+    # No discontinuity: segment 1 is the whole neighbourhood, nothing moves (exactly 0).
+    # Discontinuous but not selected: not computed (NaN).
+    smooth = disc.disc_count == 0
+    delta = np.where(smooth, 0.0, np.nan)
+    rel = np.where(smooth, 0.0, np.nan)
+    acc_seg = np.where(smooth[:, None], acc, np.nan)
+    delta[rows], rel[rows], acc_seg[rows] = delta_rows, rel_rows, a1
+    region_sel = np.where(chosen, region_fluid, NOT_SELECTED)
+
+    stats: dict[str, float | int] = {
+        "n_selected": int(rows.size),
+        "movement_dt": float(dt),
+        "movement_next_part": -1 if nxt_part is None else int(nxt_part),
+        "split_height": split,
+        "n_not_moving": int(np.count_nonzero(moved <= 0)),
+    }
+    stats.update(_quantile_stats(delta_rows, "delta"))
+    stats.update(_quantile_stats(rel_rows, "movement_rel"))
+    for code, name in REGION_NAMES.items():
+        in_region = region_fluid[rows] == code
+        stats[f"n_selected_{name}"] = int(np.count_nonzero(in_region))
+        stats[f"movement_rel_median_{name}"] = _quantile_stats(rel_rows[in_region], "q")["q_median"]
+    arrays = {
+        "acc": fluid_fill(n, centres, acc, np.nan),
+        "acc_segment": fluid_fill(n, centres, acc_seg, np.nan),
+        "movement_delta": fluid_fill(n, centres, delta, np.nan),
+        "movement_rel": fluid_fill(n, centres, rel, np.nan),
+        "region": fluid_fill(n, centres, region_sel.astype(np.int8), NOT_SELECTED),
+    }
+    tables = {"movement_hist": _histograms(delta_rows, region_fluid[rows], opts)}
+    return StageOutput(result=None, arrays=arrays, stats=stats, tables=tables)
+
+
+STAGE = Stage(
+    name="movement",
+    needs=("neighbours", "kernel", "discontinuities", "coherent"),
+    arrays=("acc", "acc_segment", "movement_delta", "movement_rel", "region"),
+    run=run,
+    options=MovementOptions,
+    reads_adjacent=True,
+    stats=(
+        "n_selected",
+        "movement_dt",
+        "movement_next_part",
+        "split_height",
+        "n_not_moving",
+        *(f"delta_{q}" for q in QUANTILES),
+        *(f"movement_rel_{q}" for q in QUANTILES),
+        *(f"n_selected_{r}" for r in REGION_NAMES.values()),
+        *(f"movement_rel_median_{r}" for r in REGION_NAMES.values()),
+    ),
+    doc="full vs segmentwise acceleration of the selected particles; delta = 0.5 |a1 - a| dt^2",
+)

@@ -1,0 +1,65 @@
+"""The parts around the one being processed, for stages that see the run (``movement``).
+
+:class:`RunTimeline` implements :class:`dsph_post.stages.Timeline` over a discovered run:
+the adjacent part is the next part number in any series of the run (a PartVTK part between
+two bi4 parts counts), or in the primary series only (``same_series``); its time comes from
+where every part time comes from (the file, Run.out / RunPARTs.csv, TimeOut).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .frame import build_frame
+from .io import read_raw
+from .io.discover import PartEntry, RunDir
+
+
+class RunTimeline:
+    """The run around part ``entry`` (see the module docstring).
+
+    Parameters
+    ----------
+    run : RunDir
+        The discovered run.
+    entry : PartEntry
+        The part being processed.
+    """
+
+    def __init__(self, run: RunDir, entry: PartEntry):
+        self.run = run
+        self.entry = entry
+        self._numbers = {False: run.numbers(), True: run.numbers(run.primary)}
+        self._positions: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def adjacent(self, step: int, same_series: bool = False) -> int | None:
+        """The part ``step`` places after (``step > 0``) or before this one, or None.
+
+        ``same_series``: count only the primary series' parts (bi4 every 10th part, say),
+        else every part of any series.
+        """
+        numbers, n = self._numbers[same_series], self.entry.number
+        if step > 0:
+            j = int(np.searchsorted(numbers, n, side="right")) + step - 1
+        else:
+            j = int(np.searchsorted(numbers, n, side="left")) + step
+        return int(numbers[j]) if 0 <= j < len(numbers) else None
+
+    def time(self, part: int) -> float:
+        """Physical time [s] of ``part``."""
+        return float(self.run.entry(part).time)
+
+    def files(self, part: int) -> list[Path]:
+        """The file that provides ``part`` (what a stage reading it depends on)."""
+        return [self.run.entry(part).path]
+
+    def positions(self, part: int) -> tuple[np.ndarray, np.ndarray]:
+        """Idp (sorted) and positions of ``part``'s particles, read once."""
+        if part not in self._positions:
+            entry = self.run.entry(part)
+            raw = read_raw(entry.path)
+            frame = build_frame(raw, self.run.constants)
+            self._positions[part] = (frame.idp, frame.pos)
+        return self._positions[part]

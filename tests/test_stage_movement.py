@@ -1,0 +1,159 @@
+"""Stage movement on scenes (issue 10 items 3, 4): selection, delta, reference movement, tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dsph_post.frame import FLUID
+from dsph_post.settings import Settings
+from dsph_post.sph import operators
+from dsph_post.stages import PartContext, movement, plan, run_stages
+from dsph_post.synth.scenes import SCENES
+
+
+class SceneTimeline:
+    """The parts of a scene as a timeline (what the pipeline provides for a run)."""
+
+    def __init__(self, scene, part):
+        self.scene, self.part = scene, part
+
+    def adjacent(self, step, same_series=False):
+        j = self.part + step
+        return j if 0 <= j < len(self.scene.frames) else None
+
+    def time(self, part):
+        return self.scene.frames[part].time
+
+    def positions(self, part):
+        frame = self.scene.frames[part]
+        return frame.idp, frame.pos
+
+
+@pytest.fixture(scope="module")
+def sloshing():
+    return SCENES["sloshing"](dp=0.008, parts=3, seed=1)
+
+
+def _run(scene, part=0, settings=None, timeline=True):
+    tl = SceneTimeline(scene, part) if timeline else None
+    ctx = PartContext(scene.frames[part], scene.constants, settings or Settings(), timeline=tl)
+    return run_stages(ctx, plan(["movement"]))
+
+
+def test_selection_delta_and_reference_movement(sloshing, monkeypatch):
+    asked = {}
+    real = operators.segment_acceleration
+
+    def spy(neigh, disc_first, *args, rows=None, **kw):
+        asked["rows"] = np.asarray(rows).copy()
+        return real(neigh, disc_first, *args, rows=rows, **kw)
+
+    monkeypatch.setattr(movement, "segment_acceleration", spy)
+    ctx = _run(sloshing)
+    frame, nxt = sloshing.frames[0], sloshing.frames[1]
+    neigh = ctx.results["neighbours"]
+    centres = neigh.centres
+    disc = ctx.arrays["disc_count"][centres]
+    coherent = ctx.arrays["coherent"][centres]
+    selected = (disc >= 1) & (coherent == 1)
+    assert selected.any() and (~selected & (disc >= 1)).any()
+    # the segmentwise sum is computed for the selected rows and no other
+    np.testing.assert_array_equal(asked["rows"], np.flatnonzero(selected))
+    delta = ctx.arrays["movement_delta"][centres]
+    rel = ctx.arrays["movement_rel"][centres]
+    # without a discontinuity: exactly zero, and acc_segment is acc
+    assert np.all(delta[disc == 0] == 0.0) and np.all(rel[disc == 0] == 0.0)
+    np.testing.assert_array_equal(
+        ctx.arrays["acc_segment"][centres][disc == 0], ctx.arrays["acc"][centres][disc == 0]
+    )
+    # discontinuous but not selected: not computed
+    assert np.all(np.isnan(delta[~selected & (disc >= 1)]))
+    # delta = 0.5 |a1 - a| dt^2 for the selected
+    dt = nxt.time - frame.time
+    a = ctx.arrays["acc"][centres][selected]
+    a1 = ctx.arrays["acc_segment"][centres][selected]
+    np.testing.assert_allclose(
+        delta[selected], 0.5 * np.linalg.norm(a1 - a, axis=1) * dt**2, rtol=1e-12
+    )
+    # D from the next part by Idp (the frames are sorted by Idp, nobody leaves)
+    moved = np.linalg.norm(nxt.pos[centres] - frame.pos[centres], axis=1)[selected]
+    np.testing.assert_allclose(rel[selected], delta[selected] / moved, rtol=1e-12)
+    assert ctx.stats["n_selected"] == int(selected.sum())
+    assert ctx.stats["movement_dt"] == pytest.approx(dt)
+    # boundary particles carry no movement
+    walls = frame.ptype != FLUID
+    assert np.all(np.isnan(ctx.arrays["movement_delta"][walls]))
+    assert np.all(ctx.arrays["region"][walls] == movement.NOT_SELECTED)
+
+
+def test_regions_and_histograms(sloshing):
+    ctx = _run(sloshing)
+    centres = ctx.results["neighbours"].centres
+    region = ctx.arrays["region"][centres]
+    z = sloshing.frames[0].pos[centres, 2]
+    split = ctx.stats["split_height"]
+    assert split == pytest.approx(np.median(z))
+    sel = region != movement.NOT_SELECTED
+    assert np.all((region[sel] == movement.UPPER) == (z[sel] >= split))
+    hist = ctx.tables["movement_hist"]
+    for name, code in (("lower", movement.LOWER), ("upper", movement.UPPER)):
+        rows = hist[(hist.region == name) & (hist.histogram == "all")]
+        assert rows["count"].sum() == int(np.count_nonzero(region == code))
+        assert ctx.stats[f"n_selected_{name}"] == int(np.count_nonzero(region == code))
+    tail = hist[hist.histogram == "tail"]
+    assert tail.delta_lo.min() == pytest.approx(1e-4)
+
+
+def test_every_discontinuity_option_selects_more(sloshing):
+    paper = _run(sloshing).stats["n_selected"]
+    every = _run(sloshing, settings=Settings().update({"movement": {"select": "discontinuous"}}))
+    assert every.stats["n_selected"] == every.stats["n_disc"] > paper
+
+
+def test_last_part_uses_the_previous_interval_and_the_speed(sloshing):
+    ctx = _run(sloshing, part=2)
+    frames = sloshing.frames
+    assert ctx.stats["movement_dt"] == pytest.approx(frames[2].time - frames[1].time)
+    assert ctx.stats["movement_next_part"] == -1
+    centres = ctx.results["neighbours"].centres
+    sel = ctx.arrays["region"][centres] != movement.NOT_SELECTED
+    speed = np.linalg.norm(frames[2].vel[centres], axis=1)[sel] * ctx.stats["movement_dt"]
+    rel = ctx.arrays["movement_rel"][centres][sel]
+    delta = ctx.arrays["movement_delta"][centres][sel]
+    np.testing.assert_allclose(rel, delta / speed, rtol=1e-12)
+
+
+def test_a_lone_frame_has_no_movement_and_says_so():
+    scene = SCENES["sloshing"](dp=0.008, parts=2, seed=1)
+    ctx = _run(scene, timeline=False)
+    assert np.all(np.isnan(ctx.arrays["movement_delta"]))
+    assert np.all(ctx.arrays["region"] == movement.NOT_SELECTED)
+    assert any("a lone frame has no next part" in note for note in scene.frames[0].notes)
+
+
+def test_times_that_do_not_increase_leave_movement_uncomputed_with_a_note():
+    scene = SCENES["sloshing"](dp=0.008, parts=2, seed=1)
+
+    class Stuck(SceneTimeline):
+        def time(self, part):
+            return self.scene.frames[0].time  # the next part at the same time
+
+    ctx = PartContext(scene.frames[0], scene.constants, Settings(), timeline=Stuck(scene, 0))
+    ctx = run_stages(ctx, plan(["movement"]))
+    assert np.all(np.isnan(ctx.arrays["movement_delta"]))
+    assert any("part times must increase" in note for note in scene.frames[0].notes)
+
+
+def test_min_image_folds_a_move_across_the_period():
+    d = np.array([[2.99, 0.0, 0.01], [0.01, 0.0, 0.0]])
+    out = movement._min_image(d, ((3.0, 0.0, 0.0),), 2)
+    np.testing.assert_allclose(out, [[-0.01, 0.0, 0.01], [0.01, 0.0, 0.0]])
+
+
+def test_a_run_of_one_part_has_no_movement_but_keeps_its_other_results():
+    scene = SCENES["sloshing"](dp=0.008, parts=1, seed=1)
+    ctx = _run(scene)
+    assert np.all(np.isnan(ctx.arrays["movement_delta"]))
+    assert any("movement not computed" in note for note in scene.frames[0].notes)
+    assert ctx.stats["n_disc"] >= 0 and "coherent" in ctx.arrays
