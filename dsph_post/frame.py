@@ -290,7 +290,13 @@ def _as_vector(path: Path, name: str, arr: np.ndarray, n: int) -> np.ndarray:
     arr = np.asarray(arr)
     if arr.ndim != 2 or arr.shape != (n, 3):
         raise InputError(path, f"array '{name}' has shape {arr.shape}, expected ({n}, 3)")
-    return arr.astype(np.float64, copy=False)
+    return _to_float64(arr)
+
+
+def _to_float64(arr: np.ndarray) -> np.ndarray:
+    """Cast to float64 without a RuntimeWarning for signalling NaNs (checked by the caller)."""
+    with np.errstate(invalid="ignore"):
+        return arr.astype(np.float64, copy=False)
 
 
 def _as_scalar(path: Path, name: str, arr: np.ndarray, n: int) -> np.ndarray:
@@ -378,7 +384,7 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     idp = idp.astype(np.uint32)
 
     pos = _as_vector(path, "Pos", arrays.pop("pos"), n)
-    rho = _as_scalar(path, "Rhop", arrays.pop("rho"), n).astype(np.float64)
+    rho = _to_float64(_as_scalar(path, "Rhop", arrays.pop("rho"), n))
     vel_raw = arrays.pop("vel", None)
     if vel_raw is None:
         raise InputError(path, "no velocity (Vel) array in the file")
@@ -423,7 +429,13 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
 
     mk_raw = arrays.pop("mk", None)
     if mk_raw is not None:
-        mk = _as_scalar(path, "Mk", mk_raw, n)[order].astype(np.int32)
+        mk_any = _as_scalar(path, "Mk", mk_raw, n)[order]
+        if mk_any.dtype.kind not in "iu":
+            raise InputError(path, f"array 'Mk' has non-integer type {mk_any.dtype}")
+        info = np.iinfo(np.int32)
+        if mk_any.size and (int(mk_any.min()) < info.min or int(mk_any.max()) > info.max):
+            raise InputError(path, "array 'Mk' has values beyond the 32-bit integer range")
+        mk = mk_any.astype(np.int32)
     elif constants is not None:
         mk = constants.mk_from_idp(idp)
     else:
@@ -431,7 +443,7 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
 
     mass_raw = arrays.pop("mass", None)
     if mass_raw is not None:
-        mass = _as_scalar(path, "Mass", mass_raw, n)[order].astype(np.float64)
+        mass = _to_float64(_as_scalar(path, "Mass", mass_raw, n)[order])
         _check_finite(path, "Mass", mass)
         mass_source = "file"
     elif constants is not None:
@@ -444,7 +456,7 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
 
     press_raw = arrays.pop("press", None)
     if press_raw is not None:
-        press = _as_scalar(path, "Press", press_raw, n)[order].astype(np.float64)
+        press = _to_float64(_as_scalar(path, "Press", press_raw, n)[order])
         _check_finite(path, "Press", press)
         press_source = "file"
         if constants is not None:
