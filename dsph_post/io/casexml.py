@@ -125,6 +125,8 @@ def read_case_xml(path: str | Path) -> CaseConstants:
         raise InputError(path, f"cannot read: {exc.strerror or exc}") from exc
     except ET.ParseError as exc:
         raise InputError(path, f"not valid XML: {exc}") from None
+    except LookupError as exc:  # <?xml encoding="..."?> names an unknown encoding
+        raise InputError(path, f"not valid XML: {exc}") from None
     if root.tag != "case":
         raise InputError(path, f"not a DualSPHysics case XML (root element <{root.tag}>)")
     execution = root.find("execution")

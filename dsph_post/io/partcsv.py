@@ -17,6 +17,7 @@ Parsing is one pandas C-parser call; row shapes are checked with numpy on the ra
 from __future__ import annotations
 
 import io
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -214,6 +215,10 @@ def _parse_header(path: Path, buf: bytes) -> CsvHeader:
             raise InputError(
                 path, f"line 2: TimeStep '{summary['TimeStep [s]']}' is not a number"
             ) from None
+        if not (math.isfinite(time) and time >= 0):
+            raise InputError(
+                path, f"line 2: TimeStep {summary['TimeStep [s]']} is not a time (finite, >= 0)"
+            )
         header = next_line("column header")
         while not header.strip():
             header = next_line("column header")

@@ -237,6 +237,12 @@ class _Parser:
             return big.astype(dtype.newbyteorder("=")) if copy else big
         self.pos = _WHITESPACE.match(self.buf, self.pos).end()
         start = self.last_offset = self.pos
+        if count > len(self.buf) - start:  # each value takes a byte at least
+            raise self.error(
+                f"{what}: {count} values declared but the file ends after "
+                f"{len(self.buf) - start} bytes (truncated)",
+                start,
+            )
         words = self.buf[start:].split(None, count) if count else []
         if len(words) < count:
             raise self.error(
@@ -248,7 +254,17 @@ class _Parser:
         text = np.array(words[:count], dtype=bytes)
         try:
             if dtype.kind == "f":
-                return text.astype(dtype)
+                wide = text.astype(np.float64)
+                limit = np.finfo(dtype).max
+                big = np.isfinite(wide) & (np.abs(wide) > limit)
+                if big.any():
+                    i = int(np.flatnonzero(big)[0])
+                    raise self.error(
+                        f"{what}: value {i} is {words[i].decode('ascii', 'replace')}, "
+                        f"beyond the range of {dtype.name}",
+                        start,
+                    )
+                return wide.astype(dtype)
             wide = text.astype(np.uint64 if dtype == np.uint64 else np.int64)
             info = np.iinfo(dtype)
             if wide.size and (wide.min() < info.min or wide.max() > info.max):
