@@ -554,8 +554,8 @@ def read(path: str | Path) -> RawPart:
     if npok is not None and npok != n:
         raise InputError(path, f"the part declares Npok={npok} but its arrays hold {n} particles")
     time = float(_need_value(path, part, "TimeStep", (T_DOUBLE, T_FLOAT)))
-    if not math.isfinite(time):
-        raise InputError(path, f"TimeStep is {time}")
+    if not math.isfinite(time) or time < 0:
+        raise InputError(path, f"TimeStep is {time}, not a time (finite, >= 0)")
     cpart = part.values.get("Cpart")
     if cpart is not None and part.name != f"PART_{cpart:04d}":
         raise InputError(path, f"item '{part.name}' disagrees with its Cpart={cpart}")
@@ -680,8 +680,9 @@ def read_head(path: str | Path) -> CaseConstants:
         visco = _shortest_f32(visco)
     if root.value_types["ViscoBoundFactor"] == T_FLOAT:
         vbf = _shortest_f32(vbf)
-    pmin = v.get("CasePosMin")
-    pmax = v.get("CasePosMax")
+    pmin = num("CasePosMin", (T_DOUBLE3, T_FLOAT3)) if "CasePosMin" in v else None
+    pmax = num("CasePosMax", (T_DOUBLE3, T_FLOAT3)) if "CasePosMax" in v else None
+    posy = float(num("Data2dPosY", (T_DOUBLE, T_FLOAT))) if "Data2dPosY" in v else 0.0
     return CaseConstants(
         case_name=str(v.get("CaseName", path.parent.name)),
         h=float(num("H")),
@@ -696,7 +697,7 @@ def read_head(path: str | Path) -> CaseConstants:
         visco_bound_factor=vbf,
         visco_treatment=int(v.get("ViscoType", 1)),
         data2d=bool(v.get("Data2d", False)),
-        data2d_posy=float(v.get("Data2dPosY", 0.0)),
+        data2d_posy=posy,
         periodic=_periodic_from_values(path, v),
         casenfixed=counts["CaseNfixed"],
         casenmoving=counts["CaseNmoving"],
