@@ -21,6 +21,7 @@ the bi4 ``TimeStep`` values are exact.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -153,6 +154,8 @@ def read_run_out(path: str | Path) -> RunLog:
             }
             if m.group(5) is not None:
                 row["run_seconds_per_second"] = _to_float(m.group(5))
+                if not math.isfinite(row["run_seconds_per_second"]):
+                    raise InputError(path, f"{m.group(5)} is not a finite number in {line!r}")
             rows.append(row)
             continue
         m = _OUT.search(line)
@@ -178,7 +181,8 @@ def _parse_field(text: str):
         try:
             return int(plain)
         except ValueError:
-            return float(plain)
+            value = float(plain)
+            return value if math.isfinite(value) else s  # 1e999 is text, not a number
     return s
 
 
