@@ -720,6 +720,20 @@ def table(out: Outcome) -> str:
     return "\n".join(rows)
 
 
+def mutation_table(out: Outcome) -> str:
+    """Outcomes per mutation, over every format."""
+    total = Counter()
+    for c in out.counts.values():
+        total.update({k: v for k, v in c.items() if ":" in k})
+    rows = ["| mutation | parsed (valid) | InputError | failures |", "|---|---:|---:|---:|"]
+    for kind in MUTATIONS:
+        rows.append(
+            f"| {kind} | {total[f'parsed:{kind}']:,} | {total[f'error:{kind}']:,} "
+            f"| {total[f'failure:{kind}']:,} |"
+        )
+    return "\n".join(rows)
+
+
 # ---------------------------------------------------------------------------------------
 # tests
 # ---------------------------------------------------------------------------------------
@@ -773,6 +787,8 @@ if __name__ == "__main__":  # the table of docs/reliability.md
     with tempfile.TemporaryDirectory() as tmp:
         result = fuzz(_seeds(data_dir(), Path(tmp) / "synth"), Path(tmp))
     print(table(result))
+    print()
+    print(mutation_table(result))
     print(f"\n{result.seconds:.1f} s, slowest case {result.slowest * 1000:.0f} ms")
     for key, (ncases, secs) in result.seed_seconds.items():
         print(f"{key:45s} {ncases:5d} cases {secs:6.2f} s")
