@@ -795,3 +795,112 @@ if __name__ == "__main__":  # the table of docs/reliability.md
     for line in result.failures[:60]:
         print(line)
     print(f"{len(result.failures)} failure(s)")
+
+
+# ---------------------------------------------------------------------------------------
+# the fuzzer's findings, one deterministic case each
+# ---------------------------------------------------------------------------------------
+
+
+def _after_name(data: bytes, name: bytes) -> int:
+    """Offset just after the length-prefixed ``name`` of a JBinaryData file."""
+    at = data.index(len(name).to_bytes(4, "little") + name)
+    return at + 4 + len(name)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    from dsph_post.synth.rundir import write_run
+    from dsph_post.synth.scenes import scene_rotation
+
+    scene = scene_rotation(dp=0.05, parts=2)
+    root = write_run(scene, tmp_path_factory.mktemp("finds") / "rot", formats=("vtk", "bi4"))
+    return root, scene
+
+
+def _expect_error(path: Path, data: bytes, read, match: str) -> None:
+    path.write_bytes(data)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InputError, match=match) as info:
+            read(path)
+    assert str(path) in str(info.value)
+
+
+def test_signalling_nan_in_float32_positions(small_run, tmp_path: Path):
+    root, scene = small_run
+    data = bytearray((root / "data/Part_0000.bi4").read_bytes())
+    at = _after_name(bytes(data), b"Pos") + 16  # hide, type, count, size, then the data
+    data[at : at + 4] = (0x7F800001).to_bytes(4, "little")  # a float32 signalling NaN
+    _expect_error(
+        tmp_path / "Part_0000.bi4", bytes(data), _frame_reader(scene.constants), "NaN or inf"
+    )
+
+
+def test_negative_bi4_time(small_run, tmp_path: Path):
+    root, scene = small_run
+    data = bytearray((root / "data/Part_0000.bi4").read_bytes())
+    at = _after_name(bytes(data), b"TimeStep")
+    assert int.from_bytes(data[at : at + 4], "little") == bi4.T_DOUBLE
+    data[at + 4 : at + 12] = np.array([-0.5], "<f8").tobytes()
+    _expect_error(
+        tmp_path / "Part_0000.bi4", bytes(data), _frame_reader(scene.constants), "TimeStep"
+    )
+
+
+@pytest.mark.parametrize("name", [b"CasePosMin", b"CasePosMax", b"Data2dPosY"])
+def test_nan_limits_in_the_head(name, small_run, tmp_path: Path):
+    root, _ = small_run
+    data = bytearray((root / "data/Part_Head.ibi4").read_bytes())
+    at = _after_name(bytes(data), name) + 4
+    data[at : at + 8] = np.array([np.nan], "<f8").tobytes()
+    _expect_error(tmp_path / "Part_Head.ibi4", bytes(data), bi4.read_head, name.decode())
+
+
+def test_ascii_vtk_float_beyond_float32_and_huge_count(small_run, tmp_path: Path):
+    root, scene = small_run
+    path = tmp_path / "ascii_0000.vtk"
+    write_partvtk(path, scene.frames[0], binary=False)
+    text = path.read_bytes()
+    rho = text.index(b"Rhop 1 ")
+    line_end = text.index(b"\n", rho) + 1
+    big = text[:line_end] + b"1e308" + text[text.index(b"\n", line_end) :]
+    _expect_error(path, big, _frame_reader(scene.constants), "beyond the range of float32")
+    n = scene.frames[0].n
+    huge = text.replace(f"POINTS {n} float".encode(), b"POINTS 99999999999999999999 float")
+    _expect_error(path, huge, _frame_reader(scene.constants), "truncated")
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1"])
+def test_csv_time_must_be_a_time(value, small_run, tmp_path: Path):
+    root, scene = small_run
+    path = tmp_path / "PartFluid_0000.csv"
+    write_partcsv(path, scene.frames[0])
+    lines = path.read_bytes().split(b"\n")
+    cells = lines[1].split(b";")
+    lines[1] = b";".join([value.encode(), *cells[1:]])
+    _expect_error(path, b"\n".join(lines), _frame_reader(scene.constants), "TimeStep")
+
+
+def test_xml_with_an_unknown_encoding(small_run, tmp_path: Path):
+    root, scene = small_run
+    data = (root / f"{scene.case_name}.xml").read_bytes().replace(b"UTF-8", b"UTV-8", 1)
+    _expect_error(tmp_path / "Case.xml", data, casexml.read_case_xml, "not valid XML")
+
+
+def test_run_logs_with_an_infinite_number(small_run, tmp_path: Path):
+    root, _ = small_run
+    out = (root / "Run.out").read_text().splitlines()
+    k = next(i for i, ln in enumerate(out) if re.match(r"\s*Part_0001\s", ln))
+    fields = out[k].split()
+    fields[4] = "1e999"  # run seconds per simulated second
+    out[k] = "  ".join(fields)
+    _expect_error(tmp_path / "Run.out", "\n".join(out).encode(), runlog.read_run_out, "finite")
+    csv = (root / "Run.csv").read_text().splitlines()
+    values = csv[1].split(";")
+    i = next(j for j, v in enumerate(values) if re.fullmatch(r"[-+]?\d+\.\d+", v.strip()))
+    values[i] = "1e999"
+    path = tmp_path / "Run.csv"
+    path.write_text("\n".join([csv[0], ";".join(values)]))
+    summary = runlog.read_run_csv(path)
+    assert list(summary.values.values())[i] == "1e999"  # text, not inf
