@@ -634,8 +634,8 @@ def read(path: str | Path) -> RawPart:
     if npok is not None and npok != n:
         raise InputError(path, f"the part declares Npok={npok} but its arrays hold {n} particles")
     time = float(_need_value(path, part, "TimeStep", (T_DOUBLE, T_FLOAT)))
-    if not math.isfinite(time):
-        raise InputError(path, f"TimeStep is {time}")
+    if not math.isfinite(time) or time < 0:
+        raise InputError(path, f"TimeStep is {time}, not a time (finite, >= 0)")
     cpart = part.values.get("Cpart")
     if cpart is not None and part.name != f"PART_{cpart:04d}":
         raise InputError(path, f"item '{part.name}' disagrees with its Cpart={cpart}")
@@ -706,8 +706,15 @@ def _constant_values(path: Path, root: Item, rho0_name: str) -> dict:
     }
     if "CaseNp" in v and v["CaseNp"] != sum(counts.values()):
         raise InputError(path, f"CaseNp={v['CaseNp']} is not the sum of the counts {counts}")
-    pmin = v.get("CasePosMin")
-    pmax = v.get("CasePosMax")
+    def finite(name, default=None):
+        val = v.get(name, default)
+        vals = val if isinstance(val, tuple) else (val,)
+        if val is not None and not all(math.isfinite(float(c)) for c in vals):
+            raise InputError(path, f"value '{name}' is not finite: {val}")
+        return val
+
+    pmin = finite("CasePosMin")
+    pmax = finite("CasePosMax")
     return dict(
         case_name=str(v.get("CaseName", path.parent.name)),
         h=num("H"),
@@ -718,7 +725,7 @@ def _constant_values(path: Path, root: Item, rho0_name: str) -> dict:
         massfluid=num("MassFluid"),
         massbound=num("MassBound"),
         data2d=bool(v.get("Data2d", False)),
-        data2d_posy=float(v.get("Data2dPosY", 0.0)),
+        data2d_posy=float(finite("Data2dPosY", 0.0)),
         periodic=_periodic_from_values(path, v),
         casenfixed=counts["CaseNfixed"],
         casenmoving=counts["CaseNmoving"],

@@ -45,6 +45,7 @@ is ``Configuration``.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -141,6 +142,17 @@ def _read_text(path: Path) -> str:
     return raw.decode("utf-8", errors="replace")
 
 
+def _integer_column(path: Path, column: pd.Series, name: str) -> pd.Series:
+    """``column`` as nullable integers; a value that is not a whole number names the file."""
+    values = pd.to_numeric(column, errors="coerce")
+    finite = np.isfinite(values.to_numpy(dtype=float, na_value=0.0))
+    bad = (column.notna() & values.isna()) | ~finite | (values.notna() & (values != values.round()))
+    if bad.any():
+        raise InputError(path, f"column '{name}' has a value that is not a whole number: "
+                         f"{column[bad].iloc[0]!r}")  # fmt: skip
+    return values.astype("Int64")
+
+
 def _check_table(path: Path, rows: list[dict], what: str) -> pd.DataFrame:
     if not rows:
         raise InputError(path, f"no part records found ({what})")
@@ -205,6 +217,8 @@ def read_run_out(path: str | Path) -> RunLog:
             }
             if m.group(5) is not None:
                 row["run_seconds_per_second"] = _to_float(m.group(5))
+                if not math.isfinite(row["run_seconds_per_second"]):
+                    raise InputError(path, f"{m.group(5)} is not a finite number in {line!r}")
             rows.append(row)
             continue
         m = _OUT.search(line)
@@ -217,7 +231,7 @@ def read_run_out(path: str | Path) -> RunLog:
     )
     for col in ("total_steps", "steps", "np", "cells", "nout", "nout_total"):
         if col in table:
-            table[col] = table[col].astype("Int64")
+            table[col] = _integer_column(path, table[col], col)
     return RunLog(table=table, source=path, meta=run_out_values(_read_text(path)))
 
 
@@ -308,7 +322,8 @@ def _parse_field(text: str):
         try:
             return int(plain)
         except ValueError:
-            return float(plain)
+            value = float(plain)
+            return value if math.isfinite(value) else s  # 1e999 is text, not a number
     return s
 
 
