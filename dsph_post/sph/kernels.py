@@ -148,12 +148,18 @@ class Kernel:
         and cubic kernels (their limit), 0 there for the quadratic one (module docstring).
         """
         q, h = self._q(r, h)
-        inside = q <= SUPPORT_FACTOR
         scale = 1.0 / h ** (self.dim + 2)
         if self.name == "wendland":
-            t = 1.0 - 0.5 * q
-            g = self.b * t * t * t
-        elif self.name == "cubic":
+            # (1 - q/2) clipped at 0 is the support test; in place, this is the hot path
+            t = np.asarray(q * -0.5)
+            t += 1.0
+            np.maximum(t, 0.0, out=t)
+            g = t * t
+            g *= t
+            g *= self.b * scale
+            return g
+        inside = q <= SUPPORT_FACTOR
+        if self.name == "cubic":
             t = 2.0 - q
             with np.errstate(divide="ignore", invalid="ignore"):
                 far = -0.75 * t * t / q

@@ -193,14 +193,15 @@ def _check_domain(p, cols, periodic, domain_min, domain_max):
             )
 
 
-def _full3(disp: np.ndarray, cols: list[int]) -> np.ndarray:
-    """Displacements in the used coordinates as (nnz, 3), zeros in the unused (y in 2D)."""
-    out = np.zeros((disp.shape[0], 3))
-    out[:, cols] = disp
+def _full3(disp: list[np.ndarray], cols: list[int], size: int) -> np.ndarray:
+    """Displacements, one 1D array a used coordinate, as (nnz, 3) with zeros in y in 2D."""
+    out = np.zeros((size, 3))
+    for comp, col in zip(disp, cols, strict=True):
+        out[:, col] = comp
     return out
 
 
-def _csr(n_centres, rows, cols, dist, disp, idp, support, centres, dedupe) -> Neighbours:
+def _csr(n_centres, rows, cols, dist, disp, dims, idp, support, centres, dedupe) -> Neighbours:
     """Order the (centre row, j, r_ij, r_ij vector) entries by (row, r_ij, Idp_j) into CSR.
 
     One integer argsort on ``row * (max Idp + 1) + Idp_j`` groups the rows (and puts the
@@ -213,7 +214,9 @@ def _csr(n_centres, rows, cols, dist, disp, idp, support, centres, dedupe) -> Ne
     base = int(idp.max()) + 1 if idp.size else 1
     key = rows * base + idp[cols]
     order = np.argsort(key)
-    key, cols, dist, disp = key[order], cols[order], dist[order], disp[order]
+    # 1D gathers per coordinate: ~10x faster than gathering rows of an (nnz, 3) array
+    key, cols, dist = key[order], cols[order], dist[order]
+    disp = [x[order] for x in disp]
     if dedupe and key.size:
         new = np.r_[True, key[1:] != key[:-1]]
         starts = np.flatnonzero(new)
@@ -222,7 +225,8 @@ def _csr(n_centres, rows, cols, dist, disp, idp, support, centres, dedupe) -> Ne
         cand = np.flatnonzero(dist == smallest[group])
         _, first = np.unique(group[cand], return_index=True)
         keep = cand[first]
-        key, cols, dist, disp = key[keep], cols[keep], dist[keep], disp[keep]
+        key, cols, dist = key[keep], cols[keep], dist[keep]
+        disp = [x[keep] for x in disp]
     rows = key // base
     counts = np.bincount(rows, minlength=n_centres)
     offsets = np.zeros(n_centres + 1, dtype=np.int64)
@@ -233,7 +237,9 @@ def _csr(n_centres, rows, cols, dist, disp, idp, support, centres, dedupe) -> Ne
         block[rows, col] = dist
         perm = np.argsort(block, axis=1, kind="stable")
         src = offsets[rows] + perm[rows, col]
-        cols, dist, disp = cols[src], dist[src], disp[src]
+        cols, dist = cols[src], dist[src]
+        disp = [x[src] for x in disp]
+    disp = _full3(disp, dims, cols.size)
     return Neighbours(offsets, cols.astype(np.int64), dist, centres, float(support), disp)
 
 
@@ -322,9 +328,17 @@ def find_neighbours(
     # is a centre (its partner sees the mirrored image through the opposite shift).
     u_orig = u < n
     u, v = u[u_orig], v[u_orig]
-    d = pair_distance(allpts[v], allpts[u])
+    # pair_distance(allpts[v], allpts[u]) written out per coordinate (the same expression,
+    # so the same bits), keeping the differences for the displacements
+    diff = [np.ascontiguousarray(allpts[:, k]) for k in range(allpts.shape[1])]
+    diff = [c[v] - c[u] for c in diff]
+    acc = diff[0] * diff[0]
+    for k in range(1, len(diff)):
+        acc = acc + diff[k] * diff[k]
+    d = np.sqrt(acc)
     inside = d <= support
     u, v, d = u[inside], v[inside], d[inside]
+    diff = [x[inside] for x in diff]
     both = v < n
     # direction u -> v for every pair, v -> u only when both are originals
     ci = np.concatenate([u, v[both]])
@@ -332,13 +346,12 @@ def find_neighbours(
     dd = np.concatenate([d, d[both]])
     rows = row_of[ci]
     sel = (rows >= 0) & (cj != ci)
-    # r_ij = pos_i - pos_j(image): the negation of pair_distance's difference, exactly
-    fwd = allpts[u[sel[: u.size]]] - allpts[v[sel[: u.size]]]
-    back = p[v[both][sel[u.size :]]] - p[u[both][sel[u.size :]]]
-    disp = _full3(np.concatenate([fwd, back]), cols)
+    # r_ij = pos_i - pos_j(image) = -(pos_j(image) - pos_i): a negation, exact
+    fwd, back = sel[: u.size], sel[u.size :]
+    disp = [np.concatenate([-x[fwd], x[both][back]]) for x in diff]
     rows, cj, dd = rows[sel], cj[sel], dd[sel]
     # a particle reached more than once keeps its smallest (minimum-image) distance
-    return _csr(centres.size, rows, cj, dd, disp, idp, support, centres, bool(shifts))
+    return _csr(centres.size, rows, cj, dd, disp, cols, idp, support, centres, bool(shifts))
 
 
 def reference_neighbours(
@@ -377,13 +390,14 @@ def reference_neighbours(
         disps.append(np.array([p[i] - images[which[k]][k] for k in j]).reshape(-1, p.shape[1]))
         offsets.append(offsets[-1] + j.size)
     cat = np.concatenate if indices else (lambda _: np.zeros(0))
+    stacked = np.concatenate(disps) if disps else np.zeros((0, p.shape[1]))
     return Neighbours(
         np.asarray(offsets, dtype=np.int64),
         cat(indices).astype(np.int64),
         cat(distances).astype(np.float64),
         centres,
         float(support),
-        _full3(np.concatenate(disps) if disps else np.zeros((0, p.shape[1])), cols),
+        _full3(list(stacked.T), cols, stacked.shape[0]),
     )
 
 

@@ -137,17 +137,59 @@ def _entries(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.nd
     return idx, local
 
 
-def _sum_rows(values: np.ndarray, local: np.ndarray, n: int) -> np.ndarray:
-    """Sum of each column of ``values`` (nnz, k) by row ``local`` -> (n, k)."""
-    return np.stack(
-        [np.bincount(local, weights=values[:, k], minlength=n) for k in range(values.shape[1])],
-        axis=1,
-    )
-
-
 # --------------------------------------------------------------------------------------
 # vorticity (METHOD.md section 4)
 # --------------------------------------------------------------------------------------
+
+
+def _gather(arr: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """``arr[index]`` of a 1D array (a contiguous copy first: 10x faster than rows of (N, 3))."""
+    return np.ascontiguousarray(arr)[index]
+
+
+def _vorticity_entries(neigh, vel, mass, rho, kernel, h, volume):
+    """Per entry: the weight ``V_j F_ij`` (times rho_i for ``volume = centre``), r_ij, v_ij.
+
+    ``r`` and ``dv`` are lists of 1D arrays, one a used coordinate (x, z in 2D).
+    """
+    disp = _check_lists(neigh)
+    if volume not in VOLUMES:
+        raise SettingsError(f"volume must be one of {', '.join(VOLUMES)}, got {volume!r}")
+    n = None if vel is None else vel.shape[0]
+    mass = _per_particle("mass", mass, n)
+    rho = _per_particle("rho", rho, mass.shape[0])
+    rows, _, local = _select(neigh, None)
+    _, he = _entry_h(h, neigh, local, rows)
+    j = neigh.indices
+    w = kernel.grad_factor(neigh.distances, he)
+    w *= mass[j]
+    if volume == "neighbour":
+        w /= rho[j]
+    cols = _cols(kernel)
+    r = [disp[:, a] for a in cols]
+    dv = None
+    if vel is not None:
+        ci = neigh.centres[local]
+        dv = [_gather(vel[:, a], ci) - _gather(vel[:, a], j) for a in cols]
+    # the centre's 1 / rho_i (volume = centre) is applied per row, after the sums
+    row_scale = 1.0 / rho[neigh.centres] if volume == "centre" else None
+    return local, w, r, dv, row_scale
+
+
+def _invert(m: np.ndarray, min_condition: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of each symmetric positive semi-definite matrix; identity where singular."""
+    d = m.shape[-1]
+    eig = np.linalg.eigvalsh(m) if m.shape[0] else np.zeros((0, d))
+    big = np.abs(eig).max(axis=1) if m.shape[0] else np.zeros(0)
+    ok = np.isfinite(big) & (big > 0) & (np.abs(eig).min(axis=1) > min_condition * big)
+    out = np.broadcast_to(np.eye(d), m.shape).copy()
+    if ok.any():
+        out[ok] = np.linalg.inv(m[ok])
+    return out, ~ok
+
+
+def _moment(local, weights, a, b, n):
+    return np.bincount(local, weights=weights * a * b, minlength=n)
 
 
 def correction_matrices(
@@ -156,14 +198,16 @@ def correction_matrices(
     rho: np.ndarray,
     kernel: Kernel,
     h,
-    volume: str = "neighbour",
+    volume: str = "centre",
     min_condition: float = MIN_CONDITION,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Kernel-gradient correction (renormalisation) matrices ``L_i`` of every centre row.
 
     ``L_i = (sum_j V_j grad_i W_ij (x) r_ji)^-1`` (Bonet and Lok 1999), ``r_ji = -r_ij``,
-    in the run's dimensions (x-z in 2D). With ``grad~_i W_ij = L_i grad_i W_ij`` the SPH
-    gradient ``sum_j V_j (f_j - f_i) (x) grad~_i W_ij`` is exact for every linear field f.
+    in the run's dimensions (x-z in 2D). The matrix inverted, ``sum_j V_j |F_ij| r_ij (x)
+    r_ij``, is symmetric positive semi-definite. With ``grad~_i W_ij = L_i grad_i W_ij`` the
+    SPH gradient ``sum_j V_j (f_j - f_i) (x) grad~_i W_ij`` is exact for every linear
+    field f (so is the corrected vorticity, which uses this ``V_j``).
 
     Parameters
     ----------
@@ -175,12 +219,12 @@ def correction_matrices(
         The kernel (its ``dim`` sets 2D or 3D).
     h : float or ndarray, shape (n_centres,)
         Smoothing length.
-    volume : {"neighbour", "centre"}
-        ``V_j = m_j / rho_j`` or ``m_j / rho_i`` (see :func:`vorticity`).
+    volume : {"centre", "neighbour"}
+        ``V_j = m_j / rho_i`` or ``m_j / rho_j`` (see :func:`vorticity`).
     min_condition : float
-        A matrix whose smallest singular value is below ``min_condition`` times its
-        largest (too few neighbours, all on one side: isolated particles, thin jets, some
-        free-surface particles) is not inverted.
+        A matrix whose smallest eigenvalue is below ``min_condition`` times its largest
+        (too few neighbours, or all on one line: isolated particles, thin jets, drops) is
+        not inverted.
 
     Returns
     -------
@@ -189,37 +233,20 @@ def correction_matrices(
     fallback : ndarray of bool, shape (n_centres,)
         True where the identity was used (the uncorrected gradient).
     """
-    disp = _check_lists(neigh)
-    mass = _per_particle("mass", mass, None)
-    rho = _per_particle("rho", rho, mass.shape[0])
-    rows, idx, local = _select(neigh, None)
-    _, he = _entry_h(h, neigh, local, rows)
-    cols = _cols(kernel)
-    d = kernel.dim
-    r = disp[:, cols]
-    fac = kernel.grad_factor(neigh.distances, he)
-    vol = _volume_weight(volume, mass, rho, neigh, local)
-    # M_ab = sum_j V_j (grad W)_a (r_ji)_b = -sum_j V_j F r_a r_b (symmetric)
-    w = -vol * fac
-    m = np.empty((neigh.n_centres, d, d))
+    local, w, r, _, row_scale = _vorticity_entries(neigh, None, mass, rho, kernel, h, volume)
+    return _invert(_matrix_m(local, w, r, row_scale, neigh.n_centres), min_condition)
+
+
+def _matrix_m(local, w, r, row_scale, n):
+    d = len(r)
+    m = np.empty((n, d, d))
     for a in range(d):
         for b in range(a, d):
-            m[:, a, b] = np.bincount(local, weights=w * r[:, a] * r[:, b], minlength=rows.size)
+            m[:, a, b] = -_moment(local, w, r[a], r[b], n)
             m[:, b, a] = m[:, a, b]
-    s = np.linalg.svd(m, compute_uv=False) if neigh.n_centres else np.zeros((0, d))
-    ok = (s[:, -1] > min_condition * s[:, 0]) & np.isfinite(s[:, 0]) & (s[:, 0] > 0)
-    out = np.broadcast_to(np.eye(d), m.shape).copy()
-    if ok.any():
-        out[ok] = np.linalg.inv(m[ok])
-    return out, ~ok
-
-
-def _volume_weight(volume, mass, rho, neigh, local):
-    if volume not in VOLUMES:
-        raise SettingsError(f"volume must be one of {', '.join(VOLUMES)}, got {volume!r}")
-    if volume == "neighbour":
-        return mass[neigh.indices] / rho[neigh.indices]
-    return mass[neigh.indices] / rho[neigh.centres][local]
+    if row_scale is not None:
+        m *= row_scale[:, None, None]
+    return m
 
 
 def vorticity(
@@ -254,14 +281,16 @@ def vorticity(
     h : float or ndarray, shape (n_centres,)
         Smoothing length.
     corrected : bool
-        Apply the kernel-gradient correction ``L_i`` (:func:`correction_matrices`), exact
-        for linear velocity fields, better at the free surface; where ``L_i`` cannot be
-        inverted the uncorrected gradient is used and the row is reported as a fallback.
+        Apply the kernel-gradient correction ``L_i`` (:func:`correction_matrices`),
+        ``grad~_i W_ij = L_i grad_i W_ij``: exact for linear velocity fields, free surface
+        included; where ``L_i`` cannot be inverted the uncorrected gradient is used and the
+        row is reported as a fallback.
     volume : {"centre", "neighbour"}
         ``V_j = m_j / rho_i``, what DualSPHysics's PartVTK writes as ``Vor`` (measured on
         the real v5.0 file to float32 precision; ``docs/sph.md``), the default; or
         ``V_j = m_j / rho_j`` as METHOD.md section 4 writes it. The two differ by
-        ``rho_i / rho_j - 1``, about 1e-3 relative in a weakly compressible run.
+        ``rho_i / rho_j - 1``, about 1e-3 relative in a weakly compressible run. The
+        corrected vorticity is the same for both when every density is equal.
     return_fallback : bool
         Also return the fallback mask.
     min_condition : float
@@ -274,39 +303,50 @@ def vorticity(
     fallback : ndarray of bool, shape (n_centres,)
         Only with ``return_fallback``: rows where the correction was asked for but not
         applied (always False when ``corrected`` is False).
+
+    Notes
+    -----
+    The corrected form is summed as ``omega_a = eps_acd (G_i L_i^T)_cd`` with the per-row
+    moments ``G_cb = sum_j V_j F_ij (v_ij)_c (r_ij)_b``, so ``L_i`` is never gathered per
+    pair.
     """
-    disp = _check_lists(neigh)
     vel = _per_particle("vel", vel, None, vector=True)
-    n = vel.shape[0]
-    mass = _per_particle("mass", mass, n)
-    rho = _per_particle("rho", rho, n)
-    rows, _, local = _select(neigh, None)
-    _, he = _entry_h(h, neigh, local, rows)
-    i, j = neigh.centres[local], neigh.indices
-    dv = vel[i] - vel[j]
-    w = kernel.grad_factor(neigh.distances, he) * _volume_weight(volume, mass, rho, neigh, local)
-    fallback = np.zeros(neigh.n_centres, dtype=bool)
-    if corrected:
-        lmat, fallback = correction_matrices(neigh, mass, rho, kernel, h, volume, min_condition)
-        cols = _cols(kernel)
-        g = np.einsum("kab,kb->ka", lmat[local], disp[:, cols]) * w[:, None]
-        grad = np.zeros((g.shape[0], 3))
-        grad[:, cols] = g
+    local, w, r, dv, row_scale = _vorticity_entries(neigh, vel, mass, rho, kernel, h, volume)
+    n = neigh.n_centres
+    out = np.zeros((n, 3))
+    fallback = np.zeros(n, dtype=bool)
+    if not corrected:
+        if kernel.dim == 2:  # (dv x r)_y = dv_z r_x - dv_x r_z
+            cy = dv[1] * r[0]
+            cy -= dv[0] * r[1]
+            cy *= w
+            out[:, 1] = np.bincount(local, weights=cy, minlength=n)
+        else:
+            for a, (b, c) in enumerate(((1, 2), (2, 0), (0, 1))):
+                comp = dv[b] * r[c]
+                comp -= dv[c] * r[b]
+                comp *= w
+                out[:, a] = np.bincount(local, weights=comp, minlength=n)
+        if row_scale is not None:
+            out *= row_scale[:, None]
+    else:
+        lmat, fallback = _invert(_matrix_m(local, w, r, row_scale, n), min_condition)
+        d = len(r)
+        g = np.empty((n, d, d))
+        for a in range(d):
+            for b in range(d):
+                g[:, a, b] = _moment(local, w, dv[a], r[b], n)
+        if row_scale is not None:
+            g *= row_scale[:, None, None]
+        gl = np.einsum("ncb,ndb->ncd", g, lmat)  # G L^T
+        if kernel.dim == 2:  # coordinates (x, z): omega_y = (G L^T)_zx - (G L^T)_xz
+            out[:, 1] = gl[:, 1, 0] - gl[:, 0, 1]
+        else:
+            out[:, 0] = gl[:, 1, 2] - gl[:, 2, 1]
+            out[:, 1] = gl[:, 2, 0] - gl[:, 0, 2]
+            out[:, 2] = gl[:, 0, 1] - gl[:, 1, 0]
         if fallback.any():
             log.debug("kernel correction not applied to %d rows", int(fallback.sum()))
-    else:
-        grad = None
-    out = np.zeros((neigh.n_centres, 3))
-    if kernel.dim == 2:
-        if grad is None:
-            cy = w * (dv[:, 2] * disp[:, 0] - dv[:, 0] * disp[:, 2])
-        else:
-            cy = dv[:, 2] * grad[:, 0] - dv[:, 0] * grad[:, 2]
-        out[:, 1] = np.bincount(local, weights=cy, minlength=neigh.n_centres)
-    else:
-        if grad is None:
-            grad = disp * w[:, None]
-        out[:] = _sum_rows(np.cross(dv, grad), local, neigh.n_centres)
     return (out, fallback) if return_fallback else out
 
 
@@ -351,9 +391,11 @@ def vorticity_reference(
 # --------------------------------------------------------------------------------------
 
 
-def _momentum_terms(
+def _momentum_sum(
     idx,
     i,
+    local,
+    n_rows,
     neigh,
     vel,
     press,
@@ -367,20 +409,45 @@ def _momentum_terms(
     visco_bound_factor,
     tensile,
 ):
-    """Per entry: ``m_j [(p_i + p_j)/(rho_i rho_j) + Pi_ij (+ R_ij)] F_ij`` and ``r_ij``."""
-    disp = neigh.displacements[idx]
-    r = neigh.distances[idx]
-    j = neigh.indices[idx]
+    """``sum_j m_j [(p_i + p_j)/(rho_i rho_j) + Pi_ij (+ R_ij)] F_ij r_ij`` per row.
+
+    ``idx`` selects the CSR entries (None: all), ``i`` is each entry's centre particle and
+    ``local`` its output row. Component-wise 1D gathers: (N, 3) row gathers are ~10x slower.
+    """
+
+    def take(arr):
+        return arr if idx is None else arr[idx]
+
+    r = take(neigh.distances)
+    j = take(neigh.indices)
+    cols = _cols(kernel)
+    disp = neigh.displacements
+    rc = [take(disp[:, a]) for a in cols]
+    dot = np.zeros(r.shape[0])
+    for a, ra in zip(cols, rc, strict=True):
+        comp = _gather(vel[:, a], i)
+        comp -= _gather(vel[:, a], j)
+        comp *= ra
+        dot += comp
     rho_i, rho_j = rho[i], rho[j]
-    prs = (press[i] + press[j]) / (rho_i * rho_j)
+    p_i, p_j = press[i], press[j]
+    prs = (p_i + p_j) / (rho_i * rho_j)
     if tensile:
-        prs = prs + tensile_correction(kernel, r, he, press[i], rho_i, press[j], rho_j)
-    dot = np.einsum("ka,ka->k", vel[i] - vel[j], disp)
-    mu = he * dot / (r * r + EPS_VISCO * he * he)
-    alpha_ij = np.where(boundary[j], alpha * visco_bound_factor, alpha)
-    pi = np.where(dot < 0, -alpha_ij * cs0 * mu / (0.5 * (rho_i + rho_j)), 0.0)
-    coef = mass[j] * (prs + pi) * kernel.grad_factor(r, he)
-    return coef, disp
+        prs += tensile_correction(kernel, r, he, p_i, rho_i, p_j, rho_j)
+    approaching = dot < 0
+    if np.any(approaching):
+        ap = np.flatnonzero(approaching)
+        h_ap = he[ap] if np.ndim(he) else he
+        mu = h_ap * dot[ap] / (r[ap] * r[ap] + EPS_VISCO * h_ap * h_ap)
+        alpha_ij = np.where(boundary[j[ap]], alpha * visco_bound_factor, alpha)
+        prs[ap] -= alpha_ij * cs0 * mu / (0.5 * (rho_i[ap] + rho_j[ap]))
+    coef = kernel.grad_factor(r, he)
+    coef *= mass[j]
+    coef *= prs
+    out = np.zeros((n_rows, 3))
+    for a, ra in zip(cols, rc, strict=True):
+        out[:, a] = np.bincount(local, weights=coef * ra, minlength=n_rows)
+    return out
 
 
 def _check_momentum(vel, press, mass, rho, boundary, gravity, cs0, alpha, visco_bound_factor):
@@ -476,11 +543,14 @@ def acceleration(
     )
     rows, idx, local = _select(neigh, rows)
     _, he = _entry_h(h, neigh, local, rows)
-    coef, disp = _momentum_terms(
-        idx, neigh.centres[rows][local], neigh, vel, press, mass, rho, boundary, kernel, he,
+    centre = neigh.centres[rows][local]
+    if rows.size == neigh.n_centres and np.array_equal(rows, np.arange(rows.size)):
+        idx = None  # every entry, in order: no copy of the CSR arrays
+    total = _momentum_sum(
+        idx, centre, local, rows.size, neigh, vel, press, mass, rho, boundary, kernel, he,
         cs0, alpha, visco_bound_factor, tensile,
     )  # fmt: skip
-    return gravity - _sum_rows(coef[:, None] * disp, local, rows.size)
+    return gravity - total
 
 
 def acceleration_reference(
@@ -679,12 +749,11 @@ def segment_acceleration(
     k = np.asarray(disc_first)[rows].astype(np.int64)
     idx, local = _entries(neigh.offsets[rows[has]], k[has])
     he = h1_rows[has][local]
-    coef, disp = _momentum_terms(
-        idx, neigh.centres[rows[has]][local], neigh, vel, press, mass, rho, boundary, kernel,
-        he, cs0, alpha, visco_bound_factor, tensile,
-    )  # fmt: skip
     nh = int(has.sum())
-    total = _sum_rows(coef[:, None] * disp, local, nh)
+    total = _momentum_sum(
+        idx, neigh.centres[rows[has]][local], local, nh, neigh, vel, press, mass, rho,
+        boundary, kernel, he, cs0, alpha, visco_bound_factor, tensile,
+    )  # fmt: skip
     if segment_norm == "shepard":
         j = neigh.indices[idx]
         i = neigh.centres[rows[has]]
