@@ -10,7 +10,11 @@ Times, measured in the same run on the same points, as medians over repetitions:
   neighbourhood), each as a ratio to the neighbour query. The aim for the vorticity is at
   most 0.25 x the query.
 
-Set ``DSPH_BENCH_QUICK=1`` for a smaller scene (dp = 0.002).
+Then the accuracy tables of ``docs/sph.md`` on the scenes with known answers: solid-body
+rotation (vorticity 2 Omega) and the hydrostatic tank (eqn-1 acceleration 0 inside), for
+three spacings.
+
+Set ``DSPH_BENCH_QUICK=1`` for a smaller scene (dp = 0.002) and two spacings.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ from scipy.spatial import cKDTree
 from dsph_post.sph.kernels import kernel_of_case
 from dsph_post.sph.neighbours import find_neighbours
 from dsph_post.sph.operators import acceleration, segment_acceleration, vorticity
-from dsph_post.synth.scenes import scene_sloshing
+from dsph_post.synth.scenes import SCENES, scene_sloshing
 
 REPEATS = 5
 
@@ -85,6 +89,53 @@ def main() -> None:
             f"{t / t_ball:5.2f} x query_ball_point"
         )
     print("aim: vorticity <= 0.25 x the neighbour query")
+    accuracy((0.01, 0.005) if os.environ.get("DSPH_BENCH_QUICK") else (0.01, 0.005, 0.0025))
+
+
+def _scene_lists(scene):
+    fr, c = scene.frames[0], scene.constants
+    fl = np.flatnonzero(fr.fluid)
+    nb = find_neighbours(fr.pos, 2 * c.h, fl, dim=c.dim, periodic=c.periodic, idp=fr.idp)
+    return fr, c, fl, nb
+
+
+def accuracy(spacings) -> None:
+    """Errors of the operators on the rotation and hydrostatic scenes (docs/sph.md)."""
+    print("rotation: |omega - 2 Omega| / (2 Omega); interior = 2h below the top particle")
+    for dp in spacings:
+        scene = SCENES["rotation"](dp=dp, parts=1)
+        fr, c, fl, nb = _scene_lists(scene)
+        k = kernel_of_case(c)
+        truth = scene.truth[0]["vorticity"][fl]
+        two_omega = 2 * float(scene.truth[0]["omega"])
+        inner = fr.pos[fl, 2] < fr.pos[fl, 2].max() - 2 * c.h - 0.05 * dp
+        plain = vorticity(nb, fr.vel, fr.mass, fr.rho, k, c.h)[:, 1]
+        corr, fb = vorticity(
+            nb, fr.vel, fr.mass, fr.rho, k, c.h, corrected=True, return_fallback=True
+        )
+        ep = np.abs(plain - truth) / two_omega
+        ec = np.abs(corr[:, 1] - truth) / two_omega
+        print(
+            f"  dp {dp}: uncorrected interior median {np.median(ep[inner]):.2e} max "
+            f"{ep[inner].max():.2e}, free surface max {ep[~inner].max():.2e}; corrected "
+            f"max {ec.max():.2e} over all {fl.size}, fallbacks {int(fb.sum())}"
+        )
+    print("hydrostatic: |a| / g over the interior fluid particles (eqn 1)")
+    for dp in spacings:
+        for jitter in (0.0, 0.02):
+            scene = SCENES["hydrostatic"](dp=dp, parts=1, jitter=jitter)
+            fr, c, fl, nb = _scene_lists(scene)
+            inner = scene.truth[0]["interior"][fl]
+            parts = []
+            for constants in ("dualsphysics", "exact"):
+                a = acceleration(
+                    nb, fr.vel, fr.press, fr.mass, fr.rho, ~fr.fluid,
+                    kernel_of_case(c, constants), c.h, c.cs0, c.visco,
+                    c.visco_bound_factor, c.gravity,
+                )  # fmt: skip
+                e = np.linalg.norm(a[inner], axis=1) / abs(c.gravity[2])
+                parts.append(f"{constants} median {np.median(e):.2e} max {e.max():.2e}")
+            print(f"  dp {dp} jitter {jitter} ({int(inner.sum())} interior): " + "; ".join(parts))
 
 
 if __name__ == "__main__":

@@ -335,13 +335,31 @@ def partvtk(allvars, run2d):
 
 
 @pytest.mark.realdata
+def test_vorticity_equals_partvtk_vor_bit_for_bit(partvtk, run2d):
+    """With the h of the bi4 head (float32-rounded, which PartVTK reads), the float64 sum
+    rounded to float32 is PartVTK's Vor exactly, for every fluid particle."""
+    from dsph_post.io.bi4 import read_head
+
+    frame, case, fl, nb, near = partvtk
+    head = read_head(run2d / "data" / "Part_Head.ibi4")
+    assert head.h != case.h and head.h == pytest.approx(case.h, rel=1e-7)
+    k = get_kernel("wendland", 2)  # PartVTK's kernel, whatever the run used
+    om = vorticity(nb, frame.vel, frame.mass, frame.rho, k, head.h)
+    vor = frame.extra["Vor"][fl]
+    np.testing.assert_array_equal(om.astype(np.float32), vor)
+    assert near.sum() > 100  # explicitly: the particles within 2h of the periodic x limits
+    np.testing.assert_array_equal(om[near].astype(np.float32), vor[near])
+    assert np.abs(vor[:, 1]).max() > 10  # a real, non-trivial field
+
+
+@pytest.mark.realdata
 def test_vorticity_equals_partvtk_vor_for_every_fluid_particle(partvtk):
     frame, case, fl, nb, near = partvtk
-    k = get_kernel("wendland", 2)  # PartVTK's kernel, whatever the run used
-    om = vorticity(nb, frame.vel, frame.mass, frame.rho, k, case.h)
+    k = get_kernel("wendland", 2)
+    om = vorticity(nb, frame.vel, frame.mass, frame.rho, k, case.h)  # the case XML's h
     vor = frame.extra["Vor"][fl].astype(np.float64)
-    # float32 precision of a float32 sum: half an ulp of the stored value plus eps32 times
-    # the sum of the magnitudes of the terms
+    # float32 precision of the sum: an ulp of the stored value plus eps32 times the sum of
+    # the magnitudes of the terms
     rows = nb.rows()
     i, j, d = fl[rows], nb.indices, nb.displacements
     dv = frame.vel[i] - frame.vel[j]
@@ -352,14 +370,17 @@ def test_vorticity_equals_partvtk_vor_for_every_fluid_particle(partvtk):
     tol = ulp + F32_EPS * mag
     err = np.abs(om[:, 1] - vor[:, 1])
     assert np.all(err <= tol), f"{np.count_nonzero(err > tol)} particles off"
-    assert np.all(vor[:, [0, 2]] == 0) and np.all(om[:, [0, 2]] == 0)
-    assert np.abs(vor[:, 1]).max() > 10  # a real, non-trivial field
-    # explicitly: the particles within 2h of the periodic x limits
-    assert near.sum() > 100
     assert np.all(err[near] <= tol[near])
+    assert np.all(vor[:, [0, 2]] == 0) and np.all(om[:, [0, 2]] == 0)
     # the other density convention (m_j / rho_j, METHOD.md) misses PartVTK by far more
     other = vorticity(nb, frame.vel, frame.mass, frame.rho, k, case.h, volume="neighbour")
     assert np.count_nonzero(np.abs(other[:, 1] - vor[:, 1]) > tol) > fl.size // 4
+    # and so does leaving out the boundary particles as neighbours
+    only_fluid = find_neighbours(frame.pos[fl], 2 * case.h, dim=2, idp=frame.idp[fl])
+    only_fluid.indices = fl[only_fluid.indices]
+    only_fluid.centres = fl[only_fluid.centres]
+    off = vorticity(only_fluid, frame.vel, frame.mass, frame.rho, k, case.h)
+    assert np.count_nonzero(np.abs(off[:, 1] - vor[:, 1]) > tol) > 100
 
 
 @pytest.mark.realdata
@@ -389,11 +410,12 @@ def test_partvtk_ignores_the_period(partvtk):
 
     deep = near & (frame.pos[fl, 2] > 0.1) & (frame.pos[fl, 2] < 0.3)  # away from floor, surface
     assert deep.sum() > 20
-    assert np.median(gradient_sum(per)[deep]) < 0.2 * np.median(gradient_sum(nb)[deep])
+    assert np.median(gradient_sum(per)[deep]) < 0.1 * np.median(gradient_sum(nb)[deep])
 
 
 @pytest.mark.realdata
 def test_acceleration_equals_partvtk_ace(partvtk):
+    """Median 2e-6 m/s^2 with the case XML's h (4e-7 with the bi4 head's)."""
     frame, case, fl, nb, near = partvtk
     k = get_kernel("wendland", 2)
     # PartVTK: gravity included, alpha doubled, pressure from its own density (the EOS)

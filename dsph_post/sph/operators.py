@@ -16,7 +16,8 @@ Conventions shared by every operator here (METHOD.md sections 4 and 6):
 * ``h`` is a float or one value per centre row (the segmentwise smoothing rescales it).
 * Sums run over the lists as they are: the caller decides which particles may be
   neighbours (boundary particles included when the input has them) and whether the period
-  applies. Coincident pairs (``r_ij = 0``) contribute nothing.
+  applies (PartVTK does not apply it: ``docs/sph.md``). Coincident pairs (``r_ij = 0``)
+  contribute nothing.
 
 Every fast operator is vectorised over the CSR entries (``np.bincount`` on the entry's
 centre row); a ``*_reference`` function beside it loops over the centres with the textbook
@@ -286,8 +287,10 @@ def vorticity(
         included; where ``L_i`` cannot be inverted the uncorrected gradient is used and the
         row is reported as a fallback.
     volume : {"centre", "neighbour"}
-        ``V_j = m_j / rho_i``, what DualSPHysics's PartVTK writes as ``Vor`` (measured on
-        the real v5.0 file to float32 precision; ``docs/sph.md``), the default; or
+        ``V_j = m_j / rho_i``, what DualSPHysics's PartVTK writes as ``Vor`` (on the real
+        v5.0 part, bit for bit after rounding to float32, with every particle type as
+        neighbour, the period not applied, and the bi4 head's h; ``docs/sph.md``), the
+        default; or
         ``V_j = m_j / rho_j`` as METHOD.md section 4 writes it. The two differ by
         ``rho_i / rho_j - 1``, about 1e-3 relative in a weakly compressible run. The
         corrected vorticity is the same for both when every density is equal.
