@@ -242,6 +242,8 @@ def test_bad_arguments():
         vorticity(nb, f["vel"], f["mass"], f["rho"], k, -h)
     with pytest.raises(SettingsError):
         vorticity(nb, f["vel"], f["mass"], f["rho"], k, h, volume="mine")
+    with pytest.raises(SettingsError, match="exceeds the neighbour lists' support"):
+        vorticity(nb, f["vel"], f["mass"], f["rho"], k, 1.01 * h)
     args = (nb, f["vel"], f["press"], f["mass"], f["rho"], f["boundary"], k, h, 30.0, 0.05)
     with pytest.raises(SettingsError):
         acceleration(*args, tensile=True)  # Wendland has none

@@ -59,7 +59,7 @@ SEGMENT_NORMS = ("analytic", "shepard")
 #: ``eta^2 = EPS_VISCO h^2`` in the artificial viscosity's ``mu_ij`` (DualSPHysics ``Eta2``).
 EPS_VISCO = 0.01
 
-#: Smallest ratio of the smallest to the largest singular value of the correction matrix
+#: Smallest ratio of the smallest to the largest eigenvalue of the correction matrix
 #: ``sum_j V_j grad W_ij (x) r_ji`` for which it is inverted (see :func:`correction_matrices`).
 MIN_CONDITION = 1e-2
 
@@ -98,6 +98,7 @@ def _entry_h(h, neigh: Neighbours, row_of_entry: np.ndarray, rows: np.ndarray) -
     if h.ndim == 0:
         if not (np.isfinite(h) and h > 0):
             raise SettingsError(f"smoothing length h must be positive, got {float(h)!r}")
+        _check_support(float(h), neigh)
         return np.full(rows.size, float(h)), float(h)
     if h.shape != (neigh.n_centres,):
         raise SettingsError(
@@ -105,7 +106,18 @@ def _entry_h(h, neigh: Neighbours, row_of_entry: np.ndarray, rows: np.ndarray) -
         )
     if not np.all(np.isfinite(h[rows]) & (h[rows] > 0)):
         raise SettingsError("every smoothing length h must be positive and finite")
+    if rows.size:
+        _check_support(float(h[rows].max()), neigh)
     return h[rows], h[rows][row_of_entry]
+
+
+def _check_support(h_max: float, neigh: Neighbours) -> None:
+    """A kernel reaching beyond the lists' support would silently miss neighbours."""
+    if np.isfinite(neigh.support) and 2.0 * h_max > neigh.support * (1 + 1e-12):
+        raise SettingsError(
+            f"kernel support 2h = {2 * h_max:.6g} exceeds the neighbour lists' support "
+            f"{neigh.support:.6g}: find the neighbours with 2h"
+        )
 
 
 def _select(neigh: Neighbours, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
