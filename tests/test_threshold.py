@@ -100,10 +100,13 @@ def test_iteration_cap():
 
 
 def test_collapse_is_reported():
-    # no detail energy at all: nothing to separate, everything coherent
+    # a field zero everywhere (a fluid at rest): nothing to separate, nothing coherent
     zero = iterative_threshold(np.zeros(100))
     assert zero.collapsed and not zero.converged and zero.iterations == 0
-    assert zero.low_cut == 0.0 and zero.coherent.all()
+    assert zero.low_cut == 0.0 and not zero.coherent.any()
+    # no detail energy but a non-zero field (a constant): all of it is coherent
+    flat = iterative_threshold(np.zeros(100), energy=1.0)
+    assert flat.collapsed and flat.coherent.all()
     # round-off details of a smooth field, measured against the field's energy
     tiny = iterative_threshold(np.full(100, 1e-17), energy=1.0)
     assert tiny.collapsed and tiny.coherent.all()
@@ -270,3 +273,13 @@ def test_real_partvtk_vorticity(allvars):
     np.testing.assert_allclose(
         paper.vorticity_coherent + paper.vorticity_incoherent, vor[:, 1], atol=1e-12
     )
+
+
+def test_a_fluid_at_rest_has_no_coherent_particle():
+    rng = np.random.default_rng(0)
+    pos = rng.random((500, 2))
+    for transform in ("scattered", "grid"):
+        res = coherent_vorticity(pos, np.full(500, 1e-4), np.zeros(500), 2, transform=transform,
+                                 dp=0.05)  # fmt: skip
+        assert res.collapsed and res.n_coherent == 0 and not res.coherent.any(), transform
+        np.testing.assert_array_equal(res.vorticity_coherent, 0.0)

@@ -322,8 +322,10 @@ def grid_coherent(pos, vort, dim, *, dp, wavelet, level, details="all", threshol
     energy = (float(np.sum(approx * approx)) + float(np.sum(dcoef * dcoef))) / ncell
     sub = dcoef[tested]
     thr = iterative_threshold(sub if k > 1 else sub[:, 0], energy=energy, **threshold_options)
-    coherent = np.ones(dcoef.shape[0], dtype=bool)  # untested details are kept
-    coherent_high = np.ones(dcoef.shape[0], dtype=bool)
+    # untested details (and the approximation) are kept, unless the field is zero everywhere
+    nonzero = energy > 0.0
+    coherent = np.full(dcoef.shape[0], nonzero)
+    coherent_high = np.full(dcoef.shape[0], nonzero)
     coherent[tested], coherent_high[tested] = thr.coherent, thr.coherent_high
 
     # coherent field: inverse transform of the approximation and the coherent details
@@ -337,8 +339,8 @@ def grid_coherent(pos, vort, dim, *, dp, wavelet, level, details="all", threshol
     # per-cell tables, then per particle through its cell
     cell_coeff = np.empty((ncell, k))
     cell_level = np.empty(ncell, dtype=np.int64)
-    cell_coh = np.ones(ncell, dtype=bool)
-    cell_high = np.ones(ncell, dtype=bool)
+    cell_coh = np.full(ncell, nonzero)
+    cell_high = np.full(ncell, nonzero)
     acells = cells[0].ravel()
     cell_coeff[acells], cell_level[acells] = approx, 0
     dcells = np.concatenate(where)

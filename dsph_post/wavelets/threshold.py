@@ -208,7 +208,9 @@ def iterative_threshold(
     s2 = float(np.mean(d2)) if n else 0.0
     scale = s2 if energy is None else float(energy)
     if n < 2 or s2 <= COLLAPSE_RTOL * scale or s2 == 0.0:
-        return _result(d2, [s2], 0.0, 0.0, 0, False, True, True, options)
+        # Nothing to separate: a noise-free field is all coherent, but a field that is zero
+        # everywhere (a fluid at rest) has no coherent vorticity at all.
+        return _result(d2, [s2], 0.0, 0.0, 0, False, True, scale > 0.0, options)
     lnn = math.log(n)
     hist = [s2]
     eps0 = eps = math.sqrt(c * s2 * lnn)
@@ -247,7 +249,9 @@ def iterative_threshold_reference(
     s2 = sum(values) / n if n else 0.0
     scale = s2 if energy is None else float(energy)
     if n < 2 or s2 <= COLLAPSE_RTOL * scale or s2 == 0.0:
-        return _result(d2, [s2], 0.0, 0.0, 0, False, True, True, options)
+        # Nothing to separate: a noise-free field is all coherent, but a field that is zero
+        # everywhere (a fluid at rest) has no coherent vorticity at all.
+        return _result(d2, [s2], 0.0, 0.0, 0, False, True, scale > 0.0, options)
     hist = [s2]
     eps = threshold_eps(s2, n, c)
     eps0 = eps
@@ -540,9 +544,11 @@ def coherent_vorticity(
     scale[tree.detail_particle] = tree.detail_scale
     scale[tree.scaling_particle] = (tree.total_weight * np.mean(volume)) ** (1.0 / dim)
     scale[tree.detail_particle] *= np.mean(volume) ** (1.0 / dim)
-    coh = np.ones(n, dtype=bool)
+    # the scaling (coarsest) coefficient is always kept, unless the field is zero everywhere
+    nonzero = energy > 0.0
+    coh = np.full(n, nonzero)
     coh[tree.detail_particle] = thr.coherent
-    high = np.ones(n, dtype=bool)
+    high = np.full(n, nonzero)
     high[tree.detail_particle] = thr.coherent_high
     return _assemble_coherent(
         thr,
