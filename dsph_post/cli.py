@@ -310,10 +310,7 @@ def run(
             signal.signal(signum, handler)
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
-    flagged = [r["pct_disc"] for r in rows if math.isfinite(r.get("pct_disc", math.nan))]
-    extra = ""
-    if flagged:
-        extra = f"; {np.median(flagged):.1f}% of fluid particles flagged (median over parts)"
+    extra = _closing_medians(rows)
     for w in result.warnings:
         click.echo(f"dsph-post: warning: {w}", err=True)
     only = result.run.secondary_only_note()
@@ -325,6 +322,26 @@ def run(
     if result.failed:
         # Nothing usable written: that is bad input, not a partial success.
         sys.exit(EXIT_BAD_INPUT if counts["done"] + counts["skipped"] == 0 else EXIT_PARTS_FAILED)
+
+
+def _closing_medians(rows: list[dict]) -> str:
+    """The per-part medians the closing line reports, for the stages that ran."""
+
+    def median(key: str) -> float:
+        values = [r[key] for r in rows if isinstance(r.get(key), int | float)]
+        values = [v for v in values if math.isfinite(v)]
+        return float(np.median(values)) if values else math.nan
+
+    parts = []
+    for key, text in (
+        ("pct_disc", "{:.1f}% of fluid particles flagged"),
+        ("pct_coherent", "{:.1f}% coherent"),
+        ("movement_rel_median", "movement change {:.0%} of the step's movement"),
+    ):
+        value = median(key)
+        if math.isfinite(value):
+            parts.append(text.format(value))
+    return f"; {', '.join(parts)} (medians over parts)" if parts else ""
 
 
 @main.group()
