@@ -77,7 +77,7 @@ def my_detect_one(seq, q=0.025, coefficients="inside", quantile="normal", sig=No
     absd = np.abs(d[ks])
     m = len(ks)
     sigma = np.median(absd) / 0.6745 if sig is None else sig
-    if sigma <= 1e-12 * np.max(np.abs(seq)):
+    if sigma <= 1e-12 * np.median(np.abs(seq)):
         return "degenerate", sigma, np.nan, []
     order = sorted(range(m), key=lambda i: (-absd[i], i))
     k_f = 0

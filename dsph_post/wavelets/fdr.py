@@ -19,8 +19,10 @@ threshold of Abramovich, Benjamini, Donoho and Johnstone (2006):
 
 4. Noise ``sigma = median(|d|) / 0.6745`` per particle (``sigma="particle"``, the paper) or
    pooled over the coefficients of every tested particle of the frame (``sigma="pooled"``).
-   ``sigma <= 1e-12 * scale`` with the sequence *scale* ``max_j |s_ij|`` over the ``L`` real
-   values: status ``degenerate``, no flags (a constant or all-zero sequence).
+   ``sigma <= 1e-12 * scale`` with the sequence *scale* ``median_j |s_ij|`` over the ``L``
+   real values: status ``degenerate``, no flags (a constant or all-zero sequence). The scale
+   is a median so that one extreme neighbour (a particle at 1e26 Pa) does not make an
+   otherwise normal sequence degenerate (METHOD.md 3.4).
 5. FDR with ``m`` coefficients: sort ``|d|`` descending, ``t_k = sigma z(q k / (2 m))``
    (``z`` the upper standard-normal quantile, or Student-t with ``m - 1`` degrees of
    freedom for ``fdr_quantile="t"``); ``k_F`` = the largest ``k`` with ``|d|_(k) >= t_k``;
@@ -83,7 +85,7 @@ WAVELET = "coif1"
 MIN_LENGTH = 8
 #: Median absolute deviation of a standard normal variable (``sigma = median|d| / MAD``).
 MAD_NORMAL = 0.6745
-#: ``sigma <= DEGENERATE_RTOL * max|s|``: the sequence is ``degenerate``.
+#: ``sigma <= DEGENERATE_RTOL * median|s|``: the sequence is ``degenerate``.
 DEGENERATE_RTOL = 1e-12
 
 _SIGMA = ("particle", "pooled")
@@ -443,6 +445,26 @@ def _result(n, lengths, status, sigma_out, thr, m_out, rows, brk, options, null=
     )
 
 
+def sequence_scale(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """The robust scale of each sequence: ``median_j |s_ij|`` (0 for an empty one).
+
+    The ``degenerate`` test compares the noise level with it (METHOD.md 3.4). Vectorised:
+    one sort of ``|s|`` within the CSR rows, then the middle entries of each row.
+    """
+    lengths = np.diff(offsets)
+    scale = np.zeros(lengths.size)
+    nz = np.nonzero(lengths > 0)[0]
+    if nz.size == 0:
+        return scale
+    absv = np.abs(values)
+    row = np.repeat(np.arange(lengths.size), lengths)
+    srt = absv[np.lexsort((absv, row))]
+    start, length = offsets[:-1][nz], lengths[nz]
+    lo, hi = srt[start + (length - 1) // 2], srt[start + length // 2]
+    scale[nz] = np.where(lo == hi, lo, (lo + hi) / 2)
+    return scale
+
+
 def _padded_length(lengths: np.ndarray) -> np.ndarray:
     n = np.ones_like(lengths)
     pos = lengths > 1
@@ -506,10 +528,7 @@ def detect(
     sigma_out = np.full(n_seq, np.nan)
     thr = np.full(n_seq, np.nan)
     m_out = np.zeros(n_seq, dtype=np.int64)
-    scale = np.zeros(n_seq)
-    nz = lengths > 0
-    if nz.any():
-        scale[nz] = np.maximum.reduceat(np.abs(values), offsets[:-1][nz])
+    scale = sequence_scale(values, offsets)
     tested = np.nonzero(status == OK)[0]
     npad = _padded_length(lengths)
 
@@ -654,7 +673,7 @@ def detect_reference(
     for c, (x, ks, absd) in details.items():
         m_out[c] = ks.size
         sigma_out[c] = pooled if sigma == "pooled" else np.median(absd) / MAD_NORMAL
-        if sigma_out[c] <= DEGENERATE_RTOL * np.max(np.abs(x[: lengths[c]])):
+        if sigma_out[c] <= DEGENERATE_RTOL * np.median(np.abs(x[: lengths[c]])):
             status[c] = DEGENERATE
     null = None
     if fdr_quantile == "calibrated":
