@@ -37,6 +37,7 @@ a warning), else NaN.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import re
 from dataclasses import dataclass, field
@@ -126,8 +127,10 @@ class RunDir:
         """
         if not spec:
             return list(self.parts)
-        wanted: set[int] = set()
-        explicit: set[int] = set()  # parts named by number or by a closed range
+        # Closed intervals, matched against the parts that exist: a range is never
+        # expanded (--parts 0-100000000 on 21 parts once took 6 GB).
+        wanted: list[tuple[int, int]] = []
+        explicit: list[tuple[int, int]] = []  # parts named by number or by a closed range
         last = max(p.number for p in self.parts) if self.parts else 0
         for chunk in spec.split(","):
             chunk = chunk.strip()
@@ -135,8 +138,9 @@ class RunDir:
             if not m:
                 raise InputError(None, f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
             if m.group(3) is not None:
-                wanted.add(int(m.group(3)))
-                explicit.add(int(m.group(3)))
+                one = int(m.group(3))
+                wanted.append((one, one))
+                explicit.append((one, one))
                 continue
             lo = int(m.group(1)) if m.group(1) else 0
             hi = int(m.group(2)) if m.group(2) else last
@@ -144,19 +148,18 @@ class RunDir:
                 raise InputError(
                     None, f"--parts: '{chunk}' is a reversed range (did you mean {hi}-{lo}?)"
                 )
-            wanted.update(range(lo, hi + 1))
+            wanted.append((lo, hi))
             if m.group(1) and m.group(2):
-                explicit.update(range(lo, hi + 1))
-        have = {p.number for p in self.parts}
-        chosen = [p for p in self.parts if p.number in wanted]
+                explicit.append((lo, hi))
+        chosen = [p for p in self.parts if any(lo <= p.number <= hi for lo, hi in wanted)]
         if not chosen:
             raise InputError(self.root, f"no part matches --parts {spec}{self._range_note()}")
-        absent = sorted(explicit - have)
+        absent = _absent(_union(explicit), sorted({p.number for p in self.parts}))
         if absent:
             label = self.primary.label if self.primary else "the run"
-            self.warnings.append(
-                f"--parts {spec}: {len(absent)} part(s) not in {label}: {_ranges(absent)}"
-            )
+            count = sum(hi - lo + 1 for lo, hi in absent)
+            text = ", ".join(str(lo) if lo == hi else f"{lo}-{hi}" for lo, hi in absent)
+            self.warnings.append(f"--parts {spec}: {count} part(s) not in {label}: {text}")
         return chosen
 
     def _range_note(self) -> str:
@@ -730,6 +733,35 @@ def _set_time(
         entry.time, entry.time_source = entry.number * constants.time_out, "TimeOut x part"
     else:
         entry.time, entry.time_source = float(entry.number), "part number"
+
+
+def _union(intervals: list[tuple[int, int]]) -> list[tuple[int, int]]:
+    """Sorted, disjoint closed intervals covering ``intervals`` (adjacent ones merged)."""
+    out: list[tuple[int, int]] = []
+    for lo, hi in sorted(intervals):
+        if out and lo <= out[-1][1] + 1:
+            out[-1] = (out[-1][0], max(out[-1][1], hi))
+        else:
+            out.append((lo, hi))
+    return out
+
+
+def _absent(intervals: list[tuple[int, int]], have: list[int]) -> list[tuple[int, int]]:
+    """The closed intervals of the numbers in ``intervals`` (disjoint, sorted) not in ``have``.
+
+    ``have`` is sorted; the cost is in the number of intervals and of ``have``, not in the
+    width of the intervals.
+    """
+    out: list[tuple[int, int]] = []
+    for lo, hi in intervals:
+        start = lo
+        for n in have[bisect.bisect_left(have, lo) : bisect.bisect_right(have, hi)]:
+            if n > start:
+                out.append((start, n - 1))
+            start = n + 1
+        if start <= hi:
+            out.append((start, hi))
+    return out
 
 
 def _ranges(numbers: list[int]) -> str:
