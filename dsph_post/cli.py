@@ -15,11 +15,12 @@ import sys
 from pathlib import Path
 
 import click
-import numpy as np
 
 from . import __version__
 from .errors import DsphPostError
-from .frame import TYPE_NAMES
+
+# numpy, the readers, the stages and the plotting modules are imported inside the commands
+# that use them, so `dsph-post --help` starts fast (tests/test_import_time.py).
 
 EXIT_PARTS_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -90,10 +91,6 @@ def main(verbose: int) -> None:
     logger.propagate = False
 
 
-def _fmt_time(t: float) -> str:
-    return "?" if not math.isfinite(t) else f"{t:.6g} s"
-
-
 @main.command()
 @click.argument("path", type=click.Path(path_type=Path))
 @SOURCE_OPTION
@@ -101,79 +98,9 @@ def _fmt_time(t: float) -> str:
 @_errors_to_messages
 def info(path: Path, source: str | None, case: Path | None) -> None:
     """Describe a run directory, a folder of part files, or one part file."""
-    from .io.discover import FLUID_ONLY_WARNING, discover, fluid_only
+    from .api import open_run
 
-    run = discover(path, source=source or None, case=case)
-    first = run.load(run.parts[0])  # fails before anything is printed
-    c = run.constants
-    lines: list[str] = []
-    out = lines.append
-    out(f"case        {run.case_name}")
-    out(f"location    {run.root}")
-    if c is not None:
-        plane = f" (x-z plane, y = {c.data2d_posy:g})" if c.data2d else ""
-        out(f"dimension   {c.dim}D{plane}")
-        out(f"constants   from {c.source or run.constants_source}")
-        out(
-            f"            h={c.h:g} m  dp={c.dp:g} m  B={c.b:g} Pa  gamma={c.gamma:g}  "
-            f"rho0={c.rho0:g} kg/m^3  cs0={c.cs0:.6g} m/s"
-        )
-        out(
-            f"            massfluid={c.massfluid:g} kg  massbound={c.massbound:g} kg  "
-            f"gravity=({', '.join(f'{g:g}' for g in c.gravity)}) m/s^2"
-        )
-        out(
-            f"            kernel={c.kernel_name}  Visco={c.visco:g}  "
-            f"ViscoBoundFactor={c.visco_bound_factor:g}"
-        )
-        out(
-            f"            case particles: {c.casenfixed} fixed, {c.casenmoving} moving, "
-            f"{c.casenfloat} floating, {c.casenfluid} fluid"
-        )
-    else:
-        out("constants   none found (case XML or Part_Head.ibi4)")
-    nums = [p.number for p in run.parts]
-    in_parts = {f for p in run.parts for f in p.secondary}
-    secondary = [
-        s.label for s in run.series if s is not run.primary and in_parts & set(s.files.values())
-    ]
-    times = [p.time for p in run.parts]
-    out(f"series      {', '.join(s.label + f' ({len(s.files)})' for s in run.series)}")
-    out(
-        f"reading     {run.primary.label}"
-        + (
-            "; arrays only in " + ", ".join(secondary) + " are merged by Idp"
-            if secondary and run.merge_extra
-            else ""
-        )
-    )
-    out(
-        f"parts       {len(nums)}: {nums[0]:04d} .. {nums[-1]:04d}, "
-        f"t = {_fmt_time(times[0])} .. {_fmt_time(times[-1])}"
-        f" (times from {run.time_sources()})"
-    )
-    only = run.secondary_only_note()
-    if only:
-        out(f"note        {only}")
-    for s in run.not_parts:
-        out(f"not parts   {s.label} ({len(s.files)}): {s.note}")
-    counts = first.counts_by_type()
-    out(
-        f"part {first.part:04d}   {first.n} particles: "
-        + ", ".join(f"{counts[name]} {name}" for name in TYPE_NAMES.values())
-    )
-    fields = sorted(set(first.arrays()) | {"Pos"})
-    out(f"fields      {' '.join(fields)}")
-    out(f"            pressure from {first.press_source}, mass from {first.mass_source}")
-    warnings = list(run.warnings)
-    if fluid_only(first):
-        warnings.append(FLUID_ONLY_WARNING)
-    if not np.any(first.fluid) and not any("no fluid" in w for w in warnings):
-        warnings.append(f"part {first.part:04d} has no fluid particles: nothing to analyse")
-    warnings.extend(first.notes)
-    for w in warnings:
-        out(f"warning     {w}")
-    click.echo("\n".join(lines))
+    click.echo(open_run(path, case=case, source=source or None).info())
 
 
 class _RunCommand(click.Command):
@@ -308,6 +235,8 @@ def run(
         bar.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+    import numpy as np
+
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
     flagged = [r["pct_disc"] for r in rows if math.isfinite(r.get("pct_disc", math.nan))]
@@ -381,14 +310,25 @@ def paraview(
         click.echo(f"dsph-post: rendered {len(pngs)} PNG(s) to {png_dir}")
 
 
-def _scene_names() -> list[str]:
-    from .synth.scenes import SCENES
+class _SceneChoice(click.Choice):
+    """The scene names, looked up when a ``synth`` command is parsed (not at import)."""
 
-    return sorted(SCENES)
+    def __init__(self) -> None:
+        super().__init__([])
+
+    @property
+    def choices(self):
+        from .synth.scenes import SCENES
+
+        return sorted(SCENES)
+
+    @choices.setter
+    def choices(self, value) -> None:
+        pass
 
 
 @main.command()
-@click.argument("name", type=click.Choice(_scene_names()))
+@click.argument("name", type=_SceneChoice())
 @click.option(
     "-o",
     "--out",

@@ -32,7 +32,7 @@ import pandas as pd
 
 from . import __version__
 from .errors import InputError, SettingsError
-from .frame import FLUID
+from .frame import FLUID, Frame
 from .io.atomic import atomic_path, write_text_atomic
 from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_only
 from .io.vtp import write_pvd, write_vtp
@@ -183,12 +183,20 @@ def _require_constants(run: RunDir) -> None:
 
 
 def process_part(
-    run: RunDir, entry: PartEntry, settings: Settings, stages: list[Stage]
+    run: RunDir,
+    entry: PartEntry,
+    settings: Settings,
+    stages: list[Stage],
+    frame: Frame | None = None,
 ) -> PartContext:
-    """Read one part and run ``stages`` on it (no output written)."""
+    """Read one part and run ``stages`` on it (no output written).
+
+    ``frame``: the part already read (``dsph_post.analyse``), so it is not read again.
+    """
     _require_constants(run)
     start = time.perf_counter()
-    frame = run.load(entry)
+    if frame is None:
+        frame = run.load(entry)
     ctx = PartContext(
         frame=frame,
         constants=run.constants,

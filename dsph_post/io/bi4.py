@@ -45,6 +45,8 @@ __all__ = [
     "read",
     "read_jbd",
     "peek_jbd",
+    "peek",
+    "PartPeek",
     "read_head",
     "read_part_constants",
     "read_partinfo",
@@ -468,7 +470,15 @@ def peek_jbd(path: str | Path, code: str | None = None) -> Item:
         Wrong magic or file code, a definition or values block that is truncated or does
         not fit in the file (the checks of :func:`read_jbd` on that part of the file).
     """
-    path = Path(path)
+    return _peek_items(Path(path), code, child=False)
+
+
+def _peek_items(path: Path, code: str | None, child: bool) -> Item:
+    """The root's values, and with ``child`` its first item's values when it has no arrays.
+
+    Reads the file's first :data:`PEEK_SIZE` bytes, and more only as far as a definition or
+    values block declares (checked against the file's size first).
+    """
     try:
         with path.open("rb") as fh:
             size = os.fstat(fh.fileno()).st_size
@@ -480,16 +490,85 @@ def peek_jbd(path: str | Path, code: str | None = None) -> Item:
                 raise InputError(path, "the file holds a header and no data")
             rd = _Reader(path, data, order, si64)
             rd.pos = HEAD_SIZE
-            item, _, _, svalues = _read_item_definition(rd)
-            if rd.pos + svalues > size:
-                raise rd.fail(f"item '{item.name}' declares more content than the file holds")
-            if rd.pos + svalues > len(data):
-                rd.data = data + fh.read(rd.pos + svalues - len(data))
+
+            def have(nbytes: int, what: str) -> None:
+                # more bytes than PEEK_SIZE gave, when the file holds them
+                if rd.pos + nbytes > size:
+                    raise rd.fail(f"{what} declares more content than the file holds")
+                if rd.pos + nbytes > len(rd.data):
+                    rd.data = rd.data + fh.read(rd.pos + nbytes - len(rd.data))
+
+            root, narrays, nitems, svalues = _read_item_definition(rd)
+            have(svalues, f"item '{root.name}'")
+            if svalues:
+                _read_values(rd, root, svalues)
+            if child and narrays == 0 and nitems:
+                have(4, f"item '{root.name}'")
+                have(4 + struct.unpack(order + "I", rd.data[rd.pos : rd.pos + 4])[0], "an item")
+                sub, _, _, svalues = _read_item_definition(rd)
+                have(svalues, f"item '{sub.name}'")
+                if svalues:
+                    _read_values(rd, sub, svalues)
+                root.items.append(sub)
     except OSError as exc:
         raise InputError(path, f"cannot read: {exc.strerror or exc}") from exc
-    if svalues:
-        _read_values(rd, item, svalues)
-    return item
+    return root
+
+
+@dataclass(frozen=True)
+class PartPeek:
+    """What a part file says about itself without reading its particles.
+
+    Attributes
+    ----------
+    time : float or None
+        Physical time [s] (None when the file does not say).
+    part : int or None
+        The part number the file holds (None when it does not say).
+    n : int or None
+        Number of particles (None when the header does not say).
+    """
+
+    time: float | None
+    part: int | None
+    n: int | None
+
+
+def peek(path: str | Path) -> PartPeek:
+    """Time, part number and particle count of a ``Part_XXXX.bi4`` from its values only.
+
+    Reads the root's and the ``PART_xxxx`` item's values (``TimeStep``, ``Cpart``,
+    ``Npok``), which come before the particle arrays: a few kilobytes whatever the part's
+    size. Discovery calls it for every part, so each part is parsed in full only once, when
+    it is processed (tests/test_api.py counts the reads).
+
+    Raises
+    ------
+    InputError
+        As :func:`read` for the values it looks at: not a part file, a truncated or
+        corrupt definition or values block, several pieces, no ``PART_xxxx`` item, a
+        missing, mistyped or negative ``TimeStep``, an item name that disagrees with
+        ``Cpart``. Damage in the arrays is found when the part is read.
+    """
+    path = Path(path)
+    root = _peek_items(path, "JPartDataBi4", child=True)
+    npiece = root.values.get("Npiece", 1)
+    if npiece != 1:
+        raise InputError(
+            path, f"the part is split in {npiece} pieces (Npiece); multi-piece parts are not read"
+        )
+    parts = [it for it in root.items if it.name.startswith("PART_")]
+    if not parts:
+        raise InputError(path, "expected one PART_xxxx item in the file, found none")
+    part = parts[0]
+    time = float(_need_value(path, part, "TimeStep", (T_DOUBLE, T_FLOAT)))
+    if not math.isfinite(time) or time < 0:
+        raise InputError(path, f"TimeStep is {time}, not a time (finite, >= 0)")
+    cpart = part.values.get("Cpart")
+    if cpart is not None and part.name != f"PART_{cpart:04d}":
+        raise InputError(path, f"item '{part.name}' disagrees with its Cpart={cpart}")
+    npok = part.values.get("Npok")
+    return PartPeek(time=time, part=cpart, n=None if npok is None else int(npok))
 
 
 def sniff(head: bytes) -> bool:
@@ -706,6 +785,7 @@ def _constant_values(path: Path, root: Item, rho0_name: str) -> dict:
     }
     if "CaseNp" in v and v["CaseNp"] != sum(counts.values()):
         raise InputError(path, f"CaseNp={v['CaseNp']} is not the sum of the counts {counts}")
+
     def finite(name, default=None):
         val = v.get(name, default)
         vals = val if isinstance(val, tuple) else (val,)

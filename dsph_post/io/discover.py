@@ -698,20 +698,22 @@ def _set_time(
     constants: CaseConstants | None,
     warnings: list[str],
 ) -> None:
-    """Physical time of a part: the file's own, else Run.out, else TimeOut x part, else N."""
-    from . import partcsv
+    """Physical time of a part: the file's own, else Run.out, else TimeOut x part, else N.
+
+    A bi4 part is asked through :func:`~dsph_post.io.bi4.peek` (its values, not its
+    particles), so discovery never parses a whole part: each is read once, when processed.
+    """
+    from . import bi4, partcsv
 
     try:
         if fmt == "bi4":
-            raw = read_raw(entry.path)
-            if raw.time is None:
-                raise InputError(entry.path, "the bi4 part has no TimeStep value")
-            if raw.part is not None and raw.part != entry.number:
+            head = bi4.peek(entry.path)
+            if head.part is not None and head.part != entry.number:
                 entry.problem = (
                     f"the file name says part {entry.number} but the file holds part "
-                    f"{raw.part} (t = {raw.time:g} s): a misnamed copy?"
+                    f"{head.part} (t = {head.time:g} s): a misnamed copy?"
                 )
-            entry.time, entry.time_source = float(raw.time), "file"
+            entry.time, entry.time_source = float(head.time), "file"
             return
         if fmt == "partcsv":
             time = partcsv.read_header(entry.path).time

@@ -1,0 +1,286 @@
+"""One model of a ``dsph-post run`` output folder: its manifest, series file and summary.
+
+The batch writes the folder (docs/outputs.md); every reader of it (``plot``, ``paraview``,
+:func:`dsph_post.open_output`) opens it here, so the manifest is parsed and checked in one
+place::
+
+    OUT/manifest.json          tool version, settings, constants, one record per part
+    OUT/<case>.pvd             the ParaView series (parts with a .vtp)
+    OUT/summary.csv            one row per part
+    OUT/vtp/<case>_NNNN.vtp    every input and stage array of a part
+    OUT/parts/<case>_NNNN_<table>.csv
+
+A part's record holds ``part``, ``time``, ``status`` (``done`` or ``failed``), and for a
+finished part ``n_particles``, ``vtp``, ``outputs`` (table name -> relative path),
+``summary`` (its summary row) and ``notes``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from .errors import InputError
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
+    import pandas as pd
+
+    from .settings import Settings
+
+log = logging.getLogger(__name__)
+
+#: The file names of an output folder.
+MANIFEST = "manifest.json"
+SUMMARY = "summary.csv"
+
+
+def series_file(out_dir: str | Path, case: str) -> Path:
+    """The ParaView collection ``OUT/<case>.pvd``."""
+    return Path(out_dir) / f"{case}.pvd"
+
+
+def _parse_manifest(path: Path) -> dict[str, Any]:
+    """The manifest's JSON object, or :class:`InputError` naming what is wrong."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"unreadable manifest: {exc}") from exc
+    if not isinstance(data, dict):
+        raise InputError(path, "manifest is not a JSON object")
+    if not isinstance(data.get("parts", []), list):
+        raise InputError(path, "not a dsph-post manifest ('parts' is not a list)")
+    return data
+
+
+def load_manifest(out_dir: str | Path) -> dict[str, Any] | None:
+    """The manifest an earlier batch left in ``out_dir``, for the batch to build on.
+
+    Returns None when there is none, and when it cannot be used (with a warning: every part
+    is then recomputed), so a damaged manifest never stops a batch.
+    """
+    path = Path(out_dir) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return _parse_manifest(path)
+    except InputError as exc:
+        log.warning("%s; every part is recomputed", exc)
+        return None
+
+
+@dataclass(frozen=True)
+class OutputFolder:
+    """The finished results of a ``dsph-post run`` folder, read from its manifest.
+
+    Made by :func:`open_output` (``dsph_post.open_output``).
+
+    Attributes
+    ----------
+    out_dir : Path
+        The folder.
+    data : dict
+        The manifest as written (settings, constants, stages, warnings, part records).
+    case : str
+        Case name; the series is ``out_dir / f"{case}.pvd"``.
+    dim : int
+        2 or 3.
+    data2d_posy : float or None
+        The y position of a 2D run's particles.
+    parts : list of dict
+        The finished parts' records (``status`` done), in part order.
+    failed : list of dict
+        The parts that failed, with their ``error``.
+    stage_arrays : dict of str to list of str
+        The point arrays each stage produced.
+    """
+
+    out_dir: Path
+    data: dict
+    case: str
+    dim: int
+    data2d_posy: float | None
+    parts: list[dict]
+    failed: list[dict]
+    stage_arrays: dict[str, list[str]]
+
+    @property
+    def manifest(self) -> Path:
+        """The manifest file."""
+        return self.out_dir / MANIFEST
+
+    @property
+    def pvd(self) -> Path:
+        """The ParaView collection file of the series."""
+        return series_file(self.out_dir, self.case)
+
+    @property
+    def input(self) -> str:
+        """The run the batch read (its folder or file)."""
+        return str(self.data.get("input", ""))
+
+    @property
+    def stages(self) -> list[str]:
+        """The stages the batch ran."""
+        return [str(s) for s in self.data.get("stages", [])]
+
+    @property
+    def warnings(self) -> list[str]:
+        """The run's warnings, as the batch reported them."""
+        return [str(w) for w in self.data.get("warnings", [])]
+
+    @property
+    def numbers(self) -> list[int]:
+        """The finished parts' numbers."""
+        return [int(p["part"]) for p in self.parts]
+
+    def all_stage_arrays(self) -> list[str]:
+        """Every stage array name, in manifest order, without repeats."""
+        names: list[str] = []
+        for arrays in self.stage_arrays.values():
+            names.extend(a for a in arrays if a not in names)
+        return names
+
+    def record(self, part: int | dict) -> dict:
+        """The record of a finished part (a number or a record of :attr:`parts`)."""
+        if isinstance(part, dict):
+            return part
+        for rec in self.parts:
+            if rec["part"] == part:
+                return rec
+        why = next(
+            (f": it failed ({r.get('error')})" for r in self.failed if r["part"] == part), ""
+        )
+        raise InputError(self.manifest, f"part {part} is not a finished part of this folder{why}")
+
+    def vtp(self, part: int | dict) -> Path:
+        """The ``.vtp`` file of one part."""
+        rec = self.record(part)
+        if not rec.get("vtp"):
+            raise InputError(self.manifest, f"part {rec['part']} has no .vtp (output.vtp off)")
+        return self.out_dir / rec["vtp"]
+
+    def settings(self) -> Settings:
+        """The batch's settings (every section), as a :class:`~dsph_post.settings.Settings`."""
+        from .settings import Settings
+
+        saved = self.data.get("settings") or {}
+        settings = Settings()
+        known = settings.sections()
+        settings.update(
+            {k: v for k, v in saved.items() if k in known and isinstance(v, dict)},
+            origin=str(self.manifest),
+        )
+        return settings.validate()
+
+    def summary(self) -> pd.DataFrame:
+        """``summary.csv`` as a DataFrame, one row per part (docs/outputs.md)."""
+        import pandas as pd
+
+        path = self.out_dir / SUMMARY
+        if not path.is_file():
+            raise InputError(path, "no summary.csv in the output folder")
+        return pd.read_csv(path)
+
+    def arrays(self, part: int | dict) -> dict[str, np.ndarray]:
+        """A part's point arrays from its ``.vtp``: ``Pos`` first, then every array."""
+        from .io.vtp import read_vtp
+
+        points, arrays, _ = read_vtp(self.vtp(part))
+        return {"Pos": points, **arrays}
+
+    def table(self, part: int | dict, name: str) -> pd.DataFrame:
+        """A per-part table (``parts/<case>_NNNN_<name>.csv``) as a DataFrame."""
+        import pandas as pd
+
+        rec = self.record(part)
+        outputs = rec.get("outputs") or {}
+        if name not in outputs or name == "vtp":
+            have = ", ".join(k for k in outputs if k != "vtp") or "none"
+            raise InputError(self.manifest, f"part {rec['part']} has no table {name!r} ({have})")
+        return pd.read_csv(self.out_dir / outputs[name])
+
+    def check_series(self) -> OutputFolder:
+        """Check the ``.pvd`` and every finished part's ``.vtp`` are there; returns self.
+
+        Raises
+        ------
+        InputError
+            No finished part with a ``.vtp``, or the series or a ``.vtp`` missing.
+        """
+        if not self.parts:
+            raise InputError(self.manifest, "manifest lists no finished parts")
+        if not self.pvd.is_file():
+            raise InputError(self.pvd, "the series file named by the manifest's case is missing")
+        for part in self.parts:
+            if not self.vtp(part).is_file():
+                raise InputError(
+                    self.vtp(part), f"part {part['part']} listed in manifest is missing"
+                )
+        return self
+
+    def __repr__(self) -> str:
+        return (
+            f"<OutputFolder {self.out_dir}: {self.case}, {len(self.parts)} part(s) done, "
+            f"{len(self.failed)} failed, stages {'+'.join(self.stages) or 'none'}>"
+        )
+
+
+def open_output(out_dir: str | Path) -> OutputFolder:
+    """Read and check the manifest of a ``dsph-post run`` output folder.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Folder written by ``dsph-post run PATH -o OUT``.
+
+    Returns
+    -------
+    OutputFolder
+
+    Raises
+    ------
+    InputError
+        When the folder or its ``manifest.json`` is missing, unreadable, or lacks a
+        required key (``case``, ``dim``, ``parts``, ``arrays``), or a part record lacks
+        ``part``, ``time`` or (finished) ``vtp`` / ``n_particles``.
+    """
+    out = Path(out_dir)
+    manifest = out / MANIFEST
+    if not out.is_dir():
+        raise InputError(out, "not a directory; expected the output of `dsph-post run -o OUT`")
+    if not manifest.is_file():
+        raise InputError(out, "no manifest.json; is this the output of `dsph-post run -o OUT`?")
+    data = _parse_manifest(manifest)
+    for key in ("case", "dim", "parts", "arrays"):
+        if key not in data:
+            raise InputError(manifest, f"manifest has no {key!r}")
+    if data["dim"] not in (2, 3):
+        raise InputError(manifest, f"manifest 'dim' is {data['dim']!r}, expected 2 or 3")
+    done, failed = [], []
+    for i, part in enumerate(data["parts"]):
+        if not isinstance(part, dict):
+            raise InputError(manifest, f"parts[{i}] is not a record")
+        status = part.get("status", "done")
+        need = ("part", "time") + (("vtp", "n_particles") if status == "done" else ())
+        for key in need:
+            if key not in part:
+                raise InputError(manifest, f"parts[{i}] has no {key!r}")
+        (done if status == "done" else failed).append(part)
+    arrays = data["arrays"]
+    if not isinstance(arrays, dict) or not all(isinstance(v, list) for v in arrays.values()):
+        raise InputError(manifest, "manifest 'arrays' must map stage names to lists of arrays")
+    posy = data.get("data2d_posy")
+    return OutputFolder(
+        out_dir=out.resolve(),
+        data=data,
+        case=str(data["case"]),
+        dim=int(data["dim"]),
+        data2d_posy=None if posy is None else float(posy),
+        parts=sorted(done, key=lambda p: p["part"]),
+        failed=failed,
+        stage_arrays={str(k): [str(a) for a in v] for k, v in arrays.items()},
+    )
