@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import statistics
 import sys
 from pathlib import Path
 
@@ -235,8 +236,6 @@ def run(
         bar.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-    import numpy as np
-
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
     extra = _closing_medians(rows)
@@ -259,7 +258,7 @@ def _closing_medians(rows: list[dict]) -> str:
     def median(key: str) -> float:
         values = [r[key] for r in rows if isinstance(r.get(key), int | float)]
         values = [v for v in values if math.isfinite(v)]
-        return float(np.median(values)) if values else math.nan
+        return float(statistics.median(values)) if values else math.nan
 
     parts = []
     for key, text in (
