@@ -6,6 +6,8 @@ Outputs (METHOD.md section 7), all written atomically (temporary file, then rena
 - ``OUT/<case>.pvd``: the ParaView time series with the physical times;
 - ``OUT/summary.csv``: one row per part;
 - ``OUT/parts/<case>_NNNN_<table>.csv``: per-part tables (the flagged particles, ...);
+- ``OUT/parts/<case>_NNNN_track.npz`` and ``OUT/tracks.csv``: particles followed across
+  the folder's parts by Idp (dsph_post/tracks.py, rebuilt after every batch);
 - ``OUT/manifest.json``: tool version, settings, input fingerprints and each part's
   summary row, rewritten after every part so an interrupted batch resumes where it stopped
   and an unchanged part is skipped on a re-run.
@@ -39,6 +41,7 @@ from .io.vtp import write_pvd, write_vtp
 from .settings import BATCH_SECTIONS, Settings
 from .stages import PartContext, Stage, plan, run_stages
 from .timeline import RunTimeline
+from .tracks import SIDECAR_KEY, TRACKS, rebuild_tracks, sidecar_arrays, write_sidecar
 
 log = logging.getLogger(__name__)
 
@@ -239,6 +242,12 @@ def _write_part_outputs(
         }
         write_vtp(out_dir / rel, frame.pos, arrays, fields, compressor=settings.output.compressor)
         written["vtp"] = rel
+    # particles followed across parts (dsph_post/tracks.py): this part's sidecar
+    sidecar = sidecar_arrays(frame.idp, ctx.arrays)
+    if sidecar is not None:
+        rel = f"parts/{stem}_track.npz"
+        write_sidecar(out_dir / rel, sidecar)
+        written[SIDECAR_KEY] = rel
     if settings.output.flagged_csv:
         for name, table in ctx.tables.items():
             rel = f"parts/{stem}_{name}.csv"
@@ -405,8 +414,8 @@ _OWNED_DIRS = ("vtp", "parts")
 
 
 def _owned_files(out_dir: Path) -> list[Path]:
-    """The files of ``out_dir`` that dsph-post writes (manifest, summary, series, parts)."""
-    files = [p for p in (out_dir / MANIFEST, out_dir / SUMMARY) if p.is_file()]
+    """The files of ``out_dir`` that dsph-post writes (manifest, summary, tracks, series, parts)."""
+    files = [p for p in (out_dir / MANIFEST, out_dir / SUMMARY, out_dir / TRACKS) if p.is_file()]
     files += sorted(out_dir.glob("*.pvd"))
     for name in _OWNED_DIRS:
         folder = out_dir / name
@@ -636,6 +645,9 @@ def run_pipeline(
         _sweep(out_dir, records)
         save_manifest()
         pvd, summary = _write_series(out_dir, run.case_name, records, settings)
+        # tracks.csv and the .vtp track arrays from every part the folder holds
+        rebuild_tracks(out_dir, records, settings.output.compressor)
+        save_manifest()
     result = RunResult(
         out_dir=out_dir,
         run=run,

@@ -1,0 +1,256 @@
+"""Particles followed across parts by Idp (issue 10 item 5; the paper's future work).
+
+Each part's batch writes a small sidecar ``parts/<case>_NNNN_track.npz`` (one of its
+outputs in the manifest) with, per particle of the part: ``idp``, ``disc``
+(``disc_count >= 1``), ``coherent`` (``coherent == 1``, when the stage ran), ``selected``
+(movement's ``region != -1``, when the stage ran) and ``delta`` (``movement_delta`` of the
+selected particles, 0 elsewhere). After the batch, :func:`rebuild_tracks` rebuilds from the
+sidecars of every part the folder holds:
+
+- ``OUT/tracks.csv``: one row per Idp (columns in docs/outputs.md);
+- the per-particle arrays ``disc_parts`` and ``movement_cumulative`` of every ``.vtp``: the
+  counts and sums over the folder's parts up to and including that part, so the ParaView
+  time series shows them growing. A ``.vtp`` is rewritten (atomically) only when these two
+  arrays change; the digest of what it holds is kept in its manifest record.
+
+Everything is vectorised over particles: a parts-by-particles matrix indexed with
+``np.searchsorted`` on the run's sorted Idps; the longest run of consecutive discontinuous
+parts is a cumulative-sum scan down that matrix (:func:`longest_runs`, with the plain loop
+:func:`longest_runs_reference` beside it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .io.atomic import atomic_path
+
+#: The run-level table.
+TRACKS = "tracks.csv"
+#: The manifest key of a part's sidecar among its outputs.
+SIDECAR_KEY = "track"
+#: The two per-particle arrays added to each .vtp.
+TRACK_ARRAYS = ("disc_parts", "movement_cumulative")
+#: Columns of tracks.csv, in order (docs/outputs.md).
+COLUMNS = (
+    "idp",
+    "n_parts",
+    "disc_parts",
+    "coherent_parts",
+    "selected_parts",
+    "longest_disc_run",
+    "movement_cumulative",
+    "first_part",
+    "last_part",
+)
+
+
+def sidecar_arrays(idp: np.ndarray, arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+    """The sidecar of one part from its stage arrays; None without ``disc_count``.
+
+    Parameters
+    ----------
+    idp : ndarray
+        The part's Idp, in the order of its other arrays (the ``.vtp`` point order).
+    arrays : dict
+        The stage arrays of the part (``disc_count``; ``coherent`` and ``region``,
+        ``movement_delta`` when those stages ran).
+    """
+    if "disc_count" not in arrays:
+        return None
+    out = {
+        "idp": np.asarray(idp, dtype=np.int64),
+        "disc": np.asarray(arrays["disc_count"]) >= 1,
+    }
+    if "coherent" in arrays:
+        out["coherent"] = np.asarray(arrays["coherent"]) == 1
+    if "region" in arrays and "movement_delta" in arrays:
+        selected = np.asarray(arrays["region"]) != -1
+        delta = np.asarray(arrays["movement_delta"], dtype=np.float64)
+        out["selected"] = selected
+        out["delta"] = np.where(selected & np.isfinite(delta), delta, 0.0)
+    return out
+
+
+def write_sidecar(path: Path, sidecar: dict[str, np.ndarray]) -> None:
+    """Write ``sidecar`` atomically as an ``.npz`` whose bytes depend only on the arrays."""
+    from .synth.rundir import write_npz
+
+    with atomic_path(path) as tmp:
+        write_npz(tmp, sidecar)
+
+
+def read_sidecar(path: Path) -> dict[str, np.ndarray]:
+    """Read a sidecar; :class:`InputError` naming the file when it is not one."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise InputError(path, f"not a readable track sidecar ({exc})") from exc
+    if "idp" not in out or "disc" not in out:
+        raise InputError(path, "track sidecar without 'idp' or 'disc'")
+    return out
+
+
+def longest_runs(flags: np.ndarray) -> np.ndarray:
+    """Longest run of consecutive True values down each column of ``flags`` (parts x particles).
+
+    Vectorised: ``c`` is the cumulative count down the column; at every False the count so
+    far is remembered (running maximum), and ``c`` minus it is the current run's length.
+    """
+    flags = np.asarray(flags, dtype=bool)
+    if flags.shape[0] == 0:
+        return np.zeros(flags.shape[1], dtype=np.int64)
+    c = np.cumsum(flags, axis=0, dtype=np.int64)
+    reset = np.maximum.accumulate(np.where(flags, 0, c), axis=0)
+    return (c - reset).max(axis=0)
+
+
+def longest_runs_reference(flags: np.ndarray) -> np.ndarray:
+    """Plain-loop reference for :func:`longest_runs` (tests only)."""
+    flags = np.asarray(flags, dtype=bool)
+    out = np.zeros(flags.shape[1], dtype=np.int64)
+    for j in range(flags.shape[1]):
+        best = run = 0
+        for i in range(flags.shape[0]):
+            run = run + 1 if flags[i, j] else 0
+            best = max(best, run)
+        out[j] = best
+    return out
+
+
+def _matrix(idps: np.ndarray, sidecars: list[dict[str, np.ndarray]], key: str | None, dtype):
+    """Parts x particles matrix of ``key`` (0 where a particle is absent from a part).
+
+    ``key`` None: True where the particle is in the part.
+    """
+    mat = np.zeros((len(sidecars), idps.size), dtype=dtype)
+    for k, side in enumerate(sidecars):  # a loop over parts, not particles
+        cols = np.searchsorted(idps, side["idp"])
+        mat[k, cols] = True if key is None else side[key]
+    return mat
+
+
+def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
+    """``tracks.csv`` as a DataFrame, and the cumulative matrices for the ``.vtp`` arrays.
+
+    Parameters
+    ----------
+    numbers : list of int
+        The part numbers, in order (the folder's parts).
+    sidecars : list of dict
+        Their sidecars (:func:`sidecar_arrays`).
+
+    Returns
+    -------
+    table : pandas.DataFrame
+        One row per Idp seen in any part.
+    idps : ndarray
+        The sorted Idps (the matrices' columns).
+    cumulative : dict
+        ``disc_parts`` (and ``movement_cumulative`` when every part has movement) as
+        parts x particles matrices of the values up to and including each part.
+    """
+    import pandas as pd
+
+    idps = np.unique(np.concatenate([s["idp"] for s in sidecars]))
+    present = _matrix(idps, sidecars, None, bool)
+    disc = _matrix(idps, sidecars, "disc", bool)
+    nums = np.asarray(numbers)
+    table = {
+        "idp": idps,
+        "n_parts": present.sum(axis=0),
+        "disc_parts": disc.sum(axis=0),
+        "coherent_parts": np.full(idps.size, np.nan),
+        "selected_parts": np.full(idps.size, np.nan),
+        "longest_disc_run": longest_runs(disc),
+        "movement_cumulative": np.full(idps.size, np.nan),
+        "first_part": nums[np.argmax(present, axis=0)],
+        "last_part": nums[present.shape[0] - 1 - np.argmax(present[::-1], axis=0)],
+    }
+    cumulative = {"disc_parts": np.cumsum(disc, axis=0, dtype=np.int32)}
+    if all("coherent" in s for s in sidecars):
+        table["coherent_parts"] = _matrix(idps, sidecars, "coherent", bool).sum(axis=0)
+    if all("selected" in s for s in sidecars):
+        table["selected_parts"] = _matrix(idps, sidecars, "selected", bool).sum(axis=0)
+        moved = np.cumsum(_matrix(idps, sidecars, "delta", np.float64), axis=0)
+        table["movement_cumulative"] = moved[-1]
+        cumulative["movement_cumulative"] = moved
+    frame = pd.DataFrame(table, columns=list(COLUMNS))
+    for col in ("coherent_parts", "selected_parts"):
+        if frame[col].notna().all():
+            frame[col] = frame[col].astype(np.int64)
+    return frame, idps, cumulative
+
+
+def _digest(values: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(values):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(values[name]).tobytes())
+    return h.hexdigest()
+
+
+def _add_to_vtp(path: Path, values: dict[str, np.ndarray], compressor: str) -> None:
+    """Rewrite one ``.vtp`` with ``values`` added or replaced (the rest as it was)."""
+    from .io.vtp import read_vtp, write_vtp
+
+    points, arrays, fields = read_vtp(path)
+    for name in TRACK_ARRAYS:
+        arrays.pop(name, None)
+    arrays.update(values)
+    write_vtp(path, points, arrays, fields, compressor=compressor)
+
+
+def rebuild_tracks(
+    out_dir: Path, records: dict[int, dict[str, Any]], compressor: str
+) -> Path | None:
+    """Rebuild ``tracks.csv`` and the ``.vtp`` track arrays from the folder's sidecars.
+
+    Parameters
+    ----------
+    out_dir : Path
+        The output folder.
+    records : dict
+        The manifest records by part; a ``done`` record whose outputs list a sidecar takes
+        part. Each rewritten part's record gets ``track_digest`` (what its ``.vtp`` holds),
+        so an unchanged part is not rewritten next time.
+    compressor : str
+        The ``.vtp`` compressor (``output.compressor``).
+
+    Returns
+    -------
+    Path or None
+        ``tracks.csv``, or None (and any old one removed) when no part has a sidecar: the
+        ``discontinuities`` stage did not run.
+    """
+    done = [
+        n
+        for n in sorted(records)
+        if records[n].get("status") == "done" and SIDECAR_KEY in (records[n].get("outputs") or {})
+    ]
+    path = out_dir / TRACKS
+    if not done:
+        path.unlink(missing_ok=True)
+        return None
+    sidecars = [read_sidecar(out_dir / records[n]["outputs"][SIDECAR_KEY]) for n in done]
+    table, idps, cumulative = track_table(done, sidecars)
+    with atomic_path(path) as tmp:
+        table.to_csv(tmp, index=False, float_format="%.9g")
+    for k, n in enumerate(done):
+        rel = records[n].get("vtp")
+        if not rel or not (out_dir / rel).is_file():
+            continue
+        cols = np.searchsorted(idps, sidecars[k]["idp"])
+        values = {name: mat[k, cols] for name, mat in cumulative.items()}
+        digest = _digest(values)
+        if records[n].get("track_digest") != digest:
+            _add_to_vtp(out_dir / rel, values, compressor)
+            records[n]["track_digest"] = digest
+    return path
