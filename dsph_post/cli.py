@@ -345,6 +345,29 @@ def plot_sequence_cmd(out_dir: Path, part: int, idp: int, png: Path | None) -> N
     click.echo(plot_sequence(out_dir, part, idp, png))
 
 
+@plot.command("tracks")
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@_errors_to_messages
+def plot_tracks_cmd(out_dir: Path, png: Path | None) -> None:
+    """How long particles stay discontinuous across parts (OUT/tracks.csv)."""
+    from .plots import plot_tracks
+
+    click.echo(plot_tracks(out_dir, png))
+
+
+@plot.command("movement")
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option("--parts", default=None, help="Parts to sum: 3, 2-7, 5-, 0,4,9 (default all).")
+@click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@_errors_to_messages
+def plot_movement_cmd(out_dir: Path, parts: str | None, png: Path | None) -> None:
+    """Density of the movement change per region, and its tail (paper figs 8, 9)."""
+    from .plots import plot_movement
+
+    click.echo(plot_movement(out_dir, parts, png))
+
+
 @main.command()
 @click.argument("out_dir", type=click.Path(path_type=Path))
 @click.option(

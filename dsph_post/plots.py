@@ -118,3 +118,225 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return png
+
+
+# --- particles followed across parts, and the movement change (issue 10) -------------------
+
+
+def _run_manifest(out_dir: Path) -> dict:
+    """The manifest of a ``dsph-post run`` output folder; InputError naming the folder."""
+    manifest_path = out_dir / MANIFEST
+    if not out_dir.is_dir():
+        raise InputError(out_dir, "no such folder")
+    if not manifest_path.is_file():
+        raise InputError(out_dir, "no manifest.json: not the output folder of 'dsph-post run'")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts"), list):
+        raise InputError(manifest_path, "not a dsph-post manifest (no 'parts' list)")
+    return manifest
+
+
+def _done_parts(manifest: dict) -> list[dict]:
+    return [
+        p
+        for p in manifest["parts"]
+        if isinstance(p, dict) and p.get("status") == "done" and isinstance(p.get("part"), int)
+    ]
+
+
+def _chosen_parts(spec: str | None, have: list[int], out_dir: Path) -> list[int]:
+    """The parts of ``have`` that ``spec`` (``3``, ``2-7``, ``5-``, ``0,4,9``) names."""
+    import re
+
+    if not spec:
+        return list(have)
+    wanted: set[int] = set()
+    for chunk in spec.split(","):
+        m = re.fullmatch(r"\s*(\d+)?\s*-\s*(\d+)?\s*|\s*(\d+)\s*", chunk)
+        if not m:
+            raise SettingsError(f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
+        if m.group(3) is not None:
+            wanted.add(int(m.group(3)))
+        else:
+            lo = int(m.group(1)) if m.group(1) else 0
+            hi = int(m.group(2)) if m.group(2) else max(have, default=0)
+            wanted.update(range(lo, hi + 1))
+    chosen = [n for n in have if n in wanted]
+    if not chosen:
+        raise InputError(out_dir, f"no part with movement outputs matches --parts {spec}")
+    return chosen
+
+
+def _save_png(fig, png: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+    return png
+
+
+def plot_tracks(out_dir: str | Path, png: str | Path | None = None) -> Path:
+    """How long particles stay discontinuous: ``OUT/tracks.csv`` and the last part's ``.vtp``.
+
+    Three panels: the histogram of ``disc_parts`` (in how many parts a particle was
+    discontinuous), of ``longest_disc_run`` (its longest run of consecutive discontinuous
+    parts), and the particles of the folder's last part at their positions, coloured by
+    ``disc_parts`` (the count up to that part; walls and bodies grey).
+
+    Returns
+    -------
+    Path
+        The PNG written (default ``OUT/plots/tracks.png``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from .io.vtp import read_vtp
+    from .tracks import TRACKS
+
+    out_dir = Path(out_dir)
+    manifest = _run_manifest(out_dir)
+    path = out_dir / TRACKS
+    if not path.is_file():
+        raise InputError(
+            out_dir, f"no {TRACKS}: run 'dsph-post run' with the discontinuities stage into it"
+        )
+    table = pd.read_csv(path)
+    done = [p for p in _done_parts(manifest) if p.get("vtp")]
+    n_parts = len(_done_parts(manifest))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
+    ever = table[table["disc_parts"] >= 1]
+    for ax, col, label in (
+        (axes[0], "disc_parts", "parts in which the particle is discontinuous"),
+        (axes[1], "longest_disc_run", "longest run of consecutive discontinuous parts"),
+    ):
+        values = ever[col].to_numpy()
+        top = int(values.max()) if values.size else 1
+        ax.hist(values, bins=np.arange(0.5, top + 1.5), color="tab:blue", edgecolor="white")
+        ax.set_yscale("log")
+        ax.set_xlabel(label)
+        ax.set_ylabel("particles")
+    axes[0].set_title(
+        f"{len(ever)} of {len(table)} particles discontinuous at least once ({n_parts} parts)"
+    )
+    axes[1].set_title(f"median run {np.median(ever['longest_disc_run']) if len(ever) else 0:g}")
+    ax = axes[2]
+    if done:
+        last = max(done, key=lambda p: p["part"])
+        points, arrays, _ = read_vtp(out_dir / last["vtp"])
+        col = 2 if points.shape[1] > 2 and np.ptp(points[:, 2]) > 0 else 1
+        fluid = arrays["Type"] == FLUID if "Type" in arrays else np.ones(points.shape[0], bool)
+        ax.scatter(points[~fluid, 0], points[~fluid, col], s=1, c="0.7")
+        count = arrays.get("disc_parts", np.zeros(points.shape[0]))
+        order = np.argsort(count[fluid], kind="stable")  # the most persistent on top
+        sc = ax.scatter(
+            points[fluid, 0][order],
+            points[fluid, col][order],
+            s=2,
+            c=count[fluid][order],
+            cmap="viridis",
+        )
+        fig.colorbar(sc, ax=ax, label="disc_parts up to this part")
+        ax.set_aspect("equal")
+        if fluid.any():  # the fluid, not the whole tank
+            lo, hi = points[fluid, col].min(), points[fluid, col].max()
+            pad = 0.15 * max(hi - lo, 1e-9)
+            ax.set_ylim(lo - pad, hi + pad)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("z [m]" if col == 2 else "y [m]")
+        ax.set_title(f"part {last['part']:04d}")
+    else:
+        ax.text(0.5, 0.5, "no .vtp in the folder", ha="center")
+    return _save_png(fig, Path(png) if png else out_dir / "plots" / "tracks.png")
+
+
+def plot_movement(
+    out_dir: str | Path, parts: str | None = None, png: str | Path | None = None
+) -> Path:
+    """Density of the movement change delta per region (paper figs 8, 9).
+
+    Built from the per-part tables ``parts/<case>_NNNN_movement_hist.csv`` of the chosen
+    parts (all the folder holds by default), summed per region. Left: the density over
+    [0, hist_max]; right: the tail [hist_max / 2, hist_max] (the paper's [1e-4, 2e-4] m).
+    Both are normalised by the region's number of selected particles (the overflow above
+    hist_max included), so the tail panel continues the left one.
+
+    Returns
+    -------
+    Path
+        The PNG written (default ``OUT/plots/movement.png``, or
+        ``movement_<parts>.png`` for a selection).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    out_dir = Path(out_dir)
+    manifest = _run_manifest(out_dir)
+    with_hist = {
+        p["part"]: p["outputs"]["movement_hist"]
+        for p in _done_parts(manifest)
+        if isinstance(p.get("outputs"), dict) and p["outputs"].get("movement_hist")
+    }
+    if not with_hist:
+        raise InputError(
+            out_dir, "no movement outputs (parts/*_movement_hist.csv): run the movement stage"
+        )
+    chosen = _chosen_parts(parts, sorted(with_hist), out_dir)
+    tables = []
+    for n in chosen:
+        path = out_dir / with_hist[n]
+        try:
+            tables.append(pd.read_csv(path))
+        except (OSError, ValueError) as exc:
+            raise InputError(path, f"unreadable movement histogram ({exc})") from exc
+    hist = (
+        pd.concat(tables)
+        .groupby(["region", "histogram", "delta_lo", "delta_hi"], as_index=False, sort=True)[
+            "count"
+        ]
+        .sum()
+    )
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), constrained_layout=True)
+    colours = {"lower": "tab:blue", "upper": "tab:orange"}
+    for name, colour in colours.items():
+        mine = hist[hist.region == name]
+        total = int(mine.loc[mine.histogram == "all", "count"].sum())
+        for ax, kind in zip(axes, ("all", "tail"), strict=True):
+            rows = mine[(mine.histogram == kind) & np.isfinite(mine.delta_hi)]
+            if total == 0 or rows.empty:
+                continue
+            width = (rows.delta_hi - rows.delta_lo).to_numpy()
+            density = rows["count"].to_numpy() / (total * width)
+            edges = np.append(rows.delta_lo.to_numpy(), rows.delta_hi.to_numpy()[-1])
+            over = int(
+                mine.loc[(mine.histogram == kind) & ~np.isfinite(mine.delta_hi), "count"].sum()
+            )
+            ax.stairs(
+                density,
+                edges,
+                color=colour,
+                lw=1.5,
+                label=f"{name}: {total} selected, {over} above {edges[-1]:.3g} m",
+            )
+    for ax in axes:
+        ax.set_xlabel(r"movement change $\delta = \frac{1}{2}|a_1 - a|\,\Delta t^2$ [m]")
+        ax.set_ylabel("density [1/m]")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        ax.legend(fontsize=8)
+    if (hist["count"] > 0).any():
+        axes[1].set_yscale("log")
+    label = "all parts" if not parts else f"parts {parts}"
+    axes[0].set_title(f"{label} ({len(chosen)}): density of delta per region")
+    axes[1].set_title("the tail")
+    suffix = "" if not parts else "_" + "".join(c if c.isalnum() else "_" for c in parts)
+    return _save_png(fig, Path(png) if png else out_dir / "plots" / f"movement{suffix}.png")
