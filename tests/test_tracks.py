@@ -174,3 +174,11 @@ def test_a_removed_part_leaves_the_tracks(rundir, full, tmp_path):
     table = assert_tracks_match(out, [0, 2, 3])
     assert table["n_parts"].max() == 3
     assert not math.isnan(table["movement_cumulative"].iloc[0])
+
+
+def test_every_tracks_column_is_documented(full):
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "outputs.md").read_text()
+    for column in pd.read_csv(full / TRACKS).columns:
+        assert f"`{column}`" in doc, column
+    for array in ("disc_parts", "movement_cumulative"):
+        assert f"`{array}`" in doc
