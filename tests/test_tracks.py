@@ -156,7 +156,7 @@ def test_only_discontinuities_gives_disc_columns_only(rundir, tmp_path):
     out2 = tmp_path / "out2"
     run_pipeline(rundir, out2, requests=["neighbours"])
     assert not (out2 / TRACKS).exists()
-    assert not list((out2 / "parts").glob("*_track.npz")) if (out2 / "parts").is_dir() else True
+    assert not list(out2.rglob("*_track.npz"))
     assert "disc_parts" not in vtp_of(out2, 0)
     # --force into the folder with other stages removes the old tracks.csv
     run_pipeline(rundir, out, requests=["neighbours"], force=True)
