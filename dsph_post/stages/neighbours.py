@@ -2,10 +2,28 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..sph.neighbours import find_neighbours
 from . import PartContext, Stage, StageOutput
+
+
+@dataclass
+class NeighbourOptions:
+    """Section ``[neighbours]``.
+
+    Attributes
+    ----------
+    periodic : bool
+        Find neighbours across the case's period vectors (``PeriXinc`` ..., METHOD.md
+        section 0), the default; ``false`` ignores them, as DualSPHysics's PartVTK does
+        (its ``Vor`` and ``Ace`` near the period are sums over one side only,
+        ``docs/sph.md``). Without a period in the case it changes nothing.
+    """
+
+    periodic: bool = True
 
 
 def run(ctx: PartContext) -> StageOutput:
@@ -17,7 +35,7 @@ def run(ctx: PartContext) -> StageOutput:
         2.0 * const.h,
         centres,
         dim=const.dim,
-        periodic=const.periodic,
+        periodic=const.periodic if ctx.settings.neighbours.periodic else (),
         domain_min=const.domain_min,
         domain_max=const.domain_max,
         idp=frame.idp,
@@ -38,6 +56,7 @@ STAGE = Stage(
     needs=(),
     arrays=(),
     run=run,
+    options=NeighbourOptions,
     stats=("n_fluid", "n_particles", "n_isolated", "neighbours_mean", "neighbours_max"),
     doc="every particle j != i with r_ij <= 2h of each fluid particle i, sorted by (r_ij, Idp_j)",
 )
