@@ -15,10 +15,10 @@ paper's size, as ``benchmarks/bench_pipeline.py`` builds it, 3 parts); scene
 ``coherent-noise`` (dp 0.0025, its noisy ``Vor`` taken as the vorticity, 2 parts).
 
 Printed per run and configuration, over the parts: the iterations of the threshold (median,
-min-max over the parts that did not collapse; paper: 4 to 7), how many parts converged / hit the cap / collapsed, the percent of
-fluid particles coherent, ``pct_disc_coherent`` (percent of the particles with a
-discontinuity that are coherent), and the captured fraction (scattered: 1 by
-construction). ``DSPH_BENCH_QUICK=1``: scene 6 at dp 0.002, one part.
+min-max over the parts that did not collapse; paper: 4 to 7), how many parts converged /
+hit the cap / collapsed, the percent of fluid particles coherent, ``pct_disc_coherent``
+(percent of the particles with a discontinuity that are coherent), and the captured
+fraction (scattered: 1 by construction). ``DSPH_BENCH_QUICK=1``: scene 6 at dp 0.002, one part.
 
 Usage: ``python -m benchmarks.report_coherent``.
 """
@@ -167,9 +167,9 @@ def main() -> None:
         )
     print()
     print(
-        "| run | transform | c | iterations median (min-max), not collapsed | converged / cap / collapsed "
-        "| % coherent (median) | pct_disc_coherent median (min-max) | captured fraction "
-        "median (min-max) |"
+        "| run | transform | c | iterations median (min-max), not collapsed "
+        "| converged / cap / collapsed | % coherent (median) "
+        "| pct_disc_coherent median (min-max) | captured fraction median (min-max) |"
     )
     print("|---|---|---|---|---|---:|---|---|")
     for label, parts in runs.items():
