@@ -18,7 +18,9 @@ Printed per run and configuration, over the parts: the iterations of the thresho
 min-max over the parts that did not collapse; paper: 4 to 7), how many parts converged /
 hit the cap / collapsed, the percent of fluid particles coherent, ``pct_disc_coherent``
 (percent of the particles with a discontinuity that are coherent), and the captured
-fraction (scattered: 1 by construction). ``DSPH_BENCH_QUICK=1``: scene 6 at dp 0.002, one part.
+fraction (scattered: 1 by construction). A part that collapses (no vorticity: part 0 of
+the real runs starts at rest) is counted, and left out of the other columns.
+``DSPH_BENCH_QUICK=1``: scene 6 at dp 0.002, one part.
 
 Usage: ``python -m benchmarks.report_coherent``.
 """
@@ -116,8 +118,10 @@ def _table(name: str, parts: list[list[dict]]) -> list[str]:
         conv = sum(bool(r["coherent_converged"]) for r in rows)
         coll = sum(bool(r["coherent_collapsed"]) for r in rows)
         cap = len(rows) - conv - coll
-        pct = np.nanmedian([r["pct_coherent"] for r in rows])
-        disc = np.array([r["pct_disc_coherent"] for r in rows], float)
+        # a collapsed part classifies everything coherent: left out of the percentages too
+        live = [r for r in rows if not r["coherent_collapsed"]] or rows
+        pct = np.nanmedian([r["pct_coherent"] for r in live])
+        disc = np.array([r["pct_disc_coherent"] for r in live], float)
         cf = np.array([r["captured_fraction"] for r in rows], float)
         lines.append(
             f"| {name} | {transform} | {c} | {np.median(it):.0f} ({it.min():.0f}-{it.max():.0f}) "
@@ -175,12 +179,12 @@ def main() -> None:
     for label, parts in runs.items():
         print("\n".join(_table(label, parts)))
     print()
-    print("per part, scattered c = 2/3: part iterations pct_coherent pct_disc pct_disc_coherent")
+    print("per part, scattered c = 2/3: iterations, pct_disc, pct_disc_coherent")
     for label, parts in runs.items():
-        its = " ".join(str(int(p[0]["coherent_iterations"])) for p in parts)
-        print(f"  {label}: iterations {its}")
-        disc = " ".join(f"{p[0]['pct_disc']:.1f}" for p in parts)
-        print(f"  {label}: pct_disc {disc}")
+        for key, fmt in (("coherent_iterations", "{:.0f}"), ("pct_disc", "{:.1f}"),
+                         ("pct_disc_coherent", "{:.1f}")):  # fmt: skip
+            values = " ".join(fmt.format(p[0][key]) for p in parts)
+            print(f"  {label}: {key} {values}")
 
 
 if __name__ == "__main__":

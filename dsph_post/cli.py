@@ -345,6 +345,18 @@ def plot_sequence_cmd(out_dir: Path, part: int, idp: int, png: Path | None) -> N
     click.echo(plot_sequence(out_dir, part, idp, png))
 
 
+@plot.command("coherent")
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option("--part", required=True, type=int, help="Part number.")
+@click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@_errors_to_messages
+def plot_coherent_cmd(out_dir: Path, part: int, png: Path | None) -> None:
+    """A part's vorticity, significant coefficients and coherent particles (paper figs 4, 5)."""
+    from .plots import plot_coherent
+
+    click.echo(plot_coherent(out_dir, part, png))
+
+
 @main.command()
 @click.argument("out_dir", type=click.Path(path_type=Path))
 @click.option(

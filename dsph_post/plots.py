@@ -118,3 +118,228 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return png
+
+
+#: The arrays ``plot_coherent`` reads from a part's .vtp (``disc_count`` is optional).
+COHERENT_PLOT_ARRAYS = ("vorticity", "wavelet_coeff", "coherent")
+
+
+def plot_coherent(out_dir: str | Path, part: int, png: str | Path | None = None) -> Path:
+    """Draw one part's coherent vorticity like the paper's figs 4 and 5.
+
+    Three panels of the fluid in the x-z plane (a 3D run is projected on it): the flow
+    coloured by ``vorticity`` (diverging, symmetric about 0); the significant wavelet
+    coefficients, i.e. the particles whose ``|wavelet_coeff|`` is above the low cut (paper
+    eqn 5), coloured by that magnitude (the others light grey); and the classification:
+    coherent particles, and among them those with a discontinuous sequence
+    (``disc_count >= 1``) highlighted. The arrays come from the part's .vtp, the cuts and
+    iterations from the part's summary row in the manifest, so the figure shows exactly
+    what the run wrote.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Output folder of ``dsph-post run`` with the ``coherent`` stage.
+    part : int
+        Part number.
+    png : str or Path, optional
+        Where to write; default ``OUT/plots/coherent_<part>.png``.
+
+    Returns
+    -------
+    Path
+        The PNG written.
+
+    Raises
+    ------
+    InputError
+        When ``out_dir`` is not a dsph-post output folder, or the part's .vtp is missing or
+        lacks an array the manifest lists.
+    SettingsError
+        When the run did not produce the coherent arrays, or ``part`` is not in it.
+    """
+    from .io.vtp import read_vtp
+
+    out_dir = Path(out_dir)
+    manifest_path = out_dir / MANIFEST
+    if not manifest_path.is_file():
+        raise InputError(out_dir, "no manifest.json: not the output folder of 'dsph-post run'")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts"), list):
+        raise InputError(manifest_path, "not a dsph-post manifest (no 'parts' list)")
+    arrays = manifest.get("arrays") if isinstance(manifest.get("arrays"), dict) else {}
+    produced = {a for names in arrays.values() if isinstance(names, list) for a in names}
+    missing = [a for a in COHERENT_PLOT_ARRAYS if a not in produced]
+    if missing:
+        raise SettingsError(
+            f"{out_dir}: the run has no {', '.join(missing)} array(s): re-run "
+            "'dsph-post run' with the coherent stage (e.g. --stages coherent,discontinuities)"
+        )
+    entries = [p for p in manifest["parts"] if isinstance(p, dict) and p.get("part") == part]
+    if not entries or not isinstance(entries[0].get("vtp"), str):
+        have = [p.get("part") for p in manifest["parts"] if isinstance(p, dict)]
+        listed = f"{have[0]}..{have[-1]}" if have else "none"
+        raise SettingsError(f"{out_dir}: part {part} is not in this output (parts: {listed})")
+    entry = entries[0]
+    points, values, _ = read_vtp(out_dir / entry["vtp"])
+    for name in COHERENT_PLOT_ARRAYS:
+        if name not in values:
+            raise InputError(out_dir / entry["vtp"], f"no point array {name!r}")
+    row = entry.get("summary") if isinstance(entry.get("summary"), dict) else {}
+
+    def stat(name: str) -> float:
+        value = row.get(name)
+        return float(value) if isinstance(value, int | float) else float("nan")
+
+    low, high = stat("low_cut"), stat("high_cut")
+    label = np.asarray(values["coherent"])
+    fluid = np.asarray(values["Type"]) == FLUID if "Type" in values else label != -1
+    coeff = np.abs(np.asarray(values["wavelet_coeff"], dtype=np.float64))
+    vort = np.asarray(values["vorticity"], dtype=np.float64)
+    disc = np.asarray(values["disc_count"]) if "disc_count" in values else None
+    x, z = points[:, 0].astype(np.float64), points[:, 2].astype(np.float64)
+    if not np.any(fluid):
+        raise InputError(out_dir / entry["vtp"], "no fluid particles to draw")
+    return _draw_coherent(
+        out_dir, part, png, manifest, entry, x, z, fluid, vort, coeff, label, disc, low, high, stat
+    )
+
+
+def _draw_coherent(
+    out_dir, part, png, manifest, entry, x, z, fluid, vort, coeff, label, disc, low, high, stat
+) -> Path:
+    """The figure of :func:`plot_coherent` (arrays already read and checked)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    xr = max(float(np.ptp(x)), 1e-9)
+    zr = max(float(np.ptp(z)), 1e-9)
+    width = 10.0
+    panel_h = float(np.clip(width * 0.85 * zr / xr, 1.6, 5.0))
+    fig, axes = plt.subplots(
+        3, 1, figsize=(width, 3 * panel_h + 1.4), constrained_layout=True, sharex=True
+    )
+    dp = (manifest.get("constants") or {}).get("dp")
+    spacing = float(dp) if isinstance(dp, int | float) and dp > 0 else xr / np.sqrt(x.size)
+    # marker area in points^2: a disc about one particle spacing wide on the page
+    size = float(np.clip((0.85 * width * 72.0 * spacing / xr) ** 2, 0.05, 40.0))
+    other = ~fluid
+
+    def base(ax, title):
+        if other.any():
+            ax.scatter(x[other], z[other], s=size, c="0.55", lw=0, rasterized=True)
+        ax.set_title(title, fontsize=10)
+        ax.set_aspect("equal")
+        ax.set_ylabel("z [m]")
+
+    ax = axes[0]
+    base(ax, "vorticity [1/s]")
+    v = vort[fluid]
+    finite = np.isfinite(v)
+    vmax = float(np.percentile(np.abs(v[finite]), 99.5)) if finite.any() else 1.0
+    vmax = vmax if vmax > 0 else 1.0
+    sc = ax.scatter(
+        x[fluid], z[fluid], s=size, c=v, cmap="RdBu_r", vmin=-vmax, vmax=vmax, lw=0, rasterized=True
+    )
+    fig.colorbar(sc, ax=ax, shrink=0.9, label="1/s")
+
+    ax = axes[1]
+    significant = fluid & np.isfinite(coeff) & (coeff > (low if np.isfinite(low) else np.inf))
+    n_sig = int(np.count_nonzero(significant))
+    base(ax, f"significant coefficients: |wavelet_coeff| > low cut {low:.3g} ({n_sig} particles)")
+    rest = fluid & ~significant
+    ax.scatter(x[rest], z[rest], s=size, c="0.88", lw=0, rasterized=True)
+    if n_sig:
+        c = coeff[significant]
+        order = np.argsort(c)  # the largest drawn on top
+        lo_c = max(float(c.min()), 1e-12)
+        hi_c = max(float(c.max()), lo_c * 1.0001)
+        sc = ax.scatter(
+            x[significant][order],
+            z[significant][order],
+            s=size,
+            c=c[order],
+            cmap="magma_r",
+            norm=LogNorm(lo_c, hi_c),
+            lw=0,
+            rasterized=True,
+        )
+        cb = fig.colorbar(sc, ax=ax, shrink=0.9, label="|wavelet_coeff| [1/s] (cyan: high cut)")
+        if np.isfinite(high) and lo_c < high < hi_c:
+            cb.ax.axhline(high, color="cyan", lw=2.0)
+
+    ax = axes[2]
+    coherent = fluid & (label == 1)
+    unclassified = fluid & (label == -1)
+    n_coh = int(np.count_nonzero(coherent))
+    parts = [f"coherent ({n_coh})"]
+    ax.scatter(
+        x[fluid & (label == 0)],
+        z[fluid & (label == 0)],
+        s=size,
+        c="0.85",
+        lw=0,
+        rasterized=True,
+        label="incoherent",
+    )
+    if unclassified.any():
+        ax.scatter(
+            x[unclassified],
+            z[unclassified],
+            s=size,
+            c="#f2d7a6",
+            lw=0,
+            rasterized=True,
+            label="not classified (lost its grid cell)",
+        )
+    ax.scatter(
+        x[coherent], z[coherent], s=size, c="#4a90d9", lw=0, rasterized=True, label="coherent"
+    )
+    if disc is not None:
+        both = coherent & (disc >= 1)
+        n_both = int(np.count_nonzero(both))
+        n_disc = int(np.count_nonzero(fluid & (disc >= 1)))
+        share = f"{100.0 * n_both / n_disc:.1f}%" if n_disc else "-"
+        parts.append(f"coherent with a discontinuity ({n_both}, {share} of the {n_disc} flagged)")
+        ax.scatter(
+            x[both],
+            z[both],
+            s=max(2.5 * size, 2.0),
+            c="red",
+            lw=0,
+            rasterized=True,
+            label="coherent, disc_count >= 1",
+        )
+    else:
+        parts.append("no disc_count in this run")
+    base(ax, "; ".join(parts))
+    ax.legend(
+        loc="upper right", fontsize=7, markerscale=max(1.0, 3.0 / np.sqrt(size)), framealpha=0.85
+    )
+    ax.set_xlabel("x [m]" + ("" if manifest.get("dim") == 2 else " (x-z projection)"))
+
+    iterations = stat("coherent_iterations")
+    it = "?" if not np.isfinite(iterations) else f"{iterations:.0f}"
+    settings = (manifest.get("settings") or {}).get("coherent") or {}
+    how = settings.get("transform", "?")
+    cval = settings.get("c")
+    cval = f"{cval:.3g}" if isinstance(cval, int | float) else "?"
+    captured = stat("captured_fraction")
+    time_ = float(entry.get("time", np.nan))
+    fig.suptitle(
+        f"{manifest.get('case', '')} part {part:04d}, t = {time_:.4g} s: "
+        f"coherent vorticity ({how}, c = {cval}, {it} iterations, high cut {high:.3g}, "
+        f"captured {captured:.3f})",
+        fontsize=11,
+    )
+    png = Path(png) if png else out_dir / "plots" / f"coherent_{part:04d}.png"
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    return png
