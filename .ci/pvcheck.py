@@ -10,9 +10,16 @@ the run lists it. Checks, with ParaView's own PVD reader:
    whose ``TimestepValues`` equal the manifest's times (1e-9 relative);
 2. on every time step: the data's time, the ``TimeValue`` field, the number of points ==
    ``n_particles``, and every stage array present with that many tuples;
-3. a render of the last step coloured by ``disc_count`` (or ``--array``) is not blank: enough
+3. the integer code arrays hold only their codes on every step (``coherent`` and
+   ``coherent_high``: 1 coherent, 0 incoherent, -1 not classified; ``disc_status``: -1..3);
+4. a render of the last step coloured by ``disc_count`` (or ``--array``) is not blank: enough
    non-background pixels, and the colour map's colours of at least two of the values present
-   in the data (when it holds two) appear in the image.
+   in the data (when it holds two) appear in the image;
+5. when the manifest lists them: the same non-blank render coloured by ``vorticity``, and the
+   coherent threshold (ParaView's Threshold filter on ``coherent`` between 1 and 1, what
+   ``dsph-post paraview --threshold coherent`` uses) keeps exactly the particles whose
+   ``coherent`` is 1, at least one, and its render coloured by ``vorticity`` (or
+   ``coherent``) is not blank.
 
 Runs under pvbatch's Python (the system one): paraview.simple, ParaView's vtk modules, numpy
 (a dependency of Debian's paraview) and the standard library only. Exits 1 with a message
@@ -29,12 +36,14 @@ import tempfile
 from paraview import servermanager
 from paraview.simple import (
     ColorBy,
-    GetActiveViewOrCreate,
+    CreateView,
+    Delete,
     GetColorTransferFunction,
     PVDReader,
     Render,
     SaveScreenshot,
     Show,
+    Threshold,
 )
 from vtkmodules.vtkCommonDataModel import vtkDataObject
 from vtkmodules.vtkIOImage import vtkPNGReader
@@ -48,6 +57,8 @@ except ImportError as exc:  # Debian's paraview depends on python3-numpy; say so
 RESOLUTION = (800, 600)
 BACKGROUND = (255, 255, 255)
 INT_FILL = -1
+#: The values an integer code array may hold (checked on every step).
+CODES = {"coherent": {-1, 0, 1}, "coherent_high": {-1, 0, 1}, "disc_status": {-1, 0, 1, 2, 3}}
 
 
 class CheckError(Exception):
@@ -138,13 +149,25 @@ def check_series(out, manifest, arrays):
                     f"{where}: array {name!r} has {arr.GetNumberOfTuples()} tuples "
                     f"for {n} particles"
                 )
+            if name in CODES:
+                bad = set(np.unique(vtk_to_numpy(arr)).tolist()) - CODES[name]
+                if bad:
+                    raise CheckError(
+                        f"{where}: array {name!r} holds {sorted(bad)}, not one of its codes "
+                        f"{sorted(CODES[name])}"
+                    )
     return reader, got
 
 
 def render_check(reader, manifest, array, t, png):
-    """Render step ``t`` coloured by ``array`` to ``png`` and check the image is not blank."""
+    """Render step ``t`` coloured by ``array`` to ``png`` and check the image is not blank.
+
+    ``reader`` is any source: the series, or a filter on it (the coherent threshold).
+    """
     reader.UpdatePipeline(t)
     data = reader.GetClientSideObject().GetOutputDataObject(0)
+    if data is None or data.GetNumberOfPoints() == 0:
+        raise CheckError(f"nothing to render at t={t!r}: the source has no points")
     values = vtk_to_numpy(data.GetPointData().GetArray(array)).astype(np.float64)
     if values.ndim > 1:
         values = np.linalg.norm(values, axis=1)
@@ -156,7 +179,7 @@ def render_check(reader, manifest, array, t, png):
     if hi <= lo:
         lo, hi = lo - 0.5, hi + 0.5
 
-    view = GetActiveViewOrCreate("RenderView")
+    view = CreateView("RenderView")
     view.ViewSize = list(RESOLUTION)
     view.Background = [c / 255.0 for c in BACKGROUND]
     try:
@@ -191,6 +214,7 @@ def render_check(reader, manifest, array, t, png):
     view.ResetCamera(False)
     Render(view)
     SaveScreenshot(png, view, ImageResolution=list(RESOLUTION), TransparentBackground=0)
+    Delete(view)
 
     image = vtkPNGReader()
     image.SetFileName(png)
@@ -224,6 +248,31 @@ def render_check(reader, manifest, array, t, png):
     return fraction, seen, len(probe), spread
 
 
+def coherent_threshold_check(reader, manifest, arrays, t, png):
+    """The coherent threshold keeps exactly the ``coherent == 1`` particles; render it."""
+    reader.UpdatePipeline(t)
+    full = reader.GetClientSideObject().GetOutputDataObject(0)
+    want = int(np.count_nonzero(vtk_to_numpy(full.GetPointData().GetArray("coherent")) == 1))
+    if want == 0:
+        raise CheckError(f"no particle has coherent == 1 at t={t!r}: nothing to threshold")
+    kept = Threshold(Input=reader)
+    kept.Scalars = ["POINTS", "coherent"]
+    kept.ThresholdMethod = "Between"
+    kept.LowerThreshold, kept.UpperThreshold = 1.0, 1.0
+    kept.UpdatePipeline(t)
+    out = kept.GetClientSideObject().GetOutputDataObject(0)
+    got = 0 if out is None else out.GetNumberOfPoints()
+    if got != want:
+        raise CheckError(
+            f"coherent threshold at t={t!r} keeps {got} particles, the data has {want} with "
+            "coherent == 1"
+        )
+    colour = "vorticity" if "vorticity" in arrays else "coherent"
+    result = render_check(kept, manifest, colour, t, png)
+    Delete(kept)
+    return want, colour, result
+
+
 def main(argv):
     """Check the output directory named on the command line."""
     parser = argparse.ArgumentParser(prog="pvcheck.py", description=__doc__.splitlines()[0])
@@ -239,12 +288,28 @@ def main(argv):
     reader, times = check_series(args.out, manifest, arrays)
     png = args.png or os.path.join(tempfile.mkdtemp(prefix="pvcheck_"), "check.png")
     fraction, seen, probed, spread = render_check(reader, manifest, args.array, times[-1], png)
+    extra = []
+    stem = os.path.splitext(png)[0]
+    if "vorticity" in arrays and args.array != "vorticity":
+        vpng = f"{stem}_vorticity.png"
+        f, k, m, _ = render_check(reader, manifest, "vorticity", times[-1], vpng)
+        extra.append(f"vorticity render: {100.0 * f:.1f}% particle pixels, {k}/{m} colours")
+    if "coherent" in arrays:
+        cpng = f"{stem}_coherent.png"
+        n_kept, colour, (f, k, m, _) = coherent_threshold_check(
+            reader, manifest, arrays, times[-1], cpng
+        )
+        extra.append(
+            f"coherent threshold keeps the {n_kept} coherent particles, its {colour} render: "
+            f"{100.0 * f:.1f}% particle pixels, {k}/{m} colours"
+        )
     version = servermanager.vtkSMProxyManager.GetParaViewSourceVersion().split()[-1]
     print(
         f"pvcheck: OK {manifest['case']}: ParaView {version} reads one series of {len(times)} "
         f"steps (t {times[0]:.6g}..{times[-1]:.6g}), {len(arrays)} stage arrays with one tuple "
         f"per particle on every step; {args.array} render: {100.0 * fraction:.1f}% particle "
         f"pixels, {seen}/{probed} map colours seen, pixel spread {spread:.0f} -> {png}"
+        + "".join(f"; {e}" for e in extra)
     )
 
 

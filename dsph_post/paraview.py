@@ -45,6 +45,14 @@ _DISC_STATUS_RGB = {
     2: (0.60, 0.31, 0.64),
     3: (0.89, 0.10, 0.11),
 }
+#: Codes of the ``coherent`` and ``coherent_high`` arrays (stage ``coherent``) and their labels.
+COHERENT_LABELS = {
+    "coherent": {-1: "not classified", 0: "incoherent", 1: "coherent"},
+    "coherent_high": {-1: "not classified", 0: "below high cut", 1: "above high cut"},
+}
+_COHERENT_RGB = {-1: (0.6, 0.6, 0.6), 0: (0.62, 0.76, 0.87), 1: (0.89, 0.10, 0.11)}
+#: Arrays that hold a magnitude (never negative) in a 3D run though named like vorticity.
+_MAGNITUDE_3D = ("vorticity",)
 #: Values accepted by ``threshold``.
 THRESHOLDS = ("flagged", "coherent")
 #: Integer arrays with at most this many distinct values in their range get a discrete map.
@@ -314,6 +322,8 @@ def color_spec(
     integer arrays spanning at most :data:`MAX_DISCRETE_VALUES` values are discrete; arrays
     with values of both signs (or named like vorticity) get a diverging map symmetric about
     zero; everything else a sequential map from the 0.5th to the 99.5th percentile.
+    ``coherent`` and ``coherent_high`` (1 coherent, 0 incoherent, -1 not classified) are
+    categorical with those labels; ``vorticity`` of a 3D run is a magnitude, so sequential.
 
     Parameters
     ----------
@@ -351,13 +361,17 @@ def color_spec(
     if name == "disc_status":
         labels = tuple((float(k), v, _DISC_STATUS_RGB[k]) for k, v in DISC_STATUS_LABELS.items())
         spec = ColorSpec("categorical", _CATEGORICAL, -1.0, 3.0, None, labels)
+    elif name in COHERENT_LABELS and is_int:
+        labels = tuple((float(k), v, _COHERENT_RGB[k]) for k, v in COHERENT_LABELS[name].items())
+        spec = ColorSpec("categorical", _CATEGORICAL, -1.0, 1.0, None, labels)
     elif is_int and hi - lo + 1 <= MAX_DISCRETE_VALUES:
         n = int(hi - lo) + 1
         spec = ColorSpec("discrete", _DISCRETE, lo - 0.5, hi + 0.5, n, (), is_stage)
     elif is_int:
         spec = ColorSpec("sequential", _SEQUENTIAL, lo, hi, None, (), is_stage)
     elif (ncomp == 1 or component is not None) and (
-        (lo < 0.0 < hi) or name.lower().startswith(_SIGNED_NAMES)
+        (lo < 0.0 < hi)
+        or (name.lower().startswith(_SIGNED_NAMES) and not (run.dim == 3 and name in _MAGNITUDE_3D))
     ):
         a = amax if amax > 0 else max(abs(lo), abs(hi), 1e-30)
         spec = ColorSpec("diverging", _DIVERGING, -a, a)
@@ -636,10 +650,11 @@ def _threshold(name, invert):
 
 
 if THRESHOLD:
-    # The other particles stay visible in light grey, as context (not drawn under the kept).
-    context = _particles(_threshold("others", True), POINT_RADIUS * 0.8)
+    # The other particles stay visible, small and paler than the middle of any colour map
+    # (Cool to Warm is 0.87 grey at 0), as context (not drawn under the kept).
+    context = _particles(_threshold("others", True), POINT_RADIUS * 0.6)
     context.ColorArrayName = ["POINTS", ""]
-    context.AmbientColor = context.DiffuseColor = [0.82, 0.82, 0.82]
+    context.AmbientColor = context.DiffuseColor = [0.93, 0.93, 0.93]
     shown = _threshold("%s kept" % THRESHOLD[0], False)
 else:
     shown = reader
