@@ -21,6 +21,13 @@ from dsph_post.errors import DsphPostError, InputError, SettingsError
 ROOT = Path(__file__).resolve().parents[1]
 PVCHECK = ROOT / ".ci" / "pvcheck.py"
 DISC = ["seq_len", "disc_count", "disc_first", "disc_sigma", "disc_threshold", "disc_status"]
+COHERENT = [
+    "wavelet_coeff",
+    "coherent",
+    "coherent_high",
+    "vorticity_coherent",
+    "vorticity_incoherent",
+]
 
 
 def _in_ci() -> bool:
@@ -69,7 +76,8 @@ def make_output(
     parts, pvd_rows = [], []
     arrays = {"discontinuities": list(DISC)}
     if coherent:
-        arrays["coherent_vorticity"] = ["coherent"]
+        arrays["vorticity"] = ["Vor", "vorticity"]
+        arrays["coherent"] = list(COHERENT)
     for i, t in enumerate(times):
         xz = np.vstack([np.array(wall), fluid + [0.3 * t, 0.0]])
         if dim == 2:
@@ -105,9 +113,27 @@ def make_output(
             "disc_status": status,
         }
         if coherent:
+            # as stages vorticity and coherent write them: NaN / -1 on boundary particles,
+            # the input's own Vor kept as Vor_input
+            cols["Vor_input"] = cols["Vor"]
+            vor_stage = np.full((n, 3), np.nan)
+            vor_stage[fluid_mask] = vor[fluid_mask]
+            cols["Vor"] = vor_stage
+            scalar = vor_stage[:, 1] if dim == 2 else np.linalg.norm(vor_stage, axis=1)
+            cols["vorticity"] = scalar
+            coeff = np.full(n, np.nan)
+            coeff[fluid_mask] = np.sin(fluid[:, 0] * 40.0) * np.exp(-fluid[:, 1] * 5.0)
+            cols["wavelet_coeff"] = coeff
             flag = np.full(n, -1, np.int8)
             flag[fluid_mask] = fluid[:, 0] > 0.3
+            flag[n_b] = -1  # one fluid particle the grid did not capture
             cols["coherent"] = flag
+            high = np.where(flag == 1, (np.arange(n) % 3 == 0).astype(np.int8), flag)
+            cols["coherent_high"] = high.astype(np.int8)
+            coh = np.where(flag == 1, scalar, 0.0)
+            coh[~fluid_mask] = np.nan
+            cols["vorticity_coherent"] = coh
+            cols["vorticity_incoherent"] = scalar - coh
         poly = vtkPolyData()
         vpts = vtkPoints()
         vpts.SetData(numpy_to_vtk(pts.astype(np.float32), deep=True))
@@ -354,3 +380,106 @@ def test_paraview_gui_runs_the_script(out2d: Path, tmp_path: Path, pvbatch):
     assert log.read_text() == "ok batch=False"
     assert not list(tmp_path.glob("**/Tank_*.png"))  # the GUI saves no frames
     assert _png_stats(shot)[0] > 0.02
+
+
+# --- the coherent stage's arrays (issue 9) ----------------------------------------------------
+
+
+def test_coherent_arrays_colour_rules(tmp_path: Path):
+    out = make_output(tmp_path / "o", coherent=True)
+    spec = {a: _settings(pv.write_view_script(out, array=a)) for a in ["coherent", "coherent_high"]}
+    for s in spec.values():
+        assert s["KIND"] == "categorical" and s["RANGE"] == [-1.0, 1.0]
+        assert [a[0] for a in s["ANNOTATIONS"]] == [-1.0, 0.0, 1.0]
+    assert [a[1] for a in spec["coherent"]["ANNOTATIONS"]] == [
+        "not classified",
+        "incoherent",
+        "coherent",
+    ]
+    for name in ("vorticity", "wavelet_coeff", "vorticity_coherent", "vorticity_incoherent"):
+        s = _settings(pv.write_view_script(out, array=name))
+        lo, hi = s["RANGE"]
+        assert s["KIND"] == "diverging" and lo == -hi and hi > 0 and np.isfinite(hi), name
+    vor = _settings(pv.write_view_script(out, array="Vor"))  # NaN on boundaries: ignored
+    assert vor["COMPONENT"] == "Magnitude" and vor["KIND"] == "sequential"
+    assert all(np.isfinite(vor["RANGE"]))
+    vor_in = _settings(pv.write_view_script(out, array="Vor_input:Y"))
+    assert vor_in["KIND"] == "diverging" and vor_in["PNG_PREFIX"] == "Tank_Vor_input_y"
+    # 3D: `vorticity` is |omega|, never negative: a sequential map, not half a diverging one
+    out3 = make_output(tmp_path / "o3", dim=3, coherent=True)
+    s3 = _settings(pv.write_view_script(out3, array="vorticity"))
+    assert s3["KIND"] == "sequential" and s3["RANGE"][0] >= 0.0
+    thr = _settings(pv.write_view_script(out, array="vorticity", threshold="coherent"))
+    assert thr["THRESHOLD"] == ["coherent", 1.0, 1.0]
+
+
+def test_pvcheck_renders_vorticity_and_the_coherent_threshold(tmp_path: Path, pvbatch):
+    out = make_output(tmp_path / "o", coherent=True)
+    png = tmp_path / "check.png"
+    proc = _pvcheck(out, pvbatch, "--png", str(png))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"{len(DISC) + 2 + len(COHERENT)} stage arrays" in proc.stdout
+    from dsph_post.io.vtp import read_vtp
+
+    _, arrays, _ = read_vtp(out / "vtp" / "Tank_0002.vtp")
+    n_coherent = int(np.count_nonzero(arrays["coherent"] == 1))
+    assert f"coherent threshold keeps the {n_coherent} coherent particles" in proc.stdout
+    assert "vorticity render" in proc.stdout
+    for suffix in ("_vorticity", "_coherent"):
+        fraction, colours = _png_stats(tmp_path / f"check{suffix}.png")
+        assert fraction > 0.005 and colours >= 5, (suffix, fraction, colours)
+
+
+def test_pvcheck_rejects_a_code_array_with_other_values(tmp_path: Path, pvbatch):
+    out = make_output(tmp_path / "o", coherent=True, times=(0.0,))
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader, vtkXMLPolyDataWriter
+
+    path = out / "vtp" / "Tank_0000.vtp"
+    reader = vtkXMLPolyDataReader()
+    reader.SetFileName(str(path))
+    reader.Update()
+    poly = reader.GetOutput()
+    bad = np.full(poly.GetNumberOfPoints(), 2, np.int8)  # 2 is no code of `coherent`
+    arr = numpy_to_vtk(bad, deep=True)
+    arr.SetName("coherent")
+    poly.GetPointData().RemoveArray("coherent")
+    poly.GetPointData().AddArray(arr)
+    writer = vtkXMLPolyDataWriter()
+    writer.SetFileName(str(path))
+    writer.SetInputData(poly)
+    assert writer.Write() == 1
+    proc = _pvcheck(out, pvbatch)
+    assert proc.returncode != 0
+    assert "array 'coherent' holds [2]" in proc.stderr, proc.stderr[-2000:]
+
+
+@pytest.mark.realdata
+def test_coherent_threshold_on_a_real_run(run2d: Path, tmp_path: Path, pvbatch):
+    """The real 2D run through every stage: the view script and pvcheck in ParaView."""
+    from dsph_post.pipeline import run_pipeline
+    from dsph_post.settings import Settings
+
+    out = tmp_path / "out"
+    result = run_pipeline(run2d, out, Settings(), parts="4-5")
+    assert result.counts()["done"] == 2
+    manifest = json.loads((out / "manifest.json").read_text())
+    listed = [a for names in manifest["arrays"].values() for a in names]
+    assert {"Vor", "vorticity", *COHERENT} <= set(listed)
+    script = pv.write_view_script(out, array="vorticity", threshold="coherent")
+    s = _settings(script)
+    assert s["KIND"] == "diverging" and s["THRESHOLD"] == ["coherent", 1.0, 1.0]
+    pngs = pv.run_view_script(script, tmp_path / "png")
+    assert [p.name for p in pngs] == [
+        "CaseOpenFtMove_vorticity_coherent_0004.png",
+        "CaseOpenFtMove_vorticity_coherent_0005.png",
+    ]
+    for png in pngs:
+        fraction, colours = _png_stats(png)
+        assert fraction > 0.05 and colours >= 20, (png, fraction, colours)
+    categorical = _settings(pv.write_view_script(out, array="coherent"))
+    assert categorical["KIND"] == "categorical"
+    proc = _pvcheck(out, pvbatch, "--png", str(tmp_path / "check.png"))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"{len(listed)} stage arrays" in proc.stdout or "stage arrays" in proc.stdout
+    assert "coherent threshold keeps the" in proc.stdout and "vorticity render" in proc.stdout
