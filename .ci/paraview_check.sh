@@ -8,7 +8,10 @@
 # Environment: DSPH_POST (the dsph-post to run, default .venv/bin/dsph-post), SAMPLE (the case
 # output directory to process, default sample_data/CaseSloshing_out), PVCHECK_OUT (where to
 # write the run's outputs, default a temp dir removed at exit), PVCHECK_PNG (where to keep the
-# check render, default inside that dir).
+# check render, default inside that dir), DSPH_DATA (the real DualSPHysics data, default
+# ../shared/dualsphysics: parts 4-5 of its real 2D run are checked the same way, and
+# `dsph-post paraview --array vorticity --threshold coherent --png` is run on them; missing
+# data fails the check in CI, CI=true, and is skipped elsewhere).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -65,3 +68,23 @@ run_pvbatch=(pvbatch)
 [ -n "${DISPLAY:-}" ] || run_pvbatch=(xvfb-run -a pvbatch)
 "${run_pvbatch[@]}" .ci/pvcheck.py "$OUT" --png "$PNG"
 echo "pvbatch check took $((SECONDS - start)) s"
+
+# The real 2D run (DualSPHysics v5.0, bi4: walls, a piston and floating bodies among the
+# particles): every stage, pvcheck, and the coherent-threshold view rendered by pvbatch.
+DATA="${DSPH_DATA:-../shared/dualsphysics}"
+REAL="$DATA/v5.0-CaseOpenFtMove_out"
+if [ ! -d "$REAL" ]; then
+  if [ "${CI:-}" = "true" ] || [ "${CI:-}" = "1" ]; then
+    echo "paraview_check: FAIL: real data $REAL missing (set DSPH_DATA)" >&2
+    exit 1
+  fi
+  echo "paraview_check: real data $REAL not found: real-run check skipped"
+  exit 0
+fi
+REAL_OUT="$OUT/real"
+start=$SECONDS
+echo "dsph-post run $REAL -o $REAL_OUT --parts 4-5"
+"$DSPH_POST" run "$REAL" -o "$REAL_OUT" --parts 4-5
+"${run_pvbatch[@]}" .ci/pvcheck.py "$REAL_OUT" --png "$REAL_OUT/pvcheck_disc_count.png"
+"$DSPH_POST" paraview "$REAL_OUT" --array vorticity --threshold coherent --png "$REAL_OUT/png"
+echo "real-run check took $((SECONDS - start)) s"
