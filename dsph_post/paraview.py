@@ -25,6 +25,7 @@ import functools
 import json
 import math
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -770,7 +771,10 @@ def _pvbatch_command() -> list[str]:
             "no display (DISPLAY is unset) and xvfb-run is missing, so pvbatch cannot render; "
             "install xvfb (apt-get install xvfb) or run under a display"
         )
-    return [xvfb, "-a", pvbatch]
+    # xvfb-run -a takes the first free display from 99 on, and two starting at once can
+    # race for the same one; a random starting number makes that unlikely.
+    start = random.randint(100, 30000)
+    return [xvfb, "-a", "-n", str(start), pvbatch]
 
 
 def run_view_script(
