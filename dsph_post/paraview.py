@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import os
 import shutil
@@ -35,9 +34,12 @@ import numpy as np
 
 from . import __version__
 from .errors import DsphPostError, InputError, SettingsError
+from .outputs import OutputFolder, open_output
+from .wavelets.fdr import STATUS_NAMES
 
-#: Codes of the ``disc_status`` array and their labels (shown on the colour bar).
-DISC_STATUS_LABELS = {-1: "not fluid", 0: "ok", 1: "too_short", 2: "degenerate", 3: "isolated"}
+#: Codes of the ``disc_status`` array and their labels (shown on the colour bar): the
+#: detector's own (dsph_post/wavelets/fdr.py), and the ``-1`` fill of non-fluid particles.
+DISC_STATUS_LABELS = {-1: "not fluid", **STATUS_NAMES}
 _DISC_STATUS_RGB = {
     -1: (0.6, 0.6, 0.6),
     0: (0.30, 0.69, 0.29),
@@ -60,57 +62,12 @@ _COMPONENTS = {"x": 0, "y": 1, "z": 2}
 _SIGNED_NAMES = ("vor", "vort", "omega")
 
 
-@dataclass(frozen=True)
-class RunOutput:
-    """What a ``dsph-post run`` output directory holds, read from its manifest.
-
-    Attributes
-    ----------
-    out_dir : Path
-        The output directory.
-    case : str
-        Case name; the series is ``out_dir / f"{case}.pvd"``.
-    dim : int
-        2 or 3.
-    data2d_posy : float or None
-        The y position of a 2D run's particles.
-    parts : list of dict
-        The manifest's parts, each with at least ``part``, ``time``, ``vtp``, ``n_particles``.
-    stage_arrays : dict of str to list of str
-        The point arrays each stage produced.
-    """
-
-    out_dir: Path
-    case: str
-    dim: int
-    data2d_posy: float | None
-    parts: list[dict]
-    stage_arrays: dict[str, list[str]]
-
-    @property
-    def pvd(self) -> Path:
-        """The ParaView collection file of the series."""
-        return self.out_dir / f"{self.case}.pvd"
-
-    @property
-    def manifest(self) -> Path:
-        """The manifest file."""
-        return self.out_dir / "manifest.json"
-
-    def vtp(self, part: dict) -> Path:
-        """Return the ``.vtp`` file of one part."""
-        return self.out_dir / part["vtp"]
-
-    def all_stage_arrays(self) -> list[str]:
-        """Every stage array name, in manifest order, without repeats."""
-        names: list[str] = []
-        for arrays in self.stage_arrays.values():
-            names.extend(a for a in arrays if a not in names)
-        return names
+#: What a ``dsph-post run`` output folder holds: the one model of it (dsph_post/outputs.py).
+RunOutput = OutputFolder
 
 
-def read_output(out_dir: str | Path) -> RunOutput:
-    """Read and check the manifest of a ``dsph-post run`` output directory.
+def read_output(out_dir: str | Path) -> OutputFolder:
+    """Open a ``dsph-post run`` output folder and check its series is complete.
 
     Parameters
     ----------
@@ -119,56 +76,16 @@ def read_output(out_dir: str | Path) -> RunOutput:
 
     Returns
     -------
-    RunOutput
+    OutputFolder
 
     Raises
     ------
     InputError
         When the directory, its ``manifest.json``, the ``.pvd`` or a part's ``.vtp`` is
-        missing, or the manifest lacks a required key.
+        missing, or the manifest lacks a required key
+        (:func:`dsph_post.outputs.open_output`, :meth:`OutputFolder.check_series`).
     """
-    out = Path(out_dir)
-    manifest = out / "manifest.json"
-    if not out.is_dir():
-        raise InputError(out, "not a directory; expected the output of `dsph-post run -o OUT`")
-    if not manifest.is_file():
-        raise InputError(out, "no manifest.json; is this the output of `dsph-post run -o OUT`?")
-    try:
-        data = json.loads(manifest.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(manifest, f"unreadable manifest: {exc}") from exc
-    if not isinstance(data, dict):
-        raise InputError(manifest, "manifest is not a JSON object")
-    for key in ("case", "dim", "parts", "arrays"):
-        if key not in data:
-            raise InputError(manifest, f"manifest has no {key!r}")
-    if data["dim"] not in (2, 3):
-        raise InputError(manifest, f"manifest 'dim' is {data['dim']!r}, expected 2 or 3")
-    parts = data["parts"]
-    if not isinstance(parts, list) or not parts:
-        raise InputError(manifest, "manifest lists no parts")
-    for i, part in enumerate(parts):
-        for key in ("part", "time", "vtp", "n_particles"):
-            if not isinstance(part, dict) or key not in part:
-                raise InputError(manifest, f"parts[{i}] has no {key!r}")
-    arrays = data["arrays"]
-    if not isinstance(arrays, dict) or not all(isinstance(v, list) for v in arrays.values()):
-        raise InputError(manifest, "manifest 'arrays' must map stage names to lists of arrays")
-    posy = data.get("data2d_posy")
-    result = RunOutput(
-        out_dir=out.resolve(),
-        case=str(data["case"]),
-        dim=int(data["dim"]),
-        data2d_posy=None if posy is None else float(posy),
-        parts=parts,
-        stage_arrays={str(k): [str(a) for a in v] for k, v in arrays.items()},
-    )
-    if not result.pvd.is_file():
-        raise InputError(result.pvd, "the series file named by the manifest's case is missing")
-    for part in parts:
-        if not result.vtp(part).is_file():
-            raise InputError(result.vtp(part), f"part {part['part']} listed in manifest is missing")
-    return result
+    return open_output(out_dir).check_series()
 
 
 def _vtp_reader(path: Path, arrays: list[str]):
@@ -249,7 +166,7 @@ def _estimate_spacing(run: RunOutput) -> float:
     from scipy.spatial import cKDTree
     from vtkmodules.util.numpy_support import vtk_to_numpy
 
-    extra = _manifest_extra(run)
+    extra = run.data
     for dp in (extra.get("dp"), (extra.get("constants") or {}).get("dp")):
         if isinstance(dp, (int, float)) and dp > 0:
             return float(dp)
@@ -263,10 +180,6 @@ def _estimate_spacing(run: RunOutput) -> float:
     d = dist[:, 1]
     d = d[d > 0]
     return float(np.median(d)) if d.size else 1.0
-
-
-def _manifest_extra(run: RunOutput) -> dict:
-    return json.loads(run.manifest.read_text(encoding="utf-8"))
 
 
 def _bounds(run: RunOutput) -> list[float]:

@@ -12,6 +12,8 @@ Outputs (METHOD.md section 7), all written atomically (temporary file, then rena
 
 A part that cannot be read is reported (``status = failed`` with the message) and the
 batch goes on; the caller decides the exit code. Inputs are only ever opened for reading.
+Readers of the folder (``plot``, ``paraview``, ``dsph_post.open_output``) open it through
+:mod:`dsph_post.outputs`, the one model of its files.
 """
 
 from __future__ import annotations
@@ -36,14 +38,12 @@ from .frame import FLUID, Frame
 from .io.atomic import atomic_path, write_text_atomic
 from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_only
 from .io.vtp import write_pvd, write_vtp
+from .outputs import MANIFEST, SUMMARY, load_manifest, series_file
 from .settings import BATCH_SECTIONS, Settings
 from .stages import PartContext, Stage, plan, run_stages
 from .timeline import RunTimeline
 
 log = logging.getLogger(__name__)
-
-MANIFEST = "manifest.json"
-SUMMARY = "summary.csv"
 
 
 @dataclass
@@ -128,21 +128,6 @@ def _check_out_dir(run: RunDir, out_dir: Path) -> None:
         raise SettingsError(
             f"output folder {out_dir} holds input files: choose another -o so inputs stay untouched"
         )
-
-
-def _load_manifest(out_dir: Path) -> dict[str, Any] | None:
-    path = out_dir / MANIFEST
-    if not path.is_file():
-        return None
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        log.warning("%s: unreadable manifest (%s); every part is recomputed", path, exc)
-        return None
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts", []), list):
-        log.warning("%s: not a dsph-post manifest; every part is recomputed", path)
-        return None
-    return manifest
 
 
 def _json_safe(value: Any) -> Any:
@@ -542,7 +527,7 @@ def run_pipeline(
         raise SettingsError(f"{out_dir}: -o names an existing file, not a folder")
     stage_names = [s.name for s in stages]
     identity = _identity(run, settings, stage_names)
-    old = _claim_out_dir(out_dir, _load_manifest(out_dir), identity, settings, force)
+    old = _claim_out_dir(out_dir, load_manifest(out_dir), identity, settings, force)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     earlier: dict[int, dict[str, Any]] = {}
@@ -698,10 +683,10 @@ def _write_series(
     pvd = None
     entries = [(r["time"], r["vtp"]) for r in done if r.get("vtp")]
     if settings.output.vtp and entries:
-        pvd = out_dir / f"{case}.pvd"
+        pvd = series_file(out_dir, case)
         write_pvd(pvd, entries)
     else:
-        (out_dir / f"{case}.pvd").unlink(missing_ok=True)  # it would list no file
+        series_file(out_dir, case).unlink(missing_ok=True)  # it would list no file
     rows = []
     for n in sorted(records):
         r = records[n]

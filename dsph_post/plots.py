@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -12,17 +11,10 @@ from .errors import InputError, SettingsError
 from .frame import FLUID
 from .io.atomic import atomic_path
 from .io.discover import discover
-from .pipeline import MANIFEST, process_part
-from .settings import Settings
+from .outputs import open_output
+from .pipeline import process_part
 from .stages import plan
 from .wavelets.fdr import STATUS_NAMES, WAVELET, inside_range, support_start
-
-
-def _settings_from(manifest: dict) -> Settings:
-    settings = Settings()
-    saved = manifest.get("settings", {})
-    settings.update({k: v for k, v in saved.items() if k in ("input", "discontinuities")})
-    return settings.validate()
 
 
 def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | None = None) -> Path:
@@ -42,18 +34,12 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
     import matplotlib.pyplot as plt
 
     out_dir = Path(out_dir)
-    manifest_path = out_dir / MANIFEST
-    if not manifest_path.is_file():
-        raise InputError(out_dir, "no manifest.json: not the output folder of 'dsph-post run'")
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("input"), str):
-        raise InputError(manifest_path, "not a dsph-post manifest (no 'input' run directory)")
-    settings = _settings_from(manifest)
+    folder = open_output(out_dir)
+    if not folder.input:
+        raise InputError(folder.manifest, "not a dsph-post manifest (no 'input' run directory)")
+    settings = folder.settings()
     run = discover(
-        manifest["input"],
+        folder.input,
         source=settings.input.source or None,
         merge_extra=settings.input.merge_extra,
         case=settings.input.case or None,
