@@ -157,3 +157,32 @@ def test_each_bi4_part_is_read_once_per_run(monkeypatch, tmp_path: Path):
     assert not counts
     dp.run(run, tmp_path / "out2", parts="3")
     assert counts["Part_0003.bi4"] == 1 and counts["Part_0004.bi4"] == 1
+
+
+def test_open_output_names_what_is_wrong(tmp_path: Path):
+    with pytest.raises(dp.InputError, match="not a directory"):
+        dp.open_output(tmp_path / "none")
+    with pytest.raises(dp.InputError, match="no manifest.json"):
+        dp.open_output(tmp_path)
+    (tmp_path / "manifest.json").write_text("{", encoding="utf-8")
+    with pytest.raises(dp.InputError, match=r"manifest\.json: unreadable manifest"):
+        dp.open_output(tmp_path)
+    (tmp_path / "manifest.json").write_text('{"case": "C", "dim": 2, "arrays": {}}')
+    with pytest.raises(dp.InputError, match="manifest has no 'parts'"):
+        dp.open_output(tmp_path)
+
+
+def test_a_failed_part_is_listed_apart_and_the_series_still_opens(tmp_path: Path):
+    run = tmp_path / "CaseSloshing_out"
+    shutil.copytree(SAMPLE / "data", run / "data")
+    shutil.copy(SAMPLE / "CaseSloshing.xml", run)
+    path = run / "data" / "Part_0002.bi4"
+    path.write_bytes(path.read_bytes()[:-100])  # particles cut short: found when read
+    result = dp.run(run, tmp_path / "out", parts="1-2", stages=["neighbours"])
+    assert result.counts() == {"done": 1, "skipped": 0, "failed": 1}
+    folder = dp.open_output(tmp_path / "out")
+    assert folder.numbers == [1] and [r["part"] for r in folder.failed] == [2]
+    assert folder.check_series() is folder
+    with pytest.raises(dp.InputError, match="part 2 is not a finished part.*it failed"):
+        folder.arrays(2)
+    assert list(folder.summary()["status"]) == ["done", "failed"]
