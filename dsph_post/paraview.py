@@ -8,7 +8,8 @@ series, colours the particles by an array with a colour map and range chosen fro
 optionally keeps only flagged or coherent particles, and for 2D runs looks along the y axis
 at the x-z plane. The same script runs in the GUI (``paraview --script=view_....py``: it
 only sets up the view) and in ``pvbatch`` (``pvbatch view_....py --png DIR``: one PNG per
-part).
+part). The script is the real Python file ``dsph_post/paraview_view.py`` (linted with the
+package) below a settings block written here.
 :func:`run_view_script` runs it with ``pvbatch``, through ``xvfb-run -a`` when there is no
 display.
 
@@ -454,7 +455,7 @@ def write_view_script(
         f"PNG_DIR = {png!r}",
     ]
     lines += [f"{k} = {v!r}" for k, v in settings.items()]
-    text = "\n".join(lines) + "\n" + _SCRIPT_BODY
+    text = "\n".join(lines) + "\n" + _script_body()
     compile(text, "view script", "exec")  # a bug here must never reach the user's ParaView
     path = run.out_dir / f"view_{settings['PNG_PREFIX']}.py"
     path.write_text(text, encoding="utf-8")
@@ -471,184 +472,15 @@ def _output_stem(case: str, name: str, component: str | None, threshold: str | N
     return "_".join(parts)
 
 
-_SCRIPT_BODY = r"""
-import os
-import sys
-
-import paraview.simple
-from paraview.simple import *  # noqa: F401,F403
-
-paraview.simple._DisableFirstRenderCameraReset()
+#: The view script's file; everything after this line of it is copied into each script.
+VIEW_TEMPLATE = Path(__file__).with_name("paraview_view.py")
+_END_OF_SETTINGS = "# --- end of settings ---\n"
 
 
-def _png_dir():
-    argv = list(getattr(sys, "argv", []) or [])
-    if "--png" in argv:
-        i = argv.index("--png")
-        if i + 1 >= len(argv):
-            raise SystemExit("--png needs a directory")
-        return argv[i + 1]
-    return PNG_DIR
-
-
-def _is_batch():
-    try:
-        from paraview.modules.vtkRemotingCore import vtkProcessModule
-    except ImportError:
-        return False
-    pm = vtkProcessModule.GetProcessModule()
-    return pm is not None and pm.GetProcessType() == vtkProcessModule.PROCESS_BATCH
-
-
-def _pvd():
-    # Prefer the series beside this script, so the output directory can be moved.
-    here = globals().get("__file__")
-    if here:
-        candidate = os.path.join(os.path.dirname(os.path.abspath(here)), PVD_NAME)
-        if os.path.isfile(candidate):
-            return candidate
-    if os.path.isfile(PVD_PATH):
-        return PVD_PATH
-    raise SystemExit("cannot find %s next to this script nor at %s" % (PVD_NAME, PVD_PATH))
-
-
-reader = PVDReader(registrationName=PVD_NAME, FileName=_pvd())
-times = list(reader.TimestepValues) if reader.TimestepValues else [0.0]
-scene = GetAnimationScene()
-scene.UpdateAnimationUsingDataTimeSteps()
-view = GetActiveViewOrCreate("RenderView")
-view.Background = [1.0, 1.0, 1.0]
-try:
-    view.UseColorPaletteForBackground = 0
-except AttributeError:
-    pass
-view.OrientationAxesVisibility = 1
-view.OrientationAxesLabelColor = [0.1, 0.1, 0.1]
-
-
-def _particles(source, radius):
-    display = Show(source, view)
-    display.SetRepresentationType("Point Gaussian")
-    display.ShaderPreset = "Plain circle"
-    display.GaussianRadius = radius
-    display.ScaleByArray = 0
-    return display
-
-
-def _threshold(name, invert):
-    out = Threshold(registrationName=name, Input=reader)
-    out.Scalars = ["POINTS", THRESHOLD[0]]
-    if THRESHOLD[2] is None:
-        out.ThresholdMethod = "Above Upper Threshold"
-        out.UpperThreshold = THRESHOLD[1]
-    else:
-        out.ThresholdMethod = "Between"
-        out.LowerThreshold, out.UpperThreshold = THRESHOLD[1], THRESHOLD[2]
-    out.Invert = 1 if invert else 0
-    return out
-
-
-if THRESHOLD:
-    # The other particles stay visible in light grey, as context (not drawn under the kept).
-    context = _particles(_threshold("others", True), POINT_RADIUS * 0.8)
-    context.ColorArrayName = ["POINTS", ""]
-    context.AmbientColor = context.DiffuseColor = [0.82, 0.82, 0.82]
-    shown = _threshold("%s kept" % THRESHOLD[0], False)
-else:
-    shown = reader
-display = _particles(shown, POINT_RADIUS)
-if COMPONENT is None:
-    ColorBy(display, ("POINTS", ARRAY))
-else:
-    ColorBy(display, ("POINTS", ARRAY, COMPONENT))
-lut = GetColorTransferFunction(ARRAY)
-if not lut.ApplyPreset(COLORMAP, True):
-    raise SystemExit("ParaView has no colour map preset named %r" % COLORMAP)
-lut.AutomaticRescaleRangeMode = "Never"
-lut.RescaleTransferFunction(RANGE[0], RANGE[1])
-lut.NanColor = [0.6, 0.6, 0.6]
-lut.UseBelowRangeColor = 1 if BELOW_RANGE_GREY else 0
-lut.BelowRangeColor = [0.6, 0.6, 0.6]
-if KIND == "categorical":
-    lut.InterpretValuesAsCategories = 1
-    lut.Annotations = [str(x) for pair in ANNOTATIONS for x in (repr(int(pair[0])), pair[1])]
-    lut.IndexedColors = [c for pair in ANNOTATIONS for c in pair[2]]
-elif KIND == "discrete":
-    lut.Discretize = 1
-    lut.NumberOfTableValues = N_VALUES
-GetOpacityTransferFunction(ARRAY).RescaleTransferFunction(RANGE[0], RANGE[1])
-display.SetScalarBarVisibility(view, True)
-bar = GetScalarBar(lut, view)
-bar.Title = TITLE
-bar.ComponentTitle = ""
-bar.TitleColor = bar.LabelColor = [0.1, 0.1, 0.1]
-bar.TitleFontSize = 18
-bar.LabelFontSize = 16
-bar.WindowLocation = "Any Location"
-bar.Orientation = "Vertical"
-bar.Position = [0.90, 0.12]
-bar.ScalarBarLength = 0.7
-if KIND == "discrete":
-    bar.AutomaticLabelFormat = 0
-    bar.LabelFormat = "%.0f"
-    bar.RangeLabelFormat = "%.0f"
-    bar.AddRangeLabels = 0
-    bar.UseCustomLabels = 1
-    step = max(1, N_VALUES // 8)
-    bar.CustomLabels = [RANGE[0] + 0.5 + i for i in range(0, N_VALUES, step)]
-
-clock = AnnotateTime(registrationName="time")
-clock.Format = CASE + "   t = {time:.4f} s" + ("   (x-z plane)" if DIM == 2 else "")
-clock_display = Show(clock, view)
-clock_display.Color = [0.1, 0.1, 0.1]
-clock_display.FontSize = 16
-clock_display.WindowLocation = "Upper Left Corner"
-
-scene.AnimationTime = times[0]
-if _is_batch():
-    view.ViewSize = RESOLUTION  # the GUI keeps its window's size
-view.Update()
-info = reader.GetDataInformation().GetBounds()
-center = [0.5 * (info[0] + info[1]), 0.5 * (info[2] + info[3]), 0.5 * (info[4] + info[5])]
-size = max(info[1] - info[0], info[3] - info[2], info[5] - info[4], 1e-9)
-if DIM == 2:
-    # Look along +y at the x-z plane: x to the right, z up, no perspective.
-    view.CameraParallelProjection = 1
-    view.CameraFocalPoint = center
-    view.CameraPosition = [center[0], center[1] - 5.0 * size, center[2]]
-    view.CameraViewUp = [0.0, 0.0, 1.0]
-    view.InteractionMode = "2D"
-    view.OrientationAxesVisibility = 0  # it would sit on the tank; the title says x-z
-else:
-    view.CameraFocalPoint = center
-    view.CameraPosition = [center[0] + 1.2 * size, center[1] - 1.8 * size, center[2] + 1.0 * size]
-    view.CameraViewUp = [0.0, 0.0, 1.0]
-if DIM == 2:
-    # Fit the x-z extent in the left 85 % of the image; the colour bar takes the rest.
-    width, height = view.ViewSize if min(view.ViewSize) > 0 else RESOLUTION
-    aspect = float(width) / height
-    dx, dz = info[1] - info[0], info[5] - info[4]
-    scale = 0.5 * max(dz, dx / (0.85 * aspect), 1e-9) * 1.08 + POINT_RADIUS
-    view.CameraParallelScale = scale
-    shift = 0.075 * 2.0 * scale * aspect
-    view.CameraFocalPoint = [center[0] + shift, center[1], center[2]]
-    view.CameraPosition = [center[0] + shift, center[1] - 5.0 * size, center[2]]
-else:
-    view.ResetCamera(False)
-Render(view)
-
-png_dir = _png_dir()
-if png_dir and _is_batch():
-    os.makedirs(png_dir, exist_ok=True)
-    for i, t in enumerate(times):
-        scene.AnimationTime = t
-        part = PARTS[i] if i < len(PARTS) else i
-        name = os.path.join(png_dir, "%s_%04d.png" % (PNG_PREFIX, part))
-        SaveScreenshot(name, view, ImageResolution=RESOLUTION, TransparentBackground=0)
-    print("wrote %d PNG(s) to %s" % (len(times), png_dir))
-elif png_dir:
-    print("PNG output needs pvbatch; the view is set up, not saved")
-"""
+def _script_body() -> str:
+    """The view script after its settings block (dsph_post/paraview_view.py)."""
+    text = VIEW_TEMPLATE.read_text(encoding="utf-8")
+    return text.split(_END_OF_SETTINGS, 1)[1]
 
 
 def _pvbatch_command() -> list[str]:
