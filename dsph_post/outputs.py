@@ -47,7 +47,9 @@ def _parse_manifest(path: Path) -> dict[str, Any]:
     """The manifest's JSON object, or :class:`InputError` naming what is wrong."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"unreadable manifest: not valid JSON ({exc})") from exc
+    except (OSError, UnicodeDecodeError) as exc:
         raise InputError(path, f"unreadable manifest: {exc}") from exc
     if not isinstance(data, dict):
         raise InputError(path, "manifest is not a JSON object")

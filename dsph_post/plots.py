@@ -110,19 +110,8 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
 
 
 def _run_manifest(out_dir: Path) -> dict:
-    """The manifest of a ``dsph-post run`` output folder; InputError naming the folder."""
-    manifest_path = out_dir / MANIFEST
-    if not out_dir.is_dir():
-        raise InputError(out_dir, "no such folder")
-    if not manifest_path.is_file():
-        raise InputError(out_dir, "no manifest.json: not the output folder of 'dsph-post run'")
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts"), list):
-        raise InputError(manifest_path, "not a dsph-post manifest (no 'parts' list)")
-    return manifest
+    """The manifest of a ``dsph-post run`` output folder (:func:`open_output` checks it)."""
+    return open_output(out_dir).data
 
 
 def _done_parts(manifest: dict) -> list[dict]:
@@ -369,15 +358,7 @@ def plot_coherent(out_dir: str | Path, part: int, png: str | Path | None = None)
     from .io.vtp import read_vtp
 
     out_dir = Path(out_dir)
-    manifest_path = out_dir / MANIFEST
-    if not manifest_path.is_file():
-        raise InputError(out_dir, "no manifest.json: not the output folder of 'dsph-post run'")
-    try:
-        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(manifest_path, f"not valid JSON: {exc}") from exc
-    if not isinstance(manifest, dict) or not isinstance(manifest.get("parts"), list):
-        raise InputError(manifest_path, "not a dsph-post manifest (no 'parts' list)")
+    manifest = _run_manifest(out_dir)
     arrays = manifest.get("arrays") if isinstance(manifest.get("arrays"), dict) else {}
     produced = {a for names in arrays.values() if isinstance(names, list) for a in names}
     missing = [a for a in COHERENT_PLOT_ARRAYS if a not in produced]
