@@ -325,6 +325,23 @@ def plot_movement_cmd(out_dir: Path, parts: str | None, png: Path | None) -> Non
     click.echo(plot_movement(out_dir, parts, png))
 
 
+class _ThresholdChoice(click.Choice):
+    """The stages' named selections (``Stage.thresholds``), looked up when parsed."""
+
+    def __init__(self) -> None:
+        super().__init__([])
+
+    @property
+    def choices(self):
+        from .stages import thresholds
+
+        return list(thresholds())
+
+    @choices.setter
+    def choices(self, value) -> None:
+        pass
+
+
 @main.command()
 @click.argument("out_dir", type=click.Path(path_type=Path))
 @click.option(
@@ -336,7 +353,7 @@ def plot_movement_cmd(out_dir: Path, parts: str | None, png: Path | None) -> Non
 @click.option("--colormap", default=None, help="ParaView colour map preset (default by array).")
 @click.option(
     "--threshold",
-    type=click.Choice(["flagged", "coherent"]),
+    type=_ThresholdChoice(),
     default=None,
     help="Show only flagged (disc_count >= 1) or coherent particles.",
 )

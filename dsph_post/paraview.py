@@ -57,8 +57,6 @@ COHERENT_LABELS = {
 _COHERENT_RGB = {-1: (0.6, 0.6, 0.6), 0: (0.62, 0.76, 0.87), 1: (0.89, 0.10, 0.11)}
 #: Arrays that hold a magnitude (never negative) in a 3D run though named like vorticity.
 _MAGNITUDE_3D = ("vorticity",)
-#: Values accepted by ``threshold``.
-THRESHOLDS = ("flagged", "coherent")
 #: Integer arrays with at most this many distinct values in their range get a discrete map.
 MAX_DISCRETE_VALUES = 16
 #: Fill value of integer stage arrays on particles a stage does not cover.
@@ -303,12 +301,12 @@ def _threshold(run: RunOutput, threshold: str | None, arrays: dict) -> tuple | N
     """Check a threshold request against the manifest; return (array, lower, upper) kept."""
     if threshold is None:
         return None
-    if threshold not in THRESHOLDS:
-        raise SettingsError(f"threshold {threshold!r}: use one of {', '.join(THRESHOLDS)}")
-    name, lower, upper = {
-        "flagged": ("disc_count", 1.0, None),
-        "coherent": ("coherent", 1.0, 1.0),
-    }[threshold]
+    from .stages import thresholds
+
+    known = thresholds()  # the stages' own selections (Stage.thresholds)
+    if threshold not in known:
+        raise SettingsError(f"threshold {threshold!r}: use one of {', '.join(known)}")
+    name, lower, upper = known[threshold]
     if name not in run.all_stage_arrays():
         have = ", ".join(run.all_stage_arrays()) or "none"
         raise SettingsError(

@@ -84,3 +84,13 @@ def test_declared_stats_cover_what_the_stages_return(tmp_path):
     ctx = run_stages(PartContext(scene.frames[0], scene.constants, Settings()), plan(None))
     declared = {s for stage in plan(None) for s in stage.stats}
     assert set(ctx.stats) <= declared
+
+
+def test_threshold_selections_come_from_the_stages():
+    from dsph_post.stages import thresholds
+
+    known = thresholds()
+    assert known == {"flagged": ("disc_count", 1.0, None), "coherent": ("coherent", 1.0, 1.0)}
+    for stage in registry().values():
+        for name, array, _, _ in stage.thresholds:
+            assert array in stage.arrays, (stage.name, name)

@@ -112,6 +112,9 @@ class Stage:
     reads_adjacent : bool
         It reads the parts around its own through ``ctx.timeline``, so their files are
         part of its inputs (a changed next part re-runs it).
+    thresholds : tuple of (name, array, lower, upper)
+        Named selections of its particles for viewers (``dsph-post paraview --threshold
+        NAME`` keeps ``lower <= array <= upper``; ``upper`` None: no upper bound).
     """
 
     name: str
@@ -122,6 +125,7 @@ class Stage:
     options: type | None = None
     stats: tuple[str, ...] = ()
     reads_adjacent: bool = False
+    thresholds: tuple[tuple[str, str, float, float | None], ...] = ()
 
 
 _REGISTRY: dict[str, Stage] = {}
@@ -135,6 +139,11 @@ def registry() -> dict[str, Stage]:
             stage: Stage = module.STAGE
             _REGISTRY[stage.name] = stage
     return dict(_REGISTRY)
+
+
+def thresholds() -> dict[str, tuple[str, float, float | None]]:
+    """Every stage's named particle selections: ``{name: (array, lower, upper)}``."""
+    return {t[0]: t[1:] for stage in registry().values() for t in stage.thresholds}
 
 
 def plan(requests: Iterable[str] | None = None) -> list[Stage]:

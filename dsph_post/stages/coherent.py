@@ -153,6 +153,7 @@ STAGE = Stage(
     ),
     run=run,
     options=CoherentOptions,
+    thresholds=(("coherent", "coherent", 1.0, 1.0),),
     stats=(
         "coherent_iterations",
         "high_cut",

@@ -226,6 +226,7 @@ STAGE = Stage(
     arrays=("seq_len", "disc_count", "disc_first", "disc_sigma", "disc_threshold", "disc_status"),
     run=run,
     options=DiscontinuityOptions,
+    thresholds=(("flagged", "disc_count", 1.0, None),),
     stats=(
         "n_disc",
         "pct_disc",
