@@ -40,6 +40,7 @@ from __future__ import annotations
 import bisect
 import logging
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -352,6 +353,22 @@ def _not_particle_note(series: Series) -> str:
     }[series.fmt]
 
 
+def _file_kind(path: Path) -> str:
+    """What a path that is not a regular file is: ``a folder``, ``a FIFO (named pipe)``..."""
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        return f"not readable ({exc.strerror})"
+    kinds = (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISSOCK, "a socket"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+    )
+    return next((what for test, what in kinds if test(mode)), "not a regular file")
+
+
 def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     groups: dict[tuple[str, str], dict[int, Path]] = {}
     for path in sorted(folder.iterdir()):
@@ -361,10 +378,11 @@ def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
         if path.is_symlink() and not path.exists():
             warnings.append(f"{path}: a broken symbolic link, left out")
             continue
-        if not path.is_file():
-            continue
         m = PART_NAME.match(path.stem)
         if not m or NOT_PARTS.match(path.stem):
+            continue
+        if not path.is_file():  # never opened: a FIFO would block the read
+            warnings.append(f"{path}: named like a part but {_file_kind(path)}, left out")
             continue
         groups.setdefault((m.group("prefix"), fmt), {})[int(m.group("num"))] = path
     series = [Series(folder, prefix, fmt, files) for (prefix, fmt), files in groups.items()]
@@ -588,6 +606,8 @@ def discover(
     if not path.exists():
         raise InputError(path, "no such file or directory")
     warnings: list[str] = []
+    if not path.is_file() and not path.is_dir():
+        raise InputError(path, f"{_file_kind(path)}, not a part file or a folder")
     if path.is_file():
         reader_for(path)  # fails early on a file that is not a part
         root = path.parent
