@@ -20,6 +20,9 @@ import hashlib
 import json
 import logging
 import math
+import os
+import signal
+import sys
 import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -33,8 +36,9 @@ import pandas as pd
 from . import __version__
 from .errors import InputError, SettingsError
 from .frame import FLUID
-from .io.atomic import atomic_path, write_text_atomic
+from .io.atomic import atomic_path, remove_stale_temporaries, write_text_atomic
 from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_only
+from .io.lock import lock_folder
 from .io.vtp import write_pvd, write_vtp
 from .settings import BATCH_SECTIONS, Settings
 from .stages import PartContext, Stage, plan, run_stages
@@ -469,11 +473,63 @@ def _sweep(out_dir: Path, records: dict[int, dict[str, Any]]) -> None:
                     path.unlink()
 
 
-def _ignore_sigint() -> None:
-    """Worker initialiser: Ctrl-C reaches the whole process group; the main process decides."""
-    import signal
+#: In a worker: the batch's main process, and whether a part is being computed.
+_WORKER = {"parent": 0, "busy": False}
 
+
+class _ParentGone(BaseException):
+    """Raised in a worker whose main process died: the part is abandoned."""
+
+
+def _worker_sigterm(signum, frame) -> None:
+    """Worker SIGTERM: ignored while the main process lives (it decides), else exit.
+
+    The kernel sends it when the parent dies (``PR_SET_PDEATHSIG``). A part being
+    computed is abandoned by an exception, so its temporary files are removed; an idle
+    worker exits at once.
+    """
+    if os.getppid() == _WORKER["parent"]:
+        return
+    if _WORKER["busy"]:
+        raise _ParentGone()
+    os._exit(128 + signal.SIGTERM)
+
+
+def _worker_init(parent: int) -> None:
+    """Worker initialiser: Ctrl-C and SIGTERM are the main process's; die with it.
+
+    ``parent`` is the main process's PID (0: the parent this worker has at start).
+
+    Ctrl-C reaches the whole process group, so workers ignore SIGINT. On Linux the kernel
+    sends SIGTERM to the worker when its parent dies (``prctl(PR_SET_PDEATHSIG)``): after a
+    ``kill -9`` of the batch its workers stopped writing and blocked, but lived on.
+    """
+    _WORKER["parent"] = parent or os.getppid()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_sigterm)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the check below
+            pass
+    if os.getppid() != _WORKER["parent"]:  # the parent died before prctl
+        _worker_sigterm(signal.SIGTERM, None)
+
+
+def _compute_in_worker(*args) -> dict[str, Any]:
+    """:func:`compute_part` in a worker, which exits if the main process has died."""
+    if os.getppid() != _WORKER["parent"]:  # where no PR_SET_PDEATHSIG exists
+        os._exit(128 + signal.SIGTERM)
+    _WORKER["busy"] = True
+    try:
+        return compute_part(*args)
+    except _ParentGone:
+        os._exit(128 + signal.SIGTERM)
+    finally:
+        _WORKER["busy"] = False
 
 
 def run_pipeline(
@@ -532,10 +588,29 @@ def run_pipeline(
     entries = run.select(parts)
     if out_dir.exists() and not out_dir.is_dir():
         raise SettingsError(f"{out_dir}: -o names an existing file, not a folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # One batch at a time in a folder (docs/outputs.md): two at once mixed their results.
+    lock = lock_folder(out_dir)
+    try:
+        return _run_locked(
+            run, out_dir, settings, stages, entries, force, on_part, on_start, lock, start
+        )
+    finally:
+        lock.release()
+
+
+def _run_warnings(run: RunDir, entries: list[PartEntry]) -> list[str]:
+    """The run's warnings but those a selected part's failure repeats (one message each)."""
+    failing = {str(InputError(e.path, e.problem)) for e in entries if e.problem}
+    return [w for w in run.warnings if w not in failing]
+
+
+def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_start, lock, start):
+    """The batch of :func:`run_pipeline`, once it holds the output folder's lock."""
+    remove_stale_temporaries(out_dir, *(out_dir / name for name in _OWNED_DIRS))
     stage_names = [s.name for s in stages]
     identity = _identity(run, settings, stage_names)
     old = _claim_out_dir(out_dir, _load_manifest(out_dir), identity, settings, force)
-    out_dir.mkdir(parents=True, exist_ok=True)
 
     earlier: dict[int, dict[str, Any]] = {}
     if old is not None:
@@ -560,7 +635,7 @@ def run_pipeline(
         "settings_fingerprint": identity["settings_fingerprint"],
         "stages": stage_names,
         "arrays": {s.name: list(s.arrays) for s in stages},
-        "warnings": list(run.warnings),
+        "warnings": _run_warnings(run, entries) + ([lock.note] if lock.note else []),
         "parts": [],
     }
     # Parts of an earlier batch that this one does not touch stay in the series.
@@ -653,9 +728,14 @@ def run_pipeline(
 
 def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with) -> None:
     """Compute ``todo`` in ``jobs`` worker processes; on an interrupt keep what finished."""
-    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_ignore_sigint)
+    import multiprocessing
+
+    # A forked worker's parent is this process; a spawned or forkserver one's is its own
+    # parent, which it records at start (0).
+    parent = os.getpid() if multiprocessing.get_start_method() == "fork" else 0
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init, initargs=(parent,))
     futures = [
-        pool.submit(compute_part, run, entry, inputs, settings, stages, out_dir)
+        pool.submit(_compute_in_worker, run, entry, inputs, settings, stages, out_dir)
         for entry, inputs in todo
     ]
     collected: set[int] = set()

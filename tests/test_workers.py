@@ -1,0 +1,142 @@
+"""``--jobs`` workers end with their batch, however it ends (issue 13; real processes).
+
+After ``kill -9`` (or a SIGTERM with no handler) of the main process, the workers went on
+writing, then blocked, still alive 30 s later. They now get SIGTERM when their parent
+dies (``PR_SET_PDEATHSIG`` on Linux; a parent check before each part elsewhere), abandon
+the part (its temporary files removed) and exit.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from test_output_folder import CASE, ROOT, manifest_done
+
+#: How long the workers may outlive their parent.
+GRACE = 15.0
+
+
+@pytest.fixture()
+def run_all(run2d: Path, tmp_path: Path) -> Path:
+    """Every part of the real 2D run (about 20 s of work with two workers)."""
+    dst = tmp_path / f"{CASE}_out"
+    shutil.copytree(run2d / "data", dst / "data")
+    shutil.copy(run2d / f"{CASE}.xml", dst)
+    return dst
+
+
+def children(pid: int) -> list[int]:
+    """The live child processes of ``pid`` (from /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2 :].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(entry.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    """True for a process that runs (a zombie waiting for its reaper has ended)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+def start_batch(args: list, cwd: Path, handler: bool = True) -> subprocess.Popen:
+    """The CLI in a process of its own; ``handler=False``: SIGTERM kills it outright."""
+    code = "from dsph_post.cli import main; main()"
+    if not handler:  # the library used from a script that installs no SIGTERM handler
+        code = (
+            "import signal, sys\n"
+            "from dsph_post.pipeline import run_pipeline\n"
+            "from dsph_post.settings import Settings\n"
+            "s = Settings(); s.run.jobs = 2\n"
+            "run_pipeline(sys.argv[1], sys.argv[2], s)\n"
+        )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen(
+        [sys.executable, "-c", code, *[str(a) for a in args]],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=cwd,
+    )
+
+
+def wait_for_workers_and_a_part(proc: subprocess.Popen, out: Path) -> list[int]:
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        assert proc.poll() is None, proc.stderr.read()
+        workers = children(proc.pid)
+        try:
+            done = manifest_done(out)
+        except (OSError, ValueError, KeyError):
+            done = []
+        if len(workers) >= 2 and done:
+            return workers
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail("no worker or no finished part in time")
+
+
+def assert_workers_end(workers: list[int]) -> None:
+    end = time.monotonic() + GRACE
+    while time.monotonic() < end and any(alive(w) for w in workers):
+        time.sleep(0.1)
+    left = [w for w in workers if alive(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)  # the test cleans up after a failure
+    assert not left, f"worker(s) {left} still alive {GRACE:g} s after their parent died"
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM without handler"])
+def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how: str):
+    out = tmp_path / "out"
+    if how == "SIGKILL":
+        proc = start_batch(["run", run_all, "-o", out, "-j", "2"], tmp_path)
+    else:
+        proc = start_batch([run_all, out], tmp_path, handler=False)
+    try:
+        workers = wait_for_workers_and_a_part(proc, out)
+        proc.send_signal(signal.SIGKILL if how == "SIGKILL" else signal.SIGTERM)
+        proc.wait(timeout=30)
+        assert proc.returncode == -(signal.SIGKILL if how == "SIGKILL" else signal.SIGTERM)
+        assert_workers_end(workers)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # what the dead batch left is cleaned by the next one (tests/test_lock.py); here the
+    # workers that abandoned their part removed its temporary files
+    assert not [p for p in out.rglob("*.tmp") if not p.name.startswith((".manifest", ".summary"))]
+
+
+def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(run_all: Path, tmp_path: Path):
+    out = tmp_path / "out"
+    proc = start_batch(["run", run_all, "-o", out, "-j", "2"], tmp_path)
+    try:
+        workers = wait_for_workers_and_a_part(proc, out)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 143, err
+        assert "interrupted (SIGTERM)" in err and "Traceback" not in err
+        assert_workers_end(workers)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert not list(out.rglob("*.tmp"))
