@@ -478,25 +478,23 @@ _WORKER = {"parent": 0, "busy": False}
 
 
 class _ParentGone(BaseException):
-    """Raised in a worker whose main process died: the part is abandoned."""
+    """Raised in a worker told to stop (its main process died): the part is abandoned."""
 
 
 def _worker_sigterm(signum, frame) -> None:
-    """Worker SIGTERM: ignored while the main process lives (it decides), else exit.
+    """Worker SIGTERM (sent by the kernel when the parent dies, or by anyone): exit.
 
-    The kernel sends it when the parent dies (``PR_SET_PDEATHSIG``). A part being
-    computed is abandoned by an exception, so its temporary files are removed; an idle
-    worker exits at once.
+    A part being computed is abandoned by an exception, so its temporary files are
+    removed; an idle worker exits at once. (A SIGTERM to the main process alone stops
+    the batch there: the parts running in workers finish and are kept.)
     """
-    if os.getppid() == _WORKER["parent"]:
-        return
     if _WORKER["busy"]:
         raise _ParentGone()
     os._exit(128 + signal.SIGTERM)
 
 
 def _worker_init(parent: int) -> None:
-    """Worker initialiser: Ctrl-C and SIGTERM are the main process's; die with it.
+    """Worker initialiser: Ctrl-C is the main process's; die with it.
 
     ``parent`` is the main process's PID (0: the parent this worker has at start).
 
@@ -707,6 +705,14 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     except Terminated:
         interrupted = "SIGTERM"
     finally:
+        if interrupted:
+            # A signal between a part's record and its outcome (in finish): the part is
+            # saved, so it is counted (the message says how many were saved).
+            reported = {o.part for o in outcomes}
+            for n in sorted(set(records) - reported - set(kept)):
+                r = records[n]
+                status = "failed" if r.get("status") == "failed" else "done"
+                outcomes.append(PartOutcome(n, status, r.get("error", ""), r.get("summary", {})))
         # Whatever happened, the folder's series and summary describe what it holds.
         _sweep(out_dir, records)
         save_manifest()
