@@ -19,6 +19,8 @@ from pathlib import Path
 import pytest
 from test_output_folder import CASE, ROOT, manifest_done
 
+from dsph_post.io.atomic import remove_stale_temporaries
+
 #: How long the workers may outlive their parent.
 GRACE = 15.0
 
@@ -121,9 +123,13 @@ def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how:
     finally:
         if proc.poll() is None:
             proc.kill()
-    # what the dead batch left is cleaned by the next one (tests/test_lock.py); here the
-    # workers that abandoned their part removed its temporary files
-    assert not [p for p in out.rglob("*.tmp") if not p.name.startswith((".manifest", ".summary"))]
+    # A worker that abandons its part removes its temporary files; one stopped in the few
+    # bytecodes between creating a file and guarding it (or the killed main process) may
+    # leave one, which must carry a dead process's name, so the next batch removes it.
+    folders = [out, out / "vtp", out / "parts"]
+    left = sorted(out.rglob("*.tmp"))
+    assert sorted(remove_stale_temporaries(*folders)) == left
+    assert not list(out.rglob("*.tmp"))
 
 
 def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(run_all: Path, tmp_path: Path):
