@@ -49,8 +49,10 @@ def test_a_failed_part_is_reported_once(odd_run: Path, tmp_path: Path):
     assert len(lines) == 1, res.output
     assert lines[0].startswith("dsph-post: part 0001 failed: ")
     assert "truncated" in lines[0]
-    # a damaged part that is not selected is still a warning (it is not a failure)
+    # a damaged part that is not selected is not a failure: discovery reads only its header
+    # values (one read per part, issue 11), so damage in its particle data shows only when
+    # it is processed; damage discovery does see is a warning, never a second message
     res = invoke("run", odd_run, "-o", tmp_path / "other", "--parts", "0", "--stages", "neighbours")
     assert res.exit_code == 0, res.output
     lines = [line for line in res.output.splitlines() if "Part_0001.bi4" in line]
-    assert len(lines) == 1 and lines[0].startswith("dsph-post: warning: "), res.output
+    assert len(lines) <= 1 and all(x.startswith("dsph-post: warning: ") for x in lines), res.output
