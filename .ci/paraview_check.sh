@@ -66,7 +66,20 @@ echo "dsph-post run $SAMPLE -o $OUT"
 start=$SECONDS
 run_pvbatch=(pvbatch)
 [ -n "${DISPLAY:-}" ] || run_pvbatch=(xvfb-run -a pvbatch)
-"${run_pvbatch[@]}" .ci/pvcheck.py "$OUT" --png "$PNG"
+# pvbatch under a fresh Xvfb can abort while probing OpenGL on a loaded machine (SIGABRT,
+# exit 134); start it once more then, as dsph_post.paraview.run_pvbatch does.
+pvbatch_retry() {
+  local rc=0
+  "${run_pvbatch[@]}" "$@" || rc=$?
+  if [ "$rc" -eq 134 ] || [ "$rc" -eq 139 ]; then
+    echo "pvbatch crashed (exit $rc); starting it once more"
+    sleep 1
+    rc=0
+    "${run_pvbatch[@]}" "$@" || rc=$?
+  fi
+  return "$rc"
+}
+pvbatch_retry .ci/pvcheck.py "$OUT" --png "$PNG"
 echo "pvbatch check took $((SECONDS - start)) s"
 
 # The real 2D run (DualSPHysics v5.0, bi4: walls, a piston and floating bodies among the
@@ -85,6 +98,6 @@ REAL_OUT="$OUT/real"
 start=$SECONDS
 echo "dsph-post run $REAL -o $REAL_OUT --parts 4-5"
 "$DSPH_POST" run "$REAL" -o "$REAL_OUT" --parts 4-5
-"${run_pvbatch[@]}" .ci/pvcheck.py "$REAL_OUT" --png "$REAL_OUT/pvcheck_disc_count.png"
+pvbatch_retry .ci/pvcheck.py "$REAL_OUT" --png "$REAL_OUT/pvcheck_disc_count.png"
 "$DSPH_POST" paraview "$REAL_OUT" --array vorticity --threshold coherent --png "$REAL_OUT/png"
 echo "real-run check took $((SECONDS - start)) s"

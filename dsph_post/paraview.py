@@ -29,6 +29,7 @@ import random
 import shutil
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -519,6 +520,25 @@ def _pvbatch_command() -> list[str]:
     return [xvfb, "-a", "-n", str(start), pvbatch]
 
 
+#: pvbatch's exit codes when it aborts or crashes (SIGABRT, SIGSEGV; by the shell or not).
+_CRASH_CODES = (134, 139, -6, -11)
+
+
+def run_pvbatch(cmd: list[str], timeout: float | None) -> subprocess.CompletedProcess:
+    """Run a pvbatch command line, once more if pvbatch crashed while starting to render.
+
+    Under load, pvbatch under a fresh Xvfb sometimes aborts while it probes the OpenGL
+    context (SIGABRT in vtkPVRenderingCapabilitiesInformation, measured on this machine
+    with other jobs running) and then works when started again; any other failure is
+    returned as it is.
+    """
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    if proc.returncode in _CRASH_CODES and "Signal: SIG" in (proc.stderr or ""):
+        time.sleep(1.0)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+    return proc
+
+
 def run_view_script(
     script: str | Path, png_dir: str | Path | None = None, timeout: float | None = 3600
 ) -> list[Path]:
@@ -554,7 +574,7 @@ def run_view_script(
         before = {p: p.stat().st_mtime_ns for p in png.glob("*.png")}
         cmd += ["--png", str(png)]
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+        proc = run_pvbatch(cmd, timeout)
     except subprocess.TimeoutExpired as exc:
         raise DsphPostError(f"pvbatch did not finish within {timeout} s: {script}") from exc
     if proc.returncode != 0:

@@ -312,13 +312,7 @@ def test_pvbatch_threshold_3d_png_dir_from_script(tmp_path: Path, pvbatch):
 
 
 def _pvcheck(out: Path, pvbatch: list[str], *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [*pvbatch, str(PVCHECK), str(out), *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
+    return pv.run_pvbatch([*pvbatch, str(PVCHECK), str(out), *args], timeout=300)
 
 
 def test_pvcheck_accepts_a_good_output(out2d: Path, tmp_path: Path, pvbatch):
