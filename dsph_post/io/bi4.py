@@ -706,6 +706,7 @@ def _constant_values(path: Path, root: Item, rho0_name: str) -> dict:
     }
     if "CaseNp" in v and v["CaseNp"] != sum(counts.values()):
         raise InputError(path, f"CaseNp={v['CaseNp']} is not the sum of the counts {counts}")
+
     def finite(name, default=None):
         val = v.get(name, default)
         vals = val if isinstance(val, tuple) else (val,)

@@ -31,6 +31,7 @@ Each entry also stores ``r_ij = pos_i - pos_j`` (:attr:`Neighbours.displacements
 from __future__ import annotations
 
 import itertools
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,7 +39,16 @@ from scipy.spatial import cKDTree
 
 from ..errors import SettingsError
 
-__all__ = ["Neighbours", "find_neighbours", "reference_neighbours", "BACKENDS"]
+__all__ = [
+    "Neighbours",
+    "find_neighbours",
+    "find_neighbours_kdtree",
+    "find_neighbours_numba",
+    "reference_neighbours",
+    "check_budget",
+    "estimate_entries",
+    "BACKENDS",
+]
 
 #: Relative margin of the kd-tree query radius; the exact test ``r_ij <= support`` is
 #: then made with :func:`pair_distance`, so the fast and the reference search agree bit for bit.
@@ -243,7 +253,7 @@ def _csr(n_centres, rows, cols, dist, disp, dims, idp, support, centres, dedupe)
     return Neighbours(offsets, cols.astype(np.int64), dist, centres, float(support), disp)
 
 
-def find_neighbours(
+def find_neighbours_kdtree(
     pos: np.ndarray,
     support: float,
     centres: np.ndarray | None = None,
@@ -252,39 +262,12 @@ def find_neighbours(
     domain_min=None,
     domain_max=None,
     idp: np.ndarray | None = None,
+    memory_limit: float | None = None,
 ) -> Neighbours:
-    """Neighbours of each centre particle within the kernel support (METHOD.md section 1).
+    """Neighbours of each centre particle within the kernel support, with scipy's kd-tree.
 
-    Parameters
-    ----------
-    pos : ndarray, shape (N, 3)
-        Positions of all particles that may be neighbours (fluid and boundary).
-    support : float
-        Support radius ``2 h``; ``r_ij <= support`` is a neighbour (never truncated).
-    centres : ndarray of int or bool, optional
-        The particles whose neighbourhoods are wanted (indices or a mask), normally the
-        fluid ones; all particles by default.
-    dim : {2, 3}
-        2 uses x and z only (DualSPHysics 2D runs lie in the x-z plane).
-    periodic : tuple of 3-vectors
-        Period vectors of a periodic domain; neighbours across a period are found through
-        image particles (module docstring).
-    domain_min, domain_max : 3-vectors, optional
-        Domain limits; when given with ``periodic``, a period shorter than the domain is
-        rejected. Images are selected with the particles' own bounding box, which is the
-        tighter exact criterion.
-    idp : ndarray of int, optional
-        Particle ids, the tie-break of the ``(r_ij, Idp_j)`` order (the index by default).
-
-    Returns
-    -------
-    Neighbours
-        CSR lists ordered by ``(r_ij, Idp_j)``; a centre with none is *isolated*.
-
-    Raises
-    ------
-    SettingsError
-        Bad ``dim``, support radius, centres, idp or period vectors.
+    The backend ``kdtree`` (the project's first fast search, kept as the vectorised
+    reference of the compiled one); same parameters and result as :func:`find_neighbours`.
 
     Notes
     -----
@@ -299,6 +282,9 @@ def find_neighbours(
     centres, idp = _check(p, support, centres, idp)
     _check_domain(p, cols, periodic, domain_min, domain_max)
     shifts = _shifts(periodic, cols, support)
+    check_budget(
+        estimate_entries(p, support, centres.size), KDTREE_BYTES_PER_ENTRY, memory_limit, n
+    )
 
     pts = [p]
     src = [np.arange(n, dtype=np.int64)]
@@ -354,6 +340,215 @@ def find_neighbours(
     return _csr(centres.size, rows, cj, dd, disp, cols, idp, support, centres, bool(shifts))
 
 
+#: Bytes of peak memory per list entry (one (i, j) pair) of each backend: measured as the
+#: growth of the peak RSS over a 200,000-particle 2D cloud with 90 neighbours each (64 B
+#: numba, 203 B kd-tree; docs/performance.md), rounded up for 3D's third component. The
+#: kd-tree backend holds the pairs, their mirror, sort keys and gathers at once.
+KDTREE_BYTES_PER_ENTRY = 220
+NUMBA_BYTES_PER_ENTRY = 80
+
+#: Default neighbour-list memory limit: this fraction of the machine's physical memory.
+DEFAULT_MEMORY_FRACTION = 0.5
+
+
+def default_memory_limit() -> float:
+    """Bytes the neighbour lists may take by default (:data:`DEFAULT_MEMORY_FRACTION` of RAM)."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        total = 16 * 2**30
+    return DEFAULT_MEMORY_FRACTION * float(total)
+
+
+def estimate_entries(p: np.ndarray, support: float, n_centres: int) -> float:
+    """Estimated number of list entries, from a cell histogram of the positions.
+
+    The particles are binned into cells of side ``support``; a particle in cell ``c`` has
+    about ``(S_c - 1) * V_ball / V_block`` neighbours, with ``S_c`` the particles of the
+    ``3^d`` cells around ``c``, ``V_ball`` the support's ball (disc) and ``V_block`` the
+    ``(3 support)^d`` block. Exact in the mean for a uniform cloud; a collapsed cluster
+    (every particle in one cell) gives ``N^2 V_ball / V_block``, the right order. Scaled
+    by the fraction of particles that are centres. Vectorised over cells (O(N log N)).
+    """
+    n, d = p.shape
+    if n == 0 or n_centres == 0:
+        return 0.0
+    lo = p.min(axis=0)
+    idx = np.floor((p - lo) / support).astype(np.int64)
+    span = idx.max(axis=0) + 3
+    mult = np.cumprod(np.r_[1, span[:-1]])
+    key = (idx + 1) @ mult
+    cells, counts = np.unique(key, return_counts=True)
+    around = np.zeros(cells.size, dtype=np.float64)
+    for off in itertools.product((-1, 0, 1), repeat=d):
+        k = cells + np.asarray(off, dtype=np.int64) @ mult
+        pos = np.searchsorted(cells, k)
+        pos = np.minimum(pos, cells.size - 1)
+        hit = cells[pos] == k
+        around[hit] += counts[pos[hit]]
+    ratio = (np.pi / 9.0) if d == 2 else (4.0 / 3.0 * np.pi / 27.0)
+    total = float(np.sum(counts * (around - 1.0))) * ratio
+    return total * n_centres / n
+
+
+def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | None, n: int):
+    """Raise :class:`SettingsError` when the lists would need more than ``memory_limit``.
+
+    Parameters
+    ----------
+    entries : float
+        Number (or estimate) of list entries.
+    bytes_per_entry : float
+        Peak bytes of the backend per entry.
+    memory_limit : float or None
+        Bytes allowed; None for :func:`default_memory_limit`, ``inf`` for no check.
+    n : int
+        Particle count, for the message.
+    """
+    limit = default_memory_limit() if memory_limit is None else float(memory_limit)
+    need = entries * bytes_per_entry
+    if need > limit:
+        raise SettingsError(
+            f"the neighbour lists of this part would need about {need / 2**30:.1f} GiB "
+            f"({entries:.3g} pairs for {n} particles, {entries / max(n, 1):.0f} a particle) "
+            f"but the limit is {limit / 2**30:.1f} GiB: particles collapsed onto a point or a "
+            "smoothing length h far too large for the particle spacing? (raise the limit "
+            "with the neighbours stage's memory_limit_gib option)"
+        )
+
+
+def find_neighbours_numba(
+    pos: np.ndarray,
+    support: float,
+    centres: np.ndarray | None = None,
+    dim: int = 3,
+    periodic: tuple = (),
+    domain_min=None,
+    domain_max=None,
+    idp: np.ndarray | None = None,
+    memory_limit: float | None = None,
+) -> Neighbours:
+    """The compiled backend ``numba``: a cell-linked list (:mod:`dsph_post.sph._numba`).
+
+    Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. The first
+    pass counts the entries exactly, then the memory budget is checked with
+    :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows.
+    """
+    from . import _numba
+
+    p, cols = _coords(pos, dim)
+    n = p.shape[0]
+    centres, idp = _check(p, support, centres, idp)
+    _check_domain(p, cols, periodic, domain_min, domain_max)
+    shifts = np.asarray([np.zeros(p.shape[1])] + _shifts(periodic, cols, support))
+    if n == 0 or centres.size == 0:
+        return Neighbours(
+            np.zeros(centres.size + 1, dtype=np.int64),
+            np.zeros(0, dtype=np.int64),
+            np.zeros(0),
+            centres,
+            float(support),
+            np.zeros((0, 3)),
+        )
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    cell, ncell = _numba.cell_grid(p, support, lo, hi)
+    order, start = _numba._cell_sort(p, lo, cell, ncell)
+    ps = np.ascontiguousarray(p[order])
+    args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres)
+    raw = _numba.count_pairs(*args)
+    offsets = np.zeros(centres.size + 1, dtype=np.int64)
+    np.cumsum(raw, out=offsets[1:])
+    check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+    out_j, out_d, out_r, kept = _numba.fill_pairs(*args, idp, offsets)
+    if np.any(kept != raw):  # repeated particles through period images were dropped
+        keep = np.arange(out_j.size) - offsets[:-1].repeat(raw) < kept.repeat(raw)
+        out_j, out_d, out_r = out_j[keep], out_d[keep], out_r[keep]
+        np.cumsum(kept, out=offsets[1:])
+    disp = np.zeros((out_j.size, 3))
+    disp[:, cols] = out_r
+    return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
+
+
+#: The search backends by name: ``numba`` (compiled cell-linked list), ``kdtree`` (scipy,
+#: vectorised numpy), ``reference`` (brute force, tests only); ``fast`` is ``numba`` when
+#: numba is installed, else ``kdtree``.
+BACKENDS = {
+    "numba": find_neighbours_numba,
+    "kdtree": find_neighbours_kdtree,
+    "reference": None,  # filled below
+}
+
+
+def _has_numba() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return False
+    return True
+
+
+def find_neighbours(
+    pos: np.ndarray,
+    support: float,
+    centres: np.ndarray | None = None,
+    dim: int = 3,
+    periodic: tuple = (),
+    domain_min=None,
+    domain_max=None,
+    idp: np.ndarray | None = None,
+    backend: str = "fast",
+    memory_limit: float | None = None,
+) -> Neighbours:
+    """Neighbours of each centre particle within the kernel support (METHOD.md section 1).
+
+    Parameters
+    ----------
+    pos : ndarray, shape (N, 3)
+        Positions of all particles that may be neighbours (fluid and boundary).
+    support : float
+        Support radius ``2 h``; ``r_ij <= support`` is a neighbour (never truncated).
+    centres : ndarray of int or bool, optional
+        The particles whose neighbourhoods are wanted (indices or a mask), normally the
+        fluid ones; all particles by default.
+    dim : {2, 3}
+        2 uses x and z only (DualSPHysics 2D runs lie in the x-z plane).
+    periodic : tuple of 3-vectors
+        Period vectors of a periodic domain; neighbours across a period are found through
+        image particles (module docstring).
+    domain_min, domain_max : 3-vectors, optional
+        Domain limits; when given with ``periodic``, a period shorter than the domain is
+        rejected. Images are selected with the particles' own bounding box, which is the
+        tighter exact criterion.
+    idp : ndarray of int, optional
+        Particle ids, the tie-break of the ``(r_ij, Idp_j)`` order (the index by default).
+
+    backend : {"fast", "numba", "kdtree", "reference"}
+        The search (:data:`BACKENDS`); all give the same lists bit for bit.
+    memory_limit : float, optional
+        Bytes the lists may take (:func:`check_budget`); the default is
+        :func:`default_memory_limit`, ``float("inf")`` disables the check.
+
+    Returns
+    -------
+    Neighbours
+        CSR lists ordered by ``(r_ij, Idp_j)``; a centre with none is *isolated*.
+
+    Raises
+    ------
+    SettingsError
+        Bad ``dim``, support radius, centres, idp, period vectors or backend, or lists
+        that would exceed ``memory_limit``.
+    """
+    name = ("numba" if _has_numba() else "kdtree") if backend == "fast" else backend
+    if name not in BACKENDS:
+        raise SettingsError(
+            f"unknown neighbour backend {backend!r}: use one of fast, {', '.join(BACKENDS)}"
+        )
+    func = BACKENDS[name]
+    kwargs = {} if name == "reference" else {"memory_limit": memory_limit}
+    return func(pos, support, centres, dim, periodic, domain_min, domain_max, idp, **kwargs)
+
+
 def reference_neighbours(
     pos: np.ndarray,
     support: float,
@@ -401,5 +596,4 @@ def reference_neighbours(
     )
 
 
-#: Backends by name, so tests and benchmarks can compare the fast and the reference search.
-BACKENDS = {"fast": find_neighbours, "reference": reference_neighbours}
+BACKENDS["reference"] = reference_neighbours

@@ -1,0 +1,104 @@
+"""The compiled cell-linked-list search gives the kd-tree backend's lists bit for bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from vtkref import vtk_module_arrays
+
+from dsph_post.errors import SettingsError
+from dsph_post.sph.neighbours import BACKENDS, find_neighbours
+
+H_2D = 0.0282843  # Run.out of the real 2D run: KernelH
+PERIOD_2D = 3.02
+
+
+def bits(a: np.ndarray) -> np.ndarray:
+    """The array's bytes as integers: equal bits, zeros' signs included."""
+    a = np.ascontiguousarray(a)
+    return a.view(np.int64) if a.dtype == np.float64 else a
+
+
+def assert_bit_identical(a, b):
+    for name in ("offsets", "indices", "distances", "centres", "displacements"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.shape == y.shape, name
+        assert x.dtype == y.dtype, name
+        np.testing.assert_array_equal(bits(x), bits(y), err_msg=name)
+    assert a.support == b.support
+
+
+def both(*args, **kwargs):
+    fast = BACKENDS["numba"](*args, **kwargs)
+    slow = BACKENDS["kdtree"](*args, **kwargs)
+    assert_bit_identical(fast, slow)
+    return fast
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("period", [None, 1.0, 0.3])
+def test_random_cloud_bit_identical(dim, period):
+    rng = np.random.default_rng(11 + dim)
+    pos = rng.uniform(0, 1, (700, 3))
+    if dim == 2:
+        pos[:, 1] = 0.25
+    idp = rng.permutation(10_000)[:700]
+    centres = np.nonzero(rng.random(700) < 0.7)[0]
+    support = 0.1 if dim == 2 else 0.18
+    periodic = () if period is None else ((period, 0, 0),) + (((0, 0, period),) if dim == 3 else ())
+    nb = both(pos, support, centres, dim=dim, idp=idp, periodic=periodic)
+    assert nb.counts.mean() > 5
+    ref = BACKENDS["reference"](pos, support, centres, dim=dim, idp=idp, periodic=periodic)
+    np.testing.assert_array_equal(nb.indices, ref.indices)
+    np.testing.assert_array_equal(nb.distances, ref.distances)
+
+
+def test_lattice_ties_at_exactly_the_support():
+    # a binary-exact lattice with support = 2 dp: every (2, 0) pair sits at r = support
+    dp = 0.25
+    x, z = np.meshgrid(np.arange(40) * dp, np.arange(30) * dp, indexing="ij")
+    pos = np.zeros((x.size, 3))
+    pos[:, 0], pos[:, 2] = x.ravel() + 0.25, z.ravel() - 1.5
+    idp = np.random.default_rng(2).permutation(x.size)
+    nb = both(pos, 2 * dp, dim=2, idp=idp, periodic=((40 * dp, 0, 0),))
+    assert np.count_nonzero(nb.distances == 2 * dp) > 4000
+    assert np.median(nb.counts) == 12
+
+
+def test_edge_cases():
+    pos = np.array([[0.0, 0, 0], [0.05, 0, 0], [5.0, 0, 0]])
+    nb = both(pos, 0.1, dim=2)
+    np.testing.assert_array_equal(nb.counts, [1, 1, 0])
+    nb = both(pos, 0.1, np.zeros(0, dtype=np.int64), dim=2)
+    assert nb.n_centres == 0 and nb.indices.size == 0
+    both(np.zeros((0, 3)), 0.1, dim=3)
+    # a support far larger than the domain, and one far smaller (the cell count cap)
+    rng = np.random.default_rng(3)
+    cloud = rng.uniform(0, 1, (300, 3))
+    assert np.all(both(cloud, 50.0, dim=3).counts == 299)
+    cloud[0] = (1e4, 0, 0)  # one far particle makes the box huge
+    both(cloud, 1e-3, dim=3)
+    both(cloud, 0.2, dim=3)
+    # the same point many times: all equal distances, order by Idp
+    stack = np.zeros((50, 3))
+    nb = both(stack, 0.1, dim=3, idp=np.arange(50)[::-1].copy())
+    np.testing.assert_array_equal(nb.counts, 49)
+
+
+def test_fast_is_numba_and_errors():
+    pos = np.random.default_rng(1).uniform(0, 1, (50, 3))
+    assert_bit_identical(find_neighbours(pos, 0.3), BACKENDS["numba"](pos, 0.3))
+    with pytest.raises(SettingsError, match="unknown neighbour backend"):
+        find_neighbours(pos, 0.3, backend="gpu")
+    with pytest.raises(SettingsError):
+        BACKENDS["numba"](pos, 0.1, periodic=((0.05, 0, 0),))
+
+
+@pytest.mark.realdata
+def test_real_2d_part_bit_identical(allvars):
+    raw = vtk_module_arrays(allvars / "vtkAll_0050.vtk")
+    pos = raw["pos"].astype(np.float64)
+    idp = raw["Idp"].astype(np.int64)
+    fluid = np.nonzero(raw["Type"] == 3)[0]
+    nb = both(pos, 2 * H_2D, fluid, dim=2, periodic=((PERIOD_2D, 0, 0),), idp=idp)
+    assert 20 <= np.median(nb.counts) <= 24
