@@ -92,6 +92,8 @@ def _scan(
     d = p.shape[1]
     n_shift = shifts.shape[0]
     count = 0
+    # a cheap pre-test on r^2; the decision is the exact sqrt(acc) <= support below
+    support2 = support * support * (1.0 + 1e-9)
     for s in range(n_shift):
         l0, h0 = _range(p[i, 0] - shifts[s, 0], lo[0], cell, ncell[0])
         l1, h1 = _range(p[i, 1] - shifts[s, 1], lo[1], cell, ncell[1])
@@ -100,38 +102,51 @@ def _scan(
             l2, h2 = _range(p[i, 2] - shifts[s, 2], lo[2], cell, ncell[2])
         if l0 > h0 or l1 > h1 or l2 > h2:
             continue
+        x0 = p[i, 0]
+        x1 = p[i, 1]
+        x2 = p[i, 2] if d == 3 else 0.0
+        t0 = shifts[s, 0]
+        t1 = shifts[s, 1]
+        t2 = shifts[s, 2] if d == 3 else 0.0
+        moved = s != 0
         for c2 in range(l2, h2 + 1):
             for c1 in range(l1, h1 + 1):
                 base = (c2 * ncell[1] + c1) * ncell[0]
-                a0 = start[base + l0]
-                a1 = start[base + h0 + 1]
-                for a in range(a0, a1):
+                for a in range(start[base + l0], start[base + h0 + 1]):
+                    # q = p_j (+ s): the image's coordinates, added as the kd-tree adds them
+                    q0 = ps[a, 0] + t0 if moved else ps[a, 0]
+                    q1 = ps[a, 1] + t1 if moved else ps[a, 1]
+                    e0 = q0 - x0
+                    e1 = q1 - x1
+                    acc = e0 * e0 + e1 * e1
+                    q2 = 0.0
+                    if d == 3:
+                        q2 = ps[a, 2] + t2 if moved else ps[a, 2]
+                        e2 = q2 - x2
+                        acc = acc + e2 * e2
+                    if acc > support2:
+                        continue
+                    r = np.sqrt(acc)
+                    if r > support:
+                        continue
                     j = order[a]
                     if j == i:
                         continue
-                    acc = 0.0
-                    for k in range(d):
-                        if s == 0:
-                            diff = ps[a, k] - p[i, k]
+                    if write:
+                        e = pos0 + count
+                        out_j[e] = j
+                        out_d[e] = r
+                        if moved or i < j:
+                            out_r[e, 0] = -e0
+                            out_r[e, 1] = -e1
+                            if d == 3:
+                                out_r[e, 2] = -(q2 - x2)
                         else:
-                            diff = (ps[a, k] + shifts[s, k]) - p[i, k]
-                        acc = acc + diff * diff
-                    r = np.sqrt(acc)
-                    if r <= support:
-                        if write:
-                            e = pos0 + count
-                            out_j[e] = j
-                            out_d[e] = r
-                            for k in range(d):
-                                if s == 0:
-                                    q = ps[a, k]
-                                else:
-                                    q = ps[a, k] + shifts[s, k]
-                                if s != 0 or i < j:
-                                    out_r[e, k] = -(q - p[i, k])
-                                else:
-                                    out_r[e, k] = p[i, k] - q
-                        count += 1
+                            out_r[e, 0] = x0 - q0
+                            out_r[e, 1] = x1 - q1
+                            if d == 3:
+                                out_r[e, 2] = x2 - q2
+                    count += 1
     return count
 
 

@@ -1,0 +1,104 @@
+"""Against DualSPHysics's PartVTK: neighbours + vorticity + acceleration of one 2D part.
+
+The part is ``dsph-post synth sloshing --dp 0.002`` (the official resolution of the tank,
+about 22,000 particles); PartVTK computes ``Vor`` and ``Ace`` for such a 22,062-particle
+part in about 24 ms on a 2-core machine like this one (issue 12). Timed here in one
+process, medians of ``REPEATS`` after one warm-up call: the neighbour search of each
+backend (``numba``, ``kdtree``) and a bare ``cKDTree.query_ball_point`` of the same
+points, then the uncorrected vorticity and the eqn-1 acceleration over the lists. The first
+call of the compiled search (numba's compile, or its load from the on-disk cache when an
+earlier process compiled it) is timed apart and reported separately.
+
+Writes ``out/bench/partvtk.csv`` (one row a timed step).
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from dsph_post.sph.kernels import kernel_of_case
+from dsph_post.sph.neighbours import BACKENDS
+from dsph_post.sph.operators import acceleration, vorticity
+from dsph_post.synth.scenes import scene_sloshing
+
+REPEATS = int(os.environ.get("DSPH_BENCH_REPEATS", "7"))
+PARTVTK_SECONDS = 0.024
+OUT = Path("out/bench")
+
+
+def median_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
+    out = fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), out
+
+
+def main() -> None:
+    scene = scene_sloshing(dp=0.002, parts=1, seed=0)
+    fr, c = scene.frames[0], scene.constants
+    fluid = np.flatnonzero(fr.fluid)
+    support = 2.0 * c.h
+    kernel = kernel_of_case(c)
+    print(f"synth sloshing --dp 0.002: {fr.n} particles, {fluid.size} fluid, {kernel.name}")
+
+    def search(backend):
+        return BACKENDS[backend](fr.pos, support, fluid, dim=c.dim, periodic=c.periodic, idp=fr.idp)
+
+    start = time.perf_counter()
+    search("numba")
+    first = time.perf_counter() - start
+    rows = [("numba first call (compile or cache load)", first)]
+    t_numba, nb = median_time(lambda: search("numba"))
+    t_kdtree, _ = median_time(lambda: search("kdtree"))
+    xz = np.ascontiguousarray(fr.pos[:, [0, 2]])
+    t_ball, _ = median_time(lambda: cKDTree(xz).query_ball_point(xz[fluid], support))
+    t_vor, _ = median_time(lambda: vorticity(nb, fr.vel, fr.mass, fr.rho, kernel, c.h))
+    t_ace, _ = median_time(
+        lambda: acceleration(
+            nb,
+            fr.vel,
+            fr.press,
+            fr.mass,
+            fr.rho,
+            ~fr.fluid,
+            kernel,
+            c.h,
+            c.cs0,
+            c.visco,
+            c.visco_bound_factor,
+            c.gravity,
+        )  # fmt: skip
+    )
+    total = t_numba + t_vor + t_ace
+    rows += [
+        ("neighbours numba", t_numba),
+        ("neighbours kdtree", t_kdtree),
+        ("bare cKDTree.query_ball_point", t_ball),
+        ("vorticity", t_vor),
+        ("acceleration", t_ace),
+        ("neighbours numba + vorticity + acceleration", total),
+        ("PartVTK Vor + Ace (issue 12)", PARTVTK_SECONDS),
+    ]
+    for name, t in rows:
+        print(f"{name:46s} {1e3 * t:9.1f} ms")
+    print(f"ratio to PartVTK: {total / PARTVTK_SECONDS:.2f} (aim: below 1)")
+    OUT.mkdir(parents=True, exist_ok=True)
+    with open(OUT / "partvtk.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["step", "seconds", "particles", "fluid", "repeats"])
+        for name, t in rows:
+            w.writerow([name, f"{t:.6f}", fr.n, fluid.size, REPEATS])
+
+
+if __name__ == "__main__":
+    main()
