@@ -147,7 +147,11 @@ def test_translation_of_a_jittered_case_by_1000_m_in_float64(reference, step_jit
     assert_same_flags(reference["jitter"], disc_arrays(moved, consts), rtol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 13 item 4: neighbour round-off at 2h")
+@pytest.mark.xfail(
+    strict=True,
+    reason="float32 round-off at 1000 m (2.9e-5 m, 0.41% of 2h) decides who is a neighbour "
+    "at exactly r = 2h on a lattice; kept exact by decision: docs/performance.md",
+)
 def test_translation_by_1000_m_of_float32_positions(reference, step_lattice):
     """The issue's case: the file holds float32 positions shifted by (1000, 0, 1000) m."""
     frame, constants = step_lattice

@@ -84,6 +84,22 @@ def _per_particle(name: str, arr, n: int | None, vector: bool = False) -> np.nda
     return arr
 
 
+def _choose_backend(backend: str) -> None:
+    if backend not in ("fast", "numpy"):
+        raise SettingsError(f"backend must be 'fast' or 'numpy', got {backend!r}")
+
+
+def _compiled(backend: str) -> bool:
+    """Whether the compiled sums are used: backend ``fast`` and numba importable."""
+    if backend != "fast":
+        return False
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return False
+    return True
+
+
 def _check_lists(neigh: Neighbours) -> np.ndarray:
     if neigh.displacements is None:
         raise SettingsError(
@@ -273,6 +289,7 @@ def vorticity(
     volume: str = "centre",
     return_fallback: bool = False,
     min_condition: float = MIN_CONDITION,
+    backend: str = "fast",
 ):
     """SPH vorticity of every centre row (METHOD.md section 4).
 
@@ -310,6 +327,10 @@ def vorticity(
         Also return the fallback mask.
     min_condition : float
         See :func:`correction_matrices`.
+    backend : {"fast", "numpy"}
+        ``fast`` sums the uncorrected form with the compiled loop of
+        :mod:`dsph_post.sph._numba_sums` (when numba is installed); ``numpy`` is the
+        vectorised reference. They agree to round-off (another summation order).
 
     Returns
     -------
@@ -326,6 +347,19 @@ def vorticity(
     pair.
     """
     vel = _per_particle("vel", vel, None, vector=True)
+    _choose_backend(backend)
+    if not corrected and _compiled(backend):
+        from . import _numba_sums
+
+        _per_particle("mass", mass, vel.shape[0])
+        _, w, _, _, row_scale = _vorticity_entries(neigh, None, mass, rho, kernel, h, volume)
+        scale = np.ones(neigh.n_centres) if row_scale is None else row_scale
+        out = _numba_sums.vorticity_sum(
+            neigh.offsets, neigh.indices, neigh.centres, neigh.displacements, w,
+            np.ascontiguousarray(vel, dtype=np.float64), np.asarray(_cols(kernel)), scale,
+        )  # fmt: skip
+        fallback = np.zeros(neigh.n_centres, dtype=bool)
+        return (out, fallback) if return_fallback else out
     local, w, r, dv, row_scale = _vorticity_entries(neigh, vel, mass, rho, kernel, h, volume)
     n = neigh.n_centres
     out = np.zeros((n, 3))
@@ -505,6 +539,7 @@ def acceleration(
     gravity=(0.0, 0.0, -9.81),
     rows=None,
     tensile: bool = False,
+    backend: str = "fast",
 ) -> np.ndarray:
     """Full SPH acceleration, paper eqn 1 as DualSPHysics computes it (METHOD.md section 6).
 
@@ -545,6 +580,9 @@ def acceleration(
         Only these centre rows (indices into 0..n_centres-1 or a mask); all by default.
     tensile : bool
         Cubic spline tensile correction.
+    backend : {"fast", "numpy"}
+        ``fast`` sums with the compiled loop of :mod:`dsph_post.sph._numba_sums` (when
+        numba is installed; without ``tensile``); ``numpy`` is the vectorised reference.
 
     Returns
     -------
@@ -552,12 +590,30 @@ def acceleration(
         The acceleration [m/s^2] of each row asked for, in that order.
     """
     _check_lists(neigh)
+    _choose_backend(backend)
     _check_tensile(kernel, tensile)
     vel, press, mass, rho, boundary, gravity = _check_momentum(
         vel, press, mass, rho, boundary, gravity, cs0, alpha, visco_bound_factor
     )
     rows, idx, local = _select(neigh, rows)
-    _, he = _entry_h(h, neigh, local, rows)
+    h_rows, he = _entry_h(h, neigh, local, rows)
+    if not tensile and _compiled(backend):
+        from . import _numba_sums
+
+        if np.ndim(he):  # per-row h: F_ij of every CSR entry with its row's h
+            # (entries of rows not asked for get some valid h; their F is never read)
+            h_entry = np.full(neigh.indices.size, float(he.max()) if he.size else 1.0)
+            h_entry[idx] = he
+        else:
+            h_entry = he
+        fac = kernel.grad_factor(neigh.distances, h_entry)
+        total = _numba_sums.momentum_sum(
+            rows, neigh.offsets, neigh.indices, neigh.centres, neigh.distances,
+            neigh.displacements, np.asarray(fac, dtype=np.float64), h_rows, vel, press, mass,
+            rho, boundary, float(cs0), float(alpha), float(visco_bound_factor), EPS_VISCO,
+            kernel.dim,
+        )  # fmt: skip
+        return gravity - total
     centre = neigh.centres[rows][local]
     if rows.size == neigh.n_centres and np.array_equal(rows, np.arange(rows.size)):
         idx = None  # every entry, in order: no copy of the CSR arrays
