@@ -50,6 +50,9 @@ def main() -> None:
     support = 2.0 * c.h
     kernel = kernel_of_case(c)
     print(f"synth sloshing --dp 0.002: {fr.n} particles, {fluid.size} fluid, {kernel.name}")
+    print(
+        f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (timings scale with it)"
+    )
 
     def search(backend):
         return BACKENDS[backend](fr.pos, support, fluid, dim=c.dim, periodic=c.periodic, idp=fr.idp)
@@ -58,11 +61,22 @@ def main() -> None:
     search("numba")
     first = time.perf_counter() - start
     rows = [("numba first call (compile or cache load)", first)]
+    import numba
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    t_serial, nb = median_time(lambda: search("numba"))
+    t_vor1, _ = median_time(lambda: vorticity(nb, fr.vel, fr.mass, fr.rho, kernel, c.h))
+    numba.set_num_threads(threads)
+    rows += [("neighbours numba, 1 thread", t_serial), ("vorticity, 1 thread", t_vor1)]
     t_numba, nb = median_time(lambda: search("numba"))
     t_kdtree, _ = median_time(lambda: search("kdtree"))
     xz = np.ascontiguousarray(fr.pos[:, [0, 2]])
     t_ball, _ = median_time(lambda: cKDTree(xz).query_ball_point(xz[fluid], support))
     t_vor, _ = median_time(lambda: vorticity(nb, fr.vel, fr.mass, fr.rho, kernel, c.h))
+    t_vor_np, _ = median_time(
+        lambda: vorticity(nb, fr.vel, fr.mass, fr.rho, kernel, c.h, backend="numpy")
+    )
     t_ace, _ = median_time(
         lambda: acceleration(
             nb,
@@ -79,14 +93,34 @@ def main() -> None:
             c.gravity,
         )  # fmt: skip
     )
+    t_ace_np, _ = median_time(
+        lambda: acceleration(
+            nb,
+            fr.vel,
+            fr.press,
+            fr.mass,
+            fr.rho,
+            ~fr.fluid,
+            kernel,
+            c.h,
+            c.cs0,
+            c.visco,
+            c.visco_bound_factor,
+            c.gravity,
+            backend="numpy",
+        )  # fmt: skip
+    )
     total = t_numba + t_vor + t_ace
     rows += [
-        ("neighbours numba", t_numba),
+        (f"neighbours numba, {threads} threads", t_numba),
         ("neighbours kdtree", t_kdtree),
         ("bare cKDTree.query_ball_point", t_ball),
         ("vorticity", t_vor),
+        ("vorticity numpy", t_vor_np),
         ("acceleration", t_ace),
-        ("neighbours numba + vorticity + acceleration", total),
+        ("acceleration numpy", t_ace_np),
+        ("neighbours + vorticity + acceleration (fast)", total),
+        ("neighbours + vorticity + acceleration (kdtree, numpy)", t_kdtree + t_vor_np + t_ace_np),
         ("PartVTK Vor + Ace (issue 12)", PARTVTK_SECONDS),
     ]
     for name, t in rows:

@@ -45,7 +45,7 @@ def cell_grid(p: np.ndarray, support: float, lo: np.ndarray, hi: np.ndarray):
 
 @njit(cache=True)
 def _cell_sort(p, lo, cell, ncell):
-    """Particle order sorted by linear cell id, and the start of every cell in that order."""
+    """Particle order sorted by linear cell id, the start of every cell, and the cell ids."""
     n, d = p.shape
     cid = np.empty(n, dtype=np.int64)
     for a in range(n):
@@ -64,7 +64,7 @@ def _cell_sort(p, lo, cell, ncell):
         start[cid[a] + 1] += 1
     for c in range(total):
         start[c + 1] += start[c]
-    return order, start
+    return order, start, cid
 
 
 @njit(cache=True)
@@ -151,14 +151,19 @@ def _scan(
 
 
 @njit(cache=True, parallel=True)
-def count_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres):
-    """Number of (j, image) entries within ``support`` of each centre (before any dedupe)."""
+def count_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, visit):
+    """Number of (j, image) entries within ``support`` of each centre (before any dedupe).
+
+    The centres are visited in the order ``visit`` (by cell: neighbouring centres read the
+    same cells, which stay in cache); the counts are by centre row.
+    """
     m = centres.shape[0]
     counts = np.zeros(m, dtype=np.int64)
     dummy_i = np.zeros(0, dtype=np.int64)
     dummy_f = np.zeros(0)
     dummy_r = np.zeros((0, p.shape[1]))
-    for c in prange(m):
+    for t in prange(m):
+        c = visit[t]
         counts[c] = _scan(
             centres[c], p, ps, order, start, lo, cell, ncell, shifts, support,
             False, 0, dummy_i, dummy_f, dummy_r,
@@ -210,7 +215,7 @@ def _sort_row(a0, a1, idp, out_j, out_d, out_r):
 
 
 @njit(cache=True, parallel=True)
-def fill_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, idp, offsets):
+def fill_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, visit, idp, offsets):
     """Fill the rows, sort them by ``(r, Idp)``, drop repeated particles (keep the first).
 
     A particle reached through several period images appears once, with its smallest
@@ -226,7 +231,8 @@ def fill_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, i
     out_r = np.empty((nnz, d))
     kept = np.zeros(m, dtype=np.int64)
     dedupe = shifts.shape[0] > 1
-    for c in prange(m):
+    for v in prange(m):
+        c = visit[v]
         a0 = offsets[c]
         a1 = offsets[c + 1]
         _scan(

@@ -452,9 +452,10 @@ def find_neighbours_numba(
         )
     lo, hi = p.min(axis=0), p.max(axis=0)
     cell, ncell = _numba.cell_grid(p, support, lo, hi)
-    order, start = _numba._cell_sort(p, lo, cell, ncell)
+    order, start, cid = _numba._cell_sort(p, lo, cell, ncell)
     ps = np.ascontiguousarray(p[order])
-    args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres)
+    visit = np.argsort(cid[centres], kind="stable")  # centres by cell: cache-friendly
+    args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres, visit)
     raw = _numba.count_pairs(*args)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
