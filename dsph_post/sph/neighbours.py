@@ -364,11 +364,11 @@ def estimate_entries(p: np.ndarray, support: float, n_centres: int) -> float:
     """Estimated number of list entries, from a cell histogram of the positions.
 
     The particles are binned into cells of side ``support``; a particle in cell ``c`` has
-    about ``(S_c - 1) * V_ball / V_block`` neighbours, with ``S_c`` the particles of the
-    ``3^d`` cells around ``c``, ``V_ball`` the support's ball (disc) and ``V_block`` the
-    ``(3 support)^d`` block. Exact in the mean for a uniform cloud; a collapsed cluster
-    (every particle in one cell) gives ``N^2 V_ball / V_block``, the right order. Scaled
-    by the fraction of particles that are centres. Vectorised over cells (O(N log N)).
+    about ``(n_c - 1) + k (S_c - n_c)`` neighbours, with ``n_c`` the particles of its cell,
+    ``S_c`` those of the ``3^d`` cells around it and ``k`` the share that makes a uniform
+    cloud exact in the mean (``(pi - 1) / 8`` in 2D, ``(4 pi / 3 - 1) / 26`` in 3D); a
+    cluster collapsed into one cell gives ``n_c (n_c - 1)``, exact. Scaled by the
+    fraction of particles that are centres. Vectorised over cells (O(N log N)).
     """
     n, d = p.shape
     if n == 0 or n_centres == 0:
@@ -386,8 +386,11 @@ def estimate_entries(p: np.ndarray, support: float, n_centres: int) -> float:
         pos = np.minimum(pos, cells.size - 1)
         hit = cells[pos] == k
         around[hit] += counts[pos[hit]]
-    ratio = (np.pi / 9.0) if d == 2 else (4.0 / 3.0 * np.pi / 27.0)
-    total = float(np.sum(counts * (around - 1.0))) * ratio
+    # the own cell counts whole (a collapsed cluster: exact); the 3^d - 1 others with the
+    # share that makes a uniform cloud exact: (pi - 1) / 8 in 2D, (4 pi / 3 - 1) / 26 in 3D
+    share = (np.pi - 1.0) / 8.0 if d == 2 else (4.0 * np.pi / 3.0 - 1.0) / 26.0
+    own = counts.astype(np.float64)
+    total = float(np.sum(own * (own - 1.0)) + share * np.sum(own * (around - own)))
     return total * n_centres / n
 
 
