@@ -16,7 +16,7 @@ cached on disk (``cache=True``), so later processes load them.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 #: The cell side is the support times ``1 + CELL_MARGIN``: a pair at r <= support is then
 #: always in adjacent cells, whatever the rounding of ``(x - lo) / cell``.
@@ -150,7 +150,7 @@ def _scan(
     return count
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def count_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, visit):
     """Number of (j, image) entries within ``support`` of each centre (before any dedupe).
 
@@ -162,7 +162,7 @@ def count_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, 
     dummy_i = np.zeros(0, dtype=np.int64)
     dummy_f = np.zeros(0)
     dummy_r = np.zeros((0, p.shape[1]))
-    for t in prange(m):
+    for t in range(m):
         c = visit[t]
         counts[c] = _scan(
             centres[c], p, ps, order, start, lo, cell, ncell, shifts, support,
@@ -214,7 +214,7 @@ def _sort_row(a0, a1, idp, out_j, out_d, out_r):
             out_r[a0 + t, k] = row_r[src, k]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def fill_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, visit, idp, offsets):
     """Fill the rows, sort them by ``(r, Idp)``, drop repeated particles (keep the first).
 
@@ -231,7 +231,7 @@ def fill_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, v
     out_r = np.empty((nnz, d))
     kept = np.zeros(m, dtype=np.int64)
     dedupe = shifts.shape[0] > 1
-    for v in prange(m):
+    for v in range(m):
         c = visit[v]
         a0 = offsets[c]
         a1 = offsets[c + 1]

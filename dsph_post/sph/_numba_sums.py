@@ -3,18 +3,18 @@
 The kernel factor ``F_ij`` is evaluated by :meth:`dsph_post.sph.kernels.Kernel.grad_factor`
 (vectorised numpy, one definition of every kernel); only the gathers and the per-row sums,
 the part that numpy does with many temporaries and ``bincount``, are compiled. A loop over
-the rows, each summed in list order, in parallel over the rows. The numpy versions in
-:mod:`dsph_post.sph.operators` are the reference (tests agree to round-off: the sums are
+the rows, each summed in list order (single-threaded: docs/performance.md). The numpy
+versions in :mod:`dsph_post.sph.operators` are the reference (tests agree to round-off: the sums are
 in another order). Compiled on first call and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def vorticity_sum(offsets, indices, centres, disp, w, vel, cols, row_scale):
     """``omega_c = s_c sum_e w_e (v_i - v_j) x r_ij`` (2D: the y component only).
 
@@ -24,7 +24,7 @@ def vorticity_sum(offsets, indices, centres, disp, w, vel, cols, row_scale):
     n = centres.shape[0]
     out = np.zeros((n, 3))
     dim = cols.shape[0]
-    for c in prange(n):
+    for c in range(n):
         i = centres[c]
         s0 = 0.0
         s1 = 0.0
@@ -49,7 +49,7 @@ def vorticity_sum(offsets, indices, centres, disp, w, vel, cols, row_scale):
     return out
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def momentum_sum(
     rows, offsets, indices, centres, distances, disp, fac, h_row, vel, press, mass, rho,
     boundary, cs0, alpha, visco_bound_factor, eps_visco, dim,
@@ -63,7 +63,7 @@ def momentum_sum(
     """
     n = rows.shape[0]
     out = np.zeros((n, 3))
-    for k in prange(n):
+    for k in range(n):
         c = rows[k]
         i = centres[c]
         h = h_row[k]
