@@ -61,14 +61,6 @@ def main() -> None:
     search("numba")
     first = time.perf_counter() - start
     rows = [("numba first call (compile or cache load)", first)]
-    import numba
-
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    t_serial, nb = median_time(lambda: search("numba"))
-    t_vor1, _ = median_time(lambda: vorticity(nb, fr.vel, fr.mass, fr.rho, kernel, c.h))
-    numba.set_num_threads(threads)
-    rows += [("neighbours numba, 1 thread", t_serial), ("vorticity, 1 thread", t_vor1)]
     t_numba, nb = median_time(lambda: search("numba"))
     t_kdtree, _ = median_time(lambda: search("kdtree"))
     xz = np.ascontiguousarray(fr.pos[:, [0, 2]])
@@ -112,7 +104,7 @@ def main() -> None:
     )
     total = t_numba + t_vor + t_ace
     rows += [
-        (f"neighbours numba, {threads} threads", t_numba),
+        ("neighbours numba", t_numba),
         ("neighbours kdtree", t_kdtree),
         ("bare cKDTree.query_ball_point", t_ball),
         ("vorticity", t_vor),
