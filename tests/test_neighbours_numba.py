@@ -102,3 +102,25 @@ def test_real_2d_part_bit_identical(allvars):
     fluid = np.nonzero(raw["Type"] == 3)[0]
     nb = both(pos, 2 * H_2D, fluid, dim=2, periodic=((PERIOD_2D, 0, 0),), idp=idp)
     assert 20 <= np.median(nb.counts) <= 24
+
+
+def test_a_signal_inside_compiled_code_stays_a_signal():
+    """numba wraps a KeyboardInterrupt raised in its call-backs in SystemError."""
+    from dsph_post.pipeline import Terminated
+    from dsph_post.sph._compiled import call
+
+    def wrapped(exc):
+        def fn():
+            try:
+                raise exc
+            except BaseException as inner:
+                raise SystemError("returned a result with an exception set") from inner
+
+        return fn
+
+    with pytest.raises(KeyboardInterrupt):
+        call(wrapped(KeyboardInterrupt()))
+    with pytest.raises(Terminated):
+        call(wrapped(Terminated()))
+    with pytest.raises(SystemError):
+        call(wrapped(ValueError("a real error")))

@@ -437,7 +437,7 @@ def find_neighbours_numba(
     pass counts the entries exactly, then the memory budget is checked with
     :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows.
     """
-    from . import _numba
+    from . import _compiled, _numba
 
     p, cols = _coords(pos, dim)
     n = p.shape[0]
@@ -455,15 +455,15 @@ def find_neighbours_numba(
         )
     lo, hi = p.min(axis=0), p.max(axis=0)
     cell, ncell = _numba.cell_grid(p, support, lo, hi)
-    order, start, cid = _numba._cell_sort(p, lo, cell, ncell)
+    order, start, cid = _compiled.call(_numba._cell_sort, p, lo, cell, ncell)
     ps = np.ascontiguousarray(p[order])
     visit = np.argsort(cid[centres], kind="stable")  # centres by cell: cache-friendly
     args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres, visit)
-    raw = _numba.count_pairs(*args)
+    raw = _compiled.call(_numba.count_pairs, *args)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
-    out_j, out_d, out_r, kept = _numba.fill_pairs(*args, idp, offsets)
+    out_j, out_d, out_r, kept = _compiled.call(_numba.fill_pairs, *args, idp, offsets)
     if np.any(kept != raw):  # repeated particles through period images were dropped
         keep = np.arange(out_j.size) - offsets[:-1].repeat(raw) < kept.repeat(raw)
         out_j, out_d, out_r = out_j[keep], out_d[keep], out_r[keep]

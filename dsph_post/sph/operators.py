@@ -350,11 +350,13 @@ def vorticity(
     _choose_backend(backend)
     if not corrected and _compiled(backend):
         from . import _numba_sums
+        from ._compiled import call as compiled_call
 
         _per_particle("mass", mass, vel.shape[0])
         _, w, _, _, row_scale = _vorticity_entries(neigh, None, mass, rho, kernel, h, volume)
         scale = np.ones(neigh.n_centres) if row_scale is None else row_scale
-        out = _numba_sums.vorticity_sum(
+        out = compiled_call(
+            _numba_sums.vorticity_sum,
             neigh.offsets, neigh.indices, neigh.centres, neigh.displacements, w,
             np.ascontiguousarray(vel, dtype=np.float64), np.asarray(_cols(kernel)), scale,
         )  # fmt: skip
@@ -599,6 +601,7 @@ def acceleration(
     h_rows, he = _entry_h(h, neigh, local, rows)
     if not tensile and _compiled(backend):
         from . import _numba_sums
+        from ._compiled import call as compiled_call
 
         if np.ndim(he):  # per-row h: F_ij of every CSR entry with its row's h
             # (entries of rows not asked for get some valid h; their F is never read)
@@ -607,7 +610,8 @@ def acceleration(
         else:
             h_entry = he
         fac = kernel.grad_factor(neigh.distances, h_entry)
-        total = _numba_sums.momentum_sum(
+        total = compiled_call(
+            _numba_sums.momentum_sum,
             rows, neigh.offsets, neigh.indices, neigh.centres, neigh.distances,
             neigh.displacements, np.asarray(fac, dtype=np.float64), h_rows, vel, press, mass,
             rho, boundary, float(cs0), float(alpha), float(visco_bound_factor), EPS_VISCO,
