@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import glob
 import os
-import statistics
 import sys
 import time
 
@@ -48,18 +47,9 @@ from dsph_post.wavelets.threshold import (
     iterative_threshold_reference,
 )
 
-REPEATS = 5
+from .timing import median_time
+
 NOISE = 0.5
-
-
-def _median_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
-    out = fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
 
 
 def main() -> None:
@@ -76,15 +66,15 @@ def main() -> None:
     support = 2.0 * const.h
     print(f"scene 6 (sloshing) dp={dp}: {frame.n} particles, {fluid.size} fluid, h={const.h:.6g} m")
 
-    t_ball, _ = _median_time(lambda: cKDTree(xz_all).query_ball_point(xz, support))
-    t_all, res = _median_time(lambda: coherent_vorticity(xz, vol, vort, 2))
+    t_ball, _ = median_time(lambda: cKDTree(xz_all).query_ball_point(xz, support))
+    t_all, res = median_time(lambda: coherent_vorticity(xz, vol, vort, 2))
     w = vol / vol.mean()
-    t_tree, tree = _median_time(lambda: build_tree(xz, w))
-    t_fwd, (s, d) = _median_time(lambda: forward(tree, vort))
-    t_thr, thr = _median_time(lambda: iterative_threshold(d))
+    t_tree, tree = median_time(lambda: build_tree(xz, w))
+    t_fwd, (s, d) = median_time(lambda: forward(tree, vort))
+    t_thr, thr = median_time(lambda: iterative_threshold(d))
     kept = np.where(thr.coherent, d, 0.0)
-    t_inv, _ = _median_time(lambda: inverse(tree, s, kept))
-    t_grid, gres = _median_time(
+    t_inv, _ = median_time(lambda: inverse(tree, s, kept))
+    t_grid, gres = median_time(
         lambda: coherent_vorticity(xz, vol, vort, 2, transform="grid", dp=dp), repeats=3
     )
     print(f"bare cKDTree.query_ball_point (fluid, 2h)  median {t_ball:7.3f} s")

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import os
-import statistics
 import time
 from pathlib import Path
 
@@ -28,19 +27,11 @@ from dsph_post.sph.neighbours import BACKENDS
 from dsph_post.sph.operators import acceleration, vorticity
 from dsph_post.synth.scenes import scene_sloshing
 
+from .timing import median_time
+
 REPEATS = int(os.environ.get("DSPH_BENCH_REPEATS", "7"))
 PARTVTK_SECONDS = 0.024
 OUT = Path("out/bench")
-
-
-def median_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
-    out = fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
 
 
 def main() -> None:

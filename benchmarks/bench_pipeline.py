@@ -16,7 +16,6 @@ Set ``DSPH_BENCH_QUICK=1`` for a smaller scene (dp = 0.002).
 from __future__ import annotations
 
 import os
-import statistics
 import time
 
 import numpy as np
@@ -27,17 +26,7 @@ from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.synth.scenes import scene_sloshing
 from dsph_post.wavelets.fdr import detect, detect_reference
 
-REPEATS = 5
-
-
-def _median_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
-    out = fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
+from .timing import median_time
 
 
 def main() -> None:
@@ -65,9 +54,9 @@ def main() -> None:
         ctx = PartContext(frame=frame, constants=const, settings=settings)
         return run_stages(ctx, stages)
 
-    t_ball, lists = _median_time(bare_ball)
-    t_pairs, _ = _median_time(bare_pairs)
-    t_all, ctx = _median_time(three_stages)
+    t_ball, lists = median_time(bare_ball)
+    t_pairs, _ = median_time(bare_pairs)
+    t_all, ctx = median_time(three_stages)
     n_neigh = int(sum(len(x) for x in lists)) - fluid.size  # query_ball_point includes i
     assert n_neigh == ctx.results["neighbours"].indices.size, "same neighbourhoods"
     per_stage = {name: ctx.seconds[name] for name in ctx.seconds}
@@ -83,7 +72,7 @@ def main() -> None:
 
     values = ctx.results["sequences"]
     offsets = ctx.results["neighbours"].offsets
-    t_fast, fast = _median_time(lambda: detect(values, offsets))
+    t_fast, fast = median_time(lambda: detect(values, offsets))
     start = time.perf_counter()
     ref = detect_reference(values, offsets)
     t_ref = time.perf_counter() - start

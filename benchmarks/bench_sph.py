@@ -20,8 +20,6 @@ Set ``DSPH_BENCH_QUICK=1`` for a smaller scene (dp = 0.002) and two spacings.
 from __future__ import annotations
 
 import os
-import statistics
-import time
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -31,17 +29,7 @@ from dsph_post.sph.neighbours import find_neighbours
 from dsph_post.sph.operators import acceleration, segment_acceleration, vorticity
 from dsph_post.synth.scenes import SCENES, scene_sloshing
 
-REPEATS = 5
-
-
-def _median_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
-    out = fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), out
+from .timing import median_time
 
 
 def main() -> None:
@@ -60,8 +48,8 @@ def main() -> None:
     def query():
         return find_neighbours(fr.pos, support, fluid, dim=c.dim, periodic=c.periodic, idp=fr.idp)
 
-    t_query, nb = _median_time(query)
-    t_ball, _ = _median_time(lambda: cKDTree(xz).query_ball_point(xz[fluid], support))
+    t_query, nb = median_time(query)
+    t_ball, _ = median_time(lambda: cKDTree(xz).query_ball_point(xz[fluid], support))
     print(f"{nb.indices.size} neighbour entries, median {np.median(nb.counts):.0f} a particle")
     print(f"find_neighbours                      median {t_query:7.3f} s")
     print(f"bare cKDTree.query_ball_point        median {t_ball:7.3f} s")
@@ -83,7 +71,7 @@ def main() -> None:
         ),
     }
     for name, fn in cases.items():
-        t, _ = _median_time(fn)
+        t, _ = median_time(fn)
         print(
             f"{name:36s} median {t:7.3f} s  = {t / t_query:5.2f} x find_neighbours, "
             f"{t / t_ball:5.2f} x query_ball_point"
