@@ -273,27 +273,13 @@ def grid_coherent(pos, vort, dim, *, dp, wavelet, level, details="all", threshol
     grid, the empty cells' included (METHOD.md); ``"occupied"`` only those whose dyadic block
     holds a captured particle (the others are kept, like the approximation).
     """
-    from .threshold import _assemble_coherent, iterative_threshold
+    from .threshold import _assemble_coherent, _empty_coherent, iterative_threshold
 
     n = pos.shape[0]
     k = 1 if vort.ndim == 1 else vort.shape[1]
     wav = _wavelet(wavelet)
     if n == 0:
-        thr = iterative_threshold(np.zeros((0, k)), **threshold_options)
-        return _assemble_coherent(
-            thr,
-            np.zeros_like(vort),
-            np.zeros(0, np.int64),
-            np.zeros(0),
-            np.zeros(0, bool),
-            np.zeros(0, bool),
-            vort.copy(),
-            vort,
-            np.zeros(0, bool),
-            k,
-            "grid",
-            options,
-        )
+        return _empty_coherent(vort, "grid", options, **threshold_options)
     binning = bin_particles(pos, dp)
     lev = _check_level(binning.shape, wav, level)
     ncell = int(np.prod(binning.shape))

@@ -512,22 +512,8 @@ def coherent_vorticity(
     n = pos.shape[0]
     k = 1 if vort.ndim == 1 else vort.shape[1]
     if n == 0:
-        thr = iterative_threshold(
-            np.zeros((0, k)), c=c, variance=variance, tol=tol, max_iter=max_iter
-        )
-        return _assemble_coherent(
-            thr,
-            np.zeros_like(vort),
-            np.zeros(0, np.int64),
-            np.zeros(0),
-            np.zeros(0, bool),
-            np.zeros(0, bool),
-            vort.copy(),
-            vort,
-            np.zeros(0, bool),
-            k,
-            "scattered",
-            options,
+        return _empty_coherent(
+            vort, "scattered", options, c=c, variance=variance, tol=tol, max_iter=max_iter
         )
     tree = build_tree(pos, volume / np.mean(volume))
     scaling, details = forward(tree, vort)
@@ -564,6 +550,17 @@ def coherent_vorticity(
         "scattered",
         options,
     )
+
+
+def _empty_coherent(vort, transform, options, **threshold_options) -> CoherentResult:
+    """The result for a frame without fluid particles (either transform)."""
+    k = 1 if vort.ndim == 1 else vort.shape[1]
+    thr = iterative_threshold(np.zeros((0, k)), **threshold_options)
+    none = np.zeros(0, bool)
+    return _assemble_coherent(
+        thr, np.zeros_like(vort), np.zeros(0, np.int64), np.zeros(0), none, none,
+        vort.copy(), vort, none, k, transform, options,
+    )  # fmt: skip
 
 
 def _assemble_coherent(
