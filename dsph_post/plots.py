@@ -10,7 +10,7 @@ import pywt
 from .errors import InputError, SettingsError
 from .frame import FLUID
 from .io.atomic import atomic_path
-from .io.discover import discover
+from .io.discover import discover, in_parts, parse_parts
 from .outputs import open_output
 from .pipeline import process_part
 from .stages import plan
@@ -124,22 +124,10 @@ def _done_parts(manifest: dict) -> list[dict]:
 
 def _chosen_parts(spec: str | None, have: list[int], out_dir: Path) -> list[int]:
     """The parts of ``have`` that ``spec`` (``3``, ``2-7``, ``5-``, ``0,4,9``) names."""
-    import re
-
     if not spec:
         return list(have)
-    wanted: set[int] = set()
-    for chunk in spec.split(","):
-        m = re.fullmatch(r"\s*(\d+)?\s*-\s*(\d+)?\s*|\s*(\d+)\s*", chunk)
-        if not m:
-            raise SettingsError(f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
-        if m.group(3) is not None:
-            wanted.add(int(m.group(3)))
-        else:
-            lo = int(m.group(1)) if m.group(1) else 0
-            hi = int(m.group(2)) if m.group(2) else max(have, default=0)
-            wanted.update(range(lo, hi + 1))
-    chosen = [n for n in have if n in wanted]
+    wanted, _ = parse_parts(spec, max(have, default=0))
+    chosen = [n for n in have if in_parts(n, wanted)]
     if not chosen:
         raise InputError(out_dir, f"no part with movement outputs matches --parts {spec}")
     return chosen

@@ -97,6 +97,43 @@ class PartEntry:
     problem: str = ""  # set when discovery already knows the part cannot be used
 
 
+def parse_parts(spec: str, last: int) -> tuple[list[tuple[int, int]], list[tuple[int, int]]]:
+    """A ``--parts`` spec (``3``, ``2-7``, ``5-``, ``0,4,9``) as closed intervals.
+
+    Returns every interval asked for (an open end runs to ``last``) and those named
+    explicitly (a number or a closed range). A range is never expanded, so a huge one costs
+    nothing (``--parts 0-100000000`` on 21 parts once took 6 GB). A chunk that cannot be
+    read and a reversed range (``7-2``) are :class:`InputError`.
+    """
+    wanted: list[tuple[int, int]] = []
+    explicit: list[tuple[int, int]] = []
+    for chunk in spec.split(","):
+        chunk = chunk.strip()
+        m = re.fullmatch(r"(\d+)?\s*-\s*(\d+)?|(\d+)", chunk)
+        if not m:
+            raise InputError(None, f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
+        if m.group(3) is not None:
+            one = int(m.group(3))
+            wanted.append((one, one))
+            explicit.append((one, one))
+            continue
+        lo = int(m.group(1)) if m.group(1) else 0
+        hi = int(m.group(2)) if m.group(2) else last
+        if m.group(1) and m.group(2) and lo > hi:
+            raise InputError(
+                None, f"--parts: '{chunk}' is a reversed range (did you mean {hi}-{lo}?)"
+            )
+        wanted.append((lo, hi))
+        if m.group(1) and m.group(2):
+            explicit.append((lo, hi))
+    return wanted, explicit
+
+
+def in_parts(number: int, intervals: list[tuple[int, int]]) -> bool:
+    """Whether part ``number`` lies in one of the closed ``intervals``."""
+    return any(lo <= number <= hi for lo, hi in intervals)
+
+
 @dataclass
 class RunDir:
     """What discovery found in a run directory."""
@@ -128,31 +165,9 @@ class RunDir:
         """
         if not spec:
             return list(self.parts)
-        # Closed intervals, matched against the parts that exist: a range is never
-        # expanded (--parts 0-100000000 on 21 parts once took 6 GB).
-        wanted: list[tuple[int, int]] = []
-        explicit: list[tuple[int, int]] = []  # parts named by number or by a closed range
         last = max(p.number for p in self.parts) if self.parts else 0
-        for chunk in spec.split(","):
-            chunk = chunk.strip()
-            m = re.fullmatch(r"(\d+)?\s*-\s*(\d+)?|(\d+)", chunk)
-            if not m:
-                raise InputError(None, f"--parts: cannot read '{chunk}' (use 3, 2-7, 5- or 0,4,9)")
-            if m.group(3) is not None:
-                one = int(m.group(3))
-                wanted.append((one, one))
-                explicit.append((one, one))
-                continue
-            lo = int(m.group(1)) if m.group(1) else 0
-            hi = int(m.group(2)) if m.group(2) else last
-            if m.group(1) and m.group(2) and lo > hi:
-                raise InputError(
-                    None, f"--parts: '{chunk}' is a reversed range (did you mean {hi}-{lo}?)"
-                )
-            wanted.append((lo, hi))
-            if m.group(1) and m.group(2):
-                explicit.append((lo, hi))
-        chosen = [p for p in self.parts if any(lo <= p.number <= hi for lo, hi in wanted)]
+        wanted, explicit = parse_parts(spec, last)
+        chosen = [p for p in self.parts if in_parts(p.number, wanted)]
         if not chosen:
             raise InputError(self.root, f"no part matches --parts {spec}{self._range_note()}")
         absent = _absent(_union(explicit), sorted({p.number for p in self.parts}))
