@@ -207,6 +207,16 @@ def _check_output(stage: Stage, out: StageOutput, n: int) -> None:
         raise RuntimeError(f"stage {stage.name} returned undeclared stats {sorted(extra)}")
 
 
+def quantile_stats(values: np.ndarray, prefix: str, quantiles: dict[str, float]) -> dict:
+    """``{prefix_name: percentile}`` of the finite ``values`` (NaN when there are none)."""
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return {f"{prefix}_{name}": float("nan") for name in quantiles}
+    got = np.percentile(values, list(quantiles.values()))
+    return {f"{prefix}_{name}": float(v) for name, v in zip(quantiles, got, strict=True)}
+
+
 def fluid_fill(n: int, centres: np.ndarray, values: np.ndarray, fill: Any) -> np.ndarray:
     """A per-particle array of length ``n``: ``values`` at ``centres``, ``fill`` elsewhere."""
     values = np.asarray(values)

@@ -21,7 +21,7 @@ from ..errors import SettingsError
 from ..frame import FLUID
 from ..settings import choice
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES
-from . import PartContext, Stage, StageOutput, fluid_fill
+from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
 
 #: ``disc_status`` of particles that are not tested (boundary particles).
 NOT_FLUID = -1
@@ -70,7 +70,7 @@ class DiscontinuityOptions:
 
 
 #: The per-part quantiles of sigma, threshold and sequence length in the summary.
-QUANTILES = ("median", "p90")
+QUANTILES = {"median": 50, "p90": 90}
 #: Bands of the sequence length L (lower edges; each band ends below the next edge): the
 #: padded lengths 16, 32, ..., 256 and beyond.
 BAND_EDGES = (8, 16, 32, 64, 128, 256)
@@ -123,14 +123,6 @@ def region_band_stats(flagged: np.ndarray, lengths: np.ndarray, wall: np.ndarray
             100.0 * np.count_nonzero(flagged & mask) / count if count else float("nan")
         )
     return out
-
-
-def _quantiles(values: np.ndarray, prefix: str) -> dict[str, float]:
-    values = values[np.isfinite(values)]
-    if values.size == 0:
-        return {f"{prefix}_{name}": float("nan") for name in QUANTILES}
-    med, p90 = np.percentile(values, [50, 90])
-    return {f"{prefix}_median": float(med), f"{prefix}_p90": float(p90)}
 
 
 def _null_stats(res) -> dict[str, float]:
@@ -193,9 +185,9 @@ def run(ctx: PartContext) -> StageOutput:
     }
     for name, count in res.status_counts().items():
         stats[f"n_{name}"] = count
-    stats.update(_quantiles(res.disc_sigma, "disc_sigma"))
-    stats.update(_quantiles(res.disc_threshold, "disc_threshold"))
-    stats.update(_quantiles(res.seq_len[res.seq_len > 0].astype(float), "seq_len"))
+    stats.update(quantile_stats(res.disc_sigma, "disc_sigma", QUANTILES))
+    stats.update(quantile_stats(res.disc_threshold, "disc_threshold", QUANTILES))
+    stats.update(quantile_stats(res.seq_len[res.seq_len > 0].astype(float), "seq_len", QUANTILES))
     wall = near_boundary(neigh, frame.ptype)
     stats.update(region_band_stats(flagged, res.seq_len, wall))
     stats.update(_null_stats(res))

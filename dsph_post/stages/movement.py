@@ -30,7 +30,7 @@ from ..errors import InputError, SettingsError
 from ..frame import FLUID
 from ..settings import choice
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
-from . import PartContext, Stage, StageOutput, fluid_fill
+from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
 
 #: ``region`` codes.
 LOWER, UPPER, NOT_SELECTED = 0, 1, -1
@@ -90,14 +90,6 @@ class MovementOptions:
             raise SettingsError(f"movement.hist_max must be positive, got {self.hist_max}")
         if self.bins < 1:
             raise SettingsError(f"movement.bins must be >= 1, got {self.bins}")
-
-
-def _quantile_stats(values: np.ndarray, prefix: str) -> dict[str, float]:
-    values = values[np.isfinite(values)]
-    if values.size == 0:
-        return {f"{prefix}_{name}": math.nan for name in QUANTILES}
-    got = np.percentile(values, list(QUANTILES.values()))
-    return {f"{prefix}_{name}": float(v) for name, v in zip(QUANTILES, got, strict=True)}
 
 
 def _min_image(d: np.ndarray, periodic, dim: int) -> np.ndarray:
@@ -269,12 +261,14 @@ def run(ctx: PartContext) -> StageOutput:
         "split_height": split,
         "n_not_moving": int(np.count_nonzero(moved <= 0)),
     }
-    stats.update(_quantile_stats(delta_rows, "delta"))
-    stats.update(_quantile_stats(rel_rows, "movement_rel"))
+    stats.update(quantile_stats(delta_rows, "delta", QUANTILES))
+    stats.update(quantile_stats(rel_rows, "movement_rel", QUANTILES))
     for code, name in REGION_NAMES.items():
         in_region = region_fluid[rows] == code
         stats[f"n_selected_{name}"] = int(np.count_nonzero(in_region))
-        stats[f"movement_rel_median_{name}"] = _quantile_stats(rel_rows[in_region], "q")["q_median"]
+        stats[f"movement_rel_median_{name}"] = quantile_stats(
+            rel_rows[in_region], "q", {"median": 50}
+        )["q_median"]
     arrays = {
         "acc": fluid_fill(n, centres, acc, np.nan),
         "acc_segment": fluid_fill(n, centres, acc_seg, np.nan),
