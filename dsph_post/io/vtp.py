@@ -6,16 +6,14 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
-from vtkmodules.util.numpy_support import numpy_to_vtk
-from vtkmodules.vtkCommonCore import vtkPoints
-from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
-from vtkmodules.vtkIOXML import vtkXMLPolyDataReader, vtkXMLPolyDataWriter
 
 from ..errors import InputError
 from .atomic import atomic_path, write_text_atomic
 
 
 def _vtk_array(name: str, values: np.ndarray):
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+
     values = np.ascontiguousarray(values)
     if values.dtype == np.bool_:
         values = values.astype(np.uint8)
@@ -37,6 +35,11 @@ def write_vtp(
     (default: fast, read by ParaView 5.2 and newer), ``zlib`` (smaller, slower) or
     ``none``. Written atomically.
     """
+    from vtkmodules.util.numpy_support import numpy_to_vtk
+    from vtkmodules.vtkCommonCore import vtkPoints
+    from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
+
     points = np.ascontiguousarray(points, dtype=np.float64)
     n = points.shape[0]
     poly = vtkPolyData()
@@ -77,6 +80,7 @@ def write_vtp(
 def read_vtp(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Read a .vtp written by :func:`write_vtp`: points, point arrays, field arrays."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
+    from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
 
     path = Path(path)
     if not path.is_file():
