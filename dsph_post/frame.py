@@ -38,6 +38,33 @@ IDP_MAX = 2**32 - 1
 #: Relative disagreement between a file's pressure and the equation of state that is warned of.
 EOS_TOLERANCE = 1e-3
 
+#: The smallest pressure scale the equation-of-state check divides by, as a fraction of
+#: ``B``: a part at rest (rho = rho0, p = 0 everywhere) is compared in Pa against
+#: ``EOS_TOLERANCE * EOS_SCALE_FLOOR * B`` instead of relative to a pressure of ~0.
+EOS_SCALE_FLOOR = 1e-3
+
+
+def local_origin(pos: np.ndarray) -> np.ndarray:
+    """The local origin of a set of positions: the per-axis minimum (the bounding-box corner).
+
+    Every computation that uses positions other than through differences (cell grids, kd
+    tree centroids, period images, the median split) works on ``pos - local_origin(pos)``
+    in float64: a rigid translation that is exact in float64 (float32 values shifted in
+    float64, a float64 ``Posd``) then leaves those relative positions, and every output,
+    unchanged bit for bit (docs/performance.md, "Round-off at the support radius").
+    Zeros for an empty array.
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    if pos.shape[0] == 0:
+        return np.zeros(pos.shape[1:])
+    return pos.min(axis=0)
+
+
+def relative_positions(pos: np.ndarray) -> np.ndarray:
+    """``pos - local_origin(pos)`` in float64 (see :func:`local_origin`)."""
+    pos = np.asarray(pos, dtype=np.float64)
+    return pos - local_origin(pos)
+
 
 @dataclass(frozen=True)
 class MkBlock:
@@ -348,6 +375,34 @@ def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> 
     return notes
 
 
+def _eos_disagreement(press: np.ndarray, eos: np.ndarray, b: float) -> str | None:
+    """The note when a file's pressure disagrees with the equation of state, else None.
+
+    Relative to ``max |p_eos|`` when that is at least ``EOS_SCALE_FLOOR * B``; below (a part
+    at rest, ``rho = rho0``: the reference is ~0 and a relative number is meaningless) the
+    difference is compared and reported in Pa against ``EOS_TOLERANCE * EOS_SCALE_FLOOR * B``.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        diff = float(np.max(np.abs(press - eos)))
+        ref = float(np.max(np.abs(eos)))
+    floor = EOS_SCALE_FLOOR * abs(float(b))
+    if ref >= floor and ref > 0:
+        if diff > EOS_TOLERANCE * ref:
+            return (
+                f"pressure in the file differs from the equation of state by up to "
+                f"{diff / ref:.2e} (relative to max |p| = {ref:.3g} Pa); the file's pressure "
+                f"is used"
+            )
+        return None
+    if diff > EOS_TOLERANCE * floor:
+        return (
+            f"pressure in the file differs from the equation of state by up to {diff:.3g} Pa "
+            f"where the equation of state gives at most {ref:.3g} Pa (B = {float(b):.3g} Pa); "
+            f"the file's pressure is used"
+        )
+    return None
+
+
 def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     """Validate a reader's arrays and build a :class:`Frame` sorted by Idp.
 
@@ -465,14 +520,9 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
         _check_finite(path, "Press", press)
         press_source = "file"
         if constants is not None:
-            eos = constants.eos_pressure(rho)
-            scale = max(float(np.max(np.abs(eos))), 1e-12)
-            worst = float(np.max(np.abs(press - eos))) / scale
-            if worst > EOS_TOLERANCE:
-                notes.append(
-                    f"pressure in the file differs from the equation of state by up to "
-                    f"{worst:.2e} (relative to max |p|); the file's pressure is used"
-                )
+            note = _eos_disagreement(press, constants.eos_pressure(rho), constants.b)
+            if note:
+                notes.append(note)
     elif constants is not None:
         with np.errstate(over="ignore", invalid="ignore"):
             press = constants.eos_pressure(rho)

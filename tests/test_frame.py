@@ -154,3 +154,36 @@ def test_nan_in_an_extra_array_is_noted():
     vor[2, 1] = np.nan
     f = build_frame(raw(Vor=vor))
     assert any("'Vor' has NaN or infinite values for 1 particle" in n for n in f.notes)
+
+
+def _at_rest_constants():
+    from dsph_post.frame import CaseConstants
+
+    return CaseConstants("Rest", h=0.01, dp=0.005, b=1.3e5, gamma=7.0, rho0=1000.0,
+                         massfluid=0.025, massbound=0.025)  # fmt: skip
+
+
+def test_eos_note_at_rest_is_in_pascal_not_relative_to_zero():
+    """rho = rho0 gives p_eos = 0: the note compares in Pa, never by a 1e-12 Pa floor."""
+    from dsph_post.frame import EOS_SCALE_FLOOR, EOS_TOLERANCE
+
+    c = _at_rest_constants()
+    tol = EOS_TOLERANCE * EOS_SCALE_FLOOR * c.b  # 0.13 Pa
+    f = build_frame(raw(press=np.full(4, 3.0, np.float32)), c)
+    (note,) = [n for n in f.notes if "equation of state" in n]
+    assert "by up to 3 Pa where the equation of state gives at most 0 Pa" in note
+    assert "B = 1.3e+05 Pa" in note and "e+50" not in note and "e+1" not in note
+    quiet = build_frame(raw(press=np.full(4, 0.5 * tol, np.float32)), c)
+    assert not [n for n in quiet.notes if "equation of state" in n]
+
+
+def test_eos_note_relative_where_the_reference_pressure_is_not_zero():
+    c = _at_rest_constants()
+    rho = np.array([1000.0, 1001.0, 1002.0, 1003.0], np.float32)
+    eos = c.eos_pressure(rho)  # up to 2,7e3 Pa, above the floor 130 Pa
+    off = (eos * (1 + 2e-3)).astype(np.float32)
+    f = build_frame(raw(rho=rho, press=off), c)
+    (note,) = [n for n in f.notes if "equation of state" in n]
+    assert "by up to 2.00e-03 (relative to max |p| = " in note
+    good = build_frame(raw(rho=rho, press=eos.astype(np.float32)), c)
+    assert not [n for n in good.notes if "equation of state" in n]

@@ -14,8 +14,15 @@ estimate is round-off).
 
 The synthetic scenes hold float32-valued positions in float64 (as read from a file). With
 lattice scenes (no jitter) many pairs sit at exactly r = 2h, so only exact transformations
-can keep the neighbour sets: the translation by (1000, 0, 1000) m with positions rounded
-to float32, as a file would hold them, does not (issue 13 item 4), and is an xfail.
+can keep the neighbour sets.
+
+Round-off at the support radius (issue 13 item 4; docs/performance.md): every stage works
+on positions relative to a local origin in float64, so a rigid shift by (1000, 0, 1000) m
+of exact positions (float32 values shifted in float64, or float64 positions as a bi4
+``Posd`` holds them) leaves *every* output of *every* stage unchanged bit for bit, period
+images, both coherent transforms and the movement stage's next part included. Positions
+rounded to float32 after the shift have lost what decides ``r_ij <= 2h`` (no search can
+recover it): that case gets a named warning, tested here, instead of silently changed flags.
 """
 
 from __future__ import annotations
@@ -29,8 +36,11 @@ import pytest
 from dsph_post.frame import CaseConstants, Frame
 from dsph_post.io import read_frame
 from dsph_post.io.partvtk import write_partvtk
+from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
+from dsph_post.sph.neighbours import float32_roundoff, pairs_near_support
 from dsph_post.stages import PartContext, plan, run_stages
+from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_pressure_step, scene_sloshing
 from dsph_post.wavelets.fdr import STATUS
 
@@ -147,16 +157,169 @@ def test_translation_of_a_jittered_case_by_1000_m_in_float64(reference, step_jit
     assert_same_flags(reference["jitter"], disc_arrays(moved, consts), rtol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="float32 round-off at 1000 m (2.9e-5 m, 0.41% of 2h) decides who is a neighbour "
-    "at exactly r = 2h on a lattice; kept exact by decision: docs/performance.md",
+SHIFT_1000 = np.array([1000.0, 0.0, 1000.0])
+
+
+class TwoParts:
+    """The part and the next one (what the pipeline's timeline gives the movement stage)."""
+
+    def __init__(self, frames):
+        self.frames = frames
+
+    def adjacent(self, step, same_series=False):
+        return 1 if step == 1 else None
+
+    def time(self, part):
+        return self.frames[part].time
+
+    def positions(self, part):
+        return self.frames[part].idp, self.frames[part].pos
+
+
+def exact_pair(scene, precision: str, periodic: bool):
+    """Two parts near the origin and the same moved by 1000 m, the shift exact in float64.
+
+    ``float32``: the scene's float32-valued positions, shifted in float64 (exact).
+    ``float64``: positions with float64 detail (a ``Posd`` file), taken as ``p = fl(q + S)``
+    at 1000 m and ``p - S`` near the origin (exact by Sterbenz's lemma), so the pair differs
+    by exactly S. ``periodic``: a period along x one spacing longer than the extent.
+    """
+    rng = np.random.default_rng(11)
+    near, far = [], []
+    for frame in scene.frames[:2]:
+        q = frame.pos
+        if precision == "float64":
+            q = q + rng.normal(0.0, 1e-4, q.shape) * [1.0, 0.0, 1.0]
+        p = q + SHIFT_1000
+        near.append(dataclasses.replace(frame, pos=p - SHIFT_1000, notes=[]))
+        far.append(dataclasses.replace(frame, pos=p, notes=[]))
+        np.testing.assert_array_equal(near[-1].pos + SHIFT_1000, far[-1].pos)  # the premise
+    constants = scene.constants
+    if periodic:
+        x = near[0].pos[:, 0]
+        period = ((float(np.ptp(x)) + constants.dp, 0.0, 0.0),)
+        constants = dataclasses.replace(
+            constants, periodic=period, domain_min=None, domain_max=None
+        )
+    _, moved = translated(near[0], constants, SHIFT_1000)
+    return (near, constants), (far, moved)
+
+
+def all_stages(frames, constants, transform):
+    settings = Settings()
+    settings.coherent.transform = transform
+    ctx = PartContext(frames[0], constants, settings, timeline=TwoParts(frames))
+    return run_stages(ctx, plan(None))
+
+
+#: Outputs that are positions: they move with the case (exactly, or to round-off of 1000 m).
+POSITION_STATS = ("split_height",)
+POSITION_COLUMNS = {"x": 0, "y": 1, "z": 2}
+
+
+@pytest.mark.parametrize(
+    "precision, periodic, transform",
+    [
+        ("float32", False, "scattered"),
+        ("float64", False, "scattered"),
+        ("float64", False, "grid"),
+        ("float64", True, "scattered"),
+        ("float64", True, "grid"),
+    ],
 )
-def test_translation_by_1000_m_of_float32_positions(reference, step_lattice):
-    """The issue's case: the file holds float32 positions shifted by (1000, 0, 1000) m."""
+def test_every_output_of_every_stage_unchanged_by_an_exact_1000_m_shift(
+    precision, periodic, transform, sloshing_scene
+):
+    """The issue's test: a rigid shift of 1000 m leaves the flags (and all else) unchanged."""
+    (near, c_near), (far, c_far) = exact_pair(sloshing_scene, precision, periodic)
+    ref = all_stages(near, c_near, transform)
+    got = all_stages(far, c_far, transform)
+    assert np.count_nonzero(ref.arrays["disc_count"] > 0) > 10
+    if periodic:  # the period is used: some neighbours are reached through an image
+        neigh = ref.results["neighbours"]
+        i = neigh.centres[neigh.rows()]
+        direct = np.abs(near[0].pos[i, 0] - near[0].pos[neigh.indices, 0])
+        assert np.count_nonzero(direct > neigh.support) > 10
+    for name in ("offsets", "indices", "distances", "displacements"):
+        a, b = getattr(ref.results["neighbours"], name), getattr(got.results["neighbours"], name)
+        np.testing.assert_array_equal(b, a, err_msg=name, strict=True)
+    assert set(ref.arrays) == set(got.arrays)
+    for name, a in ref.arrays.items():
+        np.testing.assert_array_equal(got.arrays[name], a, err_msg=name, strict=True)
+    assert set(ref.stats) == set(got.stats)
+    for name, a in ref.stats.items():
+        if name in POSITION_STATS:
+            assert got.stats[name] - 1000.0 == pytest.approx(a, abs=1e-12), name
+        else:
+            np.testing.assert_equal(got.stats[name], a, err_msg=name)
+    assert set(ref.tables) == set(got.tables)
+    for name, table in ref.tables.items():
+        other = got.tables[name]
+        assert list(other.columns) == list(table.columns), name
+        for col in table.columns:
+            b = other[col].to_numpy()
+            if col in POSITION_COLUMNS:
+                b = b - SHIFT_1000[POSITION_COLUMNS[col]]  # exact (Sterbenz)
+            np.testing.assert_array_equal(b, table[col].to_numpy(), err_msg=f"{name}.{col}")
+    assert far[0].notes == near[0].notes == [], "exact positions: no round-off warning"
+
+
+@pytest.fixture(scope="module")
+def sloshing_scene():
+    return scene_sloshing(dp=0.005, parts=2, seed=1)
+
+
+def test_float32_positions_at_1000_m_get_the_roundoff_warning(step_lattice):
+    """The issue's case: the file holds float32 positions shifted by (1000, 0, 1000) m.
+
+    Rounding to float32 at 1000 m moves the positions by up to 3e-5 m: the lattice pairs at
+    r = 2h fall either side, so the flags change and no search can undo it. The neighbours
+    stage names the pairs within the round-off of 2h; the unshifted case has none to name.
+    """
     frame, constants = step_lattice
-    moved, consts = translated(frame, constants, (1000.0, 0.0, 1000.0), to_float32=True)
-    assert_same_flags(reference["lattice"], disc_arrays(moved, consts), float_scale=None)
+    quiet = dataclasses.replace(frame, notes=[])
+    ctx = run_stages(PartContext(quiet, constants, Settings()), plan(["neighbours"]))
+    assert not [n for n in quiet.notes if "round-off" in n]
+
+    moved, consts = translated(frame, constants, SHIFT_1000, to_float32=True)
+    moved.notes = []
+    ctx = run_stages(PartContext(moved, consts, Settings()), plan(["neighbours"]))
+    neigh = ctx.results["neighbours"]
+    (note,) = [n for n in moved.notes if "round-off" in n]
+    eps = float32_roundoff(moved.pos, consts.dim)
+    assert eps == pytest.approx(np.sqrt(2) * 6.1035e-5, rel=1e-4)  # float32 spacing at 1000 m
+    # the count, against the plain set of unordered pairs (i, j) near 2h
+    rows = np.repeat(np.arange(neigh.n_centres), neigh.counts)
+    pairs = set()
+    for row, j, r in zip(rows, neigh.indices, neigh.distances, strict=True):
+        if neigh.support - r < eps:
+            i = int(neigh.centres[row])
+            pairs.add((min(i, int(j)), max(i, int(j))))
+    assert len(pairs) > 100
+    assert pairs_near_support(neigh, eps) == len(pairs)
+    assert note.startswith(f"{len(pairs)} pairs lie within float32 round-off (8.6e-05 m")
+    assert f"of 2h in {moved.source}: their neighbour status is decided by round-off" in note
+
+
+def test_float64_positions_at_1000_m_get_no_roundoff_warning(step_lattice):
+    """The same shift kept in float64 (a Posd file): exact, nothing to warn of."""
+    frame, constants = step_lattice
+    moved, consts = translated(frame, constants, SHIFT_1000)
+    moved.notes = []
+    run_stages(PartContext(moved, consts, Settings()), plan(["neighbours"]))
+    assert float32_roundoff(moved.pos, consts.dim) == 0.0
+    assert not moved.notes
+
+
+def test_roundoff_warning_reaches_the_run_warnings(tmp_path: Path):
+    """Through ``dsph-post run`` on a bi4 run whose float32 positions sit at 1000 m."""
+    scene = scene_pressure_step(dp=0.005, parts=1, seed=3, jitter=0.0)
+    frame, consts = translated(scene.frames[0], scene.constants, SHIFT_1000, to_float32=True)
+    scene = dataclasses.replace(scene, constants=consts, frames=[frame])
+    run = write_run(scene, tmp_path / "run", formats=("bi4",))
+    result = run_pipeline(run, tmp_path / "out", requests=["neighbours"])
+    hits = [w for w in result.warnings if "pairs lie within float32 round-off" in w]
+    assert len(hits) == 1 and "Part_0000.bi4" in hits[0]
 
 
 @pytest.mark.parametrize("binary", [True, False])

@@ -26,6 +26,14 @@ Each entry also stores ``r_ij = pos_i - pos_j`` (:attr:`Neighbours.displacements
 :mod:`dsph_post.sph.operators` never see a 3 m "displacement" across a 3.02 m period.
 
 2D runs (``dim=2``) use x and z only; y is constant in DualSPHysics 2D output.
+
+Round-off
+---------
+Every search works on the positions relative to their local origin (the per-axis minimum,
+:func:`~dsph_post.frame.local_origin`), in float64: a rigid translation that is exact in
+float64 leaves the lists unchanged bit for bit, period images included. Positions rounded
+to float32 far from the origin have lost the precision that decides ``r_ij <= 2h`` for
+pairs near ``2h``; :func:`support_roundoff_note` names them (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..errors import SettingsError
+from ..frame import relative_positions
 
 __all__ = [
     "Neighbours",
@@ -48,6 +57,9 @@ __all__ = [
     "check_budget",
     "estimate_entries",
     "BACKENDS",
+    "float32_roundoff",
+    "pairs_near_support",
+    "support_roundoff_note",
 ]
 
 #: Relative margin of the kd-tree query radius; the exact test ``r_ij <= support`` is
@@ -116,13 +128,19 @@ class Neighbours:
 
 
 def _coords(pos: np.ndarray, dim: int) -> tuple[np.ndarray, list[int]]:
+    """The used coordinates (x, z in 2D) relative to their local origin, float64, contiguous.
+
+    Relative to :func:`~dsph_post.frame.local_origin` (the per-axis minimum): the cells, the
+    kd tree and the period images then see the same numbers, bit for bit, wherever a rigid
+    float64-exact translation puts the case (module docstring, "Round-off").
+    """
     if dim not in (2, 3):
         raise SettingsError(f"dim must be 2 or 3, got {dim!r}")
     pos = np.asarray(pos, dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise SettingsError(f"positions must have shape (N, 3), got {pos.shape}")
     cols = [0, 2] if dim == 2 else [0, 1, 2]
-    return np.ascontiguousarray(pos[:, cols]), cols
+    return np.ascontiguousarray(relative_positions(pos[:, cols])), cols
 
 
 def _shifts(periodic, cols: list[int], support: float) -> list[np.ndarray]:
@@ -601,3 +619,70 @@ def reference_neighbours(
 
 
 BACKENDS["reference"] = reference_neighbours
+
+
+#: Round-off of float32 positions, as a fraction of the support radius, above which the
+#: pairs within it of ``2h`` are warned of (docs/performance.md, "Round-off"): 1e-4 of 2h
+#: is reached at about 600 support radii from the origin.
+ROUNDOFF_WARN_FRACTION = 1e-4
+
+
+def float32_roundoff(pos: np.ndarray, dim: int = 3) -> float:
+    """Bound of the error of a pair distance computed from float32-rounded positions [m].
+
+    0 when some used coordinate is not a float32 value (the positions carry more than
+    float32 precision: float64 ``Posd``, or a shift applied in float64). Otherwise
+    ``sqrt(dim) * spacing(float32(max |x|))``: each coordinate is within half a float32 ulp
+    at the largest magnitude, a difference of two within one ulp, a distance within
+    ``sqrt(dim)`` ulps.
+    """
+    cols = [0, 2] if dim == 2 else [0, 1, 2]
+    p = np.asarray(pos, dtype=np.float64)[:, cols]
+    if p.size == 0:
+        return 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        if not np.array_equal(p.astype(np.float32), p):
+            return 0.0
+    big = np.float32(np.max(np.abs(p)))
+    return float(np.sqrt(p.shape[1]) * float(np.spacing(big)))
+
+
+def pairs_near_support(neigh: Neighbours, eps: float) -> int:
+    """Number of pairs i-j in the lists with ``2h - r_ij < eps`` (a pair of two centres once).
+
+    Vectorised over the entries; an entry ``i -> j`` whose ``j`` is also a centre is
+    counted when ``i < j`` (its mirror ``j -> i`` has the same distance).
+    """
+    if eps <= 0 or neigh.indices.size == 0:
+        return 0
+    near = np.flatnonzero(neigh.support - neigh.distances < eps)
+    if near.size == 0:
+        return 0
+    i = neigh.centres[np.searchsorted(neigh.offsets, near, side="right") - 1]
+    j = neigh.indices[near]
+    size = int(max(i.max(), j.max(), neigh.centres.max())) + 1
+    is_centre = np.zeros(size, dtype=bool)
+    is_centre[neigh.centres] = True
+    return int(np.count_nonzero(~is_centre[j] | (i < j)))
+
+
+def support_roundoff_note(pos: np.ndarray, neigh: Neighbours, dim: int, source) -> list[str]:
+    """The named warning when float32 round-off decides who is a neighbour, else ``[]``.
+
+    Raised when the positions are float32 values (:func:`float32_roundoff`), their
+    round-off ``eps`` exceeds :data:`ROUNDOFF_WARN_FRACTION` of the support radius, and
+    some pair lies within ``eps`` of it (:func:`pairs_near_support`; as many again may lie
+    just outside, which the lists cannot hold). ``source`` names the file.
+    """
+    eps = float32_roundoff(pos, dim)
+    if eps <= ROUNDOFF_WARN_FRACTION * neigh.support:
+        return []
+    count = pairs_near_support(neigh, eps)
+    if count == 0:
+        return []
+    return [
+        f"{count} pairs lie within float32 round-off ({eps:.2g} m, "
+        f"{100 * eps / neigh.support:.2g}% of 2h) of 2h in {source}: their neighbour status "
+        f"is decided by round-off; positions far from the origin lose precision in float32 "
+        f"(write positions in double, PosDouble, or place the case near the origin)"
+    ]

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from ..errors import InputError, SettingsError
-from ..frame import FLUID
+from ..frame import FLUID, local_origin
 from ..settings import choice
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
 from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
@@ -242,8 +242,14 @@ def run(ctx: PartContext) -> StageOutput:
         rel_rows = np.where(moved > 0, delta_rows / moved, np.nan)
 
     z = frame.pos[centres, 2]
-    split = float(np.median(z)) if opts.split == "median" else opts.split_height
-    region_fluid = np.where(z >= split, UPPER, LOWER).astype(np.int8)
+    if opts.split == "median":  # relative to the local origin: the same split wherever the case is
+        z0 = float(local_origin(frame.pos)[2])
+        split_rel = float(np.median(z - z0))
+        upper, split = z - z0 >= split_rel, z0 + split_rel
+    else:
+        split = opts.split_height
+        upper = z >= split
+    region_fluid = np.where(upper, UPPER, LOWER).astype(np.int8)
 
     # No discontinuity: segment 1 is the whole neighbourhood, nothing moves (exactly 0).
     # Discontinuous but not selected: not computed (NaN).

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import SettingsError
 from ..settings import choice
-from ..sph.neighbours import BACKENDS, find_neighbours
+from ..sph.neighbours import BACKENDS, find_neighbours, support_roundoff_note
 from . import PartContext, Stage, StageOutput
 
 
@@ -63,6 +63,7 @@ def run(ctx: PartContext) -> StageOutput:
         backend=opts.backend,
         memory_limit=limit,
     )
+    frame.notes.extend(support_roundoff_note(frame.pos, neigh, const.dim, frame.source))
     counts = np.diff(neigh.offsets)
     stats = {
         "n_fluid": int(centres.size),

@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, SettingsError
+from ..frame import relative_positions
 
 __all__ = [
     "C_PAPER",
@@ -407,7 +408,8 @@ def _coherent_inputs(pos, volume, vorticity, dim):
         raise InputError(None, "particle volumes must be finite and positive")
     if not np.all(np.isfinite(pos)):
         raise InputError(None, "particle positions hold NaN or infinite values")
-    return pos, volume, vort
+    # relative to a local origin: tree centroids and grid cells do not move with the case
+    return relative_positions(pos), volume, vort
 
 
 def coherent_vorticity(
