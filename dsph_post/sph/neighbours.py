@@ -193,7 +193,7 @@ def _check(pos, support, centres, idp):
         centres = centres.astype(np.int64)
         if centres.size and (centres.min() < 0 or centres.max() >= n):
             raise SettingsError("centre indices out of range")
-        if np.unique(centres).size != centres.size:
+        if _has_repeats(centres):
             raise SettingsError("centre indices must be distinct")
     if idp is None:
         idp = np.arange(n, dtype=np.int64)
@@ -201,9 +201,22 @@ def _check(pos, support, centres, idp):
         idp = np.asarray(idp).astype(np.int64)
         if idp.shape != (n,):
             raise SettingsError("idp needs one value a particle")
-        if idp.size and (idp.min() < 0 or np.unique(idp).size != n):
+        if idp.size and (idp.min() < 0 or _has_repeats(idp)):
             raise SettingsError("idp must be distinct non-negative integers")
     return centres, idp
+
+
+def _has_repeats(values: np.ndarray) -> bool:
+    """Whether an integer array holds a value twice.
+
+    A sort (skipped when already increasing, as a frame's Idp and fluid indices are)
+    instead of ``np.unique``, whose hash took 0.17 s for 85,000 int64 (numpy 2.4), twice
+    a part.
+    """
+    if values.size < 2:
+        return False
+    s = values if np.all(values[1:] > values[:-1]) else np.sort(values)
+    return bool(np.any(s[1:] == s[:-1]))
 
 
 def _check_domain(p, cols, periodic, domain_min, domain_max):
