@@ -1,6 +1,8 @@
-"""Neighbours + sequences + discontinuities on scene 6 at the paper's size (~83,000 fluid).
+"""Scene 6 at the paper's size (~83,000 fluid): the stages, and ``dsph-post run`` around them.
 
-Two comparisons, each measured in the same run on the same points:
+``python -m benchmarks.bench_pipeline overhead`` runs only comparison 3.
+
+Three comparisons, each measured in the same run on the same points:
 
 1. The three stages together against a bare ``scipy.spatial.cKDTree`` neighbour query of the
    same points: ``query_ball_point`` of every fluid particle within 2h (unsorted lists, the
@@ -9,27 +11,51 @@ Two comparisons, each measured in the same run on the same points:
    ``pywt.dwt`` per sequence) on the same sequences, with the error between them: the
    number of particles whose flags, breaks or thresholds differ (expected 0).
 
+3. The whole ``dsph-post run`` (``run_pipeline``, all stages, 3 parts of a bi4 run directory
+   written by :func:`dsph_post.synth.rundir.write_run`, each run into a fresh folder) per
+   part against reading the part (``RunDir.load``) and ``run_stages`` alone (aim: reading
+   and writing add at most 50%), then one profiled run: the share of each output step
+   (``.vtp``, sidecars, per-part tables, tracks, series and summary, manifest, hashes).
+
 Medians over repetitions; the machine is a noisy shared 2-core box, so ratios matter.
 Set ``DSPH_BENCH_QUICK=1`` for a smaller scene (dp = 0.002).
 """
 
 from __future__ import annotations
 
+import cProfile
 import os
+import pstats
+import statistics
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dsph_post.io.discover import discover
+from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.stages import PartContext, plan, run_stages
+from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_sloshing
+from dsph_post.timeline import RunTimeline
 from dsph_post.wavelets.fdr import detect, detect_reference
 
 from .timing import median_time
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if "overhead" not in argv:
+        stages_against_bare()
+    pipeline_overhead()
+
+
+def stages_against_bare() -> None:
+    """Comparisons 1 and 2 of the module docstring."""
     dp = 0.002 if os.environ.get("DSPH_BENCH_QUICK") else 0.001
     scene = scene_sloshing(dp=dp, parts=1, seed=0)
     frame, const = scene.frames[0], scene.constants
@@ -91,6 +117,92 @@ def main() -> None:
         f"{int(mismatch.sum())}, breaks identical: {breaks_equal}; "
         f"flagged {100 * fast.fraction_flagged():.1f}%"
     )
+
+
+#: Where the time of ``run_pipeline`` outside the stages goes: label -> profiled functions
+#: (``file:function``) whose cumulative times are summed.
+OUTPUT_STEPS = {
+    "read (part + next part's positions)": ("discover.py:load", "timeline.py:positions"),
+    ".vtp write": ("pipeline.py:_write_part_outputs",),
+    "  of which write_vtp": ("vtp.py:write_vtp",),
+    "  of which sidecar": ("tracks.py:write_sidecar",),
+    "tracks (tracks.csv + .vtp arrays)": ("tracks.py:rebuild_tracks",),
+    "series + summary.csv": ("pipeline.py:_write_series",),
+    "manifest saves": ("pipeline.py:save_manifest",),
+    "input hashes": ("pipeline.py:file_digest",),
+    "discover the run": ("discover.py:discover",),
+}
+
+
+def _cumulative(stats: pstats.Stats, key: str) -> float:
+    fname, func = key.split(":")
+    return sum(
+        v[3] for (f, _, name), v in stats.stats.items() if f.endswith(fname) and name == func
+    )
+
+
+def pipeline_overhead(repeats: int = 3) -> None:
+    """Comparison 3: the whole batch per part against read + run_stages alone."""
+    dp = 0.002 if os.environ.get("DSPH_BENCH_QUICK") else 0.001
+    print(f"load average {os.getloadavg()}")
+    scene = scene_sloshing(dp=dp, parts=3, seed=0)
+    n_parts = len(scene.frames)
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        run = write_run(scene, root / "run", formats=("bi4",))
+        run_pipeline(run, root / "warm", parts="0")  # imports, compiled kernels loaded
+        print(
+            f"scene 6 (sloshing) dp={dp}: bi4 run of {n_parts} parts, "
+            f"{scene.frames[0].n} particles each, all stages"
+        )
+        rundir = discover(run)
+        stages, settings = plan(None), Settings()
+
+        def alone() -> tuple[float, float]:
+            read = work = 0.0
+            for entry in rundir.select(None):
+                start = time.perf_counter()
+                frame = rundir.load(entry)
+                read += time.perf_counter() - start
+                ctx = PartContext(frame, rundir.constants, settings, RunTimeline(rundir, entry))
+                start = time.perf_counter()
+                run_stages(ctx, stages)
+                work += time.perf_counter() - start
+            return read, work
+
+        def whole(k: int) -> float:
+            start = time.perf_counter()
+            result = run_pipeline(run, root / f"out{k}")
+            assert result.counts()["done"] == n_parts
+            return time.perf_counter() - start
+
+        t_read, t_stages, t_whole = [], [], []
+        for k in range(repeats):  # interleaved, so a change of load hits both
+            read, work = alone()
+            t_read.append(read)
+            t_stages.append(work)
+            t_whole.append(whole(k))
+        read, work, full = (statistics.median(t) / n_parts for t in (t_read, t_stages, t_whole))
+        print(f"read alone (RunDir.load)      median {read:7.3f} s a part")
+        print(f"run_stages alone              median {work:7.3f} s a part")
+        print(f"dsph-post run (run_pipeline)  median {full:7.3f} s a part")
+        print(
+            f"overhead of the batch over the stages: {100 * (full / work - 1):.0f}% "
+            f"(aim <= 50%); of which reading {100 * read / work:.0f}%"
+        )
+
+        prof = cProfile.Profile()
+        prof.enable()
+        whole(repeats)
+        prof.disable()
+        stats = pstats.Stats(prof)
+        total = _cumulative(stats, "pipeline.py:run_pipeline")
+        in_stages = _cumulative(stats, "__init__.py:run_stages")
+        print(f"one profiled run: {total:.2f} s, stages {in_stages:.2f} s (profiling inflates)")
+        for label, keys in OUTPUT_STEPS.items():
+            t = sum(_cumulative(stats, key) for key in keys)
+            print(f"  {label:38s} {t:6.2f} s  {100 * t / in_stages:5.1f}% of the stages")
+    print(f"load average {os.getloadavg()}")
 
 
 if __name__ == "__main__":
