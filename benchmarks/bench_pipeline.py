@@ -123,9 +123,9 @@ def stages_against_bare() -> None:
 #: (``file:function``) whose cumulative times are summed.
 OUTPUT_STEPS = {
     "read (part + next part's positions)": ("discover.py:load", "timeline.py:positions"),
-    ".vtp write": ("pipeline.py:_write_part_outputs",),
-    "  of which write_vtp": ("vtp.py:write_vtp",),
-    "  of which sidecar": ("tracks.py:write_sidecar",),
+    "part outputs (_write_part_outputs)": ("pipeline.py:_write_part_outputs",),
+    "  of which the .vtp (write_vtp)": ("pipeline.py:_write_part_outputs/vtp.py:write_vtp",),
+    "  of which the track sidecar": ("tracks.py:write_sidecar",),
     "tracks (tracks.csv + .vtp arrays)": ("tracks.py:rebuild_tracks",),
     "series + summary.csv": ("pipeline.py:_write_series",),
     "manifest saves": ("pipeline.py:save_manifest",),
@@ -135,6 +135,18 @@ OUTPUT_STEPS = {
 
 
 def _cumulative(stats: pstats.Stats, key: str) -> float:
+    """Cumulative seconds of ``file:function``; ``caller/callee`` counts the calls from it."""
+    if "/" in key:
+        caller, callee = key.split("/")
+        cf, cn = caller.split(":")
+        fname, func = callee.split(":")
+        return sum(
+            sub[3]
+            for (f, _, name), v in stats.stats.items()
+            if f.endswith(fname) and name == func
+            for (pf, _, pn), sub in v[4].items()
+            if pf.endswith(cf) and pn == cn
+        )
     fname, func = key.split(":")
     return sum(
         v[3] for (f, _, name), v in stats.stats.items() if f.endswith(fname) and name == func
