@@ -89,7 +89,7 @@ def main() -> None:
 
         t_again, _ = _interleaved({"rerun": rerun}, RUNS)["rerun"]
         print(f"2. first run (all stages) {t_all:7.3f} s; re-run of the finished folder")
-        print(f"   {t_again:7.3f} s ({n_parts} parts skipped, nothing parsed or rewritten)")
+        print(f"   {t_again:7.3f} s ({n_parts} parts skipped, no part parsed or rewritten)")
         print(f"   ratio first run / re-run: {t_all / t_again:.0f}x")
 
         as_3d = dataclasses.replace(const, data2d=False)
