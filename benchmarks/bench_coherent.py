@@ -120,13 +120,23 @@ def main() -> None:
 def _row(label: str, res, true=None, vort=None, vol=None) -> str:
     out = f"  {label:<34} it {res.iterations:>2} {_status(res):<9}"
     if true is not None:
-        z_true = float(np.sum(vol * true**2))
-        z_all = float(np.sum(vol * vort**2))
-        z_c = float(np.sum(vol * res.vorticity_coherent**2))
-        corr = np.corrcoef(res.vorticity_coherent, true)[0, 1]
-        out += f" corr {corr:.3f}  Zc/Z {z_c / z_all:.3f}  Zc/Ztrue {z_c / z_true:.3f}"
+        corr, zc_z, zc_true = coherent_scores(res.vorticity_coherent, true, vort, vol)
+        out += f" corr {corr:.3f}  Zc/Z {zc_z:.3f}  Zc/Ztrue {zc_true:.3f}"
     out += f"  coherent {100 * res.n_coherent / res.n:5.2f}%  sigma {res.noise_sigma:.3g}"
     return out
+
+
+def coherent_scores(coherent, true, vort, vol) -> tuple[float, float, float]:
+    """Correlation of the coherent vorticity with the true one, Zc / Z and Zc / Ztrue.
+
+    ``Z = sum V omega^2`` (enstrophy) of the input ``vort``, the coherent part ``coherent``
+    and the known coherent part ``true``; NaN (uncaptured) particles are left out.
+    """
+    ok = np.isfinite(coherent)
+    c, t, v, w = coherent[ok], true[ok], vort[ok], vol[ok]
+    z_c = float(np.sum(w * c**2))
+    corr = float(np.corrcoef(c, t)[0, 1])
+    return corr, z_c / float(np.sum(w * v**2)), z_c / float(np.sum(w * t**2))
 
 
 def _status(res) -> str:

@@ -87,6 +87,33 @@ def _scene_lists(scene):
     return fr, c, fl, nb
 
 
+def rotation_interior(scene, fl: np.ndarray) -> np.ndarray:
+    """Fluid particles ``fl`` of the rotation scene more than 2h below its top particle."""
+    fr, c = scene.frames[0], scene.constants
+    dp = scene.params["dp"]
+    return fr.pos[fl, 2] < fr.pos[fl, 2].max() - 2 * c.h - 0.05 * dp
+
+
+def rotation_error(scene, fl: np.ndarray, omega_y: np.ndarray) -> np.ndarray:
+    """``|omega - 2 Omega| / (2 Omega)`` of the rotation scene at the fluid particles ``fl``."""
+    truth = scene.truth[0]["vorticity"][fl]
+    return np.abs(omega_y - truth) / (2 * float(scene.truth[0]["omega"]))
+
+
+def hydrostatic_error(scene, fr, nb, kernel) -> np.ndarray:
+    """``|a| / g`` (eqn 1) of the hydrostatic scene's interior fluid (``nb``: fluid centres).
+
+    ``fr`` is the scene's frame (or a copy of it with rounded fields).
+    """
+    c = scene.constants
+    a = acceleration(
+        nb, fr.vel, fr.press, fr.mass, fr.rho, ~fr.fluid, kernel, c.h, c.cs0, c.visco,
+        c.visco_bound_factor, c.gravity,
+    )  # fmt: skip
+    inner = scene.truth[0]["interior"][nb.centres]
+    return np.linalg.norm(a[inner], axis=1) / abs(c.gravity[2])
+
+
 def accuracy(spacings) -> None:
     """Errors of the operators on the rotation and hydrostatic scenes (docs/sph.md)."""
     print("rotation: |omega - 2 Omega| / (2 Omega); interior = 2h below the top particle")
@@ -94,15 +121,13 @@ def accuracy(spacings) -> None:
         scene = SCENES["rotation"](dp=dp, parts=1)
         fr, c, fl, nb = _scene_lists(scene)
         k = kernel_of_case(c)
-        truth = scene.truth[0]["vorticity"][fl]
-        two_omega = 2 * float(scene.truth[0]["omega"])
-        inner = fr.pos[fl, 2] < fr.pos[fl, 2].max() - 2 * c.h - 0.05 * dp
+        inner = rotation_interior(scene, fl)
         plain = vorticity(nb, fr.vel, fr.mass, fr.rho, k, c.h)[:, 1]
         corr, fb = vorticity(
             nb, fr.vel, fr.mass, fr.rho, k, c.h, corrected=True, return_fallback=True
         )
-        ep = np.abs(plain - truth) / two_omega
-        ec = np.abs(corr[:, 1] - truth) / two_omega
+        ep = rotation_error(scene, fl, plain)
+        ec = rotation_error(scene, fl, corr[:, 1])
         print(
             f"  dp {dp}: uncorrected interior median {np.median(ep[inner]):.2e} max "
             f"{ep[inner].max():.2e}, free surface max {ep[~inner].max():.2e}; corrected "
@@ -116,12 +141,7 @@ def accuracy(spacings) -> None:
             inner = scene.truth[0]["interior"][fl]
             parts = []
             for constants in ("dualsphysics", "exact"):
-                a = acceleration(
-                    nb, fr.vel, fr.press, fr.mass, fr.rho, ~fr.fluid,
-                    kernel_of_case(c, constants), c.h, c.cs0, c.visco,
-                    c.visco_bound_factor, c.gravity,
-                )  # fmt: skip
-                e = np.linalg.norm(a[inner], axis=1) / abs(c.gravity[2])
+                e = hydrostatic_error(scene, fr, nb, kernel_of_case(c, constants))
                 parts.append(f"{constants} median {np.median(e):.2e} max {e.max():.2e}")
             print(f"  dp {dp} jitter {jitter} ({int(inner.sum())} interior): " + "; ".join(parts))
 
