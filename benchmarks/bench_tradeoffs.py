@@ -275,6 +275,7 @@ def plot(rows: list[dict], path: Path) -> Path:
         for i, row in enumerate(rows):
             ax.scatter(row["time_ratio"], row[col], color=f"C{i % 10}", label=row["variant"])
         ax.axvline(1.0, color="0.7", lw=0.8)
+        ax.ticklabel_format(axis="y", useOffset=False)
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("time / default (same run)")
     axes[0].legend(fontsize=7, loc="best")
