@@ -294,7 +294,8 @@ def compare_profile(run_path: Path, profile: str = "fast", parts=None, repeats: 
 
     Returns rows: part, fluid particles, seconds of the stages with the defaults and with
     the profile (medians of ``repeats``, the two taking turns, the part read once), their
-    ratio, and the fluid particles whose ``disc_count > 0`` differs.
+    ratio, the fluid particles whose ``disc_count > 0`` differs, those whose ``coherent``
+    label differs and those the profile leaves unclassified (the grid's uncaptured).
     """
     from dsph_post.api import open_run
     from dsph_post.pipeline import process_part
@@ -308,7 +309,7 @@ def compare_profile(run_path: Path, profile: str = "fast", parts=None, repeats: 
     for number in numbers:
         entry, frame = run.entry(number), run.frame(number).frame
         secs: dict[str, list[float]] = {k: [] for k in chosen}
-        flags = {}
+        flags, labels = {}, {}
         for _ in range(repeats):
             for name, settings in chosen.items():
                 start = time.perf_counter()
@@ -317,6 +318,7 @@ def compare_profile(run_path: Path, profile: str = "fast", parts=None, repeats: 
                 )
                 secs[name].append(time.perf_counter() - start)
                 flags[name] = ctx.results["discontinuities"].disc_count > 0
+                labels[name] = ctx.results["coherent"].label
         t0, t1 = statistics.median(secs["default"]), statistics.median(secs[profile])
         rows.append(
             {
@@ -327,6 +329,8 @@ def compare_profile(run_path: Path, profile: str = "fast", parts=None, repeats: 
                 f"seconds_{profile}": t1,
                 "time_ratio": t1 / t0,
                 "flags_changed": int(np.count_nonzero(flags["default"] != flags[profile])),
+                "coherent_changed": int(np.count_nonzero(labels["default"] != labels[profile])),
+                f"unclassified_{profile}": int(np.count_nonzero(labels[profile] < 0)),
             }
         )
     return rows
@@ -387,17 +391,20 @@ def main() -> None:
         print(f"profile fast against the defaults on the real runs (bi4 parts), load "
               f"{os.getloadavg()[0]:.2f}:")  # fmt: skip
         print("| run | parts | fluid particles | s a part default | s a part fast | ratio |"
-              " flags changed |")  # fmt: skip
-        print("|---|---:|---:|---:|---:|---:|---:|")
+              " flags changed | coherent label changed | unclassified (fast) |")  # fmt: skip
+        print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
         for name in REAL_RUNS:
             rs = [r for r in real if r["run"] == name]
             n = sum(r["n_fluid"] for r in rs)
             changed = sum(r["flags_changed"] for r in rs)
+            label = sum(r["coherent_changed"] for r in rs)
+            lost = sum(r["unclassified_fast"] for r in rs)
             t0 = statistics.median(r["seconds_default"] for r in rs)
             t1 = statistics.median(r["seconds_fast"] for r in rs)
             print(
                 f"| {name} | {len(rs)} | {n} | {t0:.3f} | {t1:.3f} | {t1 / t0:.2f} | "
-                f"{changed} ({100 * changed / n:.3f}%) |"
+                f"{changed} ({100 * changed / n:.3f}%) | {100 * label / n:.1f}% | "
+                f"{100 * lost / n:.1f}% |"
             )
         print(f"wrote {write_csv(real, OUT / 'fast_profile.csv')}")
 
