@@ -77,7 +77,7 @@ ERRORS = (
     ("coherent_corr", "coherent correlation (coherent-noise)"),
     ("acceleration_error", "acceleration |a|/g (hydrostatic)"),
 )
-COLUMNS = ("variant", "settings", "seconds", "time_ratio") + tuple(e for e, _ in ERRORS)
+COLUMNS = ("variant", "settings", "seconds", "spread", "time_ratio") + tuple(e for e, _ in ERRORS)
 
 
 @dataclass(frozen=True)
@@ -204,10 +204,11 @@ def timing_run(dp: float, root: Path) -> Path:
 
 
 def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> dict[str, float]:
-    """Median seconds of the all-stage pipeline on ``part`` for every variant.
+    """Median seconds of the all-stage pipeline on ``part`` for every variant, and spread.
 
-    The variants take turns within each repeat (after one warm-up call each), so a change
-    of the machine's load falls on all of them alike.
+    The variants take turns within each repeat (after one warm-up call each), the order
+    rotated by one every repeat, so a change of the machine's load falls on all of them
+    alike. Returns ``{name: (median, max / min of the repeats)}``.
     """
     from dsph_post.api import open_run
     from dsph_post.pipeline import process_part
@@ -227,21 +228,22 @@ def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> 
     times: dict[str, list[float]] = {v.name: [] for v in variants}
     for v in variants:
         once(v)
-    for _ in range(repeats):
-        for v in variants:
+    for r in range(repeats):
+        for v in variants[r % len(variants) :] + variants[: r % len(variants)]:
             times[v.name].append(once(v))
-    return {name: statistics.median(t) for name, t in times.items()}
+    return {name: (statistics.median(t), max(t) / min(t)) for name, t in times.items()}
 
 
 def tradeoffs(variants=VARIANTS, dp_time: float = 0.001, dp_error: float = 0.005, repeats: int = 5):
     """Rows of :data:`COLUMNS` for ``variants`` (the first is the reference of the ratios)."""
     with tempfile.TemporaryDirectory() as tmp:
         seconds = time_variants(variants, timing_run(dp_time, Path(tmp)), repeats=repeats)
-    base = seconds[variants[0].name]
+    base = seconds[variants[0].name][0]
     rows = []
     for v in variants:
         row = {"variant": v.name, "settings": _describe(v)}
-        row.update(seconds=seconds[v.name], time_ratio=seconds[v.name] / base)
+        t, spread = seconds[v.name]
+        row.update(seconds=t, spread=spread, time_ratio=t / base)
         row.update(errors(v, dp_error))
         rows.append(row)
     return rows
@@ -375,12 +377,13 @@ def main() -> None:
     )
     rows = tradeoffs(VARIANTS, dp_time=dp_time, dp_error=dp_error, repeats=repeats)
     print(f"load average after the timings {os.getloadavg()[0]:.2f}")
-    print("| variant | seconds | time / default | recall | false alarms | vorticity err |"
-          " coherent corr | accel |a|/g |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("| variant | seconds | max/min | time / default | recall | false alarms |"
+          " vorticity err | coherent corr | accel |a|/g |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(
-            f"| {r['variant']} | {r['seconds']:.3f} | {r['time_ratio']:.2f} | {r['recall']:.3f} "
+            f"| {r['variant']} | {r['seconds']:.3f} | {r['spread']:.2f} | {r['time_ratio']:.2f} "
+            f"| {r['recall']:.3f} "
             f"| {r['false_alarm']:.4f} | {r['vorticity_error']:.2e} | {r['coherent_corr']:.3f} "
             f"| {r['acceleration_error']:.2e} |"
         )

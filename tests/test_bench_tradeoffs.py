@@ -54,4 +54,5 @@ def test_float32_rounding_and_the_timing_run(tmp_path):
     np.testing.assert_array_equal(r.press, frame.press.astype(np.float32))
     run = timing_run(0.01, tmp_path)
     secs = time_variants(VARIANTS[:2], run, repeats=1)
-    assert set(secs) == {v.name for v in VARIANTS[:2]} and min(secs.values()) > 0
+    assert set(secs) == {v.name for v in VARIANTS[:2]}
+    assert all(t > 0 and spread >= 1 for t, spread in secs.values())
