@@ -203,12 +203,13 @@ def timing_run(dp: float, root: Path) -> Path:
     )
 
 
-def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> dict[str, float]:
+def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> dict[str, dict]:
     """Median seconds of the all-stage pipeline on ``part`` for every variant, and spread.
 
     The variants take turns within each repeat (after one warm-up call each), the order
     rotated by one every repeat, so a change of the machine's load falls on all of them
-    alike. Returns ``{name: (median, max / min of the repeats)}``.
+    alike. Returns ``{name: {"seconds": median, "spread": max / min of the repeats,
+    "seconds_<stage>": the stage's median}}``.
     """
     from dsph_post.api import open_run
     from dsph_post.pipeline import process_part
@@ -218,33 +219,40 @@ def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> 
     frames = {False: frame, True: as_float32(frame)}
     stages = plan(None)
 
-    def once(v: Variant) -> float:
+    def once(v: Variant) -> dict[str, float]:
         settings = v.settings()
         f = dataclasses.replace(frames[v.float32], notes=[])
         start = time.perf_counter()
-        process_part(run.rundir, entry, settings, stages, frame=f)
-        return time.perf_counter() - start
+        ctx = process_part(run.rundir, entry, settings, stages, frame=f)
+        total = time.perf_counter() - start
+        return {"seconds": total, **{f"seconds_{k}": t for k, t in ctx.seconds.items()}}
 
-    times: dict[str, list[float]] = {v.name: [] for v in variants}
+    times: dict[str, list[dict]] = {v.name: [] for v in variants}
     for v in variants:
         once(v)
     for r in range(repeats):
         for v in variants[r % len(variants) :] + variants[: r % len(variants)]:
             times[v.name].append(once(v))
-    return {name: (statistics.median(t), max(t) / min(t)) for name, t in times.items()}
+    out = {}
+    for name, runs in times.items():
+        total = [t["seconds"] for t in runs]
+        out[name] = {k: statistics.median(t[k] for t in runs) for k in runs[0]}
+        out[name]["spread"] = max(total) / min(total)
+    return out
 
 
 def tradeoffs(variants=VARIANTS, dp_time: float = 0.001, dp_error: float = 0.005, repeats: int = 5):
     """Rows of :data:`COLUMNS` for ``variants`` (the first is the reference of the ratios)."""
     with tempfile.TemporaryDirectory() as tmp:
         seconds = time_variants(variants, timing_run(dp_time, Path(tmp)), repeats=repeats)
-    base = seconds[variants[0].name][0]
+    base = seconds[variants[0].name]["seconds"]
     rows = []
     for v in variants:
         row = {"variant": v.name, "settings": _describe(v)}
-        t, spread = seconds[v.name]
-        row.update(seconds=t, spread=spread, time_ratio=t / base)
+        t = seconds[v.name]
+        row.update(seconds=t["seconds"], spread=t["spread"], time_ratio=t["seconds"] / base)
         row.update(errors(v, dp_error))
+        row.update({k: val for k, val in t.items() if k.startswith("seconds_")})
         rows.append(row)
     return rows
 
@@ -387,6 +395,10 @@ def main() -> None:
             f"| {r['false_alarm']:.4f} | {r['vorticity_error']:.2e} | {r['coherent_corr']:.3f} "
             f"| {r['acceleration_error']:.2e} |"
         )
+    stages = [k for k in rows[0] if k.startswith("seconds_") and k != "seconds_read"]
+    print("median seconds per stage: | variant | " + " | ".join(k[8:] for k in stages) + " |")
+    for r in rows:
+        print(f"| {r['variant']} | " + " | ".join(f"{r[k]:.3f}" for k in stages) + " |")
     print(f"wrote {write_csv(rows, OUT / 'tradeoffs.csv')} and {plot(rows, OUT / 'tradeoffs.png')}")
 
     real = real_runs(quick)

@@ -25,7 +25,8 @@ from dsph_post.synth.scenes import SCENES
 def test_rows_have_every_column_and_plausible_errors(tmp_path):
     chosen = (VARIANTS[0], Variant("sigma pooled", {"discontinuities": {"sigma": "pooled"}}))
     rows = tradeoffs(chosen, dp_time=0.01, dp_error=0.02, repeats=1)
-    assert [tuple(r) for r in rows] == [COLUMNS] * 2
+    assert all(tuple(r)[: len(COLUMNS)] == COLUMNS for r in rows)
+    assert {"seconds_neighbours", "seconds_discontinuities", "seconds_coherent"} <= set(rows[0])
     assert rows[0]["time_ratio"] == 1.0
     for r in rows:
         assert r["seconds"] > 0 and 0 <= r["recall"] <= 1 and 0 <= r["false_alarm"] <= 1
@@ -35,7 +36,7 @@ def test_rows_have_every_column_and_plausible_errors(tmp_path):
     assert rows[0]["recall"] != rows[1]["recall"]
     assert rows[0]["vorticity_error"] == rows[1]["vorticity_error"]
     csv = write_csv(rows, tmp_path / "t.csv")
-    assert csv.read_text().splitlines()[0] == ",".join(COLUMNS)
+    assert csv.read_text().splitlines()[0].startswith(",".join(COLUMNS) + ",seconds_")
     png = plot(rows, tmp_path / "t.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -55,4 +56,5 @@ def test_float32_rounding_and_the_timing_run(tmp_path):
     run = timing_run(0.01, tmp_path)
     secs = time_variants(VARIANTS[:2], run, repeats=1)
     assert set(secs) == {v.name for v in VARIANTS[:2]}
-    assert all(t > 0 and spread >= 1 for t, spread in secs.values())
+    assert all(t["seconds"] > 0 and t["spread"] >= 1 for t in secs.values())
+    assert all(t["seconds"] >= t["seconds_movement"] > 0 for t in secs.values())
