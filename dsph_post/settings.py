@@ -173,9 +173,10 @@ def choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
 #: Named sets of overrides of the defaults (``dsph-post run --profile NAME``,
 #: ``dp.run(..., profile=NAME)``): applied before the settings file and the command line, so
 #: both still override them; the manifest records the resulting values like any setting.
-#: ``fast``: the settings that cut run time without changing a discontinuity flag, chosen
-#: by measurement (``python -m benchmarks tradeoffs``, docs/performance.md "Run time against
-#: error"): the paper's grid transform for the coherent vorticity.
+#: ``fast``: the best measured (``python -m benchmarks tradeoffs``, docs/performance.md "Run
+#: time against error"): the paper's grid transform for the coherent vorticity, which
+#: changes no discontinuity flag of the real runs but only saves about 10% of a part (no
+#: setting that keeps the flags touches the neighbour search or the detector).
 PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     "fast": {"coherent": {"transform": "grid"}},
 }
