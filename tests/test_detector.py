@@ -259,3 +259,20 @@ def test_operating_point_for_the_accuracy_targets():
     assert run_trials(512, 12.0, 4000, 11, point, lo=2) >= 0.9
     assert run_trials(512, 0.0, 4000, 12, point) <= 0.05
     assert run_trials(512, 12.0, 4000, 11, {}, lo=2) < 0.9
+
+
+def test_sequence_scale_equals_the_median_of_each_row_bit_for_bit():
+    """The block-wise partition gives np.median's value of every row (ties, zeros, empties)."""
+    from dsph_post.wavelets.fdr import sequence_scale, sequence_scale_reference
+
+    rng = np.random.default_rng(12)
+    lengths = rng.integers(0, 70, size=3000)
+    lengths[:4] = [0, 1, 2, 3]
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    values = rng.standard_normal(offsets[-1]) * 10.0 ** rng.integers(-30, 30, offsets[-1])
+    values[::5] = 0.0
+    values[::7] = np.round(values[::7])  # ties
+    fast = sequence_scale(values, offsets)
+    slow = sequence_scale_reference(values, offsets)
+    np.testing.assert_array_equal(fast.view(np.int64), slow.view(np.int64))
+    assert fast[0] == 0.0 and fast[1] == abs(values[offsets[1]])

@@ -448,20 +448,30 @@ def _result(n, lengths, status, sigma_out, thr, m_out, rows, brk, options, null=
 def sequence_scale(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """The robust scale of each sequence: ``median_j |s_ij|`` (0 for an empty one).
 
-    The ``degenerate`` test compares the noise level with it (METHOD.md 3.4). Vectorised:
-    one sort of ``|s|`` within the CSR rows, then the middle entries of each row.
+    The ``degenerate`` test compares the noise level with it (METHOD.md 3.4). Vectorised
+    by sequence length: the rows of one length form a 2D block, whose two middle order
+    statistics :func:`numpy.partition` finds exactly (bit-identical to a sort of each
+    row, :func:`sequence_scale_reference`; a few dozen lengths per frame).
     """
     lengths = np.diff(offsets)
     scale = np.zeros(lengths.size)
-    nz = np.nonzero(lengths > 0)[0]
-    if nz.size == 0:
-        return scale
     absv = np.abs(values)
-    row = np.repeat(np.arange(lengths.size), lengths)
-    srt = absv[np.lexsort((absv, row))]
-    start, length = offsets[:-1][nz], lengths[nz]
-    lo, hi = srt[start + (length - 1) // 2], srt[start + length // 2]
-    scale[nz] = np.where(lo == hi, lo, (lo + hi) / 2)
+    for length in np.unique(lengths[lengths > 0]):
+        rows = np.flatnonzero(lengths == length)
+        block = absv[offsets[rows][:, None] + np.arange(length)]
+        mid = sorted({(length - 1) // 2, length // 2})
+        part = np.partition(block, mid, axis=1)
+        lo, hi = part[:, (length - 1) // 2], part[:, length // 2]
+        scale[rows] = np.where(lo == hi, lo, (lo + hi) / 2)
+    return scale
+
+
+def sequence_scale_reference(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """:func:`sequence_scale` the obvious way: ``np.median`` of each row (tests only)."""
+    lengths = np.diff(offsets)
+    scale = np.zeros(lengths.size)
+    for c in np.flatnonzero(lengths > 0):
+        scale[c] = np.median(np.abs(values[offsets[c] : offsets[c + 1]]))
     return scale
 
 
