@@ -47,6 +47,9 @@ __all__ = [
     "reference_neighbours",
     "check_budget",
     "estimate_entries",
+    "count_neighbours",
+    "backend_name",
+    "BudgetError",
     "BACKENDS",
 ]
 
@@ -394,6 +397,20 @@ def estimate_entries(p: np.ndarray, support: float, n_centres: int) -> float:
     return total * n_centres / n
 
 
+class BudgetError(SettingsError):
+    """Neighbour lists over the memory limit (:func:`check_budget`); a :class:`SettingsError`.
+
+    Attributes
+    ----------
+    entries : float
+        The list entries (or their estimate) that did not fit.
+    """
+
+    def __init__(self, message: str, entries: float = float("nan")):
+        super().__init__(message)
+        self.entries = entries
+
+
 def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | None, n: int):
     """Raise :class:`SettingsError` when the lists would need more than ``memory_limit``.
 
@@ -411,12 +428,13 @@ def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | N
     limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     need = entries * bytes_per_entry
     if need > limit:
-        raise SettingsError(
+        raise BudgetError(
             f"the neighbour lists of this part would need about {need / 2**30:.1f} GiB "
             f"({entries:.3g} pairs for {n} particles, {entries / max(n, 1):.0f} a particle) "
             f"but the limit is {limit / 2**30:.1f} GiB: particles collapsed onto a point or a "
             "smoothing length h far too large for the particle spacing? (raise the limit "
-            "with the neighbours stage's memory_limit_gib option)"
+            "with the neighbours stage's memory_limit_gib option)",
+            entries,
         )
 
 
@@ -430,12 +448,15 @@ def find_neighbours_numba(
     domain_max=None,
     idp: np.ndarray | None = None,
     memory_limit: float | None = None,
-) -> Neighbours:
+    counts_only: bool = False,
+) -> Neighbours | np.ndarray:
     """The compiled backend ``numba``: a cell-linked list (:mod:`dsph_post.sph._numba`).
 
     Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. The first
     pass counts the entries exactly, then the memory budget is checked with
     :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows.
+    ``counts_only``: return the first pass's count of each centre instead (int64, O(N)
+    memory; :func:`count_neighbours`).
     """
     from . import _compiled, _numba
 
@@ -444,6 +465,8 @@ def find_neighbours_numba(
     centres, idp = _check(p, support, centres, idp)
     _check_domain(p, cols, periodic, domain_min, domain_max)
     shifts = np.asarray([np.zeros(p.shape[1])] + _shifts(periodic, cols, support))
+    if counts_only and (n == 0 or centres.size == 0):
+        return np.zeros(centres.size, dtype=np.int64)
     if n == 0 or centres.size == 0:
         return Neighbours(
             np.zeros(centres.size + 1, dtype=np.int64),
@@ -460,6 +483,8 @@ def find_neighbours_numba(
     visit = np.argsort(cid[centres], kind="stable")  # centres by cell: cache-friendly
     args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres, visit)
     raw = _compiled.call(_numba.count_pairs, *args)
+    if counts_only:
+        return np.asarray(raw, dtype=np.int64)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
@@ -489,6 +514,32 @@ def _has_numba() -> bool:
     except ImportError:  # pragma: no cover - numba is a dependency
         return False
     return True
+
+
+def backend_name(backend: str) -> str:
+    """The backend ``backend`` stands for: ``fast`` is ``numba`` when installed, else ``kdtree``."""
+    return ("numba" if _has_numba() else "kdtree") if backend == "fast" else backend
+
+
+def count_neighbours(
+    pos: np.ndarray,
+    support: float,
+    centres: np.ndarray | None = None,
+    dim: int = 3,
+    periodic: tuple = (),
+    domain_min=None,
+    domain_max=None,
+) -> np.ndarray:
+    """Entries of each centre's list, counted without building the lists (O(N) memory).
+
+    The compiled search's first pass (:func:`find_neighbours_numba`); same parameters as
+    :func:`find_neighbours`. Exact when every period vector is longer than ``2 support``;
+    with a shorter one a particle reached both directly and through an image is counted
+    twice (the lists keep it once), so the count is an upper bound.
+    """
+    return find_neighbours_numba(
+        pos, support, centres, dim, periodic, domain_min, domain_max, counts_only=True
+    )
 
 
 def find_neighbours(
@@ -543,7 +594,7 @@ def find_neighbours(
         Bad ``dim``, support radius, centres, idp, period vectors or backend, or lists
         that would exceed ``memory_limit``.
     """
-    name = ("numba" if _has_numba() else "kdtree") if backend == "fast" else backend
+    name = backend_name(backend)
     if name not in BACKENDS:
         raise SettingsError(
             f"unknown neighbour backend {backend!r}: use one of fast, {', '.join(BACKENDS)}"

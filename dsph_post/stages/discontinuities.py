@@ -20,8 +20,10 @@ import pandas as pd
 from ..errors import SettingsError
 from ..frame import FLUID
 from ..settings import choice
-from ..wavelets.fdr import BACKENDS, STATUS_NAMES
+from ..wavelets.fdr import BACKENDS, STATUS_NAMES, DiscontinuityResult
 from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
+from .neighbours import NeighbourBlocks, concat_rows, each_block
+from .sequences import sequence_values
 
 #: ``disc_status`` of particles that are not tested (boundary particles).
 NOT_FLUID = -1
@@ -152,20 +154,63 @@ def _break_columns(res, rows: np.ndarray) -> list[pd.Series]:
     return cols
 
 
+def join_results(parts: list[DiscontinuityResult]) -> DiscontinuityResult:
+    """The detector's results of consecutive blocks of particles as one result.
+
+    Only for options under which each particle's result is its own (per-particle sigma, no
+    fitted null): the per-particle arrays are concatenated, the breaks' offsets shifted.
+    """
+    if len(parts) == 1:
+        return parts[0]
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    shift = np.cumsum([0] + [p.breaks.size for p in parts[:-1]])
+    offsets = [np.zeros(1, dtype=np.int64)]
+    offsets += [p.break_offsets[1:] + s for p, s in zip(parts, shift, strict=True)]
+    return DiscontinuityResult(
+        seq_len=cat("seq_len"),
+        disc_count=cat("disc_count"),
+        disc_first=cat("disc_first"),
+        disc_sigma=cat("disc_sigma"),
+        disc_threshold=cat("disc_threshold"),
+        disc_status=cat("disc_status"),
+        n_coeffs=cat("n_coeffs"),
+        break_offsets=np.concatenate(offsets),
+        breaks=cat("breaks"),
+        options=parts[0].options,
+        null=None,
+    )
+
+
 def run(ctx: PartContext) -> StageOutput:
     """Flag every fluid particle's sequence; per-particle arrays, stats and the flagged table."""
     opts = ctx.settings.discontinuities
     neigh = ctx.results["neighbours"]
+    if isinstance(neigh, NeighbourBlocks):
+        # one noise level, or one fitted null, over every sequence of the part
+        if opts.sigma == "pooled":
+            raise neigh.refuse("discontinuities.sigma = 'pooled'")
+        if opts.fdr_quantile == "calibrated":
+            raise neigh.refuse("discontinuities.fdr_quantile = 'calibrated'")
     detect = BACKENDS[opts.backend]
-    res = detect(
-        ctx.results["sequences"],
-        neigh.offsets,
-        q=opts.q,
-        sigma=opts.sigma,
-        fdr_quantile=opts.fdr_quantile,
-        coefficients=opts.coefficients,
-    )
     frame = ctx.frame
+
+    def block(lists, _rows):
+        res = detect(
+            sequence_values(ctx, lists),
+            lists.offsets,
+            q=opts.q,
+            sigma=opts.sigma,
+            fdr_quantile=opts.fdr_quantile,
+            coefficients=opts.coefficients,
+        )
+        return res, near_boundary(lists, frame.ptype)
+
+    parts = each_block(neigh, block)
+    res = join_results([p[0] for p in parts])
+    wall = concat_rows([p[1] for p in parts])
     centres = neigh.centres
     n = frame.n
     arrays = {
@@ -188,7 +233,6 @@ def run(ctx: PartContext) -> StageOutput:
     stats.update(quantile_stats(res.disc_sigma, "disc_sigma", QUANTILES))
     stats.update(quantile_stats(res.disc_threshold, "disc_threshold", QUANTILES))
     stats.update(quantile_stats(res.seq_len[res.seq_len > 0].astype(float), "seq_len", QUANTILES))
-    wall = near_boundary(neigh, frame.ptype)
     stats.update(region_band_stats(flagged, res.seq_len, wall))
     stats.update(_null_stats(res))
 

@@ -31,6 +31,7 @@ from ..frame import FLUID
 from ..settings import choice
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
 from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
+from .neighbours import concat_rows, each_block
 
 #: ``region`` codes.
 LOWER, UPPER, NOT_SELECTED = 0, 1, -1
@@ -226,16 +227,21 @@ def run(ctx: PartContext) -> StageOutput:
         gravity=const.gravity,
         tensile=opts.tensile,
     )
-    acc = acceleration(neigh, h=const.h, **common)
-
     chosen = disc.disc_count >= 1
     if opts.select == "coherent":
         coherent = ctx.results["coherent"].coherent
         chosen &= coherent == 1
     rows = np.flatnonzero(chosen)
-    a1, h1 = segment_acceleration(
-        neigh, disc.disc_first, rows=rows, segment_norm=opts.segment_norm, **common
-    )
+
+    def block(lists, part: slice):
+        """The full acceleration of a block's rows and the segmentwise one of its chosen."""
+        mine = np.flatnonzero(chosen[part])
+        a1, _ = segment_acceleration(
+            lists, disc.disc_first[part], rows=mine, segment_norm=opts.segment_norm, **common
+        )
+        return acceleration(lists, h=const.h, **common), a1
+
+    acc, a1 = concat_rows(each_block(neigh, block))
     delta_rows = 0.5 * np.sqrt(np.sum((a1 - acc[rows]) ** 2, axis=1)) * dt * dt
     moved = reference_movement(ctx, centres[rows], dt, nxt)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -1,15 +1,47 @@
-"""Stage ``neighbours`` (METHOD.md section 1): every particle within 2h of each fluid particle."""
+"""Stage ``neighbours`` (METHOD.md section 1): every particle within 2h of each fluid particle.
+
+Memory is bounded by design (docs/performance.md, "Memory budget"): when the lists of the
+whole part, with what the later stages derive from them, fit the budget, the result is one
+:class:`~dsph_post.sph.neighbours.Neighbours`; otherwise it is a
+:class:`NeighbourBlocks`, the fluid particles in consecutive blocks whose lists are built
+one at a time. The stages that read the lists (sequences, discontinuities, vorticity,
+movement) go through :func:`each_block` either way, so a chunked part gives the same
+numbers, bit for bit, as a whole one (``tests/test_chunking.py``).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ..errors import SettingsError
 from ..settings import choice
-from ..sph.neighbours import BACKENDS, find_neighbours
+from ..sph.neighbours import (
+    BACKENDS,
+    KDTREE_BYTES_PER_ENTRY,
+    NUMBA_BYTES_PER_ENTRY,
+    BudgetError,
+    Neighbours,
+    backend_name,
+    count_neighbours,
+    default_memory_limit,
+    find_neighbours,
+)
 from . import PartContext, Stage, StageOutput
+
+#: Peak bytes per list entry of the whole pipeline while a block is processed: the lists
+#: (40 B held, 80 B while the compiled search builds them), the sequences, the detector's
+#: padded blocks and the SPH sums' gathers (measured peak RSS growth over the entries,
+#: docs/performance.md).
+PIPELINE_BYTES_PER_ENTRY = 160
+#: Bytes per particle of what is held whole whatever the chunking: the frame, the
+#: per-particle results of every stage and their outputs (docs/performance.md).
+PARTICLE_BYTES = 1200
+#: Backend bytes an entry while it builds the lists (the search's own budget check).
+_SEARCH_BYTES = {"numba": NUMBA_BYTES_PER_ENTRY, "kdtree": KDTREE_BYTES_PER_ENTRY}
 
 
 @dataclass
@@ -27,13 +59,19 @@ class NeighbourOptions:
         The search; every backend gives the same lists bit for bit (``fast`` is the
         compiled cell-linked list when numba is installed, else the kd-tree).
     memory_limit_gib : float
-        Largest neighbour-list memory of one part, GiB; 0 means half the machine's
-        physical memory. A part that would need more stops with a clear error.
+        Memory budget of one part, GiB; 0 means half the machine's physical memory.
+        Lists that do not fit it whole are processed in blocks of fluid particles (the
+        compiled search only); a part whose per-particle arrays, or a single particle's
+        list, do not fit stops with a clear error.
+    chunk_entries : int
+        Largest number of list entries held at once; 0 (the default) derives it from
+        ``memory_limit_gib``. Results do not depend on it.
     """
 
     periodic: bool = True
     backend: str = "fast"
     memory_limit_gib: float = 0.0
+    chunk_entries: int = 0
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
@@ -43,27 +81,164 @@ class NeighbourOptions:
                 f"neighbours.memory_limit_gib must be >= 0 (0: the default), "
                 f"got {self.memory_limit_gib}"
             )
+        if not self.chunk_entries >= 0:
+            raise SettingsError(
+                f"neighbours.chunk_entries must be >= 0 (0: from the memory limit), "
+                f"got {self.chunk_entries}"
+            )
+
+
+@dataclass
+class NeighbourBlocks:
+    """Neighbour lists of the fluid particles built block by block (too large to hold whole).
+
+    Attributes
+    ----------
+    centres : ndarray of int64
+        All centre particles (the fluid), as :attr:`Neighbours.centres`.
+    bounds : ndarray of int64
+        Block ``b`` is centre rows ``bounds[b]:bounds[b + 1]``.
+    counts : ndarray of int64
+        Neighbours of each centre (the sequence length L).
+    support : float
+        The support radius ``2 h``.
+    search : callable
+        ``search(centres) -> Neighbours``: the lists of some centres.
+    budget : float
+        The entries a block may hold (for messages).
+    """
+
+    centres: np.ndarray
+    bounds: np.ndarray
+    counts: np.ndarray
+    support: float
+    search: Callable[[np.ndarray], Neighbours]
+    budget: float
+
+    @property
+    def n_centres(self) -> int:
+        """Number of centre particles."""
+        return int(self.centres.shape[0])
+
+    @property
+    def n_blocks(self) -> int:
+        """Number of blocks."""
+        return int(self.bounds.size - 1)
+
+    def refuse(self, what: str) -> SettingsError:
+        """The error for ``what``, which needs every list (or sequence) of the part at once."""
+        return SettingsError(
+            f"{what} needs every sequence of the part at once, but its neighbour lists "
+            f"({int(self.counts.sum())} entries) exceed the budget of {self.budget:.3g} "
+            f"entries and are processed in {self.n_blocks} blocks: choose another option "
+            "or raise the neighbours stage's memory_limit_gib"
+        )
+
+
+def each_block(neigh: Neighbours | NeighbourBlocks, func: Callable[..., Any]) -> list:
+    """``[func(lists, rows)]`` over the blocks of centre rows, in order.
+
+    The one way the stages read the lists: ``func`` gets the :class:`Neighbours` of the
+    centre rows ``rows`` (a slice of ``0..n_centres``). Lists held whole are one block; a
+    :class:`NeighbourBlocks` builds each block's lists and drops them before the next.
+    """
+    if isinstance(neigh, Neighbours):
+        return [func(neigh, slice(0, neigh.n_centres))]
+    out = []
+    for lo, hi in zip(neigh.bounds[:-1].tolist(), neigh.bounds[1:].tolist(), strict=True):
+        lists = neigh.search(neigh.centres[lo:hi])
+        out.append(func(lists, slice(lo, hi)))
+        del lists
+    return out
+
+
+def concat_rows(parts: list) -> Any:
+    """Per-block results joined along the rows: arrays, or tuples of arrays, in block order."""
+    if len(parts) == 1:
+        return parts[0]
+    if isinstance(parts[0], tuple):
+        return tuple(concat_rows(list(col)) for col in zip(*parts, strict=True))
+    return np.concatenate(parts, axis=0)
+
+
+def split_blocks(counts: np.ndarray, budget: float) -> np.ndarray:
+    """Bounds of consecutive blocks of rows whose ``counts`` sum to at most ``budget``.
+
+    Greedy: each block takes rows while its entries fit (a loop over blocks, not rows).
+    A single row over the budget cannot be split: :class:`SettingsError`.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    if counts.size and counts.max() > budget:
+        row = int(np.argmax(counts))
+        raise SettingsError(
+            f"one fluid particle alone has {int(counts[row])} neighbours, more than the "
+            f"{budget:.3g} list entries the memory budget allows at once: particles collapsed "
+            "onto a point or a smoothing length h far too large for the particle spacing? "
+            "(raise the limit with the neighbours stage's memory_limit_gib option)"
+        )
+    cum = np.concatenate([[0], np.cumsum(counts)])
+    bounds = [0]
+    while bounds[-1] < counts.size:
+        lo = bounds[-1]
+        hi = int(np.searchsorted(cum, cum[lo] + budget, side="right")) - 1
+        bounds.append(max(hi, lo + 1))
+    return np.asarray(bounds, dtype=np.int64)
+
+
+def _budget(opts: NeighbourOptions, n: int) -> tuple[float, float]:
+    """``(limit bytes, entries a block may hold)``; SettingsError when nothing fits."""
+    limit = opts.memory_limit_gib * 2**30 if opts.memory_limit_gib > 0 else default_memory_limit()
+    room = limit - n * PARTICLE_BYTES
+    if room <= 0:
+        raise SettingsError(
+            f"the per-particle arrays of this part ({n} particles, about "
+            f"{n * PARTICLE_BYTES / 2**30:.1f} GiB) do not fit the memory limit of "
+            f"{limit / 2**30:.1f} GiB (raise the neighbours stage's memory_limit_gib option)"
+        )
+    entries = room / PIPELINE_BYTES_PER_ENTRY
+    if opts.chunk_entries > 0:
+        entries = min(entries, float(opts.chunk_entries))
+    return limit, entries
 
 
 def run(ctx: PartContext) -> StageOutput:
     """Neighbours of every fluid particle, all particle types as neighbours, sorted by (r, Idp)."""
     frame, const = ctx.frame, ctx.constants
     opts = ctx.settings.neighbours
-    limit = opts.memory_limit_gib * 2**30 if opts.memory_limit_gib > 0 else None
+    limit, budget = _budget(opts, frame.n)
     centres = np.flatnonzero(frame.fluid)
-    neigh = find_neighbours(
-        frame.pos,
-        2.0 * const.h,
-        centres,
+    name = backend_name(opts.backend)
+    where = dict(
         dim=const.dim,
         periodic=const.periodic if opts.periodic else (),
         domain_min=const.domain_min,
         domain_max=const.domain_max,
-        idp=frame.idp,
-        backend=opts.backend,
-        memory_limit=limit,
     )
-    counts = np.diff(neigh.offsets)
+
+    def search(rows: np.ndarray, memory_limit: float = float("inf")) -> Neighbours:
+        return find_neighbours(
+            frame.pos, 2.0 * const.h, rows, idp=frame.idp, backend=name,
+            memory_limit=memory_limit, **where,
+        )  # fmt: skip
+
+    # the search's own check: its bytes an entry, the entries within the block budget
+    search_limit = min(limit, budget * _SEARCH_BYTES[name]) if name in _SEARCH_BYTES else None
+    try:
+        neigh = search(centres, search_limit)
+    except BudgetError as exc:
+        if name != "numba":
+            raise SettingsError(
+                f"{exc} (lists over the budget are built in blocks by the compiled search "
+                f"only: backend '{opts.backend}' holds them whole)"
+            ) from exc
+        counts = count_neighbours(frame.pos, 2.0 * const.h, centres, **where)
+        bounds = split_blocks(counts, budget)
+        neigh = NeighbourBlocks(centres, bounds, counts, 2.0 * const.h, search, budget)
+        if any(np.dot(p, p) <= (4.0 * const.h) ** 2 for p in np.asarray(where["periodic"])):
+            # a period within 2 supports: the count may hold a particle twice (see
+            # count_neighbours); the lists' own counts
+            neigh.counts = concat_rows(each_block(neigh, lambda nb, _: nb.counts))
+    counts = neigh.counts
     stats = {
         "n_fluid": int(centres.size),
         "n_particles": frame.n,

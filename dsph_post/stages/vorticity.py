@@ -16,6 +16,7 @@ from ..errors import InputError
 from ..settings import choice
 from ..sph.operators import VOLUMES, vorticity
 from . import PartContext, Stage, StageOutput, fluid_fill
+from .neighbours import concat_rows, each_block
 
 
 @dataclass
@@ -68,16 +69,21 @@ def run(ctx: PartContext) -> StageOutput:
             )
         vor = np.asarray(frame.extra["Vor"], dtype=np.float64).reshape(frame.n, -1)[centres]
     else:
-        vor, fallback = vorticity(
-            neigh,
-            frame.vel,
-            frame.mass,
-            frame.rho,
-            ctx.results["kernel"],
-            const.h,
-            corrected=opts.corrected,
-            volume=opts.volume,
-            return_fallback=True,
+        vor, fallback = concat_rows(
+            each_block(
+                neigh,
+                lambda lists, _rows: vorticity(
+                    lists,
+                    frame.vel,
+                    frame.mass,
+                    frame.rho,
+                    ctx.results["kernel"],
+                    const.h,
+                    corrected=opts.corrected,
+                    volume=opts.volume,
+                    return_fallback=True,
+                ),
+            )
         )
         n_uncorrected = int(np.count_nonzero(fallback))
     scalar = scalar_vorticity(vor, const.dim)

@@ -1,0 +1,143 @@
+"""Memory bounded by chunking over particles (issue 12 item 3, issue 13 item 3).
+
+Lists over the budget are built block by block of fluid particles; every per-particle
+array, statistic and table of every stage must be the same, bit for bit, as with the lists
+held whole.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dsph_post.errors import SettingsError
+from dsph_post.settings import Settings
+from dsph_post.sph.neighbours import find_neighbours
+from dsph_post.stages import PartContext, plan, run_stages
+from dsph_post.stages.neighbours import NeighbourBlocks, split_blocks
+from dsph_post.synth.scenes import scene_sloshing
+
+
+class SceneTimeline:
+    """The parts of a scene as a timeline (what the pipeline provides for a run)."""
+
+    def __init__(self, scene, part):
+        self.scene, self.part = scene, part
+
+    def adjacent(self, step, same_series=False):
+        j = self.part + step
+        return j if 0 <= j < len(self.scene.frames) else None
+
+    def time(self, part):
+        return self.scene.frames[part].time
+
+    def positions(self, part):
+        frame = self.scene.frames[part]
+        return frame.idp, frame.pos
+
+
+@pytest.fixture(scope="module")
+def periodic_tank():
+    """The sloshing tank made periodic in x with the walls one spacing apart across the period."""
+    scene = scene_sloshing(dp=0.006, parts=2, seed=3)
+    c = scene.constants
+    x = scene.frames[0].pos[:, 0]
+    period = float(x.max() - x.min()) + c.dp
+    lo, hi = list(c.domain_min), list(c.domain_max)
+    lo[0], hi[0] = float(x.min()) - 0.5 * c.dp, float(x.min()) - 0.5 * c.dp + period
+    scene.constants = dataclasses.replace(
+        c, periodic=((period, 0.0, 0.0),), domain_min=tuple(lo), domain_max=tuple(hi)
+    )
+    return scene
+
+
+def _run(scene, neighbours=None, discontinuities=None, stages=None):
+    settings = Settings().update(
+        {"neighbours": neighbours or {}, "discontinuities": discontinuities or {}}
+    )
+    ctx = PartContext(scene.frames[0], scene.constants, settings, timeline=SceneTimeline(scene, 0))
+    return run_stages(ctx, plan(stages))
+
+
+def _same_bits(a, b) -> bool:
+    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+
+
+def test_chunked_run_is_bit_identical_to_the_whole_lists(periodic_tank):
+    whole = _run(periodic_tank)
+    assert not isinstance(whole.results["neighbours"], NeighbourBlocks)
+    # the period takes part: some wall particle sees one across it
+    nb = whole.results["neighbours"]
+    pos = periodic_tank.frames[0].pos
+    rows = nb.rows()
+    assert np.any(np.abs(pos[nb.centres[rows], 0] - pos[nb.indices, 0]) > 0.5)
+    chunked = _run(periodic_tank, neighbours={"chunk_entries": 900})
+    blocks = chunked.results["neighbours"]
+    assert isinstance(blocks, NeighbourBlocks) and blocks.n_blocks > 20
+    assert np.array_equal(blocks.counts, nb.counts)
+    assert np.array_equal(blocks.centres, nb.centres)
+    assert sorted(chunked.arrays) == sorted(whole.arrays) and len(whole.arrays) > 10
+    for name, arr in whole.arrays.items():
+        assert _same_bits(arr, chunked.arrays[name]), name
+    assert chunked.stats.keys() == whole.stats.keys()
+    for name, value in whole.stats.items():
+        assert _same_bits(np.asarray(value), np.asarray(chunked.stats[name])), name
+    assert chunked.tables.keys() == whole.tables.keys()
+    for name, table in whole.tables.items():
+        assert table.equals(chunked.tables[name]), name
+    assert whole.stats["n_disc"] > 10 and whole.stats["n_selected"] > 0
+    # the detector's per-particle result too (breaks and their offsets)
+    a, b = whole.results["discontinuities"], chunked.results["discontinuities"]
+    for field in ("breaks", "break_offsets", "n_coeffs", "disc_status"):
+        assert _same_bits(getattr(a, field), getattr(b, field)), field
+
+
+def test_blocks_hold_at_most_the_budget(periodic_tank):
+    ctx = _run(periodic_tank, neighbours={"chunk_entries": 5000}, stages=["neighbours"])
+    blocks = ctx.results["neighbours"]
+    per_block = np.add.reduceat(blocks.counts, blocks.bounds[:-1])
+    assert per_block.max() <= 5000 and per_block.sum() == blocks.counts.sum()
+    assert per_block.min() > 2500  # greedy: no block is left half empty but the last
+    assert np.all(np.diff(blocks.bounds) > 0) and blocks.bounds[-1] == blocks.n_centres
+
+
+def test_split_blocks():
+    counts = np.array([3, 3, 3, 1, 7, 0, 2])
+    assert split_blocks(counts, 7).tolist() == [0, 2, 4, 6, 7]
+    assert split_blocks(counts, 100).tolist() == [0, 7]
+    assert split_blocks(np.zeros(0, dtype=np.int64), 5).tolist() == [0]
+    with pytest.raises(SettingsError, match="one fluid particle alone has 7 neighbours"):
+        split_blocks(counts, 6)
+
+
+def test_options_that_need_every_sequence_are_refused_in_blocks(periodic_tank):
+    for disc in ({"sigma": "pooled"}, {"fdr_quantile": "calibrated"}):
+        with pytest.raises(SettingsError, match="needs every sequence of the part at once"):
+            _run(periodic_tank, {"chunk_entries": 900}, disc, ["discontinuities"])
+        # held whole, the same options run
+        _run(periodic_tank, {}, disc, ["discontinuities"])
+
+
+def test_kdtree_over_the_budget_is_refused(periodic_tank):
+    with pytest.raises(SettingsError, match="compiled search only"):
+        _run(periodic_tank, {"chunk_entries": 900, "backend": "kdtree"}, stages=["neighbours"])
+
+
+def test_clear_errors_when_nothing_fits(periodic_tank):
+    frame = periodic_tank.frames[0]
+    # the per-particle arrays alone are over the limit
+    with pytest.raises(SettingsError, match="per-particle arrays of this part"):
+        _run(periodic_tank, {"memory_limit_gib": 1e-6}, stages=["neighbours"])
+    # one particle's list is over the block budget
+    most = int(np.diff(find_neighbours(frame.pos, 2 * periodic_tank.constants.h).offsets).max())
+    with pytest.raises(SettingsError, match="one fluid particle alone"):
+        _run(periodic_tank, {"chunk_entries": 5}, stages=["neighbours"])
+    assert most > 5
+
+
+def test_chunk_entries_option():
+    with pytest.raises(SettingsError, match="chunk_entries"):
+        type(Settings().neighbours)(chunk_entries=-1).validate()
