@@ -1,17 +1,25 @@
-"""Scaling of the neighbour search: time per particle and peak memory against N.
+"""Scaling of the whole default pipeline: time per particle and peak memory against N.
 
 Each size runs in its own process (so its peak RSS is its own): the 2D sloshing tank at
-dp = 0.002, 0.001, 0.0005, 0.00025 (about 22k, 85k, 340k, 1.36M particles) and a jittered
-3D lattice, searched with the compiled backend (``numba``) and, in the same process, a
-bare ``cKDTree.query_ball_point`` of the same points within 2h. The kd-tree backend is
-timed up to ``KDTREE_MAX`` particles. Medians of ``REPEATS``.
+dp = 0.002, 0.001, 0.0005, 0.00025 (about 22k, 85k, 340k, 1.35M particles) and a jittered
+3D cube of fluid with DualSPHysics's ``h = sqrt(3) dp`` (about 160 neighbours each). Every
+stage of the default pipeline runs (``plan(None)`` through ``run_stages``, the second part
+of the scene as the next part for movement) with ``[neighbours] memory_limit_gib =
+BUDGET_GIB`` (lists over it are built in blocks), against a bare
+``cKDTree.query_ball_point`` of the same fluid points within 2h in the same process (tree
+built, then queried in blocks of ``QUERY_BLOCK`` centres so that its Python lists stay
+small). The compiled search alone is timed too. Medians of ``REPEATS`` below
+``REPEAT_MAX`` particles, one run above.
 
-Writes ``out/bench/scaling.csv``. ``DSPH_BENCH_QUICK=1`` runs the two smallest sizes.
+Writes ``out/bench/scaling.csv``. ``python -m benchmarks.bench_scaling 2d 0.001`` runs one
+size (JSON on stdout); ``DSPH_BENCH_SIZES="2d:0.002 3d:40"`` chooses the sizes;
+``DSPH_BENCH_QUICK=1`` runs the two smallest.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import resource
@@ -24,69 +32,168 @@ from pathlib import Path
 import numpy as np
 
 REPEATS = 3
-KDTREE_MAX = 400_000
+REPEAT_MAX = 400_000
+QUERY_BLOCK = 65_536
+BUDGET_GIB = 10.0
 OUT = Path("out/bench")
-SIZES = [("2d", 0.002), ("2d", 0.001), ("2d", 0.0005), ("2d", 0.00025), ("3d", 40), ("3d", 60)]
+SIZES = [("2d", 0.002), ("2d", 0.001), ("2d", 0.0005), ("2d", 0.00025), ("3d", 100)]
 
 
-def _median(fn):
-    fn()
+def _rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _median(fn, repeats: int) -> float:
+    if repeats > 1:
+        fn()  # warm-up (compiled kernels loaded, caches filled)
     times = []
-    for _ in range(REPEATS):
+    for _ in range(repeats):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times)
 
 
+def cube_scene(n_side: int, seed: int = 0):
+    """Two parts of a jittered ``n_side^3`` cube of fluid, h = sqrt(3) dp (coefh 1).
+
+    Velocity: three-dimensional Taylor-Green cells (``u0`` 0.05 m/s) plus 1% noise;
+    pressure hydrostatic plus 1% noise; the second part is the first moved by ``v dt``.
+    """
+    from dsph_post.synth.scenes import _inverse_eos, _make_frame, gencase_constants
+
+    dp = 1.0 / n_side
+    rng = np.random.default_rng(seed)
+    g = (np.arange(n_side) + 0.5) * dp
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    pos += rng.uniform(-0.05, 0.05, pos.shape) * dp
+    n = pos.shape[0]
+    c = gencase_constants("Cube3D", dp, hswl=1.0, casenfluid=n, time_out=0.01)
+    c = dataclasses.replace(
+        c,
+        h=float(np.sqrt(3.0) * dp),
+        massfluid=c.rho0 * dp**3,
+        massbound=c.rho0 * dp**3,
+        data2d=False,
+        domain_min=(-dp, -dp, -dp),
+        domain_max=(1 + dp, 1 + dp, 1 + dp),
+    )
+    k = 2 * np.pi
+    x, y, z = pos.T
+    vel = 0.05 * np.stack(
+        [
+            np.sin(k * x) * np.cos(k * y) * np.cos(k * z),
+            -np.cos(k * x) * np.sin(k * y) * np.cos(k * z),
+            0 * z,
+        ],
+        axis=1,
+    )
+    vel += 0.0005 * rng.standard_normal(vel.shape)
+    press = c.rho0 * 9.81 * (1.0 - z) * (1 + 0.01 * rng.standard_normal(n))
+    rho = _inverse_eos(c, press)
+    idp = np.arange(n)
+    frames = [
+        _make_frame(c, idp, pos + vel * t, vel, rho, t, part) for part, t in enumerate((0.0, 0.01))
+    ]
+    return frames, c
+
+
+class _Timeline:
+    """Two frames as a run's timeline (the second is the first's next part)."""
+
+    def __init__(self, frames):
+        self.frames = frames
+
+    def adjacent(self, step, same_series=False):
+        return 1 if step == 1 else None
+
+    def time(self, part):
+        return self.frames[part].time
+
+    def positions(self, part):
+        return self.frames[part].idp, self.frames[part].pos
+
+
 def one(kind: str, size: float) -> dict:
     """Time and memory of one size (run in a child process)."""
     from scipy.spatial import cKDTree
 
+    from dsph_post.settings import Settings
     from dsph_post.sph.neighbours import BACKENDS
+    from dsph_post.stages import PartContext, plan, run_stages
+    from dsph_post.stages.neighbours import NeighbourBlocks
 
+    start_rss = _rss_mib()
     if kind == "2d":
         from dsph_post.synth.scenes import scene_sloshing
 
-        scene = scene_sloshing(dp=size, parts=1, seed=0)
-        fr, c = scene.frames[0], scene.constants
-        pos, idp, centres, dim, support = fr.pos, fr.idp, np.flatnonzero(fr.fluid), 2, 2 * c.h
-    else:  # n^3 jittered cubic lattice, h = sqrt(3) dp (DualSPHysics coefh = 1)
-        n_side = int(size)
-        dp = 1.0 / n_side
-        g = np.arange(n_side) * dp
-        pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-        pos = pos + np.random.default_rng(0).uniform(-0.05, 0.05, pos.shape) * dp
-        idp, centres, dim, support = None, None, 3, 2 * np.sqrt(3.0) * dp
-    n = pos.shape[0]
-    n_c = n if centres is None else centres.size
-    cols = [0, 2] if dim == 2 else [0, 1, 2]
-    pts = np.ascontiguousarray(pos[:, cols])
-    centre_pts = pts if centres is None else pts[centres]
-    row = {"kind": kind, "particles": n, "centres": n_c}
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    t_ball = _median(lambda: cKDTree(pts).query_ball_point(centre_pts, support))
-    row["ball_s"] = t_ball
-    row["ball_peak_mib"] = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024
-    search = BACKENDS["numba"]
-    nb = search(pos, support, centres, dim=dim, idp=idp)
-    row["entries"] = int(nb.indices.size)
-    del nb
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    row["numba_s"] = _median(lambda: search(pos, support, centres, dim=dim, idp=idp))
-    row["numba_peak_mib"] = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024
-    if n <= KDTREE_MAX:
-        row["kdtree_s"] = _median(
-            lambda: BACKENDS["kdtree"](pos, support, centres, dim=dim, idp=idp)
+        scene = scene_sloshing(dp=size, parts=2, seed=0)
+        frames, c = scene.frames, scene.constants
+    else:
+        frames, c = cube_scene(int(size))
+    fr = frames[0]
+    centres = np.flatnonzero(fr.fluid)
+    support = 2 * c.h
+    n = fr.n
+    repeats = REPEATS if n <= REPEAT_MAX else 1
+    cols = [0, 2] if c.dim == 2 else [0, 1, 2]
+    pts = np.ascontiguousarray(fr.pos[:, cols], dtype=np.float64)
+    row = {
+        "kind": kind,
+        "size": size,
+        "particles": n,
+        "centres": int(centres.size),
+        "load_start": os.getloadavg()[0],
+        "scene_rss_mib": _rss_mib() - start_rss,
+    }
+
+    def bare_query():
+        tree = cKDTree(pts)
+        for lo in range(0, centres.size, QUERY_BLOCK):
+            tree.query_ball_point(pts[centres[lo : lo + QUERY_BLOCK]], support)
+
+    row["ball_s"] = _median(bare_query, repeats)
+    if c.dim == 2 or n <= REPEAT_MAX:  # the whole lists: 80 B an entry
+        row["search_s"] = _median(
+            lambda: BACKENDS["numba"](fr.pos, support, centres, dim=c.dim, idp=fr.idp), repeats
         )
-    row["total_peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    settings = Settings().update({"neighbours": {"memory_limit_gib": BUDGET_GIB}})
+    before = _rss_mib()
+    seconds: dict[str, list[float]] = {}
+    totals = []
+    for _ in range(repeats + (repeats > 1)):
+        ctx = PartContext(fr, c, settings, timeline=_Timeline(frames))
+        t = time.perf_counter()
+        run_stages(ctx, plan(None))
+        totals.append(time.perf_counter() - t)
+        for name, s in ctx.seconds.items():
+            seconds.setdefault(name, []).append(s)
+        neigh = ctx.results["neighbours"]
+        row["blocks"] = neigh.n_blocks if isinstance(neigh, NeighbourBlocks) else 1
+        row["entries"] = int(np.sum(neigh.counts))
+        row["n_disc"] = ctx.stats["n_disc"]
+        row["n_selected"] = ctx.stats["n_selected"]
+        del ctx, neigh
+    skip = 1 if repeats > 1 else 0
+    row["pipeline_s"] = statistics.median(totals[skip:])
+    for name, s in seconds.items():
+        row[f"{name}_s"] = statistics.median(s[skip:])
+    row["pipeline_rss_growth_mib"] = _rss_mib() - before
+    row["peak_rss_mib"] = _rss_mib()
+    row["load_end"] = os.getloadavg()[0]
     return row
 
 
+def _sizes() -> list[tuple[str, float]]:
+    given = os.environ.get("DSPH_BENCH_SIZES")
+    if given:
+        return [(k, float(v)) for k, v in (s.split(":") for s in given.split())]
+    return SIZES[:2] if os.environ.get("DSPH_BENCH_QUICK") else SIZES
+
+
 def main() -> None:
-    sizes = SIZES[:2] if os.environ.get("DSPH_BENCH_QUICK") else SIZES
     rows = []
-    for kind, size in sizes:
+    for kind, size in _sizes():
         out = subprocess.run(
             [sys.executable, "-m", "benchmarks.bench_scaling", kind, str(size)],
             capture_output=True,
@@ -98,12 +205,12 @@ def main() -> None:
         row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
         us = 1e6 / row["centres"]
-        kd = f"{row['kdtree_s'] * us:6.2f}" if "kdtree_s" in row else "     -"
         print(
-            f"{kind} {row['particles']:>9d} particles: numba {row['numba_s'] * us:6.2f} us/centre, "
-            f"kdtree {kd}, bare query {row['ball_s'] * us:6.2f}; ratio numba/query "
-            f"{row['numba_s'] / row['ball_s']:.2f}; {row['entries'] / row['centres']:.0f} "
-            f"neighbours; peak {row['total_peak_mib']:.0f} MiB"
+            f"{kind} {row['particles']:>9d} particles, {row['entries'] / row['centres']:.0f} "
+            f"neighbours, {row['blocks']} block(s): pipeline {row['pipeline_s']:.2f} s "
+            f"({row['pipeline_s'] * us:.1f} us/particle), bare query {row['ball_s'] * us:.1f} "
+            f"us/particle, ratio {row['pipeline_s'] / row['ball_s']:.2f}; peak "
+            f"{row['peak_rss_mib']:.0f} MiB; load {row['load_start']:.1f}-{row['load_end']:.1f}"
         )
     OUT.mkdir(parents=True, exist_ok=True)
     keys = sorted({k for r in rows for k in r})

@@ -36,10 +36,10 @@ from . import PartContext, Stage, StageOutput
 #: (40 B held, 80 B while the compiled search builds them), the sequences, the detector's
 #: padded blocks and the SPH sums' gathers (measured peak RSS growth over the entries,
 #: docs/performance.md).
-PIPELINE_BYTES_PER_ENTRY = 160
+PIPELINE_BYTES_PER_ENTRY = 128
 #: Bytes per particle of what is held whole whatever the chunking: the frame, the
 #: per-particle results of every stage and their outputs (docs/performance.md).
-PARTICLE_BYTES = 1200
+PARTICLE_BYTES = 600
 #: Backend bytes an entry while it builds the lists (the search's own budget check).
 _SEARCH_BYTES = {"numba": NUMBA_BYTES_PER_ENTRY, "kdtree": KDTREE_BYTES_PER_ENTRY}
 
