@@ -14,7 +14,7 @@ import pytest
 
 from dsph_post.errors import SettingsError
 from dsph_post.settings import Settings
-from dsph_post.sph.neighbours import find_neighbours
+from dsph_post.sph.neighbours import count_neighbours, find_neighbours
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.stages.neighbours import NeighbourBlocks, split_blocks
 from dsph_post.synth.scenes import scene_sloshing
@@ -141,3 +141,33 @@ def test_clear_errors_when_nothing_fits(periodic_tank):
 def test_chunk_entries_option():
     with pytest.raises(SettingsError, match="chunk_entries"):
         type(Settings().neighbours)(chunk_entries=-1).validate()
+
+
+def test_period_shorter_than_two_supports(periodic_tank):
+    """A particle seen directly and through an image is counted twice by the first pass."""
+    frame, c = periodic_tank.frames[0], periodic_tank.constants
+    x0 = float(np.median(frame.pos[frame.fluid, 0])) - 0.5 * c.dp
+    period = 4 * c.dp  # between the support (2.6 dp) and two supports
+    keep = (frame.pos[:, 0] >= x0) & (frame.pos[:, 0] < x0 + period)
+    per_particle = ("idp", "pos", "vel", "rho", "press", "mass", "ptype", "mk")
+    strip = dataclasses.replace(
+        frame,
+        **{k: getattr(frame, k)[keep] for k in per_particle if getattr(frame, k) is not None},
+        extra={k: v[keep] for k, v in frame.extra.items()},
+    )
+    lo, hi = list(c.domain_min), list(c.domain_max)
+    lo[0], hi[0] = x0, x0 + period
+    const = dataclasses.replace(
+        c, periodic=((period, 0.0, 0.0),), domain_min=tuple(lo), domain_max=tuple(hi)
+    )
+    scene = dataclasses.replace(periodic_tank, frames=[strip, strip], constants=const)
+    stages = ["discontinuities", "vorticity"]
+    whole = _run(scene, stages=stages)
+    chunked = _run(scene, neighbours={"chunk_entries": 100}, stages=stages)
+    nb, blocks = whole.results["neighbours"], chunked.results["neighbours"]
+    first_pass = count_neighbours(strip.pos, 2 * c.h, nb.centres, dim=2, periodic=const.periodic)
+    assert first_pass.sum() > nb.indices.size  # images of the same particle were merged
+    assert isinstance(blocks, NeighbourBlocks)
+    assert np.array_equal(blocks.counts, nb.counts)
+    for name, arr in whole.arrays.items():
+        assert _same_bits(arr, chunked.arrays[name]), name
