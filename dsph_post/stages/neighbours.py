@@ -174,7 +174,7 @@ def split_blocks(counts: np.ndarray, budget: float) -> np.ndarray:
             f"one fluid particle alone has {int(counts[row])} neighbours, more than the "
             f"{budget:.3g} list entries the memory budget allows at once: particles collapsed "
             "onto a point or a smoothing length h far too large for the particle spacing? "
-            "(raise the limit with the neighbours stage's memory_limit_gib option)"
+            "(raise the neighbours stage's memory_limit_gib, or its chunk_entries when set)"
         )
     cum = np.concatenate([[0], np.cumsum(counts)])
     bounds = [0]
@@ -192,8 +192,8 @@ def _budget(opts: NeighbourOptions, n: int) -> tuple[float, float]:
     if room <= 0:
         raise SettingsError(
             f"the per-particle arrays of this part ({n} particles, about "
-            f"{n * PARTICLE_BYTES / 2**30:.1f} GiB) do not fit the memory limit of "
-            f"{limit / 2**30:.1f} GiB (raise the neighbours stage's memory_limit_gib option)"
+            f"{n * PARTICLE_BYTES / 2**30:.3g} GiB) do not fit the memory limit of "
+            f"{limit / 2**30:.3g} GiB (raise the neighbours stage's memory_limit_gib option)"
         )
     entries = room / PIPELINE_BYTES_PER_ENTRY
     if opts.chunk_entries > 0:
