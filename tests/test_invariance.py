@@ -301,6 +301,22 @@ def test_float32_positions_at_1000_m_get_the_roundoff_warning(step_lattice):
     assert f"of 2h in {moved.source}: their neighbour status is decided by round-off" in note
 
 
+def test_roundoff_warning_counts_each_pair_once_when_the_lists_are_in_blocks(step_lattice):
+    """A part processed in blocks (chunk_entries) names the same pairs as the whole lists."""
+    frame, constants = step_lattice
+    notes = []
+    for chunk in (0, 500):
+        moved, consts = translated(frame, constants, SHIFT_1000, to_float32=True)
+        moved.notes = []
+        settings = Settings()
+        settings.neighbours.chunk_entries = chunk
+        ctx = run_stages(PartContext(moved, consts, settings), plan(["neighbours"]))
+        blocks = getattr(ctx.results["neighbours"], "n_blocks", 1)
+        assert (blocks > 1) == (chunk > 0)
+        notes.append([n for n in moved.notes if "round-off" in n])
+    assert len(notes[0]) == 1 and notes[1] == notes[0]
+
+
 def test_float64_positions_at_1000_m_get_no_roundoff_warning(step_lattice):
     """The same shift kept in float64 (a Posd file): exact, nothing to warn of."""
     frame, constants = step_lattice

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import itertools
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,6 +57,9 @@ __all__ = [
     "reference_neighbours",
     "check_budget",
     "estimate_entries",
+    "count_neighbours",
+    "backend_name",
+    "BudgetError",
     "BACKENDS",
     "float32_roundoff",
     "pairs_near_support",
@@ -425,6 +429,20 @@ def estimate_entries(p: np.ndarray, support: float, n_centres: int) -> float:
     return total * n_centres / n
 
 
+class BudgetError(SettingsError):
+    """Neighbour lists over the memory limit (:func:`check_budget`); a :class:`SettingsError`.
+
+    Attributes
+    ----------
+    entries : float
+        The list entries (or their estimate) that did not fit.
+    """
+
+    def __init__(self, message: str, entries: float = float("nan")):
+        super().__init__(message)
+        self.entries = entries
+
+
 def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | None, n: int):
     """Raise :class:`SettingsError` when the lists would need more than ``memory_limit``.
 
@@ -442,12 +460,13 @@ def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | N
     limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     need = entries * bytes_per_entry
     if need > limit:
-        raise SettingsError(
+        raise BudgetError(
             f"the neighbour lists of this part would need about {need / 2**30:.1f} GiB "
             f"({entries:.3g} pairs for {n} particles, {entries / max(n, 1):.0f} a particle) "
             f"but the limit is {limit / 2**30:.1f} GiB: particles collapsed onto a point or a "
             "smoothing length h far too large for the particle spacing? (raise the limit "
-            "with the neighbours stage's memory_limit_gib option)"
+            "with the neighbours stage's memory_limit_gib option)",
+            entries,
         )
 
 
@@ -461,12 +480,15 @@ def find_neighbours_numba(
     domain_max=None,
     idp: np.ndarray | None = None,
     memory_limit: float | None = None,
-) -> Neighbours:
+    counts_only: bool = False,
+) -> Neighbours | np.ndarray:
     """The compiled backend ``numba``: a cell-linked list (:mod:`dsph_post.sph._numba`).
 
     Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. The first
     pass counts the entries exactly, then the memory budget is checked with
     :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows.
+    ``counts_only``: return the first pass's count of each centre instead (int64, O(N)
+    memory; :func:`count_neighbours`).
     """
     from . import _compiled, _numba
 
@@ -475,6 +497,8 @@ def find_neighbours_numba(
     centres, idp = _check(p, support, centres, idp)
     _check_domain(p, cols, periodic, domain_min, domain_max)
     shifts = np.asarray([np.zeros(p.shape[1])] + _shifts(periodic, cols, support))
+    if counts_only and (n == 0 or centres.size == 0):
+        return np.zeros(centres.size, dtype=np.int64)
     if n == 0 or centres.size == 0:
         return Neighbours(
             np.zeros(centres.size + 1, dtype=np.int64),
@@ -491,6 +515,8 @@ def find_neighbours_numba(
     visit = np.argsort(cid[centres], kind="stable")  # centres by cell: cache-friendly
     args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres, visit)
     raw = _compiled.call(_numba.count_pairs, *args)
+    if counts_only:
+        return np.asarray(raw, dtype=np.int64)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
@@ -520,6 +546,32 @@ def _has_numba() -> bool:
     except ImportError:  # pragma: no cover - numba is a dependency
         return False
     return True
+
+
+def backend_name(backend: str) -> str:
+    """The backend ``backend`` stands for: ``fast`` is ``numba`` when installed, else ``kdtree``."""
+    return ("numba" if _has_numba() else "kdtree") if backend == "fast" else backend
+
+
+def count_neighbours(
+    pos: np.ndarray,
+    support: float,
+    centres: np.ndarray | None = None,
+    dim: int = 3,
+    periodic: tuple = (),
+    domain_min=None,
+    domain_max=None,
+) -> np.ndarray:
+    """Entries of each centre's list, counted without building the lists (O(N) memory).
+
+    The compiled search's first pass (:func:`find_neighbours_numba`); same parameters as
+    :func:`find_neighbours`. Exact when every period vector is longer than ``2 support``;
+    with a shorter one a particle reached both directly and through an image is counted
+    twice (the lists keep it once), so the count is an upper bound.
+    """
+    return find_neighbours_numba(
+        pos, support, centres, dim, periodic, domain_min, domain_max, counts_only=True
+    )
 
 
 def find_neighbours(
@@ -574,7 +626,7 @@ def find_neighbours(
         Bad ``dim``, support radius, centres, idp, period vectors or backend, or lists
         that would exceed ``memory_limit``.
     """
-    name = ("numba" if _has_numba() else "kdtree") if backend == "fast" else backend
+    name = backend_name(backend)
     if name not in BACKENDS:
         raise SettingsError(
             f"unknown neighbour backend {backend!r}: use one of fast, {', '.join(BACKENDS)}"
@@ -660,42 +712,48 @@ def float32_roundoff(pos: np.ndarray, dim: int = 3) -> float:
     return float(np.sqrt(p.shape[1]) * float(np.spacing(big)))
 
 
-def pairs_near_support(neigh: Neighbours, eps: float) -> int:
+def pairs_near_support(neigh: Neighbours, eps: float, centres: np.ndarray | None = None) -> int:
     """Number of pairs i-j in the lists with ``2h - r_ij < eps`` (a pair of two centres once).
 
     Vectorised over the entries; an entry ``i -> j`` whose ``j`` is also a centre is
-    counted when ``i < j`` (its mirror ``j -> i`` has the same distance).
+    counted when ``i < j`` (its mirror ``j -> i`` has the same distance). ``centres``: every
+    centre of the part when ``neigh`` holds the lists of one block of them (default
+    ``neigh.centres``), so that a pair split between two blocks is counted once.
     """
     if eps <= 0 or neigh.indices.size == 0:
         return 0
     near = np.flatnonzero(neigh.support - neigh.distances < eps)
     if near.size == 0:
         return 0
+    centres = neigh.centres if centres is None else centres
     i = neigh.centres[np.searchsorted(neigh.offsets, near, side="right") - 1]
     j = neigh.indices[near]
-    size = int(max(i.max(), j.max(), neigh.centres.max())) + 1
+    size = int(max(i.max(), j.max(), centres.max())) + 1
     is_centre = np.zeros(size, dtype=bool)
-    is_centre[neigh.centres] = True
+    is_centre[centres] = True
     return int(np.count_nonzero(~is_centre[j] | (i < j)))
 
 
-def support_roundoff_note(pos: np.ndarray, neigh: Neighbours, dim: int, source) -> list[str]:
+def support_roundoff_note(
+    pos: np.ndarray, support: float, dim: int, source, near_pairs: Callable[[float], int]
+) -> list[str]:
     """The named warning when float32 round-off decides who is a neighbour, else ``[]``.
 
     Raised when the positions are float32 values (:func:`float32_roundoff`), their
     round-off ``eps`` exceeds :data:`ROUNDOFF_WARN_FRACTION` of the support radius, and
-    some pair lies within ``eps`` of it (:func:`pairs_near_support`; as many again may lie
-    just outside, which the lists cannot hold). ``source`` names the file.
+    some pair lies within ``eps`` of it (``near_pairs(eps)``, :func:`pairs_near_support`
+    over the lists or their blocks, called only then; as many again may lie just outside,
+    which the lists cannot hold). ``source`` names the file.
     """
     eps = float32_roundoff(pos, dim)
-    if eps <= ROUNDOFF_WARN_FRACTION * neigh.support:
+    if eps <= ROUNDOFF_WARN_FRACTION * support:
         return []
-    count = pairs_near_support(neigh, eps)
+    count = near_pairs(eps)
     if count == 0:
         return []
     return [
         f"{count} pairs lie within float32 round-off ({eps:.2g} m, "
-        f"{100 * eps / neigh.support:.2g}% of 2h) of 2h in {source}: their neighbour status "
+        f"{100 * eps / support:.2g}% of 2h) of 2h in {source}: their neighbour status "
         f"is decided by round-off; positions far from the origin lose precision in float32 "
         f"(write positions in double, PosDouble, or place the case near the origin)"
     ]
