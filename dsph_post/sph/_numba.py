@@ -1,13 +1,29 @@
 """Compiled (numba) kernels of the neighbour search: a cell-linked list, as DualSPHysics uses.
 
-The particles are binned into cells of side at least the support radius and sorted by cell;
-every centre scans the 3 (2D: 3 x 3 = 9, 3D: 27) cells around it, which are 3 (2D) or 9
-(3D) contiguous runs of the sorted arrays. Period images are searched by scanning around
-``pos_i - shift`` for every shift. The exact test ``r_ij <= support`` and the distance
-``sqrt(sum_k (q_k - p_k)^2)`` (components summed in coordinate order, no fastmath) are the
-same floating-point expressions as in :func:`dsph_post.sph.neighbours.find_neighbours_kdtree`,
-so the lists agree bit for bit. Two passes: the first counts (O(N) memory, the memory
-budget is checked between them), the second fills and sorts each row by ``(r_ij, Idp_j)``.
+:func:`cell_sort` bins the particles into cells of side at least the support radius with a
+stable counting sort (O(N + cells)) and copies the sorted coordinates into one contiguous
+array a coordinate. Every centre scans the 3 (2D: 3 x 3 = 9, 3D: 27) cells around it, which
+are 3 (2D) or 9 (3D) contiguous runs of the sorted arrays; the centres are
+visited in cell order (neighbouring centres read the same cells, which stay in cache).
+Period images are searched by scanning around ``pos_i - shift`` for every shift. The exact
+test ``r_ij <= support`` and the distance ``sqrt(sum_k (q_k - p_k)^2)`` (components summed
+in coordinate order, no fastmath) are the same floating-point expressions as in
+:func:`dsph_post.sph.neighbours.find_neighbours_kdtree`, so the lists agree bit for bit.
+
+Two passes. :func:`count_pairs` counts the entries of every row (O(N) memory; the memory
+budget is checked after it). It decides on ``r^2`` alone, which is exact away from the
+support (:data:`RSQ_MARGIN`), in a branch-free loop that the compiler vectorises; only a
+row with a candidate in the thin band around ``support^2`` is recounted with the exact
+``sqrt(r^2) <= support``. :func:`fill_pairs` gathers each row's candidates with
+``r^2 <= support^2 (1 + RSQ_MARGIN)`` into a small scratch (a branch-free append), keeps
+those with ``sqrt(r^2) <= support``, sorts them by ``(r_ij, Idp_j)`` (insertion sort of a
+permutation on keys held in the scratch; a stable argsort for long rows), drops a particle
+reached twice through period images, and writes the row once, in order, into the final
+arrays (``displacements`` already (nnz, 3)).
+
+The run loops index the sorted arrays with unsigned integers: with signed ones numba adds a
+negative-index wrap-around to every load, which turned the vectorised loads into gathers
+and made the count pass three times slower (measured).
 
 Importing this module compiles nothing; the functions are compiled on first call and
 cached on disk (``cache=True``), so later processes load them.
@@ -22,32 +38,78 @@ from numba import njit
 #: always in adjacent cells, whatever the rounding of ``(x - lo) / cell``.
 CELL_MARGIN = 1e-6
 
+#: Relative band around ``support^2`` in which a pair is decided by the exact
+#: ``sqrt(r^2) <= support``; outside it ``r^2`` alone decides. The band is 1e7 times the
+#: relative rounding of ``r^2``, ``support^2`` and the square root (about 1e-16 each), so a
+#: pair decided on ``r^2`` is decided the same way by the exact test.
+RSQ_MARGIN = 1e-9
 
-def cell_grid(p: np.ndarray, support: float, lo: np.ndarray, hi: np.ndarray):
-    """Cell side and cells per axis (3 axes; the unused third is 1 cell in 2D).
+#: Rows up to this length are sorted by buckets and insertion; longer rows by a stable
+#: argsort.
+INSERTION_MAX = 64
 
-    The side is grown above ``support`` when the box would hold more than ``8 N + 64``
-    cells (a tiny h in a big domain): larger cells cost time, never correctness.
-    """
-    d = p.shape[1]
-    n = max(p.shape[0], 1)
-    ext = np.maximum(hi - lo, 0.0)
-    cell = support * (1 + CELL_MARGIN)
-    while True:
-        nc = np.floor(ext / cell).astype(np.int64) + 1
-        if float(np.prod(nc.astype(np.float64))) <= 8 * n + 64:
-            break
-        cell *= 1.5
-    ncell = np.ones(3, dtype=np.int64)
-    ncell[:d] = nc
-    return cell, ncell
+#: Buckets of the per-row counting sort by ``r^2`` (rows of about 20 hits in 2D).
+BUCKETS = 32
 
 
 @njit(cache=True)
-def _cell_sort(p, lo, cell, ncell):
-    """Particle order sorted by linear cell id, the start of every cell, and the cell ids."""
+def cell_sort(p, support, centres):
+    """Bin the particles by cell (stable counting sort) and prepare the arrays of both passes.
+
+    The cell side is ``support (1 + CELL_MARGIN)``, grown by 1.5 while the box would hold
+    more than ``8 N + 64`` cells (a tiny h in a big domain): larger cells cost time, never
+    correctness.
+
+    Returns
+    -------
+    finite : bool
+        Whether every coordinate is finite (nothing else is meaningful when not).
+    lo : (d,) float64
+        The lower corner of the particles' bounding box.
+    cell : float
+        The cell side.
+    ncell : (3,) int64
+        Cells per axis (the unused third is 1 in 2D).
+    order : (N,) int64
+        Particle at each sorted position (sorted by linear cell id, stable).
+    start : (cells + 1,) int64
+        First sorted position of every cell.
+    ps : (d, N) float64
+        Coordinate ``k`` of the particle at sorted position ``a`` is ``ps[k, a]``.
+    row_of : (N,) int64
+        Centre row of every particle, -1 for a particle that is not a centre.
+    """
     n, d = p.shape
+    lo = np.empty(d)
+    hi = np.empty(d)
+    finite = True
+    for k in range(d):
+        lo[k] = p[0, k]
+        hi[k] = p[0, k]
+    for a in range(n):
+        for k in range(d):
+            x = p[a, k]
+            finite = finite and np.isfinite(x)
+            lo[k] = min(lo[k], x)
+            hi[k] = max(hi[k], x)
+    ncell = np.ones(3, dtype=np.int64)
+    order = np.arange(n)
+    ps = np.empty((d, n))
+    row_of = np.full(n, -1, dtype=np.int64)
+    if not finite:
+        return False, lo, support, ncell, order, np.zeros(2, dtype=np.int64), ps, row_of
+    cell = support * (1 + CELL_MARGIN)
+    while True:
+        total = 1.0
+        for k in range(d):
+            ncell[k] = int(np.floor(max(hi[k] - lo[k], 0.0) / cell)) + 1
+            total *= ncell[k]
+        if total <= 8 * n + 64:
+            break
+        cell *= 1.5
     cid = np.empty(n, dtype=np.int64)
+    cells = ncell[0] * ncell[1] * ncell[2]
+    start = np.zeros(cells + 1, dtype=np.int64)
     for a in range(n):
         lin = 0
         mult = 1
@@ -57,17 +119,22 @@ def _cell_sort(p, lo, cell, ncell):
             lin += c * mult
             mult *= ncell[k]
         cid[a] = lin
-    order = np.argsort(cid, kind="mergesort")
-    total = ncell[0] * ncell[1] * ncell[2]
-    start = np.zeros(total + 1, dtype=np.int64)
-    for a in range(n):
-        start[cid[a] + 1] += 1
-    for c in range(total):
+        start[lin + 1] += 1
+    for c in range(cells):
         start[c + 1] += start[c]
-    return order, start, cid
+    fill = start[:-1].copy()
+    for a in range(n):
+        t = fill[cid[a]]
+        fill[cid[a]] = t + 1
+        order[t] = a
+        for k in range(d):
+            ps[k, t] = p[a, k]
+    for c in range(centres.shape[0]):
+        row_of[centres[c]] = c
+    return True, lo, cell, ncell, order, start, ps, row_of
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _range(x, lo, cell, nc):
     """First and last cell index (clipped to the grid) within one cell of coordinate ``x``."""
     v = (x - lo) / cell
@@ -77,184 +144,329 @@ def _range(x, lo, cell, nc):
     return max(c - 1, 0), min(c + 1, nc - 1)
 
 
-@njit(cache=True)
-def _scan(
-    i, p, ps, order, start, lo, cell, ncell, shifts, support, write, pos0, out_j, out_d, out_r
-):
-    """Neighbours of particle ``i`` (all shifts); counts them, and writes them from ``pos0``.
+# The run loops compute r^2 of the image q = p_j + t with t = 0 for shift 0: adding 0.0
+# turns a -0.0 into +0.0, which changes the sign of a zero difference but never its square,
+# so r^2 has the bits of the kd-tree backend's. The displacements, where the sign of a zero
+# counts, are computed without it (fill_pairs). The loops are written out in the passes
+# (not called per run: a call per run, or a table of runs, made the count pass 2-3 times
+# slower, measured) and index the sorted arrays with unsigned integers.
 
-    Shift 0 is no shift. The image of ``j`` is ``p_j + s`` (added in float64, as the kd-tree
-    backend adds it), the distance uses ``q - p_i`` and the displacement ``r_ij`` is
-    ``-(q - p_i)`` when ``i`` comes first in the kd-tree backend's point order (an image
-    always comes after the originals) and ``p_i - q`` otherwise: the same bits, zeros'
-    signs included.
+
+@njit(cache=True)
+def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three):
+    """Entries of one centre by the exact ``sqrt(r^2) <= support`` on every candidate.
+
+    The slow path of :func:`count_pairs`, for a row with a candidate in the band around
+    ``support^2``; the particle itself is counted (as there).
     """
-    d = p.shape[1]
-    n_shift = shifts.shape[0]
     count = 0
-    # a cheap pre-test on r^2; the decision is the exact sqrt(acc) <= support below
-    support2 = support * support * (1.0 + 1e-9)
-    for s in range(n_shift):
-        l0, h0 = _range(p[i, 0] - shifts[s, 0], lo[0], cell, ncell[0])
-        l1, h1 = _range(p[i, 1] - shifts[s, 1], lo[1], cell, ncell[1])
-        l2, h2 = 0, 0
-        if d == 3:
-            l2, h2 = _range(p[i, 2] - shifts[s, 2], lo[2], cell, ncell[2])
-        if l0 > h0 or l1 > h1 or l2 > h2:
-            continue
-        x0 = p[i, 0]
-        x1 = p[i, 1]
-        x2 = p[i, 2] if d == 3 else 0.0
+    for s in range(shifts.shape[0]):
         t0 = shifts[s, 0]
         t1 = shifts[s, 1]
-        t2 = shifts[s, 2] if d == 3 else 0.0
-        moved = s != 0
+        t2 = shifts[s, 2] if three else 0.0
+        l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
+        l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+        l2, h2 = 0, 0
+        if three:
+            l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
         for c2 in range(l2, h2 + 1):
             for c1 in range(l1, h1 + 1):
                 base = (c2 * ncell[1] + c1) * ncell[0]
-                for a in range(start[base + l0], start[base + h0 + 1]):
-                    # q = p_j (+ s): the image's coordinates, added as the kd-tree adds them
-                    q0 = ps[a, 0] + t0 if moved else ps[a, 0]
-                    q1 = ps[a, 1] + t1 if moved else ps[a, 1]
-                    e0 = q0 - x0
-                    e1 = q1 - x1
+                for a in range(np.uint64(start[base + l0]), np.uint64(start[base + h0 + 1])):
+                    e0 = (p0[a] + t0) - x0
+                    e1 = (p1[a] + t1) - x1
                     acc = e0 * e0 + e1 * e1
-                    q2 = 0.0
-                    if d == 3:
-                        q2 = ps[a, 2] + t2 if moved else ps[a, 2]
-                        e2 = q2 - x2
+                    if three:
+                        e2 = (p2[a] + t2) - x2
                         acc = acc + e2 * e2
-                    if acc > support2:
-                        continue
-                    r = np.sqrt(acc)
-                    if r > support:
-                        continue
-                    j = order[a]
-                    if j == i:
-                        continue
-                    if write:
-                        e = pos0 + count
-                        out_j[e] = j
-                        out_d[e] = r
-                        if moved or i < j:
-                            out_r[e, 0] = -e0
-                            out_r[e, 1] = -e1
-                            if d == 3:
-                                out_r[e, 2] = -(q2 - x2)
-                        else:
-                            out_r[e, 0] = x0 - q0
-                            out_r[e, 1] = x1 - q1
-                            if d == 3:
-                                out_r[e, 2] = x2 - q2
-                    count += 1
+                    if np.sqrt(acc) <= support:
+                        count += 1
     return count
 
 
 @njit(cache=True)
-def count_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, visit):
-    """Number of (j, image) entries within ``support`` of each centre (before any dedupe).
+def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
+    """Number of (j, image) entries within ``support`` of each centre row (before dedupe).
 
-    The centres are visited in the order ``visit`` (by cell: neighbouring centres read the
-    same cells, which stay in cache); the counts are by centre row.
+    The centres are visited in cell order (their sorted positions); the counts are by row.
+    Branch-free on ``r^2``: ``r^2 < lo2`` is in, ``r^2 > hi2`` out (:data:`RSQ_MARGIN`); a
+    row with a candidate between is recounted by :func:`_count_exact`. The particle itself
+    (``r^2 = 0``, in its own cell, shift 0) is counted, then taken off.
     """
-    m = centres.shape[0]
+    n = order.shape[0]
+    d = ps.shape[0]
+    three = d == 3
+    p0 = ps[0]
+    p1 = ps[1]
+    p2 = ps[d - 1]
+    m = 0
+    for a in range(n):
+        if row_of[a] >= 0:
+            m += 1
     counts = np.zeros(m, dtype=np.int64)
-    dummy_i = np.zeros(0, dtype=np.int64)
-    dummy_f = np.zeros(0)
-    dummy_r = np.zeros((0, p.shape[1]))
-    for t in range(m):
-        c = visit[t]
-        counts[c] = _scan(
-            centres[c], p, ps, order, start, lo, cell, ncell, shifts, support,
-            False, 0, dummy_i, dummy_f, dummy_r,
-        )  # fmt: skip
+    lo2 = support * support * (1.0 - RSQ_MARGIN)
+    hi2 = support * support * (1.0 + RSQ_MARGIN)
+    for ai in range(n):
+        c = row_of[order[ai]]
+        if c < 0:
+            continue
+        x0 = p0[ai]
+        x1 = p1[ai]
+        x2 = p2[ai] if three else 0.0
+        n_in = 0
+        n_hi = 0
+        for s in range(shifts.shape[0]):
+            t0 = shifts[s, 0]
+            t1 = shifts[s, 1]
+            t2 = shifts[s, 2] if three else 0.0
+            l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
+            l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+            l2, h2 = 0, 0
+            if three:
+                l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
+            for c2 in range(l2, h2 + 1):
+                for c1 in range(l1, h1 + 1):
+                    base = (c2 * ncell[1] + c1) * ncell[0]
+                    a0 = np.uint64(start[base + l0])
+                    a1 = np.uint64(start[base + h0 + 1])
+                    if three:
+                        for a in range(a0, a1):
+                            e0 = (p0[a] + t0) - x0
+                            e1 = (p1[a] + t1) - x1
+                            e2 = (p2[a] + t2) - x2
+                            acc = e0 * e0 + e1 * e1 + e2 * e2
+                            n_in += np.int64(acc < lo2)
+                            n_hi += np.int64(acc <= hi2)
+                    else:
+                        for a in range(a0, a1):
+                            e0 = (p0[a] + t0) - x0
+                            e1 = (p1[a] + t1) - x1
+                            acc = e0 * e0 + e1 * e1
+                            n_in += np.int64(acc < lo2)
+                            n_hi += np.int64(acc <= hi2)
+        if n_hi != n_in:  # rare: a candidate within RSQ_MARGIN of the support
+            n_in = _count_exact(
+                x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three
+            )
+        counts[c] = n_in - 1
     return counts
 
 
-@njit(cache=True)
-def _before(d_a, id_a, d_b, id_b):
-    """Whether entry a comes before entry b in the ``(r, Idp)`` order."""
-    return d_a < d_b or (d_a == d_b and id_a < id_b)
+@njit(cache=True, inline="always")
+def _sort_row(nk, key_r, key_id, perm, hist, bkt, scale):
+    """``perm[:nk]``: the hits of a row in ``(r, Idp)`` order, stable.
 
-
-@njit(cache=True)
-def _sort_row(a0, a1, idp, out_j, out_d, out_r):
-    """Sort the slot ``a0:a1`` by ``(r, Idp)`` in place (insertion sort; argsort if long)."""
-    d = out_r.shape[1]
-    length = a1 - a0
-    if length <= 64:
-        for t in range(a0 + 1, a1):
-            jt, dt = out_j[t], out_d[t]
-            r0 = out_r[t, 0]
-            r1 = out_r[t, 1]
-            r2 = out_r[t, 2] if d == 3 else 0.0
-            u = t - 1
-            while u >= a0 and _before(dt, idp[jt], out_d[u], idp[out_j[u]]):
-                out_j[u + 1] = out_j[u]
-                out_d[u + 1] = out_d[u]
-                for k in range(d):
-                    out_r[u + 1, k] = out_r[u, k]
-                u -= 1
-            out_j[u + 1], out_d[u + 1] = jt, dt
-            out_r[u + 1, 0] = r0
-            out_r[u + 1, 1] = r1
-            if d == 3:
-                out_r[u + 1, 2] = r2
+    A counting sort on the bucket ``floor(r^2 scale)`` (:data:`BUCKETS` buckets over
+    ``0 <= r <= support``; monotonic in ``r``, so only hits of one bucket can be out of
+    order), then an insertion sort, which moves only those. Equal keys keep the hit order.
+    A row longer than :data:`INSERTION_MAX` is sorted by a stable argsort instead.
+    """
+    if nk > INSERTION_MAX:
+        by_id = np.argsort(key_id[:nk], kind="mergesort")
+        by_r = by_id[np.argsort(key_r[:nk][by_id], kind="mergesort")]
+        perm[:nk] = by_r
         return
-    row_j = out_j[a0:a1].copy()
-    row_d = out_d[a0:a1].copy()
-    row_r = out_r[a0:a1].copy()
-    by_id = np.argsort(idp[row_j], kind="mergesort")
-    by_r = by_id[np.argsort(row_d[by_id], kind="mergesort")]
-    for t in range(length):
-        src = by_r[t]
-        out_j[a0 + t] = row_j[src]
-        out_d[a0 + t] = row_d[src]
-        for k in range(d):
-            out_r[a0 + t, k] = row_r[src, k]
+    nb = hist.shape[0]
+    for b in range(nb):
+        hist[b] = 0
+    for t in range(nk):
+        r = key_r[t]
+        b = min(np.int64(r * r * scale), nb - 1)
+        bkt[t] = b
+        hist[b] += 1
+    run = 0
+    for b in range(nb):
+        h = hist[b]
+        hist[b] = run
+        run += h
+    for t in range(nk):
+        b = bkt[t]
+        perm[hist[b]] = t
+        hist[b] += 1
+    for t in range(1, nk):
+        k = perm[t]
+        r = key_r[k]
+        idk = key_id[k]
+        u = t - 1
+        while u >= 0:
+            pu = perm[u]
+            ru = key_r[pu]
+            if (r < ru) | ((r == ru) & (idk < key_id[pu])):
+                perm[u + 1] = pu
+                u -= 1
+            else:
+                break
+        perm[u + 1] = k
 
 
 @njit(cache=True)
-def fill_pairs(p, ps, order, start, lo, cell, ncell, shifts, support, centres, visit, idp, offsets):
-    """Fill the rows, sort them by ``(r, Idp)``, drop repeated particles (keep the first).
+def _grown(buf, cap, used):
+    """A scratch of ``cap`` slots holding the first ``used`` of ``buf``."""
+    out = np.empty(cap, dtype=buf.dtype)
+    out[:used] = buf[:used]
+    return out
+
+
+@njit(cache=True)
+def fill_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, offsets, dim):
+    """Fill every row in ``(r, Idp)`` order; drop repeated particles (keep the first).
 
     A particle reached through several period images appears once, with its smallest
-    distance (the first copy in the sorted row). Returns the raw-size arrays and the kept
-    count of every row; a row's kept entries are the first ``kept[c]`` of its raw slot
-    ``offsets[c]:offsets[c + 1]``.
+    distance (the first copy in the sorted row). ``offsets`` are the raw rows of
+    :func:`count_pairs`; returns the lists (``displacements`` (nnz, 3), zeros in y when
+    ``dim`` is 2) and the row offsets after the repeats were dropped.
+
+    The displacement is ``-(q - p_i)`` when ``i`` comes first in the kd-tree backend's
+    point order (``i < j``, or ``j`` reached through an image, which always comes after
+    the originals) and ``p_i - q`` otherwise, ``q = p_j`` or ``p_j + s`` for an image: the
+    same bits, zeros' signs included.
     """
-    m = centres.shape[0]
+    n = order.shape[0]
+    m = offsets.shape[0] - 1
     nnz = offsets[m]
-    d = p.shape[1]
+    d = ps.shape[0]
+    three = d == 3
+    p0 = ps[0]
+    p1 = ps[1]
+    p2 = ps[d - 1]
+    hi2 = support * support * (1.0 + RSQ_MARGIN)
+    scale = BUCKETS / (support * support)
     out_j = np.empty(nnz, dtype=np.int64)
     out_d = np.empty(nnz)
-    out_r = np.empty((nnz, d))
-    kept = np.zeros(m, dtype=np.int64)
-    dedupe = shifts.shape[0] > 1
-    for v in range(m):
-        c = visit[v]
-        a0 = offsets[c]
-        a1 = offsets[c + 1]
-        _scan(
-            centres[c], p, ps, order, start, lo, cell, ncell, shifts, support,
-            True, a0, out_j, out_d, out_r,
-        )  # fmt: skip
-        _sort_row(a0, a1, idp, out_j, out_d, out_r)
-        n_keep = a1 - a0
-        if dedupe and n_keep > 1:
-            n_keep = 0
-            for t in range(a0, a1):
-                seen = False
-                for u in range(a0, a0 + n_keep):
-                    if out_j[u] == out_j[t]:
-                        seen = True
-                        break
-                if not seen:
-                    e = a0 + n_keep
-                    out_j[e] = out_j[t]
-                    out_d[e] = out_d[t]
-                    for k in range(d):
-                        out_r[e, k] = out_r[t, k]
-                    n_keep += 1
-        kept[c] = n_keep
-    return out_j, out_d, out_r, kept
+    out_r = np.empty((nnz, 3))
+    ids = np.empty(n, dtype=np.int64)  # Idp by sorted position
+    for a in range(n):
+        ids[a] = idp[order[a]]
+    cap = np.uint64(256)
+    buf_a = np.empty(cap, dtype=np.uint64)  # sorted position of each hit
+    buf_acc = np.empty(cap)  # its r^2
+    buf_s = np.empty(cap, dtype=np.int64)  # its shift
+    key_r = np.empty(cap)
+    key_id = np.empty(cap, dtype=np.int64)
+    perm = np.empty(cap, dtype=np.int64)
+    bkt = np.empty(cap, dtype=np.int64)
+    hist = np.empty(BUCKETS, dtype=np.int64)
+    kept = np.empty(m, dtype=np.int64)
+    seen = np.full(n, -1, dtype=np.int64)  # row that last kept each particle (dedupe)
+    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
+    dropped = False
+    for ai in range(n):
+        i = order[ai]
+        c = row_of[i]
+        if c < 0:
+            continue
+        x0 = p0[ai]
+        x1 = p1[ai]
+        x2 = p2[ai] if three else 0.0
+        # 1. candidates with r^2 <= hi2 into the scratch
+        nh = np.uint64(0)
+        multi = False  # hits through several shifts: a particle may come twice
+        for s in range(shifts.shape[0]):
+            t0 = shifts[s, 0]
+            t1 = shifts[s, 1]
+            t2 = shifts[s, 2] if three else 0.0
+            l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
+            l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+            l2, h2 = 0, 0
+            if three:
+                l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
+            before = nh
+            for c2 in range(l2, h2 + 1):
+                for c1 in range(l1, h1 + 1):
+                    base = (c2 * ncell[1] + c1) * ncell[0]
+                    a0 = np.uint64(start[base + l0])
+                    a1 = np.uint64(start[base + h0 + 1])
+                    if nh + (a1 - a0) + np.uint64(1) > cap:  # rare: grow the scratch
+                        cap = np.uint64(2) * (nh + (a1 - a0) + np.uint64(1))
+                        buf_a = _grown(buf_a, cap, nh)
+                        buf_acc = _grown(buf_acc, cap, nh)
+                        buf_s = _grown(buf_s, cap, nh)
+                        key_r = np.empty(cap)
+                        key_id = np.empty(cap, dtype=np.int64)
+                        perm = np.empty(cap, dtype=np.int64)
+                        bkt = np.empty(cap, dtype=np.int64)
+                    # branch-free append: every candidate is written at nh, which moves
+                    # on only for r^2 <= hi2 (hence the one spare slot)
+                    if three:
+                        for a in range(a0, a1):
+                            e0 = (p0[a] + t0) - x0
+                            e1 = (p1[a] + t1) - x1
+                            e2 = (p2[a] + t2) - x2
+                            acc = e0 * e0 + e1 * e1 + e2 * e2
+                            buf_acc[nh] = acc
+                            buf_a[nh] = a
+                            nh += np.uint64(acc <= hi2)
+                    else:
+                        for a in range(a0, a1):
+                            e0 = (p0[a] + t0) - x0
+                            e1 = (p1[a] + t1) - x1
+                            acc = e0 * e0 + e1 * e1
+                            buf_acc[nh] = acc
+                            buf_a[nh] = a
+                            nh += np.uint64(acc <= hi2)
+            for t in range(before, nh):
+                buf_s[t] = s
+            if nh > before and before > 0:
+                multi = True
+        # 2. the exact r <= support, without the particle itself (compacted in place)
+        nk = 0
+        for t in range(nh):
+            rr = np.sqrt(buf_acc[t])
+            if rr > support or (buf_a[t] == ai and buf_s[t] == 0):
+                continue
+            buf_a[nk] = buf_a[t]
+            buf_s[nk] = buf_s[t]
+            key_r[nk] = rr
+            key_id[nk] = ids[buf_a[t]]
+            nk += 1
+        if nk != offsets[c + 1] - offsets[c]:
+            raise RuntimeError("neighbour search: the fill pass disagrees with the count")
+        # 3. order by (r, Idp), 4. write the row
+        _sort_row(nk, key_r, key_id, perm, hist, bkt, scale)
+        e = offsets[c]
+        for t in range(nk):
+            k = perm[t]
+            a = buf_a[k]
+            s = buf_s[k]
+            j = order[a]
+            if multi:
+                if seen[j] == c:
+                    continue
+                seen[j] = c
+            out_j[e] = j
+            out_d[e] = key_r[k]
+            q0 = p0[a]
+            q1 = p1[a]
+            q2 = p2[a] if three else 0.0
+            if s != 0:
+                q0 = q0 + shifts[s, 0]
+                q1 = q1 + shifts[s, 1]
+                if three:
+                    q2 = q2 + shifts[s, 2]
+            # -(q - p_i), or p_i - q (the sign of a zero differs); selected, not branched
+            flip = (s != 0) | (i < j)
+            out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
+            out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
+            if three:
+                out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
+            else:
+                out_r[e, 1] = 0.0
+            e += 1
+        kept[c] = e - offsets[c]
+        if kept[c] != nk:
+            dropped = True
+    new_offsets = offsets.copy()
+    if not dropped:
+        return out_j, out_d, out_r, new_offsets
+    # compact the rows (in row order, each moves down or stays: in place is safe)
+    w = 0
+    for c in range(m):
+        new_offsets[c] = w
+        for e in range(offsets[c], offsets[c] + kept[c]):
+            out_j[w] = out_j[e]
+            out_d[w] = out_d[e]
+            for k in range(3):
+                out_r[w, k] = out_r[e, k]
+            w += 1
+    new_offsets[m] = w
+    return out_j[:w].copy(), out_d[:w].copy(), out_r[:w].copy(), new_offsets
