@@ -16,10 +16,11 @@ support (:data:`RSQ_MARGIN`), in a branch-free loop that the compiler vectorises
 row with a candidate in the thin band around ``support^2`` is recounted with the exact
 ``sqrt(r^2) <= support``. :func:`fill_pairs` gathers each row's candidates with
 ``r^2 <= support^2 (1 + RSQ_MARGIN)`` into a small scratch (a branch-free append), keeps
-those with ``sqrt(r^2) <= support``, sorts them by ``(r_ij, Idp_j)`` (insertion sort of a
-permutation on keys held in the scratch; a stable argsort for long rows), drops a particle
-reached twice through period images, and writes the row once, in order, into the final
-arrays (``displacements`` already (nnz, 3)).
+those with ``sqrt(r^2) <= support``, sorts them by ``(r_ij, Idp_j)`` (:func:`_sort_row`),
+drops a particle reached twice through period images, and writes the row once, in order,
+into the final arrays (``displacements`` already (nnz, 3)). The scratch is sized once from
+the count pass's most candidates of a row (growing it inside the loop kept numba from
+holding the buffers in registers and cost 3 ms of 8, measured).
 
 The run loops index the sorted arrays with unsigned integers: with signed ones numba adds a
 negative-index wrap-around to every load, which turned the vectorised loads into gathers
@@ -44,12 +45,9 @@ CELL_MARGIN = 1e-6
 #: pair decided on ``r^2`` is decided the same way by the exact test.
 RSQ_MARGIN = 1e-9
 
-#: Rows up to this length are sorted by buckets and insertion; longer rows by a stable
-#: argsort.
-INSERTION_MAX = 64
-
-#: Buckets of the per-row counting sort by ``r^2`` (rows of about 20 hits in 2D).
-BUCKETS = 32
+#: Rows up to this length are sorted by counting each hit's place; longer rows by a
+#: stable argsort.
+RANK_MAX = 64
 
 
 @njit(cache=True)
@@ -186,7 +184,10 @@ def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support
 
 @njit(cache=True)
 def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
-    """Number of (j, image) entries within ``support`` of each centre row (before dedupe).
+    """Entries (j, image) within ``support`` of each centre row, and the most candidates.
+
+    The counts are before the dedupe of period images; the most candidates (particles in
+    the cells scanned) of a row size the fill pass's scratch.
 
     The centres are visited in cell order (their sorted positions); the counts are by row.
     Branch-free on ``r^2``: ``r^2 < lo2`` is in, ``r^2 > hi2`` out (:data:`RSQ_MARGIN`); a
@@ -206,6 +207,7 @@ def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
     counts = np.zeros(m, dtype=np.int64)
     lo2 = support * support * (1.0 - RSQ_MARGIN)
     hi2 = support * support * (1.0 + RSQ_MARGIN)
+    max_cand = 0
     for ai in range(n):
         c = row_of[order[ai]]
         if c < 0:
@@ -215,6 +217,7 @@ def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
         x2 = p2[ai] if three else 0.0
         n_in = 0
         n_hi = 0
+        n_cand = 0
         for s in range(shifts.shape[0]):
             t0 = shifts[s, 0]
             t1 = shifts[s, 1]
@@ -229,6 +232,7 @@ def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
                     base = (c2 * ncell[1] + c1) * ncell[0]
                     a0 = np.uint64(start[base + l0])
                     a1 = np.uint64(start[base + h0 + 1])
+                    n_cand += start[base + h0 + 1] - start[base + l0]
                     if three:
                         for a in range(a0, a1):
                             e0 = (p0[a] + t0) - x0
@@ -249,72 +253,47 @@ def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
                 x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three
             )
         counts[c] = n_in - 1
-    return counts
+        max_cand = max(max_cand, n_cand)
+    return counts, max_cand
 
 
 @njit(cache=True, inline="always")
-def _sort_row(nk, key_r, key_id, perm, hist, bkt, scale):
+def _sort_row(nk, key_r, key_id, perm):
     """``perm[:nk]``: the hits of a row in ``(r, Idp)`` order, stable.
 
-    A counting sort on the bucket ``floor(r^2 scale)`` (:data:`BUCKETS` buckets over
-    ``0 <= r <= support``; monotonic in ``r``, so only hits of one bucket can be out of
-    order), then an insertion sort, which moves only those. Equal keys keep the hit order.
-    A row longer than :data:`INSERTION_MAX` is sorted by a stable argsort instead.
+    Each hit's place is the number of hits before it in that order (equal keys: the
+    earlier hit first), counted by a branch-free loop the compiler vectorises: faster here
+    than an insertion sort, whose mispredicted branches cost more than the n^2 compares
+    on rows of about 20 (measured: 24 against 28 ms for the fill pass at 22k particles).
+    A row longer than :data:`RANK_MAX` is sorted by a stable argsort instead.
     """
-    if nk > INSERTION_MAX:
+    if nk > RANK_MAX:
         by_id = np.argsort(key_id[:nk], kind="mergesort")
-        by_r = by_id[np.argsort(key_r[:nk][by_id], kind="mergesort")]
-        perm[:nk] = by_r
+        perm[:nk] = by_id[np.argsort(key_r[:nk][by_id], kind="mergesort")]
         return
-    nb = hist.shape[0]
-    for b in range(nb):
-        hist[b] = 0
-    for t in range(nk):
-        r = key_r[t]
-        b = min(np.int64(r * r * scale), nb - 1)
-        bkt[t] = b
-        hist[b] += 1
-    run = 0
-    for b in range(nb):
-        h = hist[b]
-        hist[b] = run
-        run += h
-    for t in range(nk):
-        b = bkt[t]
-        perm[hist[b]] = t
-        hist[b] += 1
-    for t in range(1, nk):
-        k = perm[t]
-        r = key_r[k]
-        idk = key_id[k]
-        u = t - 1
-        while u >= 0:
-            pu = perm[u]
-            ru = key_r[pu]
-            if (r < ru) | ((r == ru) & (idk < key_id[pu])):
-                perm[u + 1] = pu
-                u -= 1
-            else:
-                break
-        perm[u + 1] = k
+    for k in range(nk):
+        rk = key_r[k]
+        ik = key_id[k]
+        place = 0
+        for t in range(nk):
+            rt = key_r[t]
+            it = key_id[t]
+            first = np.int64(it < ik) | (np.int64(it == ik) & np.int64(t < k))
+            place += np.int64(rt < rk) | (np.int64(rt == rk) & first)
+        perm[place] = k
 
 
 @njit(cache=True)
-def _grown(buf, cap, used):
-    """A scratch of ``cap`` slots holding the first ``used`` of ``buf``."""
-    out = np.empty(cap, dtype=buf.dtype)
-    out[:used] = buf[:used]
-    return out
-
-
-@njit(cache=True)
-def fill_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, offsets, dim):
+def fill_pairs(
+    ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, offsets, max_cand, dim
+):
     """Fill every row in ``(r, Idp)`` order; drop repeated particles (keep the first).
 
     A particle reached through several period images appears once, with its smallest
     distance (the first copy in the sorted row). ``offsets`` are the raw rows of
-    :func:`count_pairs`; returns the lists (``displacements`` (nnz, 3), zeros in y when
-    ``dim`` is 2) and the row offsets after the repeats were dropped.
+    :func:`count_pairs` and ``max_cand`` its most candidates of a row; returns the lists
+    (``displacements`` (nnz, 3), zeros in y when ``dim`` is 2) and the row offsets after
+    the repeats were dropped.
 
     The displacement is ``-(q - p_i)`` when ``i`` comes first in the kd-tree backend's
     point order (``i < j``, or ``j`` reached through an image, which always comes after
@@ -330,22 +309,19 @@ def fill_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, 
     p1 = ps[1]
     p2 = ps[d - 1]
     hi2 = support * support * (1.0 + RSQ_MARGIN)
-    scale = BUCKETS / (support * support)
     out_j = np.empty(nnz, dtype=np.int64)
     out_d = np.empty(nnz)
     out_r = np.empty((nnz, 3))
     ids = np.empty(n, dtype=np.int64)  # Idp by sorted position
     for a in range(n):
         ids[a] = idp[order[a]]
-    cap = np.uint64(256)
+    cap = max_cand + 1  # every candidate may be written (one spare slot)
     buf_a = np.empty(cap, dtype=np.uint64)  # sorted position of each hit
     buf_acc = np.empty(cap)  # its r^2
     buf_s = np.empty(cap, dtype=np.int64)  # its shift
     key_r = np.empty(cap)
     key_id = np.empty(cap, dtype=np.int64)
     perm = np.empty(cap, dtype=np.int64)
-    bkt = np.empty(cap, dtype=np.int64)
-    hist = np.empty(BUCKETS, dtype=np.int64)
     kept = np.empty(m, dtype=np.int64)
     seen = np.full(n, -1, dtype=np.int64)  # row that last kept each particle (dedupe)
     col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
@@ -376,15 +352,6 @@ def fill_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, 
                     base = (c2 * ncell[1] + c1) * ncell[0]
                     a0 = np.uint64(start[base + l0])
                     a1 = np.uint64(start[base + h0 + 1])
-                    if nh + (a1 - a0) + np.uint64(1) > cap:  # rare: grow the scratch
-                        cap = np.uint64(2) * (nh + (a1 - a0) + np.uint64(1))
-                        buf_a = _grown(buf_a, cap, nh)
-                        buf_acc = _grown(buf_acc, cap, nh)
-                        buf_s = _grown(buf_s, cap, nh)
-                        key_r = np.empty(cap)
-                        key_id = np.empty(cap, dtype=np.int64)
-                        perm = np.empty(cap, dtype=np.int64)
-                        bkt = np.empty(cap, dtype=np.int64)
                     # branch-free append: every candidate is written at nh, which moves
                     # on only for r^2 <= hi2 (hence the one spare slot)
                     if three:
@@ -422,7 +389,7 @@ def fill_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, 
         if nk != offsets[c + 1] - offsets[c]:
             raise RuntimeError("neighbour search: the fill pass disagrees with the count")
         # 3. order by (r, Idp), 4. write the row
-        _sort_row(nk, key_r, key_id, perm, hist, bkt, scale)
+        _sort_row(nk, key_r, key_id, perm)
         e = offsets[c]
         for t in range(nk):
             k = perm[t]

@@ -468,11 +468,13 @@ def find_neighbours_numba(
     if not finite:
         raise SettingsError("positions must be finite (a NaN or an infinite coordinate)")
     args = (ps, order, start, lo, cell, ncell, shifts, float(support), row_of)
-    raw = _compiled.call(_numba.count_pairs, *args)
+    raw, max_cand = _compiled.call(_numba.count_pairs, *args)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
-    out_j, out_d, disp, offsets = _compiled.call(_numba.fill_pairs, *args, idp, offsets, dim)
+    out_j, out_d, disp, offsets = _compiled.call(
+        _numba.fill_pairs, *args, idp, offsets, max_cand, dim
+    )
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
 
 
