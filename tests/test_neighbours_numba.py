@@ -124,3 +124,44 @@ def test_a_signal_inside_compiled_code_stays_a_signal():
         call(wrapped(Terminated()))
     with pytest.raises(SystemError):
         call(wrapped(ValueError("a real error")))
+
+
+def test_pairs_within_rounding_of_the_support_are_decided_exactly():
+    # r^2 decides away from the support; pairs a few ulps either side of it go through
+    # the exact sqrt(r^2) <= support in both passes, as in the kd-tree backend
+    rng = np.random.default_rng(5)
+    support = 0.1
+    centres = rng.uniform(0, 1, (400, 3))
+    angle = rng.uniform(0, 2 * np.pi, 400)
+    r = support * (1 + rng.integers(-8, 9, 400) * 2.0**-52)
+    partners = centres.copy()
+    partners[:, 0] += r * np.cos(angle)
+    partners[:, 2] += r * np.sin(angle)
+    pos = np.concatenate([centres, partners])
+    nb = both(pos, support, np.arange(400), dim=2)
+    near = np.abs(nb.distances - support) <= 1e-9 * support
+    assert near.sum() > 100 and np.any(nb.distances == support)
+
+
+def test_non_finite_positions_are_refused():
+    pos = np.random.default_rng(1).uniform(0, 1, (50, 3))
+    pos[7, 2] = np.nan
+    with pytest.raises(SettingsError, match="finite"):
+        BACKENDS["numba"](pos, 0.3, dim=2)
+
+
+def test_help_does_not_import_numba():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = (
+        "import sys\nfrom dsph_post.cli import main\n"
+        "try:\n    main(['--help'], standalone_mode=False)\nexcept SystemExit:\n    pass\n"
+        "print('numba' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == "False"
