@@ -137,25 +137,21 @@ def test_2d_search_and_sums_use_two_columns(scene, monkeypatch):
     frame, const = scene.frames[0], scene.constants
     assert const.dim == 2
     shapes = {}
-    real_tree, real_call, real_grid = neighbours_mod.cKDTree, _compiled.call, _numba.cell_grid
+    real_tree, real_call = neighbours_mod.cKDTree, _compiled.call
 
     def tree(data, *args, **kwargs):
         shapes["kdtree"] = np.shape(data)
         return real_tree(data, *args, **kwargs)
 
     def call(fn, *args):
-        if fn is _numba.count_pairs:
+        out = real_call(fn, *args)
+        if fn is _numba.cell_sort:  # (finite, lo, cell, ncell, ...)
             shapes["numba"] = args[0].shape
-        return real_call(fn, *args)
-
-    def grid(*args):
-        cell, ncell = real_grid(*args)
-        shapes["cells"] = tuple(int(c) for c in ncell)
-        return cell, ncell
+            shapes["cells"] = tuple(int(c) for c in out[3])
+        return out
 
     monkeypatch.setattr(neighbours_mod, "cKDTree", tree)
     monkeypatch.setattr(_compiled, "call", call)
-    monkeypatch.setattr(_numba, "cell_grid", grid)
     lists = {}
     for backend in ("kdtree", "numba"):
         settings = Settings()

@@ -508,25 +508,21 @@ def find_neighbours_numba(
             float(support),
             np.zeros((0, 3)),
         )
-    lo, hi = p.min(axis=0), p.max(axis=0)
-    cell, ncell = _numba.cell_grid(p, support, lo, hi)
-    order, start, cid = _compiled.call(_numba._cell_sort, p, lo, cell, ncell)
-    ps = np.ascontiguousarray(p[order])
-    visit = np.argsort(cid[centres], kind="stable")  # centres by cell: cache-friendly
-    args = (p, ps, order, start, lo, cell, ncell, shifts, float(support), centres, visit)
-    raw = _compiled.call(_numba.count_pairs, *args)
+    finite, lo, cell, ncell, order, start, ps, row_of = _compiled.call(
+        _numba.cell_sort, p, float(support), centres
+    )
+    if not finite:
+        raise SettingsError("positions must be finite (a NaN or an infinite coordinate)")
+    args = (ps, order, start, lo, cell, ncell, shifts, float(support), row_of)
+    raw, max_cand = _compiled.call(_numba.count_pairs, *args)
     if counts_only:
         return np.asarray(raw, dtype=np.int64)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
-    out_j, out_d, out_r, kept = _compiled.call(_numba.fill_pairs, *args, idp, offsets)
-    if np.any(kept != raw):  # repeated particles through period images were dropped
-        keep = np.arange(out_j.size) - offsets[:-1].repeat(raw) < kept.repeat(raw)
-        out_j, out_d, out_r = out_j[keep], out_d[keep], out_r[keep]
-        np.cumsum(kept, out=offsets[1:])
-    disp = np.zeros((out_j.size, 3))
-    disp[:, cols] = out_r
+    out_j, out_d, disp, offsets = _compiled.call(
+        _numba.fill_pairs, *args, idp, offsets, max_cand, dim
+    )
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
 
 
