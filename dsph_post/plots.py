@@ -17,6 +17,22 @@ from .stages import plan
 from .wavelets.fdr import STATUS_NAMES, WAVELET, inside_range, support_start
 
 
+def sequence_of(ctx, c: int) -> np.ndarray:
+    """Sequence (paper eqn 3) of centre row ``c`` of a part's results.
+
+    From the held sequences, or, for a part whose lists were processed in blocks (no
+    sequences held, docs/performance.md), from that particle's own neighbour list.
+    """
+    from .sph.sequences import sequences
+
+    neigh, values = ctx.results["neighbours"], ctx.results["sequences"]
+    if values is None:
+        frame = ctx.frame
+        one = neigh.search(neigh.centres[c : c + 1])
+        return sequences(one, frame.mass, frame.press, frame.rho)
+    return values[neigh.offsets[c] : neigh.offsets[c + 1]]
+
+
 def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | None = None) -> Path:
     """Draw particle ``idp``'s sequence (paper eqn 3), its breaks and its coif1 details.
 
@@ -57,7 +73,7 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
     neigh = ctx.results["neighbours"]
     res = ctx.results["discontinuities"]
     c = int(np.searchsorted(neigh.centres, i))
-    seq = ctx.results["sequences"][neigh.offsets[c] : neigh.offsets[c + 1]]
+    seq = sequence_of(ctx, c)
     length = seq.size
     breaks = res.breaks_of(c)
     status = STATUS_NAMES[int(res.disc_status[c])]

@@ -171,3 +171,18 @@ def test_period_shorter_than_two_supports(periodic_tank):
     assert np.array_equal(blocks.counts, nb.counts)
     for name, arr in whole.arrays.items():
         assert _same_bits(arr, chunked.arrays[name]), name
+
+
+def test_the_sequence_plot_reads_one_particle_of_a_part_in_blocks():
+    """``plot sequence`` on a part processed in blocks: that particle's own list, the same."""
+    from dsph_post.plots import sequence_of
+
+    scene = scene_sloshing(dp=0.01, parts=1, seed=2)
+    frame, const = scene.frames[0], scene.constants
+    whole = run_stages(PartContext(frame, const, Settings()), plan(["sequences"]))
+    settings = Settings()
+    settings.neighbours.chunk_entries = 700
+    blocks = run_stages(PartContext(frame, const, settings), plan(["sequences"]))
+    assert blocks.results["sequences"] is None and blocks.results["neighbours"].n_blocks > 1
+    for c in (0, 17, whole.results["neighbours"].n_centres - 1):
+        np.testing.assert_array_equal(sequence_of(blocks, c), sequence_of(whole, c))
