@@ -157,6 +157,14 @@ class _RunCommand(click.Command):
 @click.option(
     "-j", "--jobs", type=click.IntRange(min=1), default=None, help="Parts processed at once."
 )
+@click.option(
+    "--scheduler",
+    default=None,
+    metavar="ADDRESS",
+    help="Run the parts on a dask cluster: 'local' (--jobs workers on this machine) or a "
+    "scheduler's address such as tcp://host:8786 (pip install 'dsph-post[distributed]'; "
+    "docs/performance.md).",
+)
 @_errors_to_messages
 def run(
     path: Path,
@@ -168,6 +176,7 @@ def run(
     case: Path | None,
     force: bool,
     jobs: int | None,
+    scheduler: str | None,
 ) -> None:
     """Run the pipeline over every part of PATH and write results for ParaView."""
     import signal
@@ -184,6 +193,9 @@ def run(
         settings.input.case = str(case.resolve())
     if jobs:
         settings.run.jobs = jobs
+    if scheduler is not None:
+        settings.run.scheduler = scheduler
+        settings.validate()
     requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
     bar = tqdm(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"
@@ -238,7 +250,7 @@ def run(
             signal.signal(signum, handler)
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
-    extra = _closing_medians(rows)
+    extra = _closing_medians(rows) + _closing_memory(result.peak_rss_mib)
     for w in result.warnings:
         click.echo(f"dsph-post: warning: {w}", err=True)
     only = result.run.secondary_only_note()
@@ -250,6 +262,16 @@ def run(
     if result.failed:
         # Nothing usable written: that is bad input, not a partial success.
         sys.exit(EXIT_BAD_INPUT if counts["done"] + counts["skipped"] == 0 else EXIT_PARTS_FAILED)
+
+
+def _closing_memory(peaks: dict[str, float]) -> str:
+    """The peak RSS of the process(es) that computed the parts, for the closing line."""
+    if not peaks:
+        return ""
+    if len(peaks) == 1:
+        return f"; peak RSS {next(iter(peaks.values())):.0f} MiB"
+    low, high = min(peaks.values()), max(peaks.values())
+    return f"; peak RSS per worker {low:.0f}-{high:.0f} MiB ({len(peaks)} workers)"
 
 
 def _closing_medians(rows: list[dict]) -> str:

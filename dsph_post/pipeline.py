@@ -28,8 +28,9 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,9 @@ class RunResult:
     summary: Path
     seconds: float
     warnings: list[str] = field(default_factory=list)
+    #: Peak resident memory (MiB) of each process that computed a part of this batch, by
+    #: ``"pid@host"`` (the main process itself when it ran the parts serially).
+    peak_rss_mib: dict[str, float] = field(default_factory=dict)
 
     @property
     def failed(self) -> list[PartOutcome]:
@@ -265,7 +269,10 @@ def compute_part(
     """Process one part and write its outputs; returns its manifest record.
 
     A part that cannot be read gives a ``failed`` record with the message. Runs in a worker
-    process when ``run.jobs > 1``, so it touches only this part's own files.
+    process when ``run.jobs > 1`` or on a dask worker (``run.scheduler``), so it touches
+    only this part's own files and returns only this small record (the arrays stay in the
+    worker). The record's ``worker`` says which process made the part and its peak
+    resident memory so far (:func:`worker_memory`).
     """
     try:
         ctx = process_part(run, entry, settings, stages)
@@ -277,6 +284,7 @@ def compute_part(
             "status": "failed",
             "error": str(exc),
             "inputs": inputs,
+            "worker": worker_memory(),
         }
     return {
         "part": entry.number,
@@ -288,7 +296,31 @@ def compute_part(
         "outputs": written,
         "summary": _summary_row(ctx, entry),
         "notes": list(ctx.frame.notes),
+        "worker": worker_memory(),
     }
+
+
+def worker_memory() -> dict[str, Any]:
+    """The calling process and its peak resident set size so far (``ru_maxrss``).
+
+    Returns
+    -------
+    dict
+        ``{"pid": int, "host": str, "peak_rss_mib": float}``; ``peak_rss_mib`` is None
+        where :mod:`resource` does not exist (Windows). A forked worker's peak starts at
+        its size when forked, not at its parent's peak (Linux), so it is the worker's own.
+    """
+    import platform
+
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - Windows
+        peak = None
+    else:
+        # ru_maxrss is in KiB on Linux, in bytes on macOS
+        unit = 1 if sys.platform == "darwin" else 1024
+        peak = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * unit / 2**20, 1)
+    return {"pid": os.getpid(), "host": platform.node(), "peak_rss_mib": peak}
 
 
 def _part_warnings(record: dict[str, Any]) -> list[str]:
@@ -575,6 +607,8 @@ def run_pipeline(
     """
     start = time.perf_counter()
     settings = (settings or Settings()).validate()
+    if settings.run.scheduler:
+        _require_distributed()
     out_dir = Path(out_dir)
     run = discover(
         path,
@@ -665,8 +699,16 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
         if on_part is not None:
             on_part(outcome)
 
+    peaks: dict[str, float] = {}
+
     def done_with(record: dict[str, Any]) -> None:
+        if records.get(record["part"]) is record:
+            return  # collected already (an interrupt came while it was being reported)
         records[record["part"]] = record
+        worker = record.get("worker") or {}
+        if worker.get("peak_rss_mib") is not None:
+            key = f"{worker['pid']}@{worker['host']}"
+            peaks[key] = max(peaks.get(key, 0.0), worker["peak_rss_mib"])
         if record["status"] == "done":
             outcome = PartOutcome(record["part"], "done", "", record["summary"])
             timing = ", ".join(
@@ -674,6 +716,8 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
                 for k, v in record["summary"].items()
                 if k.startswith("seconds_")
             )
+            if worker.get("peak_rss_mib") is not None:
+                timing += f"; process {worker['pid']} peak RSS {worker['peak_rss_mib']:.0f} MiB"
             log.info("part %04d done: %s", record["part"], timing)
         else:
             outcome = PartOutcome(record["part"], "failed", record["error"])
@@ -698,10 +742,10 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
             else:
                 todo.append((entry, inputs))
         jobs = max(1, min(settings.run.jobs, len(todo)))
-        if jobs == 1:
+        if jobs == 1 and not settings.run.scheduler:
             for entry, inputs in todo:
                 done_with(compute_part(run, entry, inputs, settings, stages, out_dir))
-        else:
+        elif todo:
             _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with)
     except KeyboardInterrupt:
         interrupted = "SIGINT"
@@ -732,6 +776,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
         summary=summary,
         seconds=time.perf_counter() - start,
         warnings=list(manifest["warnings"]),
+        peak_rss_mib=peaks,
     )
     if interrupted:
         raise BatchInterrupted(result, interrupted, len(entries))
@@ -739,39 +784,158 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
 
 
 def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with) -> None:
-    """Compute ``todo`` in ``jobs`` worker processes; on an interrupt keep what finished."""
+    """Compute ``todo`` on the batch's executor; on an interrupt keep what finished.
+
+    The executor (:func:`_part_executor`) is ``jobs`` worker processes, or a dask cluster
+    when ``settings.run.scheduler`` is set; the workers write each part's own files and
+    return its record, which ``done_with`` adds to the manifest in this process. On an
+    interrupt (or a worker's error) no new part starts, the parts already running finish
+    and are kept, then the error goes on.
+    """
+    with _part_executor(settings.run.scheduler, jobs) as (executor, task, stop):
+        futures = [
+            executor.submit(task, run, entry, inputs, settings, stages, out_dir)
+            for entry, inputs in todo
+        ]
+        try:
+            for future in as_completed(futures):
+                _collect(future, done_with)
+        except BaseException:
+            stop(futures)
+            wait(futures)  # parts already running finish and are kept
+            for future in futures:
+                if future.done() and not future.cancelled() and future.exception() is None:
+                    _collect(future, done_with)  # done_with skips one collected already
+            raise
+
+
+def _collect(future: Future, done_with: Callable[[dict[str, Any]], None]) -> None:
+    record = future.result()
+    if record is not None:  # None: a part the batch stopped before it began (dask)
+        done_with(record)
+
+
+#: The message when ``--scheduler`` is given without dask installed.
+DISTRIBUTED_MISSING = (
+    "--scheduler needs dask.distributed, an optional dependency: "
+    "pip install 'dsph-post[distributed]'"
+)
+
+
+def _require_distributed() -> None:
+    """Raise :class:`SettingsError` unless ``distributed`` can be imported (not importing it)."""
+    from importlib.util import find_spec
+
+    if find_spec("distributed") is None:
+        raise SettingsError(DISTRIBUTED_MISSING)
+
+
+@contextmanager
+def _part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callable, Callable]]:
+    """The executor the parts of a batch run on: ``(executor, task, stop)``.
+
+    ``executor`` is a :class:`concurrent.futures.Executor`; each part is
+    ``executor.submit(task, run, entry, inputs, settings, stages, out_dir)``, whose result
+    is the part's record (:func:`compute_part`) or None for a part not begun; ``stop(futures)``
+    on an interrupt lets no further part begin (running ones finish). Leaving the context
+    shuts the executor down: the pool's processes end, a dask client is closed, and a
+    ``local`` cluster with it.
+
+    Parameters
+    ----------
+    scheduler : str
+        ``""``: ``jobs`` worker processes of this machine (``ProcessPoolExecutor``).
+        ``"local"``: a dask ``LocalCluster`` on loopback (``jobs`` worker processes, one
+        thread each). Else a dask scheduler's address (``tcp://host:8786``); its workers
+        must see the run directory and the output folder at the same paths.
+    jobs : int
+        Worker processes (ignored for a scheduler's address: its workers decide).
+    """
+    if scheduler:
+        with _dask_executor(scheduler, jobs) as on_cluster:
+            yield on_cluster
+        return
     import multiprocessing
 
     # A forked worker's parent is this process; a spawned or forkserver one's is its own
     # parent, which it records at start (0).
     parent = os.getpid() if multiprocessing.get_start_method() == "fork" else 0
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init, initargs=(parent,))
-    futures = [
-        pool.submit(_compute_in_worker, run, entry, inputs, settings, stages, out_dir)
-        for entry, inputs in todo
-    ]
-    collected: set[int] = set()
-    try:
-        for k, future in _completed(futures):
-            collected.add(k)
-            done_with(future.result())
-    except BaseException:
+
+    def stop(futures: list[Future]) -> None:
         for future in futures:
-            future.cancel()
-        pool.shutdown(wait=True)  # parts already running finish and are kept
-        for k, future in enumerate(futures):
-            if k not in collected and future.done() and not future.cancelled():
-                if future.exception() is None:
-                    done_with(future.result())
-        raise
-    pool.shutdown(wait=True)
+            future.cancel()  # only those not yet running are cancelled
+
+    try:
+        yield pool, _compute_in_worker, stop
+    finally:
+        pool.shutdown(wait=True)
 
 
-def _completed(futures):
-    """``(index, future)`` pairs in the order the futures finish."""
-    index = {id(f): k for k, f in enumerate(futures)}
-    for future in as_completed(futures):
-        yield index[id(future)], future
+@contextmanager
+def _dask_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callable, Callable]]:
+    """:func:`_part_executor` on a dask.distributed cluster (imported here: optional)."""
+    import functools
+    import uuid
+
+    try:
+        import distributed
+    except ImportError as exc:
+        raise SettingsError(DISTRIBUTED_MISSING) from exc
+    cluster = None
+    try:
+        if scheduler == "local":
+            cluster = distributed.LocalCluster(
+                n_workers=jobs,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",  # HTTP server on a free loopback port
+                memory_limit=0,  # the neighbour budget bounds a part (docs/performance.md)
+                silence_logs=logging.ERROR,  # not "worker still alive, killing" at the end
+            )
+            client = distributed.Client(cluster)
+            client.run(_local_worker_init)
+        else:
+            # connect timeout: dask's distributed.comm.timeouts.connect (30 s by default)
+            client = distributed.Client(scheduler)
+    except BaseException as exc:
+        if cluster is not None:
+            cluster.close()
+        if not isinstance(exc, OSError | TimeoutError | ValueError):
+            raise  # Ctrl-C while the cluster starts
+        if scheduler == "local":
+            where = "could not start a local dask cluster"
+        else:
+            where = f"cannot reach the dask scheduler at {scheduler}"
+        raise SettingsError(
+            f"--scheduler {scheduler}: {where}: {exc}. Start one with `dask scheduler` and "
+            "`dask worker tcp://HOST:8786` (docs/performance.md), or use --scheduler local"
+        ) from exc
+    # Set on an interrupt: a part that has not begun returns None at once, a running one
+    # finishes (a running dask task cannot be cancelled: it would write on unseen).
+    stopped = distributed.Event(f"dsph-post-stop-{uuid.uuid4().hex}", client=client)
+    task = functools.partial(_compute_on_cluster, stopped.name)
+    try:
+        yield client.get_executor(pure=False), task, lambda futures: stopped.set()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _local_worker_init() -> None:
+    """On each worker of a ``local`` cluster: Ctrl-C is the main process's (as for --jobs)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _compute_on_cluster(stopped: str, *args) -> dict[str, Any] | None:
+    """:func:`compute_part` on a dask worker, unless the batch stopped before it began."""
+    from distributed import Event
+
+    if Event(stopped).is_set():
+        return None
+    return compute_part(*args)
 
 
 def _write_series(

@@ -14,6 +14,7 @@ so a new stage brings its options with it. For example::
 
     [run]
     jobs = 1                # parts processed at once (separate processes)
+    scheduler = ""          # "local" or a dask scheduler's address: parts on a cluster
 
 Unknown sections or keys are errors, so a typo never silently falls back to a default.
 ``dsph-post run --help`` and the README list every section and key.
@@ -63,11 +64,18 @@ class RunSettings:
     """How the batch runs (not part of the results)."""
 
     jobs: int = 1
+    #: ``""``: no cluster; ``"local"``: a dask ``LocalCluster`` of ``jobs`` workers on this
+    #: machine; else a dask scheduler's address (``tcp://host:8786``); docs/performance.md.
+    scheduler: str = ""
 
     def validate(self) -> None:
-        """Raise :class:`SettingsError` for a job count below 1."""
+        """Raise :class:`SettingsError` for a job count below 1 or a blank scheduler."""
         if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
             raise SettingsError(f"run.jobs must be a whole number >= 1, got {self.jobs!r}")
+        if not isinstance(self.scheduler, str) or (self.scheduler and not self.scheduler.strip()):
+            raise SettingsError(
+                f'run.scheduler must be "local" or a dask scheduler address, got {self.scheduler!r}'
+            )
 
 
 def _stage_sections() -> dict[str, Any]:

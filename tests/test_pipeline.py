@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -343,21 +344,34 @@ def test_another_run_into_the_same_output_needs_force(small_run: Path, tmp_path:
     assert manifest["input"] == str(other.resolve())
 
 
+def assert_same_outputs(one: Path, two: Path, parts: int = 4, case: str = "CaseOpenFtMove"):
+    """Two output folders of the same batch hold the same results (timings aside)."""
+    a = pd.read_csv(one / "summary.csv")
+    b = pd.read_csv(two / "summary.csv")
+    same = [c for c in a.columns if not c.startswith("seconds_")]
+    pd.testing.assert_frame_equal(a[same], b[same])
+    for k in range(parts):
+        _, x, _ = read_vtp(one / "vtp" / f"{case}_{k:04d}.vtp")
+        _, y, _ = read_vtp(two / "vtp" / f"{case}_{k:04d}.vtp")
+        assert sorted(x) == sorted(y)
+        for name in x:
+            np.testing.assert_array_equal(x[name], y[name], err_msg=f"part {k} {name}")
+    assert _digests(one / "parts") == _digests(two / "parts")
+
+
 def test_two_jobs_give_the_same_outputs_as_one(small_run: Path, tmp_path: Path):
     one = run_pipeline(small_run, tmp_path / "one")
     settings = Settings()
     settings.run.jobs = 2
     two = run_pipeline(small_run, tmp_path / "two", settings)
     assert two.counts() == one.counts() == {"done": 4, "skipped": 0, "failed": 0}
-    a = pd.read_csv(tmp_path / "one" / "summary.csv")
-    b = pd.read_csv(tmp_path / "two" / "summary.csv")
-    same = [c for c in a.columns if not c.startswith("seconds_")]
-    pd.testing.assert_frame_equal(a[same], b[same])
-    for k in range(4):
-        _, x, _ = read_vtp(tmp_path / "one" / "vtp" / f"CaseOpenFtMove_{k:04d}.vtp")
-        _, y, _ = read_vtp(tmp_path / "two" / "vtp" / f"CaseOpenFtMove_{k:04d}.vtp")
-        for name in DISC_ARRAYS:
-            np.testing.assert_array_equal(x[name], y[name])
+    assert_same_outputs(tmp_path / "one", tmp_path / "two")
+    # each worker's peak memory is in the manifest, and none is the main process's
+    manifest = json.loads((tmp_path / "two" / "manifest.json").read_text())
+    workers = {p["worker"]["pid"] for p in manifest["parts"]}
+    assert 1 <= len(workers) <= 2 and os.getpid() not in workers
+    assert all(p["worker"]["peak_rss_mib"] > 50 for p in manifest["parts"])
+    assert len(two.peak_rss_mib) == len(workers)
     # the job count is not part of the skip key
     again = run_pipeline(small_run, tmp_path / "one", settings)
     assert again.counts()["skipped"] == 4
