@@ -885,15 +885,7 @@ def _dask_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
     cluster = None
     try:
         if scheduler == "local":
-            cluster = distributed.LocalCluster(
-                n_workers=jobs,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address="127.0.0.1:0",  # HTTP server on a free loopback port
-                memory_limit=0,  # the neighbour budget bounds a part (docs/performance.md)
-                silence_logs=logging.ERROR,  # not "worker still alive, killing" at the end
-            )
+            cluster = _local_cluster(distributed, jobs)
             client = distributed.Client(cluster)
             client.run(_local_worker_init)
         else:
@@ -918,10 +910,44 @@ def _dask_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
     task = functools.partial(_compute_on_cluster, stopped.name)
     try:
         yield client.get_executor(pure=False), task, lambda futures: stopped.set()
+    except distributed.KilledWorker as exc:  # a part whose workers died (memory?) 3 times
+        raise SettingsError(
+            f"--scheduler {scheduler}: {exc} (a worker's memory limit, dask worker "
+            "--memory-limit, may be below what a part needs: docs/performance.md)"
+        ) from exc
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _local_cluster(distributed, jobs: int):
+    """A dask ``LocalCluster`` of ``jobs`` worker processes, one thread each, on loopback.
+
+    Its workers get no ``MALLOC_TRIM_THRESHOLD_`` (dask's default 65536 for the processes
+    its nannies spawn): with it glibc's allocator no longer raises its mmap threshold, every
+    large temporary array is fresh pages, and a scene-6 part took about 1.6 times the CPU
+    seconds (docs/performance.md). The nannies set their workers' variables in this
+    process's environment too; it is put back once the workers have started.
+    """
+    import dask
+
+    environ = dict(os.environ)
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            return distributed.LocalCluster(
+                n_workers=jobs,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",  # HTTP server on a free loopback port
+                memory_limit=0,  # the neighbour budget bounds a part (docs/performance.md)
+                silence_logs=logging.ERROR,  # not "worker still alive, killing" at the end
+            )
+    finally:
+        for key in set(os.environ) - set(environ):
+            del os.environ[key]
+        os.environ.update(environ)
 
 
 def _local_worker_init() -> None:

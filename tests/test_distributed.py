@@ -34,6 +34,7 @@ except ImportError:
 @pytest.fixture(scope="module")
 def cluster():
     """Two worker processes, one thread each, all on 127.0.0.1."""
+    environ = dict(os.environ)  # dask's nannies set their workers' variables here too
     with distributed.LocalCluster(
         n_workers=2,
         threads_per_worker=1,
@@ -42,6 +43,8 @@ def cluster():
         dashboard_address="127.0.0.1:0",
         memory_limit=0,
     ) as cluster:
+        os.environ.clear()
+        os.environ.update(environ)
         yield cluster
 
 
@@ -74,6 +77,7 @@ def test_a_local_cluster_gives_the_outputs_of_the_serial_run(
 
 def test_scheduler_local_from_the_cli(small_run: Path, tmp_path: Path):
     out = tmp_path / "out"
+    environ = dict(os.environ)
     res = CliRunner().invoke(
         main,
         [
@@ -90,6 +94,7 @@ def test_scheduler_local_from_the_cli(small_run: Path, tmp_path: Path):
         ],
     )
     assert res.exit_code == 0, res.output
+    assert dict(os.environ) == environ, "the cluster's worker variables are not left here"
     assert "2 part(s) processed" in res.output
     assert "peak RSS per worker" in res.output and "(2 workers)" in res.output
     manifest = json.loads((out / "manifest.json").read_text())

@@ -189,6 +189,54 @@ def test_interrupted_batch_resumes(small_run: Path, tmp_path: Path):
     }
 
 
+@pytest.mark.parametrize("where", ["before the record", "between record and outcome"])
+def test_an_interrupt_while_a_part_is_collected_keeps_it_once(
+    small_run: Path, tmp_path: Path, monkeypatch, where: str
+):
+    """--jobs: a signal as a finished part's record comes back (issue 13).
+
+    "before the record": the part was finished and written by its worker but not yet in
+    the manifest (it was dropped, then its files swept); "between record and outcome":
+    recorded, not yet reported (it must be counted once). Either way the part is saved
+    and the message, the manifest, the summary and the series agree.
+    """
+    from dsph_post import pipeline
+
+    seen: list[int] = []
+    real_collect, real_write = pipeline._collect, pipeline.write_text_atomic
+
+    def collect(future, done_with):
+        if not seen:
+            seen.append(future.result()["part"])
+            raise KeyboardInterrupt
+        real_collect(future, done_with)
+
+    def write(path, text):
+        if not seen and Path(path).name == "manifest.json" and '"status": "done"' in text:
+            seen.append(json.loads(text)["parts"][0]["part"])
+            raise KeyboardInterrupt
+        real_write(path, text)
+
+    if where == "before the record":
+        monkeypatch.setattr(pipeline, "_collect", collect)
+    else:
+        monkeypatch.setattr(pipeline, "write_text_atomic", write)
+    settings = Settings()
+    settings.run.jobs = 2
+    out = tmp_path / "out"
+    with pytest.raises(pipeline.BatchInterrupted) as stop:
+        run_pipeline(small_run, out, settings)
+    saved = sorted(o.part for o in stop.value.result.outcomes)
+    assert seen and seen[0] in saved
+    assert len(saved) == len(set(saved)) == stop.value.saved
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [p["part"] for p in manifest["parts"]] == saved
+    assert pd.read_csv(out / "summary.csv")["part"].tolist() == saved
+    assert sorted(p.name for p in (out / "vtp").iterdir()) == [
+        f"CaseOpenFtMove_{k:04d}.vtp" for k in saved
+    ]
+
+
 def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
     part = small_run / "data" / "Part_0001.bi4"
     part.write_bytes(part.read_bytes()[:5000])
