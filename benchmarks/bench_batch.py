@@ -174,7 +174,8 @@ def main() -> None:
         print(
             f"--scheduler local (2 workers, one batch, cluster start included): wall "
             f"{local['wall']:.2f} s, ratio to jobs=1 {medians[1] / local['wall']:.2f}x; a part "
-            f"{local['part']:.2f} s; peak RSS per worker "
+            f"{local['part']:.2f} s; CPU {local['main_cpu'] + local['workers_cpu']:.2f} s, on idle "
+            f"cores {idle_estimate(local, 2):.2f} s; peak RSS per worker "
             f"{', '.join(f'{m:.0f}' for m in local['rss'])} MiB"
         )
 

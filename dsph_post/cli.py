@@ -195,7 +195,6 @@ def run(
         settings.run.jobs = jobs
     if scheduler is not None:
         settings.run.scheduler = scheduler
-        settings.validate()
     requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
     bar = tqdm(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"

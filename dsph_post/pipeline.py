@@ -604,6 +604,9 @@ def run_pipeline(
     BatchInterrupted
         On SIGINT (KeyboardInterrupt) or SIGTERM (:class:`Terminated`), after the finished
         parts' ``.pvd`` and ``summary.csv`` are written.
+    SettingsError
+        Among others: ``settings.run.scheduler`` set without dask.distributed installed
+        (before anything is written), a scheduler that cannot be reached.
     """
     start = time.perf_counter()
     settings = (settings or Settings()).validate()
