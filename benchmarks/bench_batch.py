@@ -131,10 +131,14 @@ def main() -> None:
             f"(load average {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f} at the end)"
         )
         idle = {j: statistics.median(idle_estimate(r, j) for r in runs[j]) for j in runs}
-        print(
-            f"on idle cores, from the CPU seconds: jobs=1 {idle[1]:.2f} s, jobs=2 {idle[2]:.2f} s, "
-            f"ratio {idle[1] / idle[2]:.2f}x (main process serial, workers' CPU shared by 2)"
-        )
+        if multiprocessing.get_start_method() == "forkserver":  # workers: the server's children
+            print("on idle cores: not estimated (the workers are not this process's children)")
+        else:
+            print(
+                f"on idle cores, from the CPU seconds: jobs=1 {idle[1]:.2f} s, jobs=2 "
+                f"{idle[2]:.2f} s, ratio {idle[1] / idle[2]:.2f}x (main process serial, "
+                "workers' CPU shared by 2)"
+            )
         # the command itself, a fresh process each: imports and kernel loading included
         cli = {}
         root = str(Path(dsph_post.__file__).resolve().parents[1])
