@@ -79,11 +79,16 @@ def sidecar_arrays(idp: np.ndarray, arrays: dict[str, np.ndarray]) -> dict[str, 
 
 
 def write_sidecar(path: Path, sidecar: dict[str, np.ndarray]) -> None:
-    """Write ``sidecar`` atomically as an ``.npz`` whose bytes depend only on the arrays."""
+    """Write ``sidecar`` atomically as an ``.npz`` whose bytes depend only on the arrays.
+
+    Stored, not deflated: deflating took about 80 ms of a scene-6 part's 1.5 s batch time
+    (``python -m benchmarks.bench_pipeline overhead``), for a file of a few MB read once a
+    run.
+    """
     from .synth.rundir import write_npz
 
     with atomic_path(path) as tmp:
-        write_npz(tmp, sidecar)
+        write_npz(tmp, sidecar, compress=False)
 
 
 def read_sidecar(path: Path) -> dict[str, np.ndarray]:

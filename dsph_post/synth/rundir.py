@@ -55,17 +55,19 @@ def step_counts(scene: Scene) -> np.ndarray:
     return np.rint(scene.times / dt).astype(np.int64)
 
 
-def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
     """Write ``arrays`` as an ``.npz`` whose bytes depend only on the arrays.
 
     ``numpy.savez`` stamps every zip entry with the current time; this writer uses a fixed
-    timestamp and sorted names. ``numpy.load`` reads the result.
+    timestamp and sorted names. ``numpy.load`` reads the result. ``compress``: deflate
+    the entries (the default), or store them (several times faster to write).
     """
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+    with zipfile.ZipFile(buf, "w", compression=method) as zf:
         for name in sorted(arrays):
             info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
-            info.compress_type = zipfile.ZIP_DEFLATED
+            info.compress_type = method
             info.external_attr = 0o644 << 16
             data = io.BytesIO()
             np.lib.format.write_array(data, np.asarray(arrays[name]), allow_pickle=False)
