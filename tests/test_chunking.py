@@ -186,3 +186,16 @@ def test_the_sequence_plot_reads_one_particle_of_a_part_in_blocks():
     assert blocks.results["sequences"] is None and blocks.results["neighbours"].n_blocks > 1
     for c in (0, 17, whole.results["neighbours"].n_centres - 1):
         np.testing.assert_array_equal(sequence_of(blocks, c), sequence_of(whole, c))
+
+
+def test_parts_computed_at_once_share_the_default_limit():
+    """``--jobs N`` workers each get 1/N of the default limit; an explicit one is per part."""
+    from dsph_post.sph.neighbours import default_memory_limit
+    from dsph_post.stages.neighbours import _budget
+
+    opts = Settings().neighbours
+    alone, _ = _budget(opts, 1000)
+    shared, _ = _budget(opts, 1000, sharing=4)
+    assert alone == default_memory_limit() and shared == alone / 4
+    opts.memory_limit_gib = 2.0
+    assert _budget(opts, 1000, sharing=4)[0] == 2 * 2**30

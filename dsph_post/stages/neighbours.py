@@ -61,7 +61,8 @@ class NeighbourOptions:
         The search; every backend gives the same lists bit for bit (``fast`` is the
         compiled cell-linked list when numba is installed, else the kd-tree).
     memory_limit_gib : float
-        Memory budget of one part, GiB; 0 means half the machine's physical memory.
+        Memory budget of one part, GiB; 0 means half the machine's physical memory,
+        shared by the parts computed at once on it (``--jobs``, ``--scheduler local``).
         Lists that do not fit it whole are processed in blocks of fluid particles (the
         compiled search only); a part whose per-particle arrays, or a single particle's
         list, do not fit stops with a clear error.
@@ -187,9 +188,17 @@ def split_blocks(counts: np.ndarray, budget: float) -> np.ndarray:
     return np.asarray(bounds, dtype=np.int64)
 
 
-def _budget(opts: NeighbourOptions, n: int) -> tuple[float, float]:
-    """``(limit bytes, entries a block may hold)``; SettingsError when nothing fits."""
-    limit = opts.memory_limit_gib * 2**30 if opts.memory_limit_gib > 0 else default_memory_limit()
+def _budget(opts: NeighbourOptions, n: int, sharing: int = 1) -> tuple[float, float]:
+    """``(limit bytes, entries a block may hold)``; SettingsError when nothing fits.
+
+    ``sharing``: parts computed at once on this machine (``--jobs`` workers, or those of a
+    ``local`` dask cluster), which share the default limit, half the machine's memory;
+    an explicit ``memory_limit_gib`` is each part's own. Results do not depend on it.
+    """
+    if opts.memory_limit_gib > 0:
+        limit = opts.memory_limit_gib * 2**30
+    else:
+        limit = default_memory_limit() / max(1, sharing)
     room = limit - n * PARTICLE_BYTES
     if room <= 0:
         raise SettingsError(
@@ -207,7 +216,9 @@ def run(ctx: PartContext) -> StageOutput:
     """Neighbours of every fluid particle, all particle types as neighbours, sorted by (r, Idp)."""
     frame, const = ctx.frame, ctx.constants
     opts = ctx.settings.neighbours
-    limit, budget = _budget(opts, frame.n)
+    run = ctx.settings.run
+    sharing = run.jobs if run.scheduler in ("", "local") else 1  # remote: its own machine
+    limit, budget = _budget(opts, frame.n, sharing)
     centres = np.flatnonzero(frame.fluid)
     name = backend_name(opts.backend)
     where = dict(
