@@ -157,3 +157,45 @@ def test_a_run_of_one_part_has_no_movement_but_keeps_its_other_results():
     assert np.all(np.isnan(ctx.arrays["movement_delta"]))
     assert any("movement not computed" in note for note in scene.frames[0].notes)
     assert ctx.stats["n_disc"] >= 0 and "coherent" in ctx.arrays
+
+
+def test_particles_collapsed_onto_a_point_have_no_segment_and_no_warning():
+    """A break between coincident neighbours gives h1 = 0: NaN, counted, noted, no warning."""
+    import dataclasses
+    import warnings
+
+    scene = SCENES["sloshing"](dp=0.004, parts=2, seed=0)
+    frames = []
+    for frame in scene.frames:
+        pos = frame.pos.copy()
+        fluid = np.flatnonzero(frame.fluid)
+        mid = fluid.size // 2
+        pos[fluid[mid : mid + 800]] = pos[fluid[mid]]  # 800 particles on one point
+        frames.append(dataclasses.replace(frame, pos=pos, notes=[]))
+    scene = dataclasses.replace(scene, frames=frames)
+    settings = Settings()
+    settings.movement.select = "discontinuous"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ctx = _run(scene, settings=settings)
+    undefined = ctx.stats["n_segment_undefined"]
+    assert undefined > 0
+    (note,) = [n for n in ctx.frame.notes if "h1 = 0" in n]
+    assert note.startswith(f"movement of part 0: {undefined} selected particles")
+    neigh, disc = ctx.results["neighbours"], ctx.results["discontinuities"]
+    rows, h1 = operators.segment_h(neigh, disc.disc_first)
+    zero = rows[np.isnan(h1) & (disc.disc_first[rows] >= 1)]
+    assert zero.size == undefined
+    delta = ctx.arrays["movement_delta"][neigh.centres]
+    assert np.all(np.isnan(delta[zero])) and np.all(np.isfinite(ctx.arrays["acc"][neigh.centres]))
+    # the reference loop leaves the same rows undefined
+    common = dict(
+        vel=ctx.frame.vel, press=ctx.frame.press, mass=ctx.frame.mass, rho=ctx.frame.rho,
+        boundary=ctx.frame.ptype != FLUID, kernel=ctx.results["kernel"],
+        cs0=scene.constants.cs0, alpha=scene.constants.visco,
+    )  # fmt: skip
+    sample = np.concatenate([zero[:5], rows[np.isfinite(h1)][:5]])
+    fast, _ = operators.segment_acceleration(neigh, disc.disc_first, rows=sample, **common)
+    ref, _ = operators.segment_acceleration_reference(neigh, disc.disc_first, rows=sample, **common)
+    np.testing.assert_array_equal(np.isnan(fast), np.isnan(ref))
+    np.testing.assert_allclose(fast[5:], ref[5:], rtol=1e-9, atol=1e-12)

@@ -709,7 +709,9 @@ def segment_h(
     rows : ndarray of int64
         The rows.
     h1 : ndarray of float64
-        ``h1`` of each; NaN for a row without a break (``disc_first == 0``).
+        ``h1`` of each; NaN for a row without a break (``disc_first == 0``), and where
+        ``h1`` would be 0 (segment 1 and the neighbour after it coincide with the particle:
+        the rescaled kernel has no support, so the segment's smoothing is undefined).
 
     Raises
     ------
@@ -740,6 +742,9 @@ def segment_h(
     last = neigh.distances[start + k[has] - 1]
     after = neigh.distances[start + k[has]]
     h1[has] = 0.25 * (last + after)
+    # segment 1 and the first neighbour after the break all on the centre (coincident
+    # particles): the rescaled kernel has no support, the segment's smoothing is undefined
+    h1[h1 <= 0] = np.nan
     return rows, h1
 
 
@@ -795,9 +800,10 @@ def segment_acceleration(
     Returns
     -------
     a1 : ndarray, shape (n_rows, 3)
-        Segmentwise acceleration [m/s^2]; NaN for a row without a break.
+        Segmentwise acceleration [m/s^2]; NaN for a row without a break or with
+        ``h1 = 0`` (:func:`segment_h`).
     h1 : ndarray, shape (n_rows,)
-        The smoothing length used for each row [m]; NaN without a break.
+        The smoothing length used for each row [m]; NaN there too.
     """
     _check_lists(neigh)
     _check_tensile(kernel, tensile)
@@ -872,6 +878,8 @@ def segment_acceleration_reference(
             continue
         _, r = neigh.of(c)
         hc = float(h1[n]) if h1 is not None else (r[k - 1] + r[k]) / 4.0
+        if not hc > 0:
+            continue  # coincident neighbours: no segment to smooth over (see segment_h)
         h1_out[n] = hc
         a = _reference_row(
             neigh, c, k, hc, vel, press, mass, rho, boundary, kernel, cs0, alpha,

@@ -242,6 +242,13 @@ def run(ctx: PartContext) -> StageOutput:
         return acceleration(lists, h=const.h, **common), a1
 
     acc, a1 = concat_rows(each_block(neigh, block))
+    undefined = int(np.count_nonzero(np.isnan(a1[:, 0])))
+    if undefined:
+        frame.notes.append(
+            f"movement of part {frame.part}: {undefined} selected particles have a segment 1 "
+            "of neighbours coincident with them (h1 = 0: particles collapsed onto a point); "
+            "their segmentwise acceleration and movement change are not computed (NaN)"
+        )
     delta_rows = 0.5 * np.sqrt(np.sum((a1 - acc[rows]) ** 2, axis=1)) * dt * dt
     moved = reference_movement(ctx, centres[rows], dt, nxt)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -272,6 +279,7 @@ def run(ctx: PartContext) -> StageOutput:
         "movement_next_part": -1 if nxt_part is None else int(nxt_part),
         "split_height": split,
         "n_not_moving": int(np.count_nonzero(moved <= 0)),
+        "n_segment_undefined": undefined,
     }
     stats.update(quantile_stats(delta_rows, "delta", QUANTILES))
     stats.update(quantile_stats(rel_rows, "movement_rel", QUANTILES))
@@ -305,6 +313,7 @@ STAGE = Stage(
         "movement_next_part",
         "split_height",
         "n_not_moving",
+        "n_segment_undefined",
         *(f"delta_{q}" for q in QUANTILES),
         *(f"movement_rel_{q}" for q in QUANTILES),
         *(f"n_selected_{r}" for r in REGION_NAMES.values()),
