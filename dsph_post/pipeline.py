@@ -41,7 +41,11 @@ import pandas as pd
 from . import __version__
 from .errors import InputError, SettingsError
 from .frame import FLUID, Frame
-from .io.atomic import atomic_path, remove_stale_temporaries, write_text_atomic
+from .io.atomic import (
+    remove_stale_temporaries,
+    write_csv_atomic,
+    write_text_atomic,
+)
 from .io.discover import FLUID_ONLY_WARNING, PartEntry, RunDir, discover, fluid_only
 from .io.lock import lock_folder
 from .io.vtp import write_pvd, write_vtp
@@ -252,8 +256,7 @@ def _write_part_outputs(
     if settings.output.flagged_csv:
         for name, table in ctx.tables.items():
             rel = f"parts/{stem}_{name}.csv"
-            with atomic_path(out_dir / rel) as tmp:
-                table.to_csv(tmp, index=False, float_format="%.9g")
+            write_csv_atomic(out_dir / rel, table)
             written[name] = rel
     return written
 
@@ -990,6 +993,5 @@ def _write_series(
     extra = sorted({k for row in rows for k in row} - set(columns))
     table = pd.DataFrame(rows, columns=columns + extra)
     summary = out_dir / SUMMARY
-    with atomic_path(summary) as tmp:
-        table.to_csv(tmp, index=False, float_format="%.9g")
+    write_csv_atomic(summary, table)
     return pvd, summary

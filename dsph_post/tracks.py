@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
-from .io.atomic import atomic_path
+from .io.atomic import atomic_path, write_csv_atomic
 
 #: The run-level table.
 TRACKS = "tracks.csv"
@@ -246,8 +246,7 @@ def rebuild_tracks(
         return None
     sidecars = [read_sidecar(out_dir / records[n]["outputs"][SIDECAR_KEY]) for n in done]
     table, idps, cumulative = track_table(done, sidecars)
-    with atomic_path(path) as tmp:
-        table.to_csv(tmp, index=False, float_format="%.9g")
+    write_csv_atomic(path, table)
     for k, n in enumerate(done):
         rel = records[n].get("vtp")
         if not rel or not (out_dir / rel).is_file():

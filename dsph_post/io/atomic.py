@@ -97,3 +97,45 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     write_bytes_atomic(path, text.encode("utf-8"))
+
+
+#: The number format of every CSV the tool writes (9 significant digits: float32 exactly).
+CSV_FLOAT_FORMAT = "%.9g"
+
+
+def csv_text(table) -> str:
+    """The CSV text of a DataFrame, as ``table.to_csv(index=False, float_format="%.9g")``.
+
+    The same text, made faster for the tool's large tables (``tracks.csv``, the flagged
+    particles): integer, boolean and float columns (NaN empty) and plain strings are
+    formatted column by column in Python, about twice as fast as pandas' writer with a
+    ``float_format``; any other table (nullable or mixed columns, a string that needs
+    quoting) is written by pandas itself.
+    """
+    columns = []
+    for name in table.columns:
+        values = table[name].to_numpy()
+        kind = values.dtype.kind
+        if kind in "iub":
+            columns.append(list(map(str, values.tolist())))
+        elif kind == "f":
+            fmt = CSV_FLOAT_FORMAT
+            columns.append([fmt % v if v == v else "" for v in values.tolist()])
+        elif kind == "O" and all(
+            type(v) is str and v and not any(c in v for c in ',"\r\n') for v in values
+        ):
+            columns.append(list(values))
+        else:
+            return table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
+    names = [str(n) for n in table.columns]
+    if len(names) < 2 or any(not n or any(c in n for c in ',"\r\n') for n in names):
+        # one column: the csv module quotes an empty field ('""'); odd names: quoting
+        return table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
+    lines = [",".join(names)]
+    lines.extend(map(",".join, zip(*columns, strict=True)))
+    return os.linesep.join(lines) + os.linesep
+
+
+def write_csv_atomic(path: str | Path, table) -> None:
+    """Write a DataFrame as CSV (:func:`csv_text`) atomically."""
+    write_text_atomic(path, csv_text(table))

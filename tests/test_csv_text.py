@@ -1,0 +1,60 @@
+"""The tool's CSV writer gives pandas' text (``to_csv(index=False, float_format="%.9g")``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dsph_post.io.atomic import csv_text, write_csv_atomic
+
+
+def hostile_table(n: int, seed: int) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    f = rng.standard_normal(n) * 10.0 ** rng.integers(-300, 300, n)
+    f[::7], f[::11], f[::13], f[::17], f[::19] = np.nan, np.inf, -np.inf, -0.0, 5e-324
+    f[::23] = np.round(f[::23])
+    with np.errstate(over="ignore"):
+        f32 = f.astype(np.float32)  # beyond float32: inf
+    return pd.DataFrame(
+        {
+            "Idp": rng.integers(-(2**62), 2**62, n),
+            "u8": rng.integers(0, 255, n).astype(np.uint8),
+            "i8": rng.integers(-128, 127, n).astype(np.int8),
+            "flag": rng.random(n) < 0.5,
+            "x": f,
+            "x32": f32,
+            "region": rng.choice(["lower", "upper", "all", "tail end"], n),
+        }
+    )
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_same_text_as_pandas(seed):
+    table = hostile_table(3000, seed)
+    for t in (table, table.iloc[:0], table.iloc[:1], table[["x", "Idp"]]):
+        assert csv_text(t) == t.to_csv(index=False, float_format="%.9g")
+
+
+@pytest.mark.parametrize(
+    "table",
+    [
+        pd.DataFrame({"x": [1.0, np.nan]}),  # one column: the csv module quotes an empty field
+        pd.DataFrame({"s": ["a,b", "c"], "x": [1.0, 2.0]}),  # a string that needs quoting
+        pd.DataFrame({"s": ["", "c"], "x": [1.0, 2.0]}),
+        pd.DataFrame({"n": pd.array([1, None], dtype="Int64"), "x": [1.0, 2.0]}),  # nullable
+        pd.DataFrame({"o": [1, "a"], "x": [1.0, 2.0]}),  # mixed
+    ],
+)
+def test_what_it_cannot_format_is_left_to_pandas(table):
+    assert csv_text(table) == table.to_csv(index=False, float_format="%.9g")
+
+
+def test_written_atomically_and_read_back(tmp_path):
+    table = hostile_table(500, 7)
+    path = tmp_path / "t.csv"
+    write_csv_atomic(path, table)
+    back = pd.read_csv(path)
+    np.testing.assert_array_equal(back["Idp"], table["Idp"])
+    np.testing.assert_array_equal(back["x32"].isna(), table["x32"].isna())
+    assert list(tmp_path.iterdir()) == [path]
