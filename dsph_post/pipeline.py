@@ -53,7 +53,16 @@ from .outputs import MANIFEST, SUMMARY, load_manifest, series_file
 from .settings import BATCH_SECTIONS, Settings
 from .stages import PartContext, Stage, plan, run_stages
 from .timeline import RunTimeline
-from .tracks import SIDECAR_KEY, TRACKS, rebuild_tracks, sidecar_arrays, write_sidecar
+from .tracks import (
+    SIDECAR_KEY,
+    TRACKS,
+    TrackPrefix,
+    prefix_before,
+    rebuild_tracks,
+    sidecar_arrays,
+    track_digest_of,
+    write_sidecar,
+)
 
 log = logging.getLogger(__name__)
 
@@ -228,11 +237,24 @@ def _summary_row(ctx: PartContext, entry: PartEntry) -> dict[str, Any]:
 
 
 def _write_part_outputs(
-    out_dir: Path, case: str, ctx: PartContext, entry: PartEntry, settings: Settings
-) -> dict[str, str]:
+    out_dir: Path,
+    case: str,
+    ctx: PartContext,
+    entry: PartEntry,
+    settings: Settings,
+    track_prefix: TrackPrefix | None = None,
+) -> tuple[dict[str, str], str | None]:
+    """Write one part's files; ``(outputs, digest of the track arrays its .vtp holds)``.
+
+    ``track_prefix``: the sums over the folder's parts before this one (a serial batch),
+    so the ``.vtp`` gets its track arrays now (:class:`~dsph_post.tracks.TrackPrefix`).
+    """
     frame = ctx.frame
     written: dict[str, str] = {}
     stem = f"{case}_{entry.number:04d}"
+    # particles followed across parts (dsph_post/tracks.py): this part's sidecar
+    sidecar = sidecar_arrays(frame.idp, ctx.arrays)
+    track_digest = None
     if settings.output.vtp:
         rel = f"vtp/{stem}.vtp"
         arrays = frame.arrays()
@@ -241,14 +263,16 @@ def _write_part_outputs(
                 # a stage recomputes an input array (Vor from PartVTK): keep both
                 arrays[f"{name}_input"] = arrays.pop(name)
             arrays[name] = values
+        if track_prefix is not None and sidecar is not None:
+            track = track_prefix.values(sidecar)
+            arrays.update(track)
+            track_digest = track_digest_of(track)
         fields = {
             "TimeValue": np.array([frame.time], dtype=np.float64),
             "PartNumber": np.array([entry.number], dtype=np.int32),
         }
         write_vtp(out_dir / rel, frame.pos, arrays, fields, compressor=settings.output.compressor)
         written["vtp"] = rel
-    # particles followed across parts (dsph_post/tracks.py): this part's sidecar
-    sidecar = sidecar_arrays(frame.idp, ctx.arrays)
     if sidecar is not None:
         rel = f"parts/{stem}_track.npz"
         write_sidecar(out_dir / rel, sidecar)
@@ -258,7 +282,7 @@ def _write_part_outputs(
             rel = f"parts/{stem}_{name}.csv"
             write_csv_atomic(out_dir / rel, table)
             written[name] = rel
-    return written
+    return written, track_digest
 
 
 def compute_part(
@@ -268,8 +292,11 @@ def compute_part(
     settings: Settings,
     stages: list[Stage],
     out_dir: Path,
+    track_prefix: TrackPrefix | None = None,
 ) -> dict[str, Any]:
     """Process one part and write its outputs; returns its manifest record.
+
+    ``track_prefix``: see :func:`_write_part_outputs` (serial batches only).
 
     A part that cannot be read gives a ``failed`` record with the message. Runs in a worker
     process when ``run.jobs > 1`` or on a dask worker (``run.scheduler``), so it touches
@@ -279,7 +306,9 @@ def compute_part(
     """
     try:
         ctx = process_part(run, entry, settings, stages)
-        written = _write_part_outputs(out_dir, run.case_name, ctx, entry, settings)
+        written, track_digest = _write_part_outputs(
+            out_dir, run.case_name, ctx, entry, settings, track_prefix
+        )
     except InputError as exc:
         return {
             "part": entry.number,
@@ -289,7 +318,7 @@ def compute_part(
             "inputs": inputs,
             "worker": worker_memory(),
         }
-    return {
+    record = {
         "part": entry.number,
         "time": ctx.frame.time,
         "status": "done",
@@ -301,6 +330,9 @@ def compute_part(
         "notes": list(ctx.frame.notes),
         "worker": worker_memory(),
     }
+    if track_digest is not None:
+        record["track_digest"] = track_digest  # rebuild_tracks rewrites it only if it differs
+    return record
 
 
 def worker_memory() -> dict[str, Any]:
@@ -749,8 +781,12 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
                 todo.append((entry, inputs))
         jobs = max(1, min(settings.run.jobs, len(todo)))
         if jobs == 1 and not settings.run.scheduler:
+            prefix: TrackPrefix | None = TrackPrefix()
+            added: list[int] = []
             for entry, inputs in todo:
-                done_with(compute_part(run, entry, inputs, settings, stages, out_dir))
+                if prefix is not None:
+                    prefix = prefix_before(prefix, added, out_dir, records, entry.number)
+                done_with(compute_part(run, entry, inputs, settings, stages, out_dir, prefix))
         elif todo:
             _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with)
     except KeyboardInterrupt:

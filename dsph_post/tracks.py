@@ -194,7 +194,8 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     return frame, idps, cumulative
 
 
-def _digest(values: dict[str, np.ndarray]) -> str:
+def track_digest_of(values: dict[str, np.ndarray]) -> str:
+    """Digest of a part's track arrays (what its ``.vtp`` holds; names and bytes)."""
     h = hashlib.sha256()
     for name in sorted(values):
         h.update(name.encode())
@@ -211,6 +212,76 @@ def _add_to_vtp(path: Path, values: dict[str, np.ndarray], compressor: str) -> N
         arrays.pop(name, None)
     arrays.update(values)
     write_vtp(path, points, arrays, fields, compressor=compressor)
+
+
+class TrackPrefix:
+    """Sums by Idp over the folder's parts before one: its track arrays at its first write.
+
+    In a serial batch the parts are computed in order, so a part's ``disc_parts`` and
+    ``movement_cumulative`` (:func:`track_table`'s cumulative rows) are known when it is
+    written: the ``.vtp`` gets them then, and :func:`rebuild_tracks` finds its digest
+    unchanged instead of reading and rewriting the file. The sums are the same sequential
+    additions as ``np.cumsum`` down the parts, so the values are bit-identical; any part
+    they turn out wrong for (an earlier part recomputed later) is rewritten as before.
+    """
+
+    def __init__(self) -> None:
+        self.idps = np.zeros(0, dtype=np.int64)
+        self.disc = np.zeros(0, dtype=np.int32)
+        self.delta: np.ndarray | None = np.zeros(0)  # None once a part has no delta
+
+    def _at(self, values: np.ndarray, idp: np.ndarray) -> np.ndarray:
+        pos = np.searchsorted(self.idps, idp)
+        found = pos < self.idps.size
+        found[found] = self.idps[pos[found]] == idp[found]
+        out = np.zeros(idp.size, dtype=values.dtype)
+        out[found] = values[pos[found]]
+        return out
+
+    def values(self, sidecar: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The track arrays of a part with ``sidecar`` (in its point order), this one included."""
+        idp = sidecar["idp"]
+        out = {"disc_parts": self._at(self.disc, idp) + sidecar["disc"].astype(np.int32)}
+        if self.delta is not None and "delta" in sidecar:
+            out["movement_cumulative"] = self._at(self.delta, idp) + sidecar["delta"]
+        return out
+
+    def add(self, sidecar: dict[str, np.ndarray]) -> None:
+        """Take one more part (the next in part order) into the sums."""
+        idps = np.union1d(self.idps, sidecar["idp"])
+        disc = self._at(self.disc, idps)
+        cols = np.searchsorted(idps, sidecar["idp"])
+        disc[cols] += sidecar["disc"].astype(np.int32)
+        if self.delta is not None and "delta" in sidecar:
+            delta = self._at(self.delta, idps)
+            delta[cols] += sidecar["delta"]
+            self.delta = delta
+        else:
+            self.delta = None
+        self.idps, self.disc = idps, disc
+
+
+def prefix_before(
+    prefix: TrackPrefix, added: list[int], out_dir: Path, records: dict[int, dict], number: int
+) -> TrackPrefix | None:
+    """``prefix`` advanced over the folder's done parts before ``number`` (in part order).
+
+    ``added``: the part numbers the prefix holds (appended to). None when a part before
+    ``number`` arrived after a later one was added, or a sidecar cannot be read: the part
+    is then written without track arrays and :func:`rebuild_tracks` adds them.
+    """
+    for n in sorted(k for k in records if k < number and k not in added):
+        record = records[n]
+        if record.get("status") != "done" or SIDECAR_KEY not in (record.get("outputs") or {}):
+            continue
+        if added and n < added[-1]:
+            return None
+        try:
+            prefix.add(read_sidecar(out_dir / record["outputs"][SIDECAR_KEY]))
+        except InputError:
+            return None
+        added.append(n)
+    return prefix
 
 
 def rebuild_tracks(
@@ -253,7 +324,7 @@ def rebuild_tracks(
             continue
         cols = np.searchsorted(idps, sidecars[k]["idp"])
         values = {name: mat[k, cols] for name, mat in cumulative.items()}
-        digest = _digest(values)
+        digest = track_digest_of(values)
         if records[n].get("track_digest") != digest:
             _add_to_vtp(out_dir / rel, values, compressor)
             records[n]["track_digest"] = digest

@@ -182,3 +182,31 @@ def test_every_tracks_column_is_documented(full):
         assert f"`{column}`" in doc, column
     for array in ("disc_parts", "movement_cumulative"):
         assert f"`{array}`" in doc
+
+
+def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch):
+    """In part order the track arrays are known at the first write: none is rewritten."""
+    from dsph_post import tracks
+
+    calls = []
+    real = tracks._add_to_vtp
+    monkeypatch.setattr(tracks, "_add_to_vtp", lambda *a: calls.append(a[0]) or real(*a))
+    from dsph_post.settings import Settings
+
+    out = tmp_path / "out"
+    run_pipeline(rundir, out)
+    assert calls == []
+    assert_tracks_match(out, list(range(PARTS)))
+    # bit for bit the arrays of a batch that adds them afterwards (two jobs: any order)
+    settings = Settings()
+    settings.run.jobs = 2
+    run_pipeline(rundir, tmp_path / "two", settings=settings)
+    assert len(calls) == PARTS
+    for part in range(PARTS):
+        for name in tracks.TRACK_ARRAYS:
+            np.testing.assert_array_equal(
+                vtp_of(out, part)[name], vtp_of(tmp_path / "two", part)[name]
+            )
+    # a part recomputed before the parts after it: those are rewritten, as before
+    run_pipeline(rundir, out, parts="1", force=True)
+    assert_tracks_match(out, list(range(PARTS)))
