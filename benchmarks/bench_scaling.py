@@ -98,22 +98,6 @@ def cube_scene(n_side: int, seed: int = 0):
     return frames, c
 
 
-class _Timeline:
-    """Two frames as a run's timeline (the second is the first's next part)."""
-
-    def __init__(self, frames):
-        self.frames = frames
-
-    def adjacent(self, step, same_series=False):
-        return 1 if step == 1 else None
-
-    def time(self, part):
-        return self.frames[part].time
-
-    def positions(self, part):
-        return self.frames[part].idp, self.frames[part].pos
-
-
 def one(kind: str, size: float) -> dict:
     """Time and memory of one size (run in a child process)."""
     from scipy.spatial import cKDTree
@@ -122,6 +106,7 @@ def one(kind: str, size: float) -> dict:
     from dsph_post.sph.neighbours import BACKENDS
     from dsph_post.stages import PartContext, plan, run_stages
     from dsph_post.stages.neighbours import NeighbourBlocks
+    from dsph_post.timeline import FramesTimeline
 
     start_rss = _rss_mib()
     if kind == "2d":
@@ -162,7 +147,7 @@ def one(kind: str, size: float) -> dict:
     seconds: dict[str, list[float]] = {}
     totals = []
     for _ in range(repeats + (repeats > 1)):
-        ctx = PartContext(fr, c, settings, timeline=_Timeline(frames))
+        ctx = PartContext(fr, c, settings, timeline=FramesTimeline(frames))
         t = time.perf_counter()
         run_stages(ctx, plan(None))
         totals.append(time.perf_counter() - t)

@@ -63,3 +63,35 @@ class RunTimeline:
             frame = build_frame(raw, self.run.constants)
             self._positions[part] = (frame.idp, frame.pos)
         return self._positions[part]
+
+
+class FramesTimeline:
+    """Frames held in memory as a run's parts 0, 1, ... around part ``part``.
+
+    The :class:`dsph_post.stages.Timeline` of a notebook's or a test's own frames (a
+    synthetic scene's parts): part ``k`` is ``frames[k]``, its time ``frames[k].time``.
+
+    Parameters
+    ----------
+    frames : sequence of Frame
+        The parts, in order.
+    part : int
+        The part being processed.
+    """
+
+    def __init__(self, frames, part: int = 0):
+        self.frames = list(frames)
+        self.part = part
+
+    def adjacent(self, step: int, same_series: bool = False) -> int | None:
+        """The part ``step`` places from this one, or None beyond the frames."""
+        k = self.part + step
+        return k if 0 <= k < len(self.frames) else None
+
+    def time(self, part: int) -> float:
+        """Physical time [s] of ``part``."""
+        return float(self.frames[part].time)
+
+    def positions(self, part: int) -> tuple[np.ndarray, np.ndarray]:
+        """Idp and positions of ``part``'s particles."""
+        return self.frames[part].idp, self.frames[part].pos

@@ -18,24 +18,7 @@ from dsph_post.sph.neighbours import count_neighbours, find_neighbours
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.stages.neighbours import NeighbourBlocks, split_blocks
 from dsph_post.synth.scenes import scene_sloshing
-
-
-class SceneTimeline:
-    """The parts of a scene as a timeline (what the pipeline provides for a run)."""
-
-    def __init__(self, scene, part):
-        self.scene, self.part = scene, part
-
-    def adjacent(self, step, same_series=False):
-        j = self.part + step
-        return j if 0 <= j < len(self.scene.frames) else None
-
-    def time(self, part):
-        return self.scene.frames[part].time
-
-    def positions(self, part):
-        frame = self.scene.frames[part]
-        return frame.idp, frame.pos
+from dsph_post.timeline import FramesTimeline
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +40,8 @@ def _run(scene, neighbours=None, discontinuities=None, stages=None):
     settings = Settings().update(
         {"neighbours": neighbours or {}, "discontinuities": discontinuities or {}}
     )
-    ctx = PartContext(scene.frames[0], scene.constants, settings, timeline=SceneTimeline(scene, 0))
+    timeline = FramesTimeline(scene.frames)
+    ctx = PartContext(scene.frames[0], scene.constants, settings, timeline=timeline)
     return run_stages(ctx, plan(stages))
 
 

@@ -42,6 +42,7 @@ from dsph_post.sph.neighbours import float32_roundoff, pairs_near_support
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_pressure_step, scene_sloshing
+from dsph_post.timeline import FramesTimeline
 from dsph_post.wavelets.fdr import STATUS
 
 FLAGS = ("seq_len", "disc_count", "disc_first", "disc_status")
@@ -160,22 +161,6 @@ def test_translation_of_a_jittered_case_by_1000_m_in_float64(reference, step_jit
 SHIFT_1000 = np.array([1000.0, 0.0, 1000.0])
 
 
-class TwoParts:
-    """The part and the next one (what the pipeline's timeline gives the movement stage)."""
-
-    def __init__(self, frames):
-        self.frames = frames
-
-    def adjacent(self, step, same_series=False):
-        return 1 if step == 1 else None
-
-    def time(self, part):
-        return self.frames[part].time
-
-    def positions(self, part):
-        return self.frames[part].idp, self.frames[part].pos
-
-
 def exact_pair(scene, precision: str, periodic: bool):
     """Two parts near the origin and the same moved by 1000 m, the shift exact in float64.
 
@@ -208,7 +193,7 @@ def exact_pair(scene, precision: str, periodic: bool):
 def all_stages(frames, constants, transform):
     settings = Settings()
     settings.coherent.transform = transform
-    ctx = PartContext(frames[0], constants, settings, timeline=TwoParts(frames))
+    ctx = PartContext(frames[0], constants, settings, timeline=FramesTimeline(frames))
     return run_stages(ctx, plan(None))
 
 

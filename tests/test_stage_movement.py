@@ -10,24 +10,7 @@ from dsph_post.settings import Settings
 from dsph_post.sph import operators
 from dsph_post.stages import PartContext, movement, plan, run_stages
 from dsph_post.synth.scenes import SCENES
-
-
-class SceneTimeline:
-    """The parts of a scene as a timeline (what the pipeline provides for a run)."""
-
-    def __init__(self, scene, part):
-        self.scene, self.part = scene, part
-
-    def adjacent(self, step, same_series=False):
-        j = self.part + step
-        return j if 0 <= j < len(self.scene.frames) else None
-
-    def time(self, part):
-        return self.scene.frames[part].time
-
-    def positions(self, part):
-        frame = self.scene.frames[part]
-        return frame.idp, frame.pos
+from dsph_post.timeline import FramesTimeline
 
 
 @pytest.fixture(scope="module")
@@ -36,7 +19,7 @@ def sloshing():
 
 
 def _run(scene, part=0, settings=None, timeline=True):
-    tl = SceneTimeline(scene, part) if timeline else None
+    tl = FramesTimeline(scene.frames, part) if timeline else None
     ctx = PartContext(scene.frames[part], scene.constants, settings or Settings(), timeline=tl)
     return run_stages(ctx, plan(["movement"]))
 
@@ -135,11 +118,11 @@ def test_a_lone_frame_has_no_movement_and_says_so():
 def test_times_that_do_not_increase_leave_movement_uncomputed_with_a_note():
     scene = SCENES["sloshing"](dp=0.008, parts=2, seed=1)
 
-    class Stuck(SceneTimeline):
+    class Stuck(FramesTimeline):
         def time(self, part):
-            return self.scene.frames[0].time  # the next part at the same time
+            return self.frames[0].time  # the next part at the same time
 
-    ctx = PartContext(scene.frames[0], scene.constants, Settings(), timeline=Stuck(scene, 0))
+    ctx = PartContext(scene.frames[0], scene.constants, Settings(), timeline=Stuck(scene.frames))
     ctx = run_stages(ctx, plan(["movement"]))
     assert np.all(np.isnan(ctx.arrays["movement_delta"]))
     assert any("part times must increase" in note for note in scene.frames[0].notes)
