@@ -143,11 +143,12 @@ def test_pairs_within_rounding_of_the_support_are_decided_exactly():
     assert near.sum() > 100 and np.any(nb.distances == support)
 
 
-def test_non_finite_positions_are_refused():
+@pytest.mark.parametrize("backend", ["numba", "kdtree", "reference"])
+def test_non_finite_positions_are_refused(backend):
     pos = np.random.default_rng(1).uniform(0, 1, (50, 3))
     pos[7, 2] = np.nan
     with pytest.raises(SettingsError, match="finite"):
-        BACKENDS["numba"](pos, 0.3, dim=2)
+        BACKENDS[backend](pos, 0.3, dim=2)
 
 
 def test_help_does_not_import_numba():

@@ -58,10 +58,10 @@ def cell_sort(p, support, centres):
     more than ``8 N + 64`` cells (a tiny h in a big domain): larger cells cost time, never
     correctness.
 
+    The coordinates must be finite (checked by the caller, ``neighbours._check``).
+
     Returns
     -------
-    finite : bool
-        Whether every coordinate is finite (nothing else is meaningful when not).
     lo : (d,) float64
         The lower corner of the particles' bounding box.
     cell : float
@@ -80,22 +80,18 @@ def cell_sort(p, support, centres):
     n, d = p.shape
     lo = np.empty(d)
     hi = np.empty(d)
-    finite = True
     for k in range(d):
         lo[k] = p[0, k]
         hi[k] = p[0, k]
     for a in range(n):
         for k in range(d):
             x = p[a, k]
-            finite = finite and np.isfinite(x)
             lo[k] = min(lo[k], x)
             hi[k] = max(hi[k], x)
     ncell = np.ones(3, dtype=np.int64)
     order = np.arange(n)
     ps = np.empty((d, n))
     row_of = np.full(n, -1, dtype=np.int64)
-    if not finite:
-        return False, lo, support, ncell, order, np.zeros(2, dtype=np.int64), ps, row_of
     cell = support * (1 + CELL_MARGIN)
     while True:
         total = 1.0
@@ -129,7 +125,7 @@ def cell_sort(p, support, centres):
             ps[k, t] = p[a, k]
     for c in range(centres.shape[0]):
         row_of[centres[c]] = c
-    return True, lo, cell, ncell, order, start, ps, row_of
+    return lo, cell, ncell, order, start, ps, row_of
 
 
 @njit(cache=True, inline="always")

@@ -186,6 +186,8 @@ def _check(pos, support, centres, idp):
     n = pos.shape[0]
     if not (np.isfinite(support) and support > 0):
         raise SettingsError(f"support radius must be positive, got {support!r}")
+    if not np.all(np.isfinite(pos)):
+        raise SettingsError("positions must be finite (a NaN or an infinite coordinate)")
     if centres is None:
         centres = np.arange(n, dtype=np.int64)
     else:
@@ -508,11 +510,9 @@ def find_neighbours_numba(
             float(support),
             np.zeros((0, 3)),
         )
-    finite, lo, cell, ncell, order, start, ps, row_of = _compiled.call(
+    lo, cell, ncell, order, start, ps, row_of = _compiled.call(
         _numba.cell_sort, p, float(support), centres
     )
-    if not finite:
-        raise SettingsError("positions must be finite (a NaN or an infinite coordinate)")
     args = (ps, order, start, lo, cell, ncell, shifts, float(support), row_of)
     raw, max_cand = _compiled.call(_numba.count_pairs, *args)
     if counts_only:
