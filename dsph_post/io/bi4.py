@@ -561,12 +561,7 @@ def peek(path: str | Path) -> PartPeek:
     if not parts:
         raise InputError(path, "expected one PART_xxxx item in the file, found none")
     part = parts[0]
-    time = float(_need_value(path, part, "TimeStep", (T_DOUBLE, T_FLOAT)))
-    if not math.isfinite(time) or time < 0:
-        raise InputError(path, f"TimeStep is {time}, not a time (finite, >= 0)")
-    cpart = part.values.get("Cpart")
-    if cpart is not None and part.name != f"PART_{cpart:04d}":
-        raise InputError(path, f"item '{part.name}' disagrees with its Cpart={cpart}")
+    time, cpart = _time_and_number(path, part)
     npok = part.values.get("Npok")
     return PartPeek(time=time, part=cpart, n=None if npok is None else int(npok))
 
@@ -641,6 +636,17 @@ def _need_value(path: Path, item: Item, name: str, codes: tuple[int, ...]):
     return item.values[name]
 
 
+def _time_and_number(path: Path, part: Item) -> tuple[float, int | None]:
+    """The part item's ``TimeStep`` (checked: finite, >= 0) and ``Cpart`` (matching its name)."""
+    time = float(_need_value(path, part, "TimeStep", (T_DOUBLE, T_FLOAT)))
+    if not math.isfinite(time) or time < 0:
+        raise InputError(path, f"TimeStep is {time}, not a time (finite, >= 0)")
+    cpart = part.values.get("Cpart")
+    if cpart is not None and part.name != f"PART_{cpart:04d}":
+        raise InputError(path, f"item '{part.name}' disagrees with its Cpart={cpart}")
+    return time, cpart
+
+
 def _part_item(path: Path, root: Item) -> Item:
     npiece = root.values.get("Npiece", 1)
     if npiece != 1:
@@ -712,12 +718,7 @@ def read(path: str | Path) -> RawPart:
     npok = part.values.get("Npok")
     if npok is not None and npok != n:
         raise InputError(path, f"the part declares Npok={npok} but its arrays hold {n} particles")
-    time = float(_need_value(path, part, "TimeStep", (T_DOUBLE, T_FLOAT)))
-    if not math.isfinite(time) or time < 0:
-        raise InputError(path, f"TimeStep is {time}, not a time (finite, >= 0)")
-    cpart = part.values.get("Cpart")
-    if cpart is not None and part.name != f"PART_{cpart:04d}":
-        raise InputError(path, f"item '{part.name}' disagrees with its Cpart={cpart}")
+    time, cpart = _time_and_number(path, part)
     out = {
         "idp": arrays.pop("Idp"),
         "vel": arrays.pop("Vel"),
