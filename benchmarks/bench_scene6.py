@@ -30,7 +30,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from benchmarks.timing import median_time
-from dsph_post.frame import FLUID
 from dsph_post.io.discover import discover
 from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
@@ -41,6 +40,7 @@ from dsph_post.sph.operators import (
     vorticity_reference,
 )
 from dsph_post.stages import plan
+from dsph_post.stages.movement import momentum_inputs
 from dsph_post.stages.vorticity import scalar_vorticity
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_sloshing
@@ -83,18 +83,7 @@ def references(ctx, settings: Settings) -> dict[str, float]:
     out["coherent"], _ = _once(transform)
     disc = ctx.results["discontinuities"]
     rows = np.flatnonzero((disc.disc_count >= 1) & (coherent.coherent == 1))
-    common = dict(
-        vel=frame.vel,
-        press=frame.press,
-        mass=frame.mass,
-        rho=frame.rho,
-        boundary=frame.ptype != FLUID,
-        kernel=kernel,
-        cs0=const.cs0,
-        alpha=const.visco,
-        visco_bound_factor=const.visco_bound_factor,
-        gravity=const.gravity,
-    )
+    common = momentum_inputs(ctx)  # the stage's own arguments, default options
     t_full, _ = _once(lambda: acceleration_reference(neigh, h=const.h, **common))
     t_seg, _ = _once(
         lambda: segment_acceleration_reference(neigh, disc.disc_first, rows=rows, **common)

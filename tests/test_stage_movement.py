@@ -172,11 +172,7 @@ def test_particles_collapsed_onto_a_point_have_no_segment_and_no_warning():
     delta = ctx.arrays["movement_delta"][neigh.centres]
     assert np.all(np.isnan(delta[zero])) and np.all(np.isfinite(ctx.arrays["acc"][neigh.centres]))
     # the reference loop leaves the same rows undefined
-    common = dict(
-        vel=ctx.frame.vel, press=ctx.frame.press, mass=ctx.frame.mass, rho=ctx.frame.rho,
-        boundary=ctx.frame.ptype != FLUID, kernel=ctx.results["kernel"],
-        cs0=scene.constants.cs0, alpha=scene.constants.visco,
-    )  # fmt: skip
+    common = movement.momentum_inputs(ctx)
     sample = np.concatenate([zero[:5], rows[np.isfinite(h1)][:5]])
     fast, _ = operators.segment_acceleration(neigh, disc.disc_first, rows=sample, **common)
     ref, _ = operators.segment_acceleration_reference(neigh, disc.disc_first, rows=sample, **common)

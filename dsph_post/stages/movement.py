@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -194,13 +195,36 @@ def _time_step(ctx: PartContext, timeline, same: bool):
     return dt, None, None
 
 
+def momentum_inputs(ctx: PartContext, opts: MovementOptions | None = None) -> dict[str, Any]:
+    """The keyword arguments of both accelerations (sph/operators.py) for this part.
+
+    Fields and particle types of the frame, the kernel, the case's constants, ``alpha``
+    (the case's ``Visco`` when ``opts.alpha`` is negative) and ``opts.tensile``; ``opts``
+    defaults to the section's defaults.
+    """
+    opts = opts or MovementOptions()
+    frame, const = ctx.frame, ctx.constants
+    return dict(
+        vel=frame.vel,
+        press=frame.press,
+        mass=frame.mass,
+        rho=frame.rho,
+        boundary=frame.ptype != FLUID,
+        kernel=ctx.results["kernel"],
+        cs0=const.cs0,
+        alpha=const.visco if opts.alpha < 0 else opts.alpha,
+        visco_bound_factor=const.visco_bound_factor,
+        gravity=const.gravity,
+        tensile=opts.tensile,
+    )
+
+
 def run(ctx: PartContext) -> StageOutput:
     """Full and segmentwise accelerations, the movement change and its statistics."""
     opts = ctx.settings.movement
     frame, const = ctx.frame, ctx.constants
     neigh = ctx.results["neighbours"]
     disc = ctx.results["discontinuities"]
-    kernel = ctx.results["kernel"]
     centres = neigh.centres
     n = frame.n
     timeline = ctx.timeline
@@ -213,20 +237,7 @@ def run(ctx: PartContext) -> StageOutput:
     dt, nxt_part, nxt = _time_step(ctx, timeline, opts.next_part == "same_series")
     if not math.isfinite(dt):
         return _not_computed(ctx)
-    alpha = const.visco if opts.alpha < 0 else opts.alpha
-    common = dict(
-        vel=frame.vel,
-        press=frame.press,
-        mass=frame.mass,
-        rho=frame.rho,
-        boundary=frame.ptype != FLUID,
-        kernel=kernel,
-        cs0=const.cs0,
-        alpha=alpha,
-        visco_bound_factor=const.visco_bound_factor,
-        gravity=const.gravity,
-        tensile=opts.tensile,
-    )
+    common = momentum_inputs(ctx, opts)
     chosen = disc.disc_count >= 1
     if opts.select == "coherent":
         coherent = ctx.results["coherent"].coherent
