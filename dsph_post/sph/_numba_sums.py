@@ -1,11 +1,18 @@
 """Compiled (numba) SPH sums over the CSR neighbour lists (vorticity, eqn-1 acceleration).
 
-The kernel factor ``F_ij`` is evaluated by :meth:`dsph_post.sph.kernels.Kernel.grad_factor`
-(vectorised numpy, one definition of every kernel); only the gathers and the per-row sums,
-the part that numpy does with many temporaries and ``bincount``, are compiled. A loop over
-the rows, each summed in list order (single-threaded: docs/performance.md). The numpy
-versions in :mod:`dsph_post.sph.operators` are the reference (tests agree to round-off: the sums are
-in another order). Compiled on first call and cached on disk (``cache=True``).
+The kernel factor ``F_ij`` is evaluated in the loop, from ``q = r_ij / h`` and the row's
+``Kernel.grad_scale(h)`` (``b_D / h^(D+2)``, taken from numpy: ``pow`` there, which
+numba's integer power does not round the same way), by :func:`grad_factor`: the same
+operations in the same order as the vectorised :meth:`dsph_post.sph.kernels.Kernel.grad_factor`,
+which stays the one definition of every kernel; ``tests/test_operators_numba.py`` pins the
+two equal bit for bit for every kernel, dimension and set of constants (int64 views, the
+support's edge and q = 0 included). No fastmath, so no contraction into fused
+multiply-adds.
+
+A loop over the rows, each summed in list order (single-threaded: docs/performance.md).
+The numpy versions in :mod:`dsph_post.sph.operators` are the reference (tests agree to
+round-off: the sums are in another order). Compiled on first call and cached on disk
+(``cache=True``).
 """
 
 from __future__ import annotations
@@ -13,53 +20,107 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+#: Kernel codes of :func:`grad_factor` (``Kernel.name`` -> code).
+KERNEL_CODES = {"wendland": 0, "cubic": 1, "quadratic": 2}
+
 
 @njit(cache=True)
-def vorticity_sum(offsets, indices, centres, disp, w, vel, cols, row_scale):
-    """``omega_c = s_c sum_e w_e (v_i - v_j) x r_ij`` (2D: the y component only).
+def grad_factor(kind, q, a, scale):
+    """``F = (1/r) dW/dr`` of one pair, ``q = r / h``, ``scale = Kernel.grad_scale(h)``.
 
-    ``cols`` are the used coordinates ((0, 2) in 2D); ``row_scale`` the per-row factor
-    (``1 / rho_i``, or ones).
+    ``kind`` a :data:`KERNEL_CODES` value, ``a`` the kernel's ``a_D``. Written as
+    :meth:`~dsph_post.sph.kernels.Kernel.grad_factor` evaluates it, operation by operation.
+    """
+    if kind == 0:  # Wendland: (1 - q/2) clipped at 0 is the support test
+        t = q * -0.5 + 1.0
+        if t < 0.0:
+            t = 0.0
+        return t * t * t * scale
+    if not q <= 2.0:
+        return 0.0
+    if kind == 1:  # cubic spline
+        if q <= 1.0:
+            return a * (2.25 * q - 3.0) * scale
+        t = 2.0 - q
+        return a * (-0.75 * t * t / q) * scale
+    if q > 0.0:  # quadratic (0 at the cusp r = 0)
+        return a * (0.375 - 0.75 / q) * scale
+    return 0.0
+
+
+@njit(cache=True)
+def grad_factors(kind, r, h, a, scale):
+    """:func:`grad_factor` of every ``r[e]`` with ``h[e]`` and ``scale[e]`` (tests)."""
+    out = np.empty(r.shape[0])
+    for e in range(r.shape[0]):
+        out[e] = grad_factor(kind, r[e] / h[e], a, scale[e])
+    return out
+
+
+@njit(cache=True)
+def vorticity_sum(
+    offsets, indices, centres, distances, disp, vel, mass, rho, h_row, scale_row, kind, a,
+    dim, centre_volume,
+):  # fmt: skip
+    """``omega_c = sum_e V_j F_ij (v_i - v_j) x r_ij`` of every row (2D: y component only).
+
+    ``V_j = m_j / rho_i`` with ``centre_volume`` (the ``1 / rho_i`` applied after the sum),
+    else ``m_j / rho_j``; ``h_row`` and ``scale_row`` the row's h and ``grad_scale(h)``.
     """
     n = centres.shape[0]
     out = np.zeros((n, 3))
-    dim = cols.shape[0]
     for c in range(n):
         i = centres[c]
+        h = h_row[c]
+        scale = scale_row[c]
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
         for e in range(offsets[c], offsets[c + 1]):
             j = indices[e]
+            w = grad_factor(kind, distances[e] / h, a, scale) * mass[j]
+            if not centre_volume:
+                w /= rho[j]
             dvx = vel[i, 0] - vel[j, 0]
-            dvy = vel[i, 1] - vel[j, 1]
             dvz = vel[i, 2] - vel[j, 2]
             rx = disp[e, 0]
-            ry = disp[e, 1]
             rz = disp[e, 2]
             if dim == 2:
-                s1 += w[e] * (dvz * rx - dvx * rz)
+                s1 += w * (dvz * rx - dvx * rz)
             else:
-                s0 += w[e] * (dvy * rz - dvz * ry)
-                s1 += w[e] * (dvz * rx - dvx * rz)
-                s2 += w[e] * (dvx * ry - dvy * rx)
-        out[c, 0] = s0 * row_scale[c]
-        out[c, 1] = s1 * row_scale[c]
-        out[c, 2] = s2 * row_scale[c]
+                dvy = vel[i, 1] - vel[j, 1]
+                ry = disp[e, 1]
+                s0 += w * (dvy * rz - dvz * ry)
+                s1 += w * (dvz * rx - dvx * rz)
+                s2 += w * (dvx * ry - dvy * rx)
+        if centre_volume:
+            rs = 1.0 / rho[i]
+            s0 *= rs
+            s1 *= rs
+            s2 *= rs
+        out[c, 0] = s0
+        out[c, 1] = s1
+        out[c, 2] = s2
     return out
 
 
 @njit(cache=True)
 def momentum_sum(
-    rows, offsets, indices, centres, distances, disp, fac, h_row, vel, press, mass, rho,
-    boundary, cs0, alpha, visco_bound_factor, eps_visco, dim,
+    rows, stops, offsets, indices, centres, distances, disp, h_row, scale_row, kind, a, vel,
+    press, mass, rho, boundary, cs0, alpha, visco_bound_factor, eps_visco, dim,
 ):  # fmt: skip
     """``sum_j m_j [(p_i + p_j)/(rho_i rho_j) + Pi_ij] F_ij r_ij`` of the rows ``rows`` (eqn 1).
 
-    ``Pi_ij = -alpha_ij cs0 mu_ij / rho_bar_ij`` when ``v_ij . r_ij < 0``, ``mu_ij = h
-    v_ij . r_ij / (r_ij^2 + eps h^2)``; ``alpha_ij = alpha visco_bound_factor`` for a
-    boundary neighbour. ``fac`` is ``F_ij`` per CSR entry, ``h_row`` the h of each row
-    asked for; output row k is centre row ``rows[k]``.
+    Row k sums the entries ``offsets[rows[k]]`` to ``stops[k] - 1`` (the whole row, or its
+    segment 1) with ``h_row[k]`` in ``F_ij`` and ``mu_ij`` (``scale_row[k]`` its
+    ``grad_scale``). ``Pi_ij = -alpha_ij cs0 mu_ij / rho_bar_ij`` when ``v_ij . r_ij < 0``,
+    ``mu_ij = h v_ij . r_ij / (r_ij^2 + eps h^2)``; ``alpha_ij = alpha visco_bound_factor``
+    for a boundary neighbour.
+
+    Without a branch on the sign of ``v_ij . r_ij`` (half the pairs approach, at random:
+    the mispredictions cost 4.5 against 2.6 ms on the 22k part's 406,528 entries), the
+    viscous term is ``Pi_ij`` of ``min(v_ij . r_ij, 0)``, exactly 0 for receding pairs, in
+    one division: ``alpha_ij cs0 h min(.) / ((r^2 + eps h^2) rho_bar)``.
     """
     n = rows.shape[0]
     out = np.zeros((n, 3))
@@ -67,24 +128,30 @@ def momentum_sum(
         c = rows[k]
         i = centres[c]
         h = h_row[k]
+        scale = scale_row[k]
+        eta2 = eps_visco * h * h
+        vx = vel[i, 0]
+        vy = vel[i, 1]
+        vz = vel[i, 2]
+        p_i = press[i]
+        rho_i = rho[i]
         sx = 0.0
         sy = 0.0
         sz = 0.0
-        for e in range(offsets[c], offsets[c + 1]):
+        for e in range(offsets[c], stops[k]):
             j = indices[e]
+            r = distances[e]
             rx = disp[e, 0]
             ry = disp[e, 1]
             rz = disp[e, 2]
-            dot = (vel[i, 0] - vel[j, 0]) * rx + (vel[i, 2] - vel[j, 2]) * rz
+            dot = (vx - vel[j, 0]) * rx + (vz - vel[j, 2]) * rz
             if dim == 3:
-                dot += (vel[i, 1] - vel[j, 1]) * ry
-            prs = (press[i] + press[j]) / (rho[i] * rho[j])
-            if dot < 0.0:
-                r = distances[e]
-                mu = h * dot / (r * r + eps_visco * h * h)
-                a = alpha * visco_bound_factor if boundary[j] else alpha
-                prs -= a * cs0 * mu / (0.5 * (rho[i] + rho[j]))
-            coef = fac[e] * mass[j] * prs
+                dot += (vy - vel[j, 1]) * ry
+            rho_j = rho[j]
+            al = alpha * visco_bound_factor if boundary[j] else alpha
+            prs = (p_i + press[j]) / (rho_i * rho_j)
+            prs -= al * cs0 * h * min(dot, 0.0) / ((r * r + eta2) * 0.5 * (rho_i + rho_j))
+            coef = grad_factor(kind, r / h, a, scale) * mass[j] * prs
             sx += coef * rx
             sy += coef * ry
             sz += coef * rz

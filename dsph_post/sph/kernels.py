@@ -141,6 +141,17 @@ class Kernel:
         q, h = self._q(r, h)
         return self.a / h**self.dim * self.shape(q)
 
+    def grad_scale(self, h) -> np.ndarray:
+        """The factor of h in :meth:`grad_factor`: ``b_D / h^(D+2)`` (Wendland) or ``1 / h^(D+2)``.
+
+        Evaluated in numpy, once a row, by the compiled sums too
+        (:mod:`dsph_post.sph._numba_sums`, which take the rest of ``F`` from q alone):
+        numpy's ``h ** 4`` is ``pow``, numba's multiplies and rounds differently (for half of
+        100,001 values of h near 1.3e-3).
+        """
+        scale = 1.0 / np.asarray(h, dtype=np.float64) ** (self.dim + 2)
+        return self.b * scale if self.name == "wendland" else scale
+
     def grad_factor(self, r, h) -> np.ndarray:
         """``F(r, h) = (1/r) dW/dr``, so that ``grad_i W_ij = F r_ij`` (r_ij = pos_i - pos_j).
 
@@ -148,7 +159,7 @@ class Kernel:
         and cubic kernels (their limit), 0 there for the quadratic one (module docstring).
         """
         q, h = self._q(r, h)
-        scale = 1.0 / h ** (self.dim + 2)
+        scale = self.grad_scale(h)
         if self.name == "wendland":
             # (1 - q/2) clipped at 0 is the support test; in place, this is the hot path
             t = np.asarray(q * -0.5)
@@ -156,7 +167,7 @@ class Kernel:
             np.maximum(t, 0.0, out=t)
             g = t * t
             g *= t
-            g *= self.b * scale
+            g *= scale
             return g
         inside = q <= SUPPORT_FACTOR
         if self.name == "cubic":

@@ -19,9 +19,13 @@ Conventions shared by every operator here (METHOD.md sections 4 and 6):
   applies (PartVTK does not apply it: ``docs/sph.md``). Coincident pairs (``r_ij = 0``)
   contribute nothing.
 
-Every fast operator is vectorised over the CSR entries (``np.bincount`` on the entry's
-centre row); a ``*_reference`` function beside it loops over the centres with the textbook
-formula, for the tests.
+The uncorrected vorticity and both accelerations (without the tensile correction) are
+summed by default (``backend="fast"``) in the compiled loops of
+:mod:`dsph_post.sph._numba_sums`, ``F_ij`` included; ``backend="numpy"`` is the
+vectorised form over the CSR entries (``np.bincount`` on the entry's centre row), the one
+the corrected vorticity, the tensile correction and the Shepard sum always use. A
+``*_reference`` function beside each loops over the centres with the textbook formula,
+for the tests.
 """
 
 from __future__ import annotations
@@ -110,12 +114,22 @@ def _check_lists(neigh: Neighbours) -> np.ndarray:
 
 def _entry_h(h, neigh: Neighbours, row_of_entry: np.ndarray, rows: np.ndarray) -> tuple:
     """Smoothing length per centre row asked for and per entry (float or one value a centre row)."""
+    h_rows, scalar = _row_h(h, neigh, rows)
+    return h_rows, (float(scalar) if scalar is not None else h_rows[row_of_entry])
+
+
+def _row_h(h, neigh: Neighbours, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Smoothing length of each centre row asked for, and h itself when it is one float.
+
+    Raises a SettingsError for a non-positive h, a wrong shape, or a support ``2h`` beyond
+    the lists'.
+    """
     h = np.asarray(h, dtype=np.float64)
     if h.ndim == 0:
         if not (np.isfinite(h) and h > 0):
             raise SettingsError(f"smoothing length h must be positive, got {float(h)!r}")
         _check_support(float(h), neigh)
-        return np.full(rows.size, float(h)), float(h)
+        return np.full(rows.size, float(h)), h
     if h.shape != (neigh.n_centres,):
         raise SettingsError(
             f"h must be a float or one value a centre row ({neigh.n_centres}), got {h.shape}"
@@ -124,7 +138,21 @@ def _entry_h(h, neigh: Neighbours, row_of_entry: np.ndarray, rows: np.ndarray) -
         raise SettingsError("every smoothing length h must be positive and finite")
     if rows.size:
         _check_support(float(h[rows].max()), neigh)
-    return h[rows], h[rows][row_of_entry]
+    return h[rows], None
+
+
+def _compiled_kernel(kernel: Kernel, h_rows: np.ndarray, scalar) -> tuple:
+    """The compiled sums' kernel arguments: its code, ``a_D`` and ``grad_scale`` of each row.
+
+    One h: ``grad_scale`` of that float, as :meth:`Kernel.grad_factor` evaluates it.
+    """
+    from ._numba_sums import KERNEL_CODES
+
+    if scalar is not None:
+        scale = np.full(h_rows.size, float(kernel.grad_scale(scalar)))
+    else:
+        scale = np.ascontiguousarray(kernel.grad_scale(h_rows), dtype=np.float64)
+    return KERNEL_CODES[kernel.name], float(kernel.a), np.ascontiguousarray(h_rows), scale
 
 
 def _check_support(h_max: float, neigh: Neighbours) -> None:
@@ -142,10 +170,17 @@ def _select(neigh: Neighbours, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray
     Returns the rows, the entry indices into the CSR arrays, and for each entry the
     position of its row in ``rows``.
     """
-    counts = neigh.counts
     if rows is None:
         rows = np.arange(neigh.n_centres, dtype=np.int64)
         return rows, np.arange(neigh.indices.size, dtype=np.int64), neigh.rows()
+    rows = _rows(neigh, rows)
+    return (rows,) + _entries(neigh.offsets[rows], neigh.counts[rows])
+
+
+def _rows(neigh: Neighbours, rows) -> np.ndarray:
+    """The centre rows ``rows`` (indices or a mask; all by default) as int64 indices."""
+    if rows is None:
+        return np.arange(neigh.n_centres, dtype=np.int64)
     rows = np.asarray(rows)
     if rows.dtype == bool:
         if rows.shape != (neigh.n_centres,):
@@ -154,7 +189,7 @@ def _select(neigh: Neighbours, rows) -> tuple[np.ndarray, np.ndarray, np.ndarray
     rows = rows.astype(np.int64)
     if rows.size and (rows.min() < 0 or rows.max() >= neigh.n_centres):
         raise SettingsError("centre rows out of range")
-    return (rows,) + _entries(neigh.offsets[rows], counts[rows])
+    return rows
 
 
 def _entries(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -182,8 +217,7 @@ def _vorticity_entries(neigh, vel, mass, rho, kernel, h, volume):
     ``r`` and ``dv`` are lists of 1D arrays, one a used coordinate (x, z in 2D).
     """
     disp = _check_lists(neigh)
-    if volume not in VOLUMES:
-        raise SettingsError(f"volume must be one of {', '.join(VOLUMES)}, got {volume!r}")
+    _check_volume(volume)
     n = None if vel is None else vel.shape[0]
     mass = _per_particle("mass", mass, n)
     rho = _per_particle("rho", rho, mass.shape[0])
@@ -203,6 +237,11 @@ def _vorticity_entries(neigh, vel, mass, rho, kernel, h, volume):
     # the centre's 1 / rho_i (volume = centre) is applied per row, after the sums
     row_scale = 1.0 / rho[neigh.centres] if volume == "centre" else None
     return local, w, r, dv, row_scale
+
+
+def _check_volume(volume: str) -> None:
+    if volume not in VOLUMES:
+        raise SettingsError(f"volume must be one of {', '.join(VOLUMES)}, got {volume!r}")
 
 
 def _invert(m: np.ndarray, min_condition: float) -> tuple[np.ndarray, np.ndarray]:
@@ -352,13 +391,17 @@ def vorticity(
         from . import _numba_sums
         from ._compiled import call as compiled_call
 
-        _per_particle("mass", mass, vel.shape[0])
-        _, w, _, _, row_scale = _vorticity_entries(neigh, None, mass, rho, kernel, h, volume)
-        scale = np.ones(neigh.n_centres) if row_scale is None else row_scale
+        disp = _check_lists(neigh)
+        _check_volume(volume)
+        mass = _per_particle("mass", mass, vel.shape[0])
+        rho = _per_particle("rho", rho, vel.shape[0])
+        rows = np.arange(neigh.n_centres, dtype=np.int64)
+        kind, a, h_rows, scale = _compiled_kernel(kernel, *_row_h(h, neigh, rows))
         out = compiled_call(
             _numba_sums.vorticity_sum,
-            neigh.offsets, neigh.indices, neigh.centres, neigh.displacements, w,
-            np.ascontiguousarray(vel, dtype=np.float64), np.asarray(_cols(kernel)), scale,
+            neigh.offsets, neigh.indices, neigh.centres, neigh.distances, disp,
+            np.ascontiguousarray(vel), np.ascontiguousarray(mass), np.ascontiguousarray(rho),
+            h_rows, scale, kind, a, kernel.dim, volume == "centre",
         )  # fmt: skip
         fallback = np.zeros(neigh.n_centres, dtype=bool)
         return (out, fallback) if return_fallback else out
@@ -501,6 +544,28 @@ def _momentum_sum(
     return out
 
 
+def _momentum_compiled(
+    rows, stops, neigh, vel, press, mass, rho, boundary, kernel, h_rows, scalar, cs0, alpha,
+    visco_bound_factor,
+):  # fmt: skip
+    """:func:`_momentum_sum` of the rows ``rows``, entries up to ``stops``, compiled.
+
+    ``h_rows`` is the h of each row, ``scalar`` h itself when it is one float (else None).
+    """
+    from . import _numba_sums
+    from ._compiled import call as compiled_call
+
+    kind, a, h_rows, scale = _compiled_kernel(kernel, h_rows, scalar)
+    return compiled_call(
+        _numba_sums.momentum_sum,
+        rows, np.ascontiguousarray(stops, dtype=np.int64), neigh.offsets, neigh.indices,
+        neigh.centres, neigh.distances, neigh.displacements, h_rows, scale, kind, a,
+        np.ascontiguousarray(vel), np.ascontiguousarray(press), np.ascontiguousarray(mass),
+        np.ascontiguousarray(rho), boundary, float(cs0), float(alpha),
+        float(visco_bound_factor), EPS_VISCO, kernel.dim,
+    )  # fmt: skip
+
+
 def _check_momentum(vel, press, mass, rho, boundary, gravity, cs0, alpha, visco_bound_factor):
     vel = _per_particle("vel", vel, None, vector=True)
     n = vel.shape[0]
@@ -597,27 +662,16 @@ def acceleration(
     vel, press, mass, rho, boundary, gravity = _check_momentum(
         vel, press, mass, rho, boundary, gravity, cs0, alpha, visco_bound_factor
     )
-    rows, idx, local = _select(neigh, rows)
-    h_rows, he = _entry_h(h, neigh, local, rows)
     if not tensile and _compiled(backend):
-        from . import _numba_sums
-        from ._compiled import call as compiled_call
-
-        if np.ndim(he):  # per-row h: F_ij of every CSR entry with its row's h
-            # (entries of rows not asked for get some valid h; their F is never read)
-            h_entry = np.full(neigh.indices.size, float(he.max()) if he.size else 1.0)
-            h_entry[idx] = he
-        else:
-            h_entry = he
-        fac = kernel.grad_factor(neigh.distances, h_entry)
-        total = compiled_call(
-            _numba_sums.momentum_sum,
-            rows, neigh.offsets, neigh.indices, neigh.centres, neigh.distances,
-            neigh.displacements, np.asarray(fac, dtype=np.float64), h_rows, vel, press, mass,
-            rho, boundary, float(cs0), float(alpha), float(visco_bound_factor), EPS_VISCO,
-            kernel.dim,
+        rows = _rows(neigh, rows)
+        h_rows, scalar = _row_h(h, neigh, rows)
+        total = _momentum_compiled(
+            rows, neigh.offsets[rows + 1], neigh, vel, press, mass, rho, boundary, kernel,
+            h_rows, scalar, cs0, alpha, visco_bound_factor,
         )  # fmt: skip
-        return gravity - total
+        return np.subtract(gravity, total, out=total)  # in place: a new array took 0.1 ms
+    rows, idx, local = _select(neigh, rows)
+    _, he = _entry_h(h, neigh, local, rows)
     centre = neigh.centres[rows][local]
     if rows.size == neigh.n_centres and np.array_equal(rows, np.arange(rows.size)):
         idx = None  # every entry, in order: no copy of the CSR arrays
@@ -765,6 +819,7 @@ def segment_acceleration(
     segment_norm: str = "analytic",
     tensile: bool = False,
     h1=None,
+    backend: str = "fast",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Segmentwise acceleration ``a1_i`` (paper 2.3, METHOD.md section 6).
 
@@ -796,6 +851,10 @@ def segment_acceleration(
     h1 : ndarray, shape (n_rows,), optional
         Use these smoothing lengths instead of :func:`segment_h`'s (tests: a segment
         covering the whole neighbourhood with ``h1 = h`` is the full acceleration).
+    backend : {"fast", "numpy"}
+        As for :func:`acceleration`: ``fast`` sums segment 1 with the same compiled loop
+        (without ``tensile``; the Shepard sum stays numpy), ``numpy`` is the vectorised
+        reference.
 
     Returns
     -------
@@ -806,6 +865,7 @@ def segment_acceleration(
         The smoothing length used for each row [m]; NaN there too.
     """
     _check_lists(neigh)
+    _choose_backend(backend)
     _check_tensile(kernel, tensile)
     if segment_norm not in SEGMENT_NORMS:
         raise SettingsError(
@@ -828,13 +888,21 @@ def segment_acceleration(
             raise SettingsError("with h1 given, disc_first must lie in 1..neighbour count")
     has = np.isfinite(h1_rows)
     k = np.asarray(disc_first)[rows].astype(np.int64)
-    idx, local = _entries(neigh.offsets[rows[has]], k[has])
-    he = h1_rows[has][local]
     nh = int(has.sum())
-    total = _momentum_sum(
-        idx, neigh.centres[rows[has]][local], local, nh, neigh, vel, press, mass, rho,
-        boundary, kernel, he, cs0, alpha, visco_bound_factor, tensile,
-    )  # fmt: skip
+    compiled = not tensile and _compiled(backend)
+    if compiled:
+        total = _momentum_compiled(
+            rows[has], neigh.offsets[rows[has]] + k[has], neigh, vel, press, mass, rho,
+            boundary, kernel, h1_rows[has], None, cs0, alpha, visco_bound_factor,
+        )  # fmt: skip
+    if not compiled or segment_norm == "shepard":
+        idx, local = _entries(neigh.offsets[rows[has]], k[has])
+        he = h1_rows[has][local]
+    if not compiled:
+        total = _momentum_sum(
+            idx, neigh.centres[rows[has]][local], local, nh, neigh, vel, press, mass, rho,
+            boundary, kernel, he, cs0, alpha, visco_bound_factor, tensile,
+        )  # fmt: skip
     if segment_norm == "shepard":
         j = neigh.indices[idx]
         i = neigh.centres[rows[has]]
