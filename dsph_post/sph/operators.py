@@ -781,7 +781,7 @@ def segment_h(
         )
     if rows is None:
         rows = np.flatnonzero(disc_first >= 1)
-    rows, _, _ = _select(neigh, rows)
+    rows = _rows(neigh, rows)
     k = disc_first[rows].astype(np.int64)
     counts = neigh.counts[rows]
     if np.any(k < 0) or np.any((k >= counts) & (k > 0)):
@@ -880,7 +880,7 @@ def segment_acceleration(
         disc_first = np.asarray(disc_first)
         if disc_first.shape != (neigh.n_centres,) or disc_first.dtype.kind not in "iu":
             raise SettingsError(f"disc_first must be one integer a centre row ({neigh.n_centres})")
-        rows, _, _ = _select(neigh, np.flatnonzero(disc_first >= 1) if rows is None else rows)
+        rows = _rows(neigh, np.flatnonzero(disc_first >= 1) if rows is None else rows)
         h1_rows = np.asarray(h1, dtype=np.float64)
         if h1_rows.shape != rows.shape or not np.all(h1_rows > 0):
             raise SettingsError(f"h1 must hold one positive value a row ({rows.size})")
