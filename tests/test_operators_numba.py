@@ -27,13 +27,25 @@ def test_vorticity_fast_equals_numpy(dim, volume):
     args = (nb, f["vel"], f["mass"], f["rho"], k, h)
     fast = vorticity(*args, volume=volume)
     ref = vorticity(*args, volume=volume, backend="numpy")
-    close(fast, ref)
+    # the same terms in the same order (bincount sums each row in list order too)
+    np.testing.assert_array_equal(fast.view(np.int64), ref.view(np.int64))
     if dim == 2:
         assert np.all(fast[:, [0, 2]] == 0)
     # the corrected form has no compiled path: the same numbers either way
     np.testing.assert_array_equal(
         vorticity(*args, corrected=True), vorticity(*args, corrected=True, backend="numpy")
     )
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("kernel", ["cubic", "quadratic"])
+def test_vorticity_fast_equals_numpy_with_one_h_a_row(dim, kernel):
+    pos, h, nb, f = cloud(dim, n=900 if dim == 2 else 1000, seed=8)
+    k = get_kernel(kernel, dim)
+    hs = h * np.random.default_rng(9).uniform(0.7, 1.0, nb.n_centres)
+    for volume in ("centre", "neighbour"):
+        args = (nb, f["vel"], f["mass"], f["rho"], k, hs)
+        close(vorticity(*args, volume=volume), vorticity(*args, volume=volume, backend="numpy"))
 
 
 @pytest.mark.parametrize("dim", [2, 3])

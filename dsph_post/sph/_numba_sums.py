@@ -10,9 +10,10 @@ support's edge and q = 0 included). No fastmath, so no contraction into fused
 multiply-adds.
 
 A loop over the rows, each summed in list order (single-threaded: docs/performance.md).
-The numpy versions in :mod:`dsph_post.sph.operators` are the reference (tests agree to
-round-off: the sums are in another order). Compiled on first call and cached on disk
-(``cache=True``).
+The numpy versions in :mod:`dsph_post.sph.operators` are the reference: the vorticity
+equals it bit for bit (the same terms in the same order), the accelerations to round-off
+(their viscous term is arranged otherwise, :func:`momentum_sum`). Compiled on first call
+and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations

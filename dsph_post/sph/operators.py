@@ -369,7 +369,8 @@ def vorticity(
     backend : {"fast", "numpy"}
         ``fast`` sums the uncorrected form with the compiled loop of
         :mod:`dsph_post.sph._numba_sums` (when numba is installed); ``numpy`` is the
-        vectorised reference. They agree to round-off (another summation order).
+        vectorised reference. They are equal bit for bit (the same terms, each row summed
+        in list order: ``np.bincount`` adds in that order too).
 
     Returns
     -------
