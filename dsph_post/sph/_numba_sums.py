@@ -9,6 +9,10 @@ two equal bit for bit for every kernel, dimension and set of constants (int64 vi
 support's edge and q = 0 included). No fastmath, so no contraction into fused
 multiply-adds.
 
+The loops index with unsigned integers: numba adds a negative-index wrap-around to every
+load through a signed one (measured on the 22k part's vorticity, 406,528 entries: 1.6
+against 0.9 ms, CPU minimum of 100 interleaved calls, load 5; docs/performance.md).
+
 A loop over the rows, each summed in list order (single-threaded: docs/performance.md).
 The numpy versions in :mod:`dsph_post.sph.operators` are the reference: the vorticity
 equals it bit for bit (the same terms in the same order), the accelerations to round-off
@@ -71,25 +75,28 @@ def vorticity_sum(
     n = centres.shape[0]
     out = np.zeros((n, 3))
     for c in range(n):
-        i = centres[c]
+        i = np.uint64(centres[c])  # unsigned indices: see the module docstring
         h = h_row[c]
         scale = scale_row[c]
+        vx = vel[i, 0]
+        vy = vel[i, 1]
+        vz = vel[i, 2]
         s0 = 0.0
         s1 = 0.0
         s2 = 0.0
-        for e in range(offsets[c], offsets[c + 1]):
-            j = indices[e]
+        for e in range(np.uint64(offsets[c]), np.uint64(offsets[c + 1])):
+            j = np.uint64(indices[e])
             w = grad_factor(kind, distances[e] / h, a, scale) * mass[j]
             if not centre_volume:
                 w /= rho[j]
-            dvx = vel[i, 0] - vel[j, 0]
-            dvz = vel[i, 2] - vel[j, 2]
+            dvx = vx - vel[j, 0]
+            dvz = vz - vel[j, 2]
             rx = disp[e, 0]
             rz = disp[e, 2]
             if dim == 2:
                 s1 += w * (dvz * rx - dvx * rz)
             else:
-                dvy = vel[i, 1] - vel[j, 1]
+                dvy = vy - vel[j, 1]
                 ry = disp[e, 1]
                 s0 += w * (dvy * rz - dvz * ry)
                 s1 += w * (dvz * rx - dvx * rz)
@@ -127,7 +134,7 @@ def momentum_sum(
     out = np.zeros((n, 3))
     for k in range(n):
         c = rows[k]
-        i = centres[c]
+        i = np.uint64(centres[c])
         h = h_row[k]
         scale = scale_row[k]
         eta2 = eps_visco * h * h
@@ -139,8 +146,8 @@ def momentum_sum(
         sx = 0.0
         sy = 0.0
         sz = 0.0
-        for e in range(offsets[c], stops[k]):
-            j = indices[e]
+        for e in range(np.uint64(offsets[c]), np.uint64(stops[k])):
+            j = np.uint64(indices[e])
             r = distances[e]
             rx = disp[e, 0]
             ry = disp[e, 1]
