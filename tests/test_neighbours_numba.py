@@ -166,3 +166,117 @@ def test_help_does_not_import_numba():
         [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def _cases():
+    """A 2D periodic cloud and a 3D one with a period shorter than 2 support (repeats)."""
+    rng = np.random.default_rng(21)
+    pos2 = rng.uniform(0, 1, (3000, 3))
+    pos2[:, 1] = 0.5
+    pos3 = rng.uniform(0, 1, (2500, 3))
+    idp3 = rng.permutation(9000)[:2500]
+    return [
+        (pos2, 0.06, dict(dim=2, periodic=((1.0, 0, 0),), idp=rng.permutation(3000))),
+        (pos3, 0.12, dict(dim=3, periodic=((1.0, 0, 0), (0, 0, 0.2)), idp=idp3)),
+    ]
+
+
+@pytest.fixture
+def numba_threads():
+    """Restores numba's thread count of the main thread after the test."""
+    import numba
+
+    before = numba.get_num_threads()
+    yield numba
+    numba.set_num_threads(before)
+
+
+def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threads):
+    from dsph_post.sph import _compiled, _numba, neighbours
+
+    monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 0)
+    used = []
+    real_call = _compiled.call
+
+    def call(fn, *args):
+        used.append(fn)
+        return real_call(fn, *args)
+
+    monkeypatch.setattr(_compiled, "call", call)
+    numba = numba_threads
+    most = min(2, numba.config.NUMBA_NUM_THREADS)
+    for pos, support, kw in _cases():
+        numba.set_num_threads(1)  # the serial kernels
+        used.clear()
+        serial = BACKENDS["numba"](pos, support, **kw)
+        assert _numba.fill_pairs in used and _numba.count_pairs in used
+        assert _numba.compact_rows in used or kw["dim"] == 2  # the 3D period repeats
+        assert_bit_identical(serial, BACKENDS["kdtree"](pos, support, **kw))
+        numba.set_num_threads(most)  # numba's threads, one chunk of rows each
+        used.clear()
+        assert_bit_identical(BACKENDS["numba"](pos, support, **kw), serial)
+        assert (_numba.fill_pairs_parallel in used) == (most > 1)
+        for chunks in (2, 3, 7):  # more chunks of rows than threads, uneven
+            monkeypatch.setattr(_compiled, "threads", lambda chunks=chunks: chunks)
+            used.clear()
+            assert_bit_identical(BACKENDS["numba"](pos, support, **kw), serial)
+            assert _numba.fill_pairs_parallel in used and _numba.count_pairs_parallel in used
+        monkeypatch.undo()
+        monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 0)
+        monkeypatch.setattr(_compiled, "call", call)
+
+
+def test_threads_only_on_the_main_thread(numba_threads):
+    import threading
+
+    from dsph_post.sph._compiled import threads
+
+    numba = numba_threads
+    numba.set_num_threads(1)
+    assert threads() == 1
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    assert threads() == numba.config.NUMBA_NUM_THREADS
+    seen = []
+    worker = threading.Thread(target=lambda: seen.append(threads()))
+    worker.start()
+    worker.join()
+    assert seen == [1]  # off the main thread: serial (workqueue is not thread-safe)
+
+
+def test_forked_workers_after_a_parallel_search():
+    """A parallel search, then forked worker processes search (serial and parallel).
+
+    In a fresh interpreter, so that this process's earlier numba calls do not choose the
+    threading layer: GNU OpenMP (numba's default pick here) kills a forked child that
+    enters parallel code; the fork-safe layer that ``_compiled.threads`` asks for does not.
+    """
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    code = """
+import multiprocessing, numba, numpy as np
+from concurrent.futures import ProcessPoolExecutor
+from dsph_post.sph import _numba, neighbours  # importing _numba asks for the layer
+neighbours.PARALLEL_MIN_CENTRES = 0
+pos = np.random.default_rng(3).uniform(0, 1, (3000, 3))
+def search(threads):
+    numba.set_num_threads(threads)
+    nb = neighbours.find_neighbours_numba(pos, 0.05, dim=2, periodic=((1.0, 0, 0),))
+    return [np.ascontiguousarray(a).view(np.int64) for a in
+            (nb.offsets, nb.indices, nb.distances, nb.displacements)]
+most = min(2, numba.config.NUMBA_NUM_THREADS)
+first = search(most)
+assert numba.threading_layer() in ("workqueue", "tbb"), numba.threading_layer()
+ctx = multiprocessing.get_context("fork")
+with ProcessPoolExecutor(2, mp_context=ctx) as pool:
+    for out in pool.map(search, [1, most, 1, most]):
+        assert all(np.array_equal(a, b) for a, b in zip(out, first))
+print("ok", numba.threading_layer())
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=600
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[0] == "ok"

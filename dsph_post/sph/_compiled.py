@@ -20,3 +20,42 @@ def call(fn, *args):
                 raise cause from None
             cause = cause.__cause__ or cause.__context__
         raise
+
+
+def forksafe_layer() -> None:
+    """Ask numba for its fork-safe threading layer, unless ``NUMBA_THREADING_LAYER`` chose one.
+
+    ``forksafe`` is TBB when installed, else ``workqueue`` on Linux; numba's default
+    would pick GNU OpenMP where libgomp is found (it is here), after which a forked
+    process (``--jobs`` workers: ``ProcessPoolExecutor`` forks on Linux) is killed as soon
+    as it enters parallel code ("fork() called from a process already using GNU OpenMP").
+    The layer is chosen once a process, when numba starts its threads (the first parallel
+    call, or ``numba.get_num_threads``/``set_num_threads``): a no-op after that. Called on
+    importing :mod:`dsph_post.sph._numba` and by :func:`threads`.
+    """
+    import os
+
+    import numba
+
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        numba.config.THREADING_LAYER = "forksafe"
+
+
+def threads() -> int:
+    """Threads a compiled kernel with a serial and a parallel version may use in this call.
+
+    1 (the serial version) off the main thread: numba's thread count is per thread (a
+    new thread sees the default, whatever ``numba.set_num_threads`` the main thread or a
+    worker initialiser set), and the ``workqueue`` threading layer aborts the process
+    when two threads enter parallel code at once (measured: SIGABRT, "Concurrent access
+    has been detected"). On the main thread, numba's ``get_num_threads()``, after
+    :func:`forksafe_layer` (docs/performance.md, "Threads").
+    """
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return 1
+    import numba
+
+    forksafe_layer()
+    return int(numba.get_num_threads())

@@ -32,8 +32,14 @@ cached on disk (``cache=True``), so later processes load them.
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+from ._compiled import forksafe_layer
+
+forksafe_layer()  # before anything starts numba's threads (its docstring)
 
 #: The cell side is the support times ``1 + CELL_MARGIN``: a pair at r <= support is then
 #: always in adjacent cells, whatever the rounding of ``(x - lo) / cell``.
@@ -74,8 +80,10 @@ def cell_sort(p, support, centres):
         First sorted position of every cell.
     ps : (d, N) float64
         Coordinate ``k`` of the particle at sorted position ``a`` is ``ps[k, a]``.
-    row_of : (N,) int64
-        Centre row of every particle, -1 for a particle that is not a centre.
+    csort : (n_centres,) int64
+        Sorted position of every centre, in cell order (the order both passes visit them).
+    crow : (n_centres,) int64
+        Row of each of them (its place in ``centres``).
     """
     n, d = p.shape
     lo = np.empty(d)
@@ -125,7 +133,17 @@ def cell_sort(p, support, centres):
             ps[k, t] = p[a, k]
     for c in range(centres.shape[0]):
         row_of[centres[c]] = c
-    return lo, cell, ncell, order, start, ps, row_of
+    m = centres.shape[0]
+    csort = np.empty(m, dtype=np.int64)
+    crow = np.empty(m, dtype=np.int64)
+    k = 0
+    for a in range(n):
+        c = row_of[order[a]]
+        if c >= 0:
+            csort[k] = a
+            crow[k] = c
+            k += 1
+    return lo, cell, ncell, order, start, ps, csort, crow
 
 
 @njit(cache=True, inline="always")
@@ -178,36 +196,33 @@ def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support
     return count
 
 
-@njit(cache=True)
-def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
-    """Entries (j, image) within ``support`` of each centre row, and the most candidates.
+def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
+    """Entries (j, image) within ``support`` of each centre row, and each one's candidates.
+
+    The body of :data:`count_pairs` (serial) and :data:`count_pairs_parallel`: one
+    iteration a centre (``csort``: their sorted positions, in cell order; ``crow``: their
+    rows), each writing its own row's count.
 
     The counts are before the dedupe of period images; the most candidates (particles in
-    the cells scanned) of a row size the fill pass's scratch.
-
-    The centres are visited in cell order (their sorted positions); the counts are by row.
-    Branch-free on ``r^2``: ``r^2 < lo2`` is in, ``r^2 > hi2`` out (:data:`RSQ_MARGIN`); a
-    row with a candidate between is recounted by :func:`_count_exact`. The particle itself
-    (``r^2 = 0``, in its own cell, shift 0) is counted, then taken off.
+    the cells scanned) of a row size the fill pass's scratch. No array operation outside
+    the loop: with ``parallel=True`` each one (``np.zeros``, ``.max()``) is a parallel
+    region of its own, a wait for every thread. Branch-free on ``r^2``:
+    ``r^2 < lo2`` is in, ``r^2 > hi2`` out (:data:`RSQ_MARGIN`); a row with a candidate
+    between is recounted by :func:`_count_exact`. The particle itself (``r^2 = 0``, in its
+    own cell, shift 0) is counted, then taken off.
     """
-    n = order.shape[0]
+    m = csort.shape[0]
     d = ps.shape[0]
     three = d == 3
     p0 = ps[0]
     p1 = ps[1]
     p2 = ps[d - 1]
-    m = 0
-    for a in range(n):
-        if row_of[a] >= 0:
-            m += 1
-    counts = np.zeros(m, dtype=np.int64)
+    counts = np.empty(m, dtype=np.int64)  # every row is written (crow: each row once)
+    cand = np.empty(m, dtype=np.int64)
     lo2 = support * support * (1.0 - RSQ_MARGIN)
     hi2 = support * support * (1.0 + RSQ_MARGIN)
-    max_cand = 0
-    for ai in range(n):
-        c = row_of[order[ai]]
-        if c < 0:
-            continue
+    for k in prange(m):
+        ai = csort[k]
         x0 = p0[ai]
         x1 = p1[ai]
         x2 = p2[ai] if three else 0.0
@@ -248,9 +263,9 @@ def count_pairs(ps, order, start, lo, cell, ncell, shifts, support, row_of):
             n_in = _count_exact(
                 x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three
             )
-        counts[c] = n_in - 1
-        max_cand = max(max_cand, n_cand)
-    return counts, max_cand
+        counts[crow[k]] = n_in - 1
+        cand[k] = n_cand
+    return counts, cand
 
 
 @njit(cache=True, inline="always")
@@ -279,149 +294,184 @@ def _sort_row(nk, key_r, key_id, perm):
         perm[place] = k
 
 
-@njit(cache=True)
-def fill_pairs(
-    ps, order, start, lo, cell, ncell, shifts, support, row_of, idp, offsets, max_cand, dim
-):
-    """Fill every row in ``(r, Idp)`` order; drop repeated particles (keep the first).
+def _fill_rows(
+    ps, order, start, lo, cell, ncell, shifts, support, csort, crow, ids, offsets, max_cand,
+    col1, chunks, out_j, out_d, out_r, kept,
+):  # fmt: skip
+    """Fill every row in ``(r, Idp)`` order in place; drop repeated particles (keep the first).
+
+    The body of :data:`fill_pairs` (serial) and :data:`fill_pairs_parallel`. The centres
+    (``csort``, ``crow`` as in :func:`_count_rows`) are cut into ``chunks`` runs, one
+    iteration each with its own scratch (sized by ``max_cand``, the count pass's most
+    candidates of a row); every row is written at its raw offset (``offsets``, from the
+    count pass) into ``out_j``, ``out_d`` and ``out_r`` ((nnz, 3), zeros in y in 2D:
+    ``col1`` is the output column of the second used coordinate), and its length after
+    the dedupe into ``kept`` (-1: the row disagrees with the count, an internal error).
+    A row depends on nothing but the inputs, so the lists are the same bits for any
+    ``chunks`` and thread count.
 
     A particle reached through several period images appears once, with its smallest
-    distance (the first copy in the sorted row). ``offsets`` are the raw rows of
-    :func:`count_pairs` and ``max_cand`` its most candidates of a row; returns the lists
-    (``displacements`` (nnz, 3), zeros in y when ``dim`` is 2) and the row offsets after
-    the repeats were dropped.
+    distance (the first copy in the sorted row): a row with hits through more than one
+    shift (``multi``; the particle itself is always a hit of shift 0, so only rows within
+    the support of a periodic boundary) is ordered by :func:`_sort_row` and written in
+    order, each entry checked against the row's earlier ones (row-local, no array shared
+    between rows). Every other row has its hits all through shift 0 and distinct ids:
+    each hit's place is counted as in :func:`_sort_row` and the hit written there at once.
 
     The displacement is ``-(q - p_i)`` when ``i`` comes first in the kd-tree backend's
     point order (``i < j``, or ``j`` reached through an image, which always comes after
     the originals) and ``p_i - q`` otherwise, ``q = p_j`` or ``p_j + s`` for an image: the
     same bits, zeros' signs included.
     """
-    n = order.shape[0]
-    m = offsets.shape[0] - 1
-    nnz = offsets[m]
+    m = csort.shape[0]
     d = ps.shape[0]
     three = d == 3
     p0 = ps[0]
     p1 = ps[1]
     p2 = ps[d - 1]
     hi2 = support * support * (1.0 + RSQ_MARGIN)
-    out_j = np.empty(nnz, dtype=np.int64)
-    out_d = np.empty(nnz)
-    out_r = np.empty((nnz, 3))
-    ids = np.empty(n, dtype=np.int64)  # Idp by sorted position
-    for a in range(n):
-        ids[a] = idp[order[a]]
     cap = max_cand + 1  # every candidate may be written (one spare slot)
-    buf_a = np.empty(cap, dtype=np.uint64)  # sorted position of each hit
-    buf_acc = np.empty(cap)  # its r^2
-    buf_s = np.empty(cap, dtype=np.int64)  # its shift
-    key_r = np.empty(cap)
-    key_id = np.empty(cap, dtype=np.int64)
-    perm = np.empty(cap, dtype=np.int64)
-    kept = np.empty(m, dtype=np.int64)
-    seen = np.full(n, -1, dtype=np.int64)  # row that last kept each particle (dedupe)
-    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
-    dropped = False
-    for ai in range(n):
-        i = order[ai]
-        c = row_of[i]
-        if c < 0:
-            continue
-        x0 = p0[ai]
-        x1 = p1[ai]
-        x2 = p2[ai] if three else 0.0
-        # 1. candidates with r^2 <= hi2 into the scratch
-        nh = np.uint64(0)
-        multi = False  # hits through several shifts: a particle may come twice
-        for s in range(shifts.shape[0]):
-            t0 = shifts[s, 0]
-            t1 = shifts[s, 1]
-            t2 = shifts[s, 2] if three else 0.0
-            l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
-            l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
-            l2, h2 = 0, 0
-            if three:
-                l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
-            before = nh
-            for c2 in range(l2, h2 + 1):
-                for c1 in range(l1, h1 + 1):
-                    base = (c2 * ncell[1] + c1) * ncell[0]
-                    a0 = np.uint64(start[base + l0])
-                    a1 = np.uint64(start[base + h0 + 1])
-                    # branch-free append: every candidate is written at nh, which moves
-                    # on only for r^2 <= hi2 (hence the one spare slot)
-                    if three:
-                        for a in range(a0, a1):
-                            e0 = (p0[a] + t0) - x0
-                            e1 = (p1[a] + t1) - x1
-                            e2 = (p2[a] + t2) - x2
-                            acc = e0 * e0 + e1 * e1 + e2 * e2
-                            buf_acc[nh] = acc
-                            buf_a[nh] = a
-                            nh += np.uint64(acc <= hi2)
-                    else:
-                        for a in range(a0, a1):
-                            e0 = (p0[a] + t0) - x0
-                            e1 = (p1[a] + t1) - x1
-                            acc = e0 * e0 + e1 * e1
-                            buf_acc[nh] = acc
-                            buf_a[nh] = a
-                            nh += np.uint64(acc <= hi2)
-            for t in range(before, nh):
-                buf_s[t] = s
-            if nh > before and before > 0:
-                multi = True
-        # 2. the exact r <= support, without the particle itself (compacted in place)
-        nk = 0
-        for t in range(nh):
-            rr = np.sqrt(buf_acc[t])
-            if rr > support or (buf_a[t] == ai and buf_s[t] == 0):
-                continue
-            buf_a[nk] = buf_a[t]
-            buf_s[nk] = buf_s[t]
-            key_r[nk] = rr
-            key_id[nk] = ids[buf_a[t]]
-            nk += 1
-        if nk != offsets[c + 1] - offsets[c]:
-            raise RuntimeError("neighbour search: the fill pass disagrees with the count")
-        # 3. order by (r, Idp), 4. write the row
-        _sort_row(nk, key_r, key_id, perm)
-        e = offsets[c]
-        for t in range(nk):
-            k = perm[t]
-            a = buf_a[k]
-            s = buf_s[k]
-            j = order[a]
-            if multi:
-                if seen[j] == c:
-                    continue
-                seen[j] = c
-            out_j[e] = j
-            out_d[e] = key_r[k]
-            q0 = p0[a]
-            q1 = p1[a]
-            q2 = p2[a] if three else 0.0
-            if s != 0:
-                q0 = q0 + shifts[s, 0]
-                q1 = q1 + shifts[s, 1]
+    for q in prange(chunks):
+        buf_a = np.empty(cap, dtype=np.uint64)  # sorted position of each hit
+        buf_acc = np.empty(cap)  # its r^2
+        buf_s = np.empty(cap, dtype=np.int64)  # its shift
+        key_r = np.empty(cap)
+        key_id = np.empty(cap, dtype=np.int64)
+        perm = np.empty(cap, dtype=np.int64)
+        for k in range(q * m // chunks, (q + 1) * m // chunks):
+            ai = csort[k]
+            c = crow[k]
+            i = order[ai]
+            x0 = p0[ai]
+            x1 = p1[ai]
+            x2 = p2[ai] if three else 0.0
+            # 1. candidates with r^2 <= hi2 into the scratch
+            nh = np.uint64(0)
+            multi = False  # hits through several shifts: a particle may come twice
+            for s in range(shifts.shape[0]):
+                t0 = shifts[s, 0]
+                t1 = shifts[s, 1]
+                t2 = shifts[s, 2] if three else 0.0
+                l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
+                l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+                l2, h2 = 0, 0
                 if three:
-                    q2 = q2 + shifts[s, 2]
-            # -(q - p_i), or p_i - q (the sign of a zero differs); selected, not branched
-            flip = (s != 0) | (i < j)
-            out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
-            out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
-            if three:
-                out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
-            else:
-                out_r[e, 1] = 0.0
-            e += 1
-        kept[c] = e - offsets[c]
-        if kept[c] != nk:
-            dropped = True
-    new_offsets = offsets.copy()
-    if not dropped:
-        return out_j, out_d, out_r, new_offsets
-    # compact the rows (in row order, each moves down or stays: in place is safe)
+                    l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
+                before = nh
+                for c2 in range(l2, h2 + 1):
+                    for c1 in range(l1, h1 + 1):
+                        base = (c2 * ncell[1] + c1) * ncell[0]
+                        a0 = np.uint64(start[base + l0])
+                        a1 = np.uint64(start[base + h0 + 1])
+                        # branch-free append: every candidate is written at nh, which
+                        # moves on only for r^2 <= hi2 (hence the one spare slot)
+                        if three:
+                            for a in range(a0, a1):
+                                e0 = (p0[a] + t0) - x0
+                                e1 = (p1[a] + t1) - x1
+                                e2 = (p2[a] + t2) - x2
+                                acc = e0 * e0 + e1 * e1 + e2 * e2
+                                buf_acc[nh] = acc
+                                buf_a[nh] = a
+                                nh += np.uint64(acc <= hi2)
+                        else:
+                            for a in range(a0, a1):
+                                e0 = (p0[a] + t0) - x0
+                                e1 = (p1[a] + t1) - x1
+                                acc = e0 * e0 + e1 * e1
+                                buf_acc[nh] = acc
+                                buf_a[nh] = a
+                                nh += np.uint64(acc <= hi2)
+                for t in range(before, nh):
+                    buf_s[t] = s
+                if nh > before and before > 0:
+                    multi = True
+            # 2. the exact r <= support, without the particle itself (compacted in place)
+            nk = 0
+            for t in range(nh):
+                rr = np.sqrt(buf_acc[t])
+                if rr > support or (buf_a[t] == ai and buf_s[t] == 0):
+                    continue
+                buf_a[nk] = buf_a[t]
+                buf_s[nk] = buf_s[t]
+                key_r[nk] = rr
+                key_id[nk] = ids[buf_a[t]]
+                nk += 1
+            e0 = offsets[c]
+            if nk != offsets[c + 1] - e0:
+                kept[c] = -1
+                continue
+            if not multi:
+                # 3. each hit's place in (r, Idp) order (distinct ids), written there
+                for k2 in range(nk):
+                    rk = key_r[k2]
+                    ik = key_id[k2]
+                    place = 0
+                    for t in range(nk):
+                        rt = key_r[t]
+                        place += np.int64(rt < rk) | (np.int64(rt == rk) & np.int64(key_id[t] < ik))
+                    e = e0 + place
+                    a = buf_a[k2]
+                    j = order[a]
+                    q0 = p0[a]
+                    q1 = p1[a]
+                    out_j[e] = j
+                    out_d[e] = rk
+                    # -(q - p_i), or p_i - q (the sign of a zero differs); selected
+                    flip = i < j
+                    out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
+                    out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
+                    if three:
+                        q2 = p2[a]
+                        out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
+                    else:
+                        out_r[e, 1] = 0.0
+                kept[c] = nk
+                continue
+            # 3. order by (r, Idp), 4. write the row, each particle once
+            _sort_row(nk, key_r, key_id, perm)
+            e = e0
+            for t in range(nk):
+                k2 = perm[t]
+                a = buf_a[k2]
+                s = buf_s[k2]
+                j = order[a]
+                again = False
+                for u in range(e0, e):
+                    if out_j[u] == j:
+                        again = True
+                if again:
+                    continue
+                out_j[e] = j
+                out_d[e] = key_r[k2]
+                q0 = p0[a]
+                q1 = p1[a]
+                q2 = p2[a] if three else 0.0
+                if s != 0:
+                    q0 = q0 + shifts[s, 0]
+                    q1 = q1 + shifts[s, 1]
+                    if three:
+                        q2 = q2 + shifts[s, 2]
+                flip = (s != 0) | (i < j)
+                out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
+                out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
+                if three:
+                    out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
+                else:
+                    out_r[e, 1] = 0.0
+                e += 1
+            kept[c] = e - e0
+
+
+@njit(cache=True)
+def compact_rows(offsets, kept, out_j, out_d, out_r):
+    """Move the rows down over the entries the dedupe dropped; the new offsets and size.
+
+    In row order each row moves down or stays, so in place is safe (serial: rare, only
+    with a period shorter than twice the support).
+    """
+    m = offsets.shape[0] - 1
+    new_offsets = np.empty(m + 1, dtype=np.int64)
     w = 0
     for c in range(m):
         new_offsets[c] = w
@@ -432,4 +482,27 @@ def fill_pairs(
                 out_r[w, k] = out_r[e, k]
             w += 1
     new_offsets[m] = w
-    return out_j[:w].copy(), out_d[:w].copy(), out_r[:w].copy(), new_offsets
+    return new_offsets
+
+
+def _parallel_copy(fn):
+    """A copy of ``fn`` under the name ``<name>_parallel`` (its own on-disk cache entry).
+
+    numba's cache index is keyed by the function's name and code, not by the options it
+    was compiled with (numba issue 6845): the two compilations of one body would load
+    each other's machine code.
+    """
+    copy = types.FunctionType(
+        fn.__code__, fn.__globals__, fn.__name__ + "_parallel", fn.__defaults__, fn.__closure__
+    )
+    copy.__qualname__ = fn.__qualname__ + "_parallel"
+    copy.__doc__ = fn.__doc__
+    return copy
+
+
+#: :func:`_count_rows` compiled serial (``prange`` is ``range``) and with threads.
+count_pairs = njit(cache=True)(_count_rows)
+count_pairs_parallel = njit(cache=True, parallel=True)(_parallel_copy(_count_rows))
+#: :func:`_fill_rows` compiled serial and with threads.
+fill_pairs = njit(cache=True)(_fill_rows)
+fill_pairs_parallel = njit(cache=True, parallel=True)(_parallel_copy(_fill_rows))

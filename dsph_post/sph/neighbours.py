@@ -384,6 +384,11 @@ def find_neighbours_kdtree(
 KDTREE_BYTES_PER_ENTRY = 220
 NUMBA_BYTES_PER_ENTRY = 80
 
+#: The compiled search runs its parallel kernels (:func:`~dsph_post.sph._compiled.threads`
+#: threads) from this many centres on; below, its serial ones (a thread's share of fewer
+#: rows is not worth the wait for the threads).
+PARALLEL_MIN_CENTRES = 2000
+
 #: Default neighbour-list memory limit: this fraction of the machine's physical memory.
 DEFAULT_MEMORY_FRACTION = 0.5
 
@@ -488,7 +493,10 @@ def find_neighbours_numba(
 
     Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. The first
     pass counts the entries exactly, then the memory budget is checked with
-    :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows.
+    :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows, in place
+    into lists allocated here. Both passes run on
+    :func:`~dsph_post.sph._compiled.threads` threads (their parallel versions) from
+    :data:`PARALLEL_MIN_CENTRES` centres on, else serial: the same bits either way.
     ``counts_only``: return the first pass's count of each centre instead (int64, O(N)
     memory; :func:`count_neighbours`).
     """
@@ -510,19 +518,40 @@ def find_neighbours_numba(
             float(support),
             np.zeros((0, 3)),
         )
-    lo, cell, ncell, order, start, ps, row_of = _compiled.call(
+    lo, cell, ncell, order, start, ps, csort, crow = _compiled.call(
         _numba.cell_sort, p, float(support), centres
     )
-    args = (ps, order, start, lo, cell, ncell, shifts, float(support), row_of)
-    raw, max_cand = _compiled.call(_numba.count_pairs, *args)
+    # threads when there are enough rows to share (the serial kernels otherwise)
+    threads = _compiled.threads() if centres.size >= PARALLEL_MIN_CENTRES else 1
+    par = threads > 1
+    args = (ps, start, lo, cell, ncell, shifts, float(support), csort, crow)
+    count = _numba.count_pairs_parallel if par else _numba.count_pairs
+    raw, cand = _compiled.call(count, *args)
     if counts_only:
         return np.asarray(raw, dtype=np.int64)
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
-    check_budget(float(offsets[-1]), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
-    out_j, out_d, disp, offsets = _compiled.call(
-        _numba.fill_pairs, *args, idp, offsets, max_cand, dim
-    )
+    nnz = int(offsets[-1])
+    check_budget(float(nnz), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+    # the lists are allocated here, by numpy: it asks for huge pages (Linux), which made
+    # the first writes of scene 6's 40 MB of displacements 3 times cheaper than numba's
+    # own allocation (measured)
+    out_j = np.empty(nnz, dtype=np.int64)
+    out_d = np.empty(nnz)
+    disp = np.empty((nnz, 3))
+    kept = np.empty(centres.size, dtype=np.int64)
+    fill = _numba.fill_pairs_parallel if par else _numba.fill_pairs
+    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
+    _compiled.call(
+        fill, ps, order, start, lo, cell, ncell, shifts, float(support), csort, crow,
+        idp[order], offsets, int(cand.max()), col1, threads, out_j, out_d, disp, kept,
+    )  # fmt: skip
+    if np.any(kept < 0):
+        raise RuntimeError("neighbour search: the fill pass disagrees with the count")
+    if not np.array_equal(kept, raw):  # particles reached twice through period images
+        offsets = _compiled.call(_numba.compact_rows, offsets, kept, out_j, out_d, disp)
+        w = int(offsets[-1])
+        out_j, out_d, disp = out_j[:w].copy(), out_d[:w].copy(), disp[:w].copy()
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
 
 
