@@ -12,7 +12,9 @@ and the whole read + neighbours + vorticity + acceleration as one call. The firs
 the compiled search (numba's compile, or its load from the on-disk cache when an earlier
 process compiled it) is timed apart and reported separately. The load average is printed:
 on a shared machine the wall times grow with it; the CPU time of this process
-(``time.process_time``) of the whole is printed beside it.
+(``time.process_time``) of the whole is printed beside it, and numba's thread count (the
+compiled search runs its parallel kernels when it is above 1; ``NUMBA_NUM_THREADS=1``
+for the serial ones).
 
 Writes ``out/bench/partvtk.csv`` (one row a timed step).
 """
@@ -54,6 +56,17 @@ def _cpu_time(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _threads() -> str:
+    """numba's threads of this process and its threading layer (once its threads started)."""
+    import numba
+
+    try:
+        layer = numba.threading_layer()
+    except ValueError:  # no parallel kernel ran: the serial ones were used
+        layer = "not started"
+    return f"{numba.get_num_threads()} threads, threading layer {layer}"
+
+
 def main() -> None:
     scene = scene_sloshing(dp=0.002, parts=1, seed=0)
     c = scene.constants
@@ -79,6 +92,7 @@ def _main(fr, c, bi4, t_read) -> None:
     start = time.perf_counter()
     search("numba")
     first = time.perf_counter() - start
+    print(f"numba search: {_threads()} (serial when 1; docs/performance.md, Threads)")
     rows = [("numba first call (compile or cache load)", first), ("read the bi4", t_read)]
     t_numba, nb = median_time(lambda: search("numba"), REPEATS)
     t_kdtree, _ = median_time(lambda: search("kdtree"), REPEATS)
