@@ -10,24 +10,40 @@ test ``r_ij <= support`` and the distance ``sqrt(sum_k (q_k - p_k)^2)`` (compone
 in coordinate order, no fastmath) are the same floating-point expressions as in
 :func:`dsph_post.sph.neighbours.find_neighbours_kdtree`, so the lists agree bit for bit.
 
-Two passes. :func:`count_pairs` counts the entries of every row (O(N) memory; the memory
+Two passes. :data:`count_pairs` counts the entries of every row (O(N) memory; the memory
 budget is checked after it). It decides on ``r^2`` alone, which is exact away from the
 support (:data:`RSQ_MARGIN`), in a branch-free loop that the compiler vectorises; only a
 row with a candidate in the thin band around ``support^2`` is recounted with the exact
-``sqrt(r^2) <= support``. :func:`fill_pairs` gathers each row's candidates with
+``sqrt(r^2) <= support``. :data:`fill_pairs` gathers each row's candidates with
 ``r^2 <= support^2 (1 + RSQ_MARGIN)`` into a small scratch (a branch-free append), keeps
-those with ``sqrt(r^2) <= support``, sorts them by ``(r_ij, Idp_j)`` (:func:`_sort_row`),
-drops a particle reached twice through period images, and writes the row once, in order,
-into the final arrays (``displacements`` already (nnz, 3)). The scratch is sized once from
-the count pass's most candidates of a row (growing it inside the loop kept numba from
-holding the buffers in registers and cost 3 ms of 8, measured).
+those with ``sqrt(r^2) <= support``, orders them by ``(r_ij, Idp_j)``, drops a particle
+reached twice through period images, and writes the row in place at the offset the count
+pass gave it, into lists the caller allocated (``displacements`` already (nnz, 3)). The
+scratch is sized once from the count pass's most candidates of a row (growing it inside
+the loop kept numba from holding the buffers in registers and cost 3 ms of 8, measured).
+
+Threads. Every row depends on the inputs alone, so both passes are one loop over the
+centres (``prange``), compiled twice from one body: serial (:data:`count_pairs`,
+:data:`fill_pairs`; ``prange`` is ``range``) and threaded (:data:`count_pairs_parallel`,
+:data:`fill_pairs_parallel`). The lists are the same bits either way and for any thread
+count: nothing is shared between rows (the dedupe of period images is a check within the
+row, where the previous kernel marked the particles in one array a whole pass), each
+run of centres of the fill has its own scratch, and a parallel function has no array
+operation outside its loop (each would be a parallel region of its own). The caller
+(:func:`dsph_post.sph.neighbours.find_neighbours_numba`) picks the serial kernels when
+:func:`dsph_post.sph._compiled.threads` is 1 (numba's thread count of the main thread;
+always 1 off it, since numba's ``workqueue`` layer aborts the process when two threads
+enter parallel code at once). Importing this module asks numba for its fork-safe
+threading layer (:func:`~dsph_post.sph._compiled.forksafe_layer`): its default here, GNU
+OpenMP, kills a forked ``--jobs`` worker that enters parallel code.
 
 The run loops index the sorted arrays with unsigned integers: with signed ones numba adds a
 negative-index wrap-around to every load, which turned the vectorised loads into gathers
 and made the count pass three times slower (measured).
 
 Importing this module compiles nothing; the functions are compiled on first call and
-cached on disk (``cache=True``), so later processes load them.
+cached on disk (``cache=True``), so later processes load them: the threaded copies under
+their own names (:func:`_parallel_copy`).
 """
 
 from __future__ import annotations

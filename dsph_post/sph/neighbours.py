@@ -385,8 +385,9 @@ KDTREE_BYTES_PER_ENTRY = 220
 NUMBA_BYTES_PER_ENTRY = 80
 
 #: The compiled search runs its parallel kernels (:func:`~dsph_post.sph._compiled.threads`
-#: threads) from this many centres on; below, its serial ones (a thread's share of fewer
-#: rows is not worth the wait for the threads).
+#: threads) from this many centres on; below, its serial ones. A round number, not a
+#: measured crossover: 2000 centres (of 5000 particles, 20 neighbours each) take about
+#: 1 ms serial, where the start and the wait of the threads begin to be a fair share.
 PARALLEL_MIN_CENTRES = 2000
 
 #: Default neighbour-list memory limit: this fraction of the machine's physical memory.
