@@ -196,34 +196,36 @@ def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threa
 
     monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 0)
     used = []
-    real_call = _compiled.call
+    real_call, real_threads = _compiled.call, _compiled.threads
 
     def call(fn, *args):
         used.append(fn)
         return real_call(fn, *args)
+
+    def search(pos, support, kw, chunks=None):
+        """The lists, and the kernels called; ``chunks``: runs of rows instead of threads."""
+        threads = real_threads if chunks is None else (lambda: chunks)
+        monkeypatch.setattr(_compiled, "threads", threads)
+        used.clear()
+        return BACKENDS["numba"](pos, support, **kw), set(used)
 
     monkeypatch.setattr(_compiled, "call", call)
     numba = numba_threads
     most = min(2, numba.config.NUMBA_NUM_THREADS)
     for pos, support, kw in _cases():
         numba.set_num_threads(1)  # the serial kernels
-        used.clear()
-        serial = BACKENDS["numba"](pos, support, **kw)
-        assert _numba.fill_pairs in used and _numba.count_pairs in used
-        assert _numba.compact_rows in used or kw["dim"] == 2  # the 3D period repeats
+        serial, kernels = search(pos, support, kw)
+        assert {_numba.count_pairs, _numba.fill_pairs} <= kernels
+        assert (_numba.compact_rows in kernels) == (kw["dim"] == 3)  # the short period
         assert_bit_identical(serial, BACKENDS["kdtree"](pos, support, **kw))
-        numba.set_num_threads(most)  # numba's threads, one chunk of rows each
-        used.clear()
-        assert_bit_identical(BACKENDS["numba"](pos, support, **kw), serial)
-        assert (_numba.fill_pairs_parallel in used) == (most > 1)
-        for chunks in (2, 3, 7):  # more chunks of rows than threads, uneven
-            monkeypatch.setattr(_compiled, "threads", lambda chunks=chunks: chunks)
-            used.clear()
-            assert_bit_identical(BACKENDS["numba"](pos, support, **kw), serial)
-            assert _numba.fill_pairs_parallel in used and _numba.count_pairs_parallel in used
-        monkeypatch.undo()
-        monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 0)
-        monkeypatch.setattr(_compiled, "call", call)
+        numba.set_num_threads(most)  # numba's threads, one run of rows each
+        lists, kernels = search(pos, support, kw)
+        assert_bit_identical(lists, serial)
+        assert (_numba.fill_pairs_parallel in kernels) == (most > 1)
+        for chunks in (2, 3, 7):  # more runs of rows than threads, uneven
+            lists, kernels = search(pos, support, kw, chunks)
+            assert_bit_identical(lists, serial)
+            assert {_numba.count_pairs_parallel, _numba.fill_pairs_parallel} <= kernels
 
 
 def test_threads_only_on_the_main_thread(numba_threads):

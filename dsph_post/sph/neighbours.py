@@ -534,9 +534,8 @@ def find_neighbours_numba(
     np.cumsum(raw, out=offsets[1:])
     nnz = int(offsets[-1])
     check_budget(float(nnz), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
-    # the lists are allocated here, by numpy: it asks for huge pages (Linux), which made
-    # the first writes of scene 6's 40 MB of displacements 3 times cheaper than numba's
-    # own allocation (measured)
+    # the lists are allocated here, by numpy, which asks for huge pages (Linux): a first
+    # write of 65 MB (scene 6's lists) took 6.7 ms there, 24 ms into numba's allocation
     out_j = np.empty(nnz, dtype=np.int64)
     out_d = np.empty(nnz)
     disp = np.empty((nnz, 3))
