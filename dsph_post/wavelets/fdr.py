@@ -62,6 +62,8 @@ __all__ = [
     "MIN_LENGTH",
     "DiscontinuityResult",
     "detect",
+    "detect_compiled",
+    "detect_numpy",
     "detect_reference",
     "inside_range",
     "support_start",
@@ -482,6 +484,50 @@ def _padded_length(lengths: np.ndarray) -> np.ndarray:
     return n
 
 
+#: The options :func:`detect_compiled` covers (per-particle sigma, a fixed quantile table).
+COMPILED_SIGMA = ("particle",)
+COMPILED_QUANTILE = ("normal", "t")
+
+
+@lru_cache(maxsize=4096)
+def _quantiles_cached(m: int, q: float, kind: str) -> np.ndarray:
+    """:func:`fdr_quantiles`, computed once per ``(m, q, kind)`` (read-only)."""
+    z = fdr_quantiles(m, q, kind)
+    z.flags.writeable = False
+    return z
+
+
+def _quantile_table(lengths: np.ndarray, q: float, kind: str, inside: bool, flen: int):
+    """The quantiles of every ``m`` the tested sequences have, flat: ``z_flat, z_start``.
+
+    ``z_flat[z_start[m] : z_start[m] + m]`` are ``z(q k / 2m)`` for ``k = 1..m`` (``-1`` in
+    ``z_start`` for an ``m`` no sequence has). One table per distinct ``m``, as the numpy
+    path builds them (not one per possible ``m``, quadratic in the longest sequence).
+    """
+    present = np.flatnonzero(np.bincount(lengths))
+    present = present[present >= MIN_LENGTH]
+    if inside:
+        ms = np.unique(inside_range(present, flen)[1] - inside_range(present, flen)[0])
+    else:
+        ms = np.unique(_padded_length(present) // 2)
+    z_start = np.full(int(ms.max()) + 1 if ms.size else 1, -1, dtype=np.int64)
+    chunks, pos = [], 0
+    for m in ms:
+        z_start[m] = pos
+        chunks.append(_quantiles_cached(int(m), q, kind))
+        pos += int(m)
+    z_flat = np.concatenate(chunks) if chunks else np.zeros(0)
+    return z_flat, z_start
+
+
+def _has_numba() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return False
+    return True
+
+
 def detect(
     values: np.ndarray,
     offsets: np.ndarray,
@@ -491,7 +537,111 @@ def detect(
     fdr_quantile: str = "normal",
     coefficients: str = "inside",
 ) -> DiscontinuityResult:
-    """Find the discontinuities of every sequence (METHOD.md section 3), vectorised.
+    """Find the discontinuities of every sequence (METHOD.md section 3): the fast path.
+
+    The compiled per-sequence kernel (:func:`detect_compiled`) for per-particle sigma with
+    the normal or Student-t quantile (either ``coefficients``), the vectorised numpy
+    :func:`detect_numpy` for the rest; both give the same result bit for bit. Same
+    parameters, returns and errors as :func:`detect_numpy`.
+    """
+    values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
+    if sigma in COMPILED_SIGMA and fdr_quantile in COMPILED_QUANTILE and _has_numba():
+        return _detect_compiled(values, offsets, q, fdr_quantile, coefficients, None)
+    return _detect_numpy(values, offsets, q, sigma, fdr_quantile, coefficients)
+
+
+def detect_compiled(
+    values: np.ndarray,
+    offsets: np.ndarray,
+    *,
+    q: float = 0.025,
+    sigma: str = "particle",
+    fdr_quantile: str = "normal",
+    coefficients: str = "inside",
+    parallel: bool | None = None,
+) -> DiscontinuityResult:
+    """:func:`detect` by the compiled kernel (:mod:`dsph_post.wavelets._numba_fdr`).
+
+    One pass per sequence (pad, DWT, median, FDR, location), bit-identical to
+    :func:`detect_numpy`. ``parallel``: split the sequences over numba's threads (None:
+    when ``numba.get_num_threads() > 1``); the result is the same for any thread count.
+    Only ``sigma="particle"`` with ``fdr_quantile`` ``"normal"`` or ``"t"``
+    (:data:`COMPILED_SIGMA`, :data:`COMPILED_QUANTILE`): a pooled sigma or a fitted null
+    depends on the whole frame.
+
+    Raises
+    ------
+    SettingsError
+        An invalid option, one the kernel does not cover, or malformed offsets.
+    InputError
+        NaN or infinite sequence values.
+    """
+    values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
+    if sigma not in COMPILED_SIGMA or fdr_quantile not in COMPILED_QUANTILE:
+        raise SettingsError(
+            f"the compiled detector covers sigma {COMPILED_SIGMA} with fdr_quantile "
+            f"{COMPILED_QUANTILE}; got sigma {sigma!r}, fdr_quantile {fdr_quantile!r} "
+            "(use detect or detect_numpy)"
+        )
+    return _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel)
+
+
+def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
+    """:func:`detect_compiled` on checked arguments."""
+    import numba
+
+    from ..sph._compiled import call as compiled_call
+    from . import _numba_fdr
+
+    options = dict(q=q, sigma="particle", fdr_quantile=fdr_quantile, coefficients=coefficients)
+    wav = pywt.Wavelet(WAVELET)
+    filt = np.asarray(wav.dec_hi, dtype=np.float64)
+    lengths = np.diff(offsets)
+    inside = coefficients == "inside"
+    z_flat, z_start = _quantile_table(lengths, q, fdr_quantile, inside, wav.dec_len)
+    if parallel is None:
+        parallel = numba.get_num_threads() > 1
+    kernel = _numba_fdr.detect_rows_parallel if parallel else _numba_fdr.detect_rows
+    status, sig, thr, m_out, count, first, boff, brk = compiled_call(
+        kernel,
+        values,
+        offsets,
+        filt,
+        inside,
+        MIN_LENGTH,
+        MAD_NORMAL,
+        DEGENERATE_RTOL,
+        z_flat,
+        z_start,
+    )
+    return DiscontinuityResult(
+        seq_len=lengths.astype(np.int64),
+        disc_count=count,
+        disc_first=first,
+        disc_sigma=sig,
+        disc_threshold=thr,
+        disc_status=status,
+        n_coeffs=m_out,
+        break_offsets=boff,
+        breaks=brk,
+        options=options,
+        null=None,
+    )
+
+
+def detect_numpy(
+    values: np.ndarray,
+    offsets: np.ndarray,
+    *,
+    q: float = 0.025,
+    sigma: str = "particle",
+    fdr_quantile: str = "normal",
+    coefficients: str = "inside",
+) -> DiscontinuityResult:
+    """Find the discontinuities of every sequence (METHOD.md section 3), vectorised numpy.
+
+    Every option; :func:`detect` uses it for those the compiled kernel does not cover
+    (``sigma="pooled"``, ``fdr_quantile="calibrated"``: one noise level or null per frame).
 
     Parameters
     ----------
@@ -527,6 +677,11 @@ def detect(
     the location use sorts and gathers over the padded ``(P, n/2)`` coefficient blocks.
     """
     values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
+    return _detect_numpy(values, offsets, q, sigma, fdr_quantile, coefficients)
+
+
+def _detect_numpy(values, offsets, q, sigma, fdr_quantile, coefficients) -> DiscontinuityResult:
+    """:func:`detect_numpy` on checked arguments."""
     options = dict(q=q, sigma=sigma, fdr_quantile=fdr_quantile, coefficients=coefficients)
     wav = pywt.Wavelet(WAVELET)
     flen = wav.dec_len
@@ -732,4 +887,9 @@ def detect_reference(
 
 
 #: Backends by name, so tests and benchmarks can compare the fast and the reference detector.
-BACKENDS = {"fast": detect, "reference": detect_reference}
+BACKENDS = {
+    "fast": detect,
+    "compiled": detect_compiled,
+    "numpy": detect_numpy,
+    "reference": detect_reference,
+}
