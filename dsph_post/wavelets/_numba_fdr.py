@@ -125,17 +125,11 @@ def _rows(
         n = 1
         while n < length:
             n *= 2
+        mask = n - 1  # n is a power of two: (i & mask) is i modulo n, also for i < 0
         for a in range(length):
             x[a] = values[start + a]
         for a in range(length, n):
             x[a] = values[start + length - 1]
-        # the robust scale median |s| over the L real values (fdr.sequence_scale)
-        for a in range(length):
-            absv[a] = abs(x[a])
-        _sort_ascending(absv, length)
-        s_lo = absv[(length - 1) // 2]
-        s_hi = absv[length // 2]
-        scale = s_lo if s_lo == s_hi else (s_lo + s_hi) / 2
         if inside:
             k_lo = k_lo_inside
             k_hi = max((length - 1 - half_f) // 2 + 1, k_lo)
@@ -164,9 +158,21 @@ def _rows(
         hi_v = dsort[m - 1 - m // 2]
         sig = (lo_v + hi_v) / 2 / mad
         sig_out[c] = sig
-        if sig <= rtol * scale:
-            status[c] = _DEGENERATE
-            continue
+        # degenerate test against the robust scale median |s| over the L real values
+        # (fdr.sequence_scale); scale <= max |s|, so sig > rtol * max |s| passes without it
+        top = 0.0
+        for a in range(length):
+            top = max(top, abs(x[a]))
+        if sig <= rtol * top:
+            for a in range(length):
+                absv[a] = abs(x[a])
+            _sort_ascending(absv, length)
+            s_lo = absv[(length - 1) // 2]
+            s_hi = absv[length // 2]
+            scale = s_lo if s_lo == s_hi else (s_lo + s_hi) / 2
+            if sig <= rtol * scale:
+                status[c] = _DEGENERATE
+                continue
         # FDR step: the largest k with |d|_(k) >= sigma z_k
         z0 = z_start[m]
         k_f = 0
@@ -184,8 +190,8 @@ def _rows(
             best = -1.0
             b0 = 0
             for j in range(flen - 1):
-                cand = (s0 + j) % n
-                jump = abs(x[(cand + 1) % n] - x[cand])
+                cand = (s0 + j) & mask
+                jump = abs(x[(cand + 1) & mask] - x[cand])
                 if jump > best:
                     best = jump
                     b0 = cand
