@@ -15,7 +15,12 @@ from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.sph.neighbours import Neighbours
 from dsph_post.stages import plan
-from dsph_post.stages.discontinuities import BANDS, near_boundary, region_band_stats
+from dsph_post.stages.discontinuities import (
+    BANDS,
+    near_boundary,
+    near_boundary_reference,
+    region_band_stats,
+)
 from dsph_post.wavelets import fdr
 
 Q = 0.025
@@ -135,6 +140,25 @@ def test_region_band_stats():
         centres=np.array([0, 1, 3, 2]),  # the last has no neighbours
     )
     np.testing.assert_array_equal(near_boundary(neigh, ptype), [True, False, True, False])
+
+
+def test_near_boundary_equals_the_row_loop():
+    """Empty rows first, inside and last; rows of one entry; all-fluid and all-wall rows."""
+    rng = np.random.default_rng(5)
+    counts = rng.integers(0, 6, size=2000)
+    counts[[0, 1, 700, 1999]] = 0
+    counts[[2, 3]] = 1
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    ptype = np.where(rng.random(300) < 0.2, 0, FLUID)
+    neigh = Neighbours(
+        offsets=offsets,
+        indices=rng.integers(0, 300, offsets[-1]),
+        distances=np.zeros(offsets[-1]),
+        centres=np.arange(counts.size),
+    )
+    fast = near_boundary(neigh, ptype)
+    np.testing.assert_array_equal(fast, near_boundary_reference(neigh, ptype))
+    assert 0 < fast.sum() < counts.size and not fast[[0, 1, 700, 1999]].any()
 
 
 @pytest.mark.realdata
