@@ -7,6 +7,9 @@ expressions (dsph_post/wavelets/_numba_fdr.py), so no tolerance is needed.
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
 import numba
 import numpy as np
 import pytest
@@ -98,6 +101,22 @@ def test_result_is_the_same_for_any_thread_count():
             assert_bits(fdr.detect(values, offsets), serial)  # serial path at 1 thread
     finally:
         numba.set_num_threads(before)
+
+
+def _detect_in_worker(values, offsets):
+    return fdr._use_threads(), fdr.detect(values, offsets)
+
+
+def test_a_forked_worker_takes_the_serial_path_with_the_same_result():
+    """After the parent ran the threaded kernel, a forked worker (the pipeline's --jobs)
+    must not start OpenMP threads of its own: it takes the serial path, same result."""
+    values, offsets = random_sequences(25)
+    parent = fdr.detect_compiled(values, offsets, parallel=True)
+    context = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        threads, child = pool.submit(_detect_in_worker, values, offsets).result(timeout=120)
+    assert not threads
+    assert_bits(child, parent)
 
 
 def test_detect_uses_numpy_for_frame_wide_options_and_compiled_refuses_them():

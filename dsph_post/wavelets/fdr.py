@@ -528,6 +528,21 @@ def _has_numba() -> bool:
     return True
 
 
+def _use_threads() -> bool:
+    """Whether :func:`detect` splits the sequences over numba's threads.
+
+    Only with more than one numba thread and in a process that is not a worker of
+    another (``multiprocessing.parent_process()`` is None): the pipeline's part workers
+    run one thread each, and numba's OpenMP layer (GNU libgomp) is not safe in a child
+    forked after the parent started its threads, so a worker always takes the serial path.
+    """
+    import multiprocessing
+
+    import numba
+
+    return numba.get_num_threads() > 1 and multiprocessing.parent_process() is None
+
+
 def detect(
     values: np.ndarray,
     offsets: np.ndarray,
@@ -564,7 +579,8 @@ def detect_compiled(
 
     One pass per sequence (pad, DWT, median, FDR, location), bit-identical to
     :func:`detect_numpy`. ``parallel``: split the sequences over numba's threads (None:
-    when ``numba.get_num_threads() > 1``); the result is the same for any thread count.
+    :func:`_use_threads`, i.e. with more than one thread outside a worker process); the
+    result is the same for any thread count.
     Only ``sigma="particle"`` with ``fdr_quantile`` ``"normal"`` or ``"t"``
     (:data:`COMPILED_SIGMA`, :data:`COMPILED_QUANTILE`): a pooled sigma or a fitted null
     depends on the whole frame.
@@ -588,8 +604,6 @@ def detect_compiled(
 
 def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
     """:func:`detect_compiled` on checked arguments."""
-    import numba
-
     from ..sph._compiled import call as compiled_call
     from . import _numba_fdr
 
@@ -600,7 +614,7 @@ def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
     inside = coefficients == "inside"
     z_flat, z_start = _quantile_table(lengths, q, fdr_quantile, inside, wav.dec_len)
     if parallel is None:
-        parallel = numba.get_num_threads() > 1
+        parallel = _use_threads()
     kernel = _numba_fdr.detect_rows_parallel if parallel else _numba_fdr.detect_rows
     status, sig, thr, m_out, count, first, boff, brk = compiled_call(
         kernel,
