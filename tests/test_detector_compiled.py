@@ -122,7 +122,11 @@ def test_a_forked_worker_takes_the_serial_path_with_the_same_result():
 def test_detect_uses_numpy_for_frame_wide_options_and_compiled_refuses_them():
     values, offsets = random_sequences(24)
     for opts in ({"sigma": "pooled"}, {"fdr_quantile": "calibrated"}):
-        assert_bits(fdr.detect(values, offsets, **opts), fdr.detect_numpy(values, offsets, **opts))
+        # the numpy path's threshold table of an m held by degenerate rows only is inf,
+        # times their sigma 0: NaN, never compared (its warning is not this test's)
+        with np.errstate(invalid="ignore"):
+            fast = fdr.detect(values, offsets, **opts)
+            assert_bits(fast, fdr.detect_numpy(values, offsets, **opts))
         with pytest.raises(SettingsError, match="compiled detector covers"):
             fdr.detect_compiled(values, offsets, **opts)
     with pytest.raises(SettingsError, match="sigma must be one of"):
