@@ -13,6 +13,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numba
 import numpy as np
 import pytest
+import pywt
 from test_detector import FIELDS, csr
 
 from dsph_post.errors import SettingsError
@@ -44,7 +45,7 @@ def assert_bits(a, b):
 
 
 def random_sequences(seed: int):
-    """Lengths 0..200 (past the insertion sorts' limit) and a few long ones, every kind."""
+    """Lengths 0..200 (past the insertion sorts' limits) and a few long ones, every kind."""
     rng = np.random.default_rng(seed)
     lengths = list(range(0, 201)) * 3 + [255, 256, 257, 600]
     seqs = []
@@ -77,7 +78,30 @@ def test_compiled_equals_numpy_bit_for_bit(opts):
     counts = ref.status_counts()
     assert all(counts[name] > 0 for name in ("ok", "too_short", "isolated", "degenerate"))
     assert ref.disc_count.sum() > 0
-    assert ref.n_coeffs.max() > _numba_fdr.INSERTION_MAX  # the merge-sort path ran
+    assert ref.n_coeffs.max() > _numba_fdr.SELECT_MIN  # the medians by selection ran
+
+
+def test_many_candidates_take_the_merge_sort_and_medians_the_selection():
+    """Cauchy noise on long sequences: more than INSERTION_MAX coefficients reach the
+    smallest threshold sigma min(z), so the candidates take the merge sort, and m is far
+    above SELECT_MIN, so both medians take the selection; ties from rounding included."""
+    rng = np.random.default_rng(26)
+    seqs = [np.cumsum(rng.standard_cauchy(length)) for length in range(500, 620, 3)]
+    seqs += [np.round(s, 0) for s in seqs[:10]]
+    values, offsets = csr(seqs)
+    wav = pywt.Wavelet(fdr.WAVELET)
+    most = 0
+    for s in seqs:
+        k_lo, k_hi = fdr.inside_range(len(s), wav.dec_len)
+        absd = np.abs(pywt.dwt(s, wav, mode="periodization")[1][k_lo:k_hi])
+        sig = np.median(absd) / fdr.MAD_NORMAL
+        z = fdr.fdr_quantiles(absd.size, 0.025, "normal")
+        most = max(most, int(np.sum(absd >= sig * z.min())))
+    assert most > _numba_fdr.INSERTION_MAX
+    assert np.diff(offsets).min() // 2 > _numba_fdr.SELECT_MIN
+    ref = fdr.detect_numpy(values, offsets)
+    assert_bits(fdr.detect_compiled(values, offsets, parallel=False), ref)
+    assert ref.disc_count.sum() > 0
 
 
 def test_compiled_equals_reference():
@@ -145,7 +169,7 @@ def test_empty_and_all_short_inputs():
     [
         ("v5.0-partvtk-allvars", 0),  # 2D, L = 12..28
         ("v5.4-CaseSloshingMotion_dp0.004_out", 9),  # 2D, L from 7
-        ("v5.4-CaseDambreak3D_dp0.02_out", 1),  # 3D, L = 59..187: the merge sorts
+        ("v5.4-CaseDambreak3D_dp0.02_out", 1),  # 3D, L = 59..187: medians by selection
     ],
 )
 def test_real_runs_compiled_equals_numpy(dsph_data, run_name, part):

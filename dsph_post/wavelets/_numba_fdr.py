@@ -34,7 +34,10 @@ from numba import njit, prange
 
 #: Rows of one block of :func:`detect_rows_parallel` (one scratch allocation each).
 BLOCK = 1024
-#: Longest array sorted by insertion; longer ones by numba's stable merge sort.
+#: Longest array whose median is found by an insertion sort; longer ones by selection.
+SELECT_MIN = 16
+#: Longest list of candidate coefficients sorted by insertion; longer ones by numba's
+#: stable merge sort.
 INSERTION_MAX = 48
 
 # status codes, as in fdr.py (OK, TOO_SHORT, DEGENERATE, ISOLATED)
@@ -42,33 +45,65 @@ _OK, _TOO_SHORT, _DEGENERATE, _ISOLATED = 0, 1, 2, 3
 
 
 @njit(cache=True)
-def _sort_ascending(a, m):
-    """``a[:m]`` sorted ascending in place (insertion sort for short ones)."""
-    if m > INSERTION_MAX:
-        a[:m] = np.sort(a[:m])
-        return
-    for i in range(1, m):
-        v = a[i]
-        j = i - 1
-        while j >= 0 and a[j] > v:
-            a[j + 1] = a[j]
-            j -= 1
-        a[j + 1] = v
+def _median(a, m):
+    """The two middle order statistics ``(lo, hi)`` of ``a[:m]`` (``a`` is reordered).
+
+    Wirth's selection (O(m)), an insertion sort up to :data:`SELECT_MIN` values: exact
+    values, so the same as the numpy path's sort or partition (equal for odd ``m``).
+    """
+    k = (m - 1) // 2
+    if m <= SELECT_MIN:  # a short array: sorted by insertion
+        for i in range(1, m):
+            v = a[i]
+            j = i - 1
+            while j >= 0 and a[j] > v:
+                a[j + 1] = a[j]
+                j -= 1
+            a[j + 1] = v
+        return a[k], a[m // 2]
+    left, right = 0, m - 1
+    while left < right:
+        pivot = a[k]
+        i, j = left, right
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while pivot < a[j]:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if j < k:
+            left = i
+        if k < i:
+            right = j
+    lo = a[k]  # a[:k] <= lo <= a[k + 1 : m]
+    hi = lo
+    if m % 2 == 0:
+        hi = a[k + 1]
+        for i in range(k + 2, m):
+            hi = min(hi, a[i])
+    return lo, hi
 
 
 @njit(cache=True)
-def _order_descending(absd, m, order):
-    """``order[:m]``: indices of ``absd[:m]`` by decreasing value, ties by index (stable)."""
-    if m > INSERTION_MAX:
-        order[:m] = np.argsort(-absd[:m], kind="mergesort")
+def _order_descending(absd, idx, n_idx):
+    """Sort ``idx[:n_idx]`` (increasing indices) by decreasing ``absd``, ties by index."""
+    if n_idx > INSERTION_MAX:
+        keys = np.empty(n_idx)
+        for r in range(n_idx):
+            keys[r] = -absd[idx[r]]
+        idx[:n_idx] = idx[:n_idx][np.argsort(keys, kind="mergesort")]
         return
-    for i in range(m):
-        v = absd[i]
+    for i in range(1, n_idx):
+        cur = idx[i]
+        v = absd[cur]
         j = i - 1
-        while j >= 0 and absd[order[j]] < v:
-            order[j + 1] = order[j]
+        while j >= 0 and absd[idx[j]] < v:
+            idx[j + 1] = idx[j]
             j -= 1
-        order[j + 1] = i
+        idx[j + 1] = cur
 
 
 @njit(cache=True)
@@ -84,6 +119,7 @@ def _rows(
     rtol,
     z_flat,
     z_start,
+    z_low,
     status,
     sig_out,
     thr_out,
@@ -106,7 +142,7 @@ def _rows(
     absv = np.empty(max(longest, 1))
     absd = np.empty(max(n_max // 2, 1))
     order = np.empty(max(n_max // 2, 1), dtype=np.int64)
-    dsort = np.empty(max(n_max // 2, 1))
+    work = np.empty(max(n_max // 2, 1))
     for c in range(lo, hi):
         start = offsets[c]
         length = offsets[c + 1] - start
@@ -150,12 +186,9 @@ def _rows(
                     idx -= n
                 acc += x[idx] * filt[j]
             absd[k - k_lo] = abs(acc)
-        _order_descending(absd, m, order)
-        for r in range(m):
-            dsort[r] = absd[order[r]]
-        # MAD sigma: the two middle order statistics, read from the descending order
-        lo_v = dsort[m - 1 - (m - 1) // 2]
-        hi_v = dsort[m - 1 - m // 2]
+            work[k - k_lo] = abs(acc)
+        # MAD sigma: the two middle order statistics of |d|
+        lo_v, hi_v = _median(work, m)
         sig = (lo_v + hi_v) / 2 / mad
         sig_out[c] = sig
         # degenerate test against the robust scale median |s| over the L real values
@@ -166,18 +199,25 @@ def _rows(
         if sig <= rtol * top:
             for a in range(length):
                 absv[a] = abs(x[a])
-            _sort_ascending(absv, length)
-            s_lo = absv[(length - 1) // 2]
-            s_hi = absv[length // 2]
+            s_lo, s_hi = _median(absv, length)
             scale = s_lo if s_lo == s_hi else (s_lo + s_hi) / 2
             if sig <= rtol * scale:
                 status[c] = _DEGENERATE
                 continue
-        # FDR step: the largest k with |d|_(k) >= sigma z_k
+        # FDR step: the largest k with |d|_(k) >= sigma z_k. Every t_k >= sigma min(z), so
+        # only the |d| >= sigma min(z) can pass; they are the top of the descending order,
+        # and only they are sorted (ties by index, as the numpy path's stable argsort)
         z0 = z_start[m]
-        k_f = 0
+        t_min = sig * z_low[m]
+        n_big = 0
         for r in range(m):
-            if dsort[r] >= sig * z_flat[z0 + r]:
+            if absd[r] >= t_min:
+                order[n_big] = r
+                n_big += 1
+        _order_descending(absd, order, n_big)
+        k_f = 0
+        for r in range(n_big):
+            if absd[order[r]] >= sig * z_flat[z0 + r]:
                 k_f = r + 1
         if k_f == 0:
             continue
@@ -213,7 +253,7 @@ def _rows(
 
 
 @njit(cache=True)
-def detect_rows(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start):
+def detect_rows(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start, z_low):
     """Detect on every sequence, serially.
 
     Parameters
@@ -228,9 +268,9 @@ def detect_rows(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_
         Shorter sequences are ``too_short``.
     mad, rtol : float
         ``MAD_NORMAL`` and ``DEGENERATE_RTOL``.
-    z_flat, z_start : ndarray
+    z_flat, z_start, z_low : ndarray
         The quantiles ``z(q k / 2m)`` of ``m`` coefficients are
-        ``z_flat[z_start[m] : z_start[m] + m]``.
+        ``z_flat[z_start[m] : z_start[m] + m]``; ``z_low[m]`` is their minimum.
 
     Returns
     -------
@@ -238,12 +278,16 @@ def detect_rows(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_
     """
     n_seq = offsets.shape[0] - 1
     out = _outputs(n_seq, values.shape[0])
-    _rows(0, n_seq, values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start, *out)
+    _rows(
+        0, n_seq, values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start, z_low, *out
+    )
     return _compress(offsets, out)
 
 
 @njit(cache=True, parallel=True)
-def detect_rows_parallel(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start):
+def detect_rows_parallel(
+    values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start, z_low
+):
     """:func:`detect_rows` with blocks of :data:`BLOCK` rows over numba's threads."""
     n_seq = offsets.shape[0] - 1
     out = _outputs(n_seq, values.shape[0])
@@ -264,6 +308,7 @@ def detect_rows_parallel(values, offsets, filt, inside, min_length, mad, rtol, z
             rtol,
             z_flat,
             z_start,
+            z_low,
             status,
             sig_out,
             thr_out,

@@ -498,10 +498,11 @@ def _quantiles_cached(m: int, q: float, kind: str) -> np.ndarray:
 
 
 def _quantile_table(lengths: np.ndarray, q: float, kind: str, inside: bool, flen: int):
-    """The quantiles of every ``m`` the tested sequences have, flat: ``z_flat, z_start``.
+    """The quantiles of every ``m`` the tested sequences have, flat: ``z_flat, z_start, z_low``.
 
     ``z_flat[z_start[m] : z_start[m] + m]`` are ``z(q k / 2m)`` for ``k = 1..m`` (``-1`` in
-    ``z_start`` for an ``m`` no sequence has). One table per distinct ``m``, as the numpy
+    ``z_start`` for an ``m`` no sequence has), ``z_low[m]`` their minimum (NaN for a
+    Student-t table of ``m = 1``: nothing passes). One table per distinct ``m``, as the numpy
     path builds them (not one per possible ``m``, quadratic in the longest sequence).
     """
     present = np.flatnonzero(np.bincount(lengths))
@@ -511,13 +512,15 @@ def _quantile_table(lengths: np.ndarray, q: float, kind: str, inside: bool, flen
     else:
         ms = np.unique(_padded_length(present) // 2)
     z_start = np.full(int(ms.max()) + 1 if ms.size else 1, -1, dtype=np.int64)
+    z_low = np.full(z_start.size, np.nan)
     chunks, pos = [], 0
     for m in ms:
-        z_start[m] = pos
-        chunks.append(_quantiles_cached(int(m), q, kind))
+        z = _quantiles_cached(int(m), q, kind)
+        z_start[m], z_low[m] = pos, np.min(z)
+        chunks.append(z)
         pos += int(m)
     z_flat = np.concatenate(chunks) if chunks else np.zeros(0)
-    return z_flat, z_start
+    return z_flat, z_start, z_low
 
 
 def _has_numba() -> bool:
@@ -612,7 +615,7 @@ def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
     filt = np.asarray(wav.dec_hi, dtype=np.float64)
     lengths = np.diff(offsets)
     inside = coefficients == "inside"
-    z_flat, z_start = _quantile_table(lengths, q, fdr_quantile, inside, wav.dec_len)
+    z_flat, z_start, z_low = _quantile_table(lengths, q, fdr_quantile, inside, wav.dec_len)
     if parallel is None:
         parallel = _use_threads()
     kernel = _numba_fdr.detect_rows_parallel if parallel else _numba_fdr.detect_rows
@@ -627,6 +630,7 @@ def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
         DEGENERATE_RTOL,
         z_flat,
         z_start,
+        z_low,
     )
     return DiscontinuityResult(
         seq_len=lengths.astype(np.int64),
