@@ -36,8 +36,11 @@ threshold of Abramovich, Benjamini, Donoho and Johnstone (2006):
    neighbours ``b`` and ``b + 1`` (1-based), and breaks found by several coefficients count
    once. ``disc_first`` is the smallest ``b``: the number of neighbours in segment 1.
 
-:func:`detect` is the vectorised implementation (grouped by padded length, no loop over
-particles); :func:`detect_reference` is the obvious per-particle loop, for the tests.
+:func:`detect` is the fast path: the compiled per-sequence kernel :func:`detect_compiled`
+(:mod:`dsph_post.wavelets._numba_fdr`) for per-particle sigma with the normal or Student-t
+quantile, else :func:`detect_numpy`, the vectorised implementation (grouped by padded
+length, no loop over particles); both give the same bits. :func:`detect_reference` is the
+obvious per-particle loop, for the tests.
 """
 
 from __future__ import annotations
