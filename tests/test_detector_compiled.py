@@ -128,18 +128,17 @@ def test_result_is_the_same_for_any_thread_count():
 
 
 def _detect_in_worker(values, offsets):
-    return fdr._use_threads(), fdr.detect(values, offsets)
+    return fdr.detect_compiled(values, offsets, parallel=True)
 
 
-def test_a_forked_worker_takes_the_serial_path_with_the_same_result():
-    """After the parent ran the threaded kernel, a forked worker (the pipeline's --jobs)
-    must not start OpenMP threads of its own: it takes the serial path, same result."""
+def test_a_forked_worker_runs_the_threaded_kernel_with_the_same_result():
+    """After the parent ran the threaded kernel, a forked worker (the pipeline's --jobs
+    forks) runs it too: numba's fork-safe layer (GNU OpenMP would kill the child)."""
     values, offsets = random_sequences(25)
     parent = fdr.detect_compiled(values, offsets, parallel=True)
     context = multiprocessing.get_context("fork")
     with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-        threads, child = pool.submit(_detect_in_worker, values, offsets).result(timeout=120)
-    assert not threads
+        child = pool.submit(_detect_in_worker, values, offsets).result(timeout=120)
     assert_bits(child, parent)
 
 

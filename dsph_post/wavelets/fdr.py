@@ -537,16 +537,14 @@ def _has_numba() -> bool:
 def _use_threads() -> bool:
     """Whether :func:`detect` splits the sequences over numba's threads.
 
-    Only with more than one numba thread and in a process that is not a worker of
-    another (``multiprocessing.parent_process()`` is None): the pipeline's part workers
-    run one thread each, and numba's OpenMP layer (GNU libgomp) is not safe in a child
-    forked after the parent started its threads, so a worker always takes the serial path.
+    With more than one thread by :func:`dsph_post.sph._compiled.threads`, the rule every
+    threaded kernel follows: the main thread only, numba's fork-safe threading layer (a
+    ``--jobs`` worker forked after the parent ran threaded code is safe; the workers run
+    one thread each anyway).
     """
-    import multiprocessing
+    from ..sph._compiled import threads
 
-    import numba
-
-    return numba.get_num_threads() > 1 and multiprocessing.parent_process() is None
+    return threads() > 1
 
 
 def detect(
@@ -585,7 +583,7 @@ def detect_compiled(
 
     One pass per sequence (pad, DWT, median, FDR, location), bit-identical to
     :func:`detect_numpy`. ``parallel``: split the sequences over numba's threads (None:
-    :func:`_use_threads`, i.e. with more than one thread outside a worker process); the
+    :func:`_use_threads`, i.e. with more than one thread on the main thread); the
     result is the same for any thread count.
     Only ``sigma="particle"`` with ``fdr_quantile`` ``"normal"`` or ``"t"``
     (:data:`COMPILED_SIGMA`, :data:`COMPILED_QUANTILE`): a pooled sigma or a fitted null
@@ -611,6 +609,7 @@ def detect_compiled(
 def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
     """:func:`detect_compiled` on checked arguments."""
     from ..sph._compiled import call as compiled_call
+    from ..sph._compiled import forksafe_layer
     from . import _numba_fdr
 
     options = dict(q=q, sigma="particle", fdr_quantile=fdr_quantile, coefficients=coefficients)
@@ -621,6 +620,8 @@ def _detect_compiled(values, offsets, q, fdr_quantile, coefficients, parallel):
     z_flat, z_start, z_low = _quantile_table(lengths, q, fdr_quantile, inside, wav.dec_len)
     if parallel is None:
         parallel = _use_threads()
+    if parallel:
+        forksafe_layer()  # before numba starts its threads (an explicit parallel=True)
     kernel = _numba_fdr.detect_rows_parallel if parallel else _numba_fdr.detect_rows
     status, sig, thr, m_out, count, first, boff, brk = compiled_call(
         kernel,
