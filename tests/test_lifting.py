@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -9,7 +10,10 @@ import pytest
 from scipy import stats
 
 from dsph_post.errors import InputError
+from dsph_post.synth.scenes import scene_sloshing
+from dsph_post.wavelets import lifting
 from dsph_post.wavelets.lifting import (
+    HaarTree,
     build_tree,
     build_tree_reference,
     forward,
@@ -18,6 +22,7 @@ from dsph_post.wavelets.lifting import (
     inverse_reference,
     per_particle,
 )
+from dsph_post.wavelets.threshold import coherent_vorticity
 
 
 def _cloud(n, dim, seed=0, vmin=0.5, vmax=1.5):
@@ -47,6 +52,128 @@ def test_fast_matches_reference(n, dim):
     assert tree.scaling_particle == root.rep
     back = inverse_reference(root, ref, n, (3,))
     np.testing.assert_allclose(back, f, rtol=0, atol=1e-12)
+
+
+def _tree_of_reference(pos, weights):
+    """The :class:`HaarTree` read off :func:`build_tree_reference`, depth by depth."""
+    pos = np.asarray(pos, dtype=np.float64)
+    n, dim = pos.shape
+    root = build_tree_reference(pos, weights)
+    levels, det_particle, det_level, det_w = [], [], [], []
+    nodes, depth = [root], 0
+    while nodes:
+        inner = [nd for nd in nodes if nd.a is not None]
+        levels.append(
+            lifting._Level(
+                leaf=np.array([nd.a is None for nd in nodes]),
+                leaf_particle=np.array([nd.rep for nd in nodes if nd.a is None], np.int64),
+                w=np.array([nd.weight for nd in nodes]),
+                w_a=np.array([nd.a.weight for nd in inner], np.float64),
+                w_b=np.array([nd.b.weight for nd in inner], np.float64),
+            )
+        )
+        det_particle += [nd.b.rep if nd.rep == nd.a.rep else nd.a.rep for nd in inner]
+        det_level += [depth + 1] * len(inner)
+        det_w += [nd.weight for nd in inner]
+        nodes = [child for nd in inner for child in (nd.a, nd.b)]
+        depth += 1
+    return HaarTree(
+        n=n,
+        dim=dim,
+        levels=levels,
+        detail_particle=np.array(det_particle, np.int64),
+        detail_level=np.array(det_level, np.int64),
+        detail_scale=np.power(np.array(det_w, np.float64), 1.0 / dim),
+        scaling_particle=root.rep,
+        total_weight=root.weight,
+    )
+
+
+def _bits(a) -> np.ndarray:
+    a = np.asarray(a)
+    return a.view(np.int64) if a.dtype == np.float64 else a
+
+
+def _assert_same_bits(x, y, what):
+    x, y = np.asarray(x), np.asarray(y)
+    assert x.dtype == y.dtype and x.shape == y.shape, what
+    np.testing.assert_array_equal(_bits(x), _bits(y), err_msg=what)
+
+
+def _assert_same_tree(tree, ref):
+    assert (tree.n, tree.dim, tree.scaling_particle) == (ref.n, ref.dim, ref.scaling_particle)
+    _assert_same_bits(tree.total_weight, ref.total_weight, "total_weight")
+    for t, (lv, lr) in enumerate(zip(tree.levels, ref.levels, strict=True)):
+        for name in ("leaf", "leaf_particle", "w", "w_a", "w_b"):
+            _assert_same_bits(getattr(lv, name), getattr(lr, name), f"depth {t} {name}")
+    for name in ("detail_particle", "detail_level", "detail_scale"):
+        _assert_same_bits(getattr(tree, name), getattr(ref, name), name)
+
+
+def _lattice(shape, spacing=0.01):
+    axes = np.meshgrid(*[np.arange(k) * spacing for k in shape], indexing="ij")
+    return np.column_stack([g.ravel() for g in axes])
+
+
+@functools.cache
+def _clouds():
+    rng = np.random.default_rng(21)
+    sc = scene_sloshing(dp=0.004, parts=1, seed=0)
+    fr = sc.frames[0]
+    grid = _lattice((40, 30))
+    grid3 = _lattice((10, 8, 6), 1.0)
+    return {
+        "scene6 dp 0.004": (fr.pos[fr.fluid][:, [0, 2]], fr.mass[fr.fluid] / fr.rho[fr.fluid]),
+        "3d": (rng.random((3000, 3)), rng.uniform(0.5, 1.5, 3000)),
+        # an unjittered lattice with exact duplicates: ties on every coordinate
+        "lattice ties": (np.concatenate([grid, grid[:300], grid[:50]]), np.ones(1550)),
+        "lattice 3d ties": (np.concatenate([grid3, grid3[::3]]), rng.uniform(0.5, 1.5, 640)),
+        "all in one place": (np.full((40, 2), 0.25), rng.uniform(0.5, 1.5, 40)),
+        "1d": (rng.random((300, 1)), rng.uniform(0.5, 1.5, 300)),
+        "n 1": (np.array([[0.3, 0.4]]), np.array([2.0])),
+        "n 2": (np.array([[0.3, 0.4], [0.1, 0.9]]), np.array([2.0, 1.0])),
+        "n 2 same place": (np.array([[0.3, 0.4, 0.1]] * 2), np.array([1.0, 3.0])),
+        "n 3": (rng.random((3, 2)), rng.uniform(0.5, 1.5, 3)),
+    }
+
+
+@pytest.mark.parametrize("case", list(_clouds()))
+def test_tree_is_the_reference_bit_for_bit(case):
+    pos, vol = _clouds()[case]
+    w = vol / np.mean(vol)
+    tree = build_tree(pos, w)
+    _assert_same_tree(tree, _tree_of_reference(pos, w))
+    # and the transform on it is the recursive one's, bit for bit
+    f = np.random.default_rng(3).normal(size=(pos.shape[0], 3))
+    s, d = forward(tree, f)
+    root = build_tree_reference(pos, w)
+    ref = forward_reference(root, f)
+    _assert_same_bits(per_particle(tree, s, d), np.array([ref[i][0] for i in range(len(ref))]), "c")
+    _assert_same_bits(inverse(tree, s, d), inverse_reference(root, ref, pos.shape[0], (3,)), "f")
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_coherent_outputs_are_those_of_the_reference_tree(monkeypatch, dim):
+    """Every output of the scattered computation, on the compiled tree and the reference's."""
+    if dim == 2:
+        sc = scene_sloshing(dp=0.004, parts=1, seed=0)
+        fr = sc.frames[0]
+        pos, vol = fr.pos[fr.fluid], fr.mass[fr.fluid] / fr.rho[fr.fluid]
+        vort = sc.truth[0]["vorticity"][fr.fluid].astype(np.float64)
+        vort = vort + np.random.default_rng(0).normal(0.0, 0.5, vort.size)
+    else:
+        rng = np.random.default_rng(7)
+        pos, vol = rng.random((2000, 3)), rng.uniform(0.5, 1.5, 2000)
+        vort = rng.normal(size=(2000, 3)) + 5.0 * (pos[:, [0]] < 0.2)
+    fast = coherent_vorticity(pos, vol, vort, dim)
+    monkeypatch.setattr(lifting, "build_tree", _tree_of_reference)
+    ref = coherent_vorticity(pos, vol, vort, dim)
+    assert 0 < fast.n_coherent < vort.shape[0]
+    for name, value in vars(ref).items():
+        if isinstance(value, np.ndarray):
+            _assert_same_bits(getattr(fast, name), value, name)
+        else:
+            assert getattr(fast, name) == value, name
 
 
 @pytest.mark.parametrize("dim", [2, 3])

@@ -36,10 +36,12 @@ inside the node it describes (near the centre of one of its halves).
 (coarsest 1, finest ``ceil(log2 n)``; the scaling coefficient has level 0) and ``scale =
 W^(1/dim)``, the node's volume as a length [m].
 
-:func:`build_tree`, :func:`forward` and :func:`inverse` are vectorised level by level
-(``O(log n)`` numpy passes of ``O(n)`` each, after one sort per axis);
+:func:`build_tree` is compiled (:mod:`dsph_post.wavelets._numba_tree`: one numpy
+``argsort`` per axis, then ``O(n)`` per depth); :func:`forward` and :func:`inverse` are
+vectorised level by level (``O(log n)`` numpy passes of ``O(n)`` each);
 :func:`build_tree_reference`, :func:`forward_reference` and :func:`inverse_reference` are
-the plain recursive versions, for the tests.
+the plain recursive versions, for the tests, which give the same tree and coefficients bit
+for bit.
 """
 
 from __future__ import annotations
@@ -130,19 +132,8 @@ def _check(pos: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return pos, weights
 
 
-def _axis_orders(pos: np.ndarray) -> list[np.ndarray]:
-    """Particle order along each axis: that coordinate, then the others cyclically, index."""
-    n, dim = pos.shape
-    idx = np.arange(n)
-    orders = []
-    for a in range(dim):
-        keys = [idx] + [pos[:, (a + k) % dim] for k in range(dim - 1, -1, -1)]
-        orders.append(np.lexsort(keys))
-    return orders
-
-
 def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
-    """Build the kd tree and the coefficient layout of the scattered transform (vectorised).
+    """Build the kd tree and the coefficient layout of the scattered transform (compiled).
 
     Parameters
     ----------
@@ -162,89 +153,47 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
 
     Notes
     -----
-    Top-down, one pass per depth: each axis keeps the particles sorted along it within
-    every node; a node splits at its ``ceil(m/2)``-th particle along its widest axis, and
-    every axis order is stably partitioned left/right with cumulative counts (``O(n)`` per
-    depth). Bottom-up, one pass per depth: weights, centroids, representatives.
+    :func:`dsph_post.wavelets._numba_tree.build_kd`: top-down, a quickselect per node of
+    its ``ceil(m/2)`` first particles along its widest axis (``O(n)`` expected per depth,
+    no sort); bottom-up, the weights, centroids and representatives with the arithmetic of
+    :func:`build_tree_reference`, whose tree it is bit for bit. Here the flat node arrays
+    are cut into the per-depth tables of :class:`HaarTree`.
     """
+    from ..sph._compiled import call
+    from ._numba_tree import build_kd
+
     pos, weights = _check(pos, weights)
     n, dim = pos.shape
-    orders = _axis_orders(pos)
-    posn = np.arange(n)
-    starts = np.zeros(1, dtype=np.int64)
-    sizes = np.array([n], dtype=np.int64)
-    depth_nodes = []  # (starts, sizes, n_left) per depth, top-down
-    while True:
-        m = starts.size
-        internal = sizes >= 2
-        n_left = np.where(internal, (sizes + 1) // 2, sizes)
-        depth_nodes.append((starts, sizes, n_left))
-        if not internal.any():
-            break
-        # the levels cover every position until the last one (sizes differ by at most one)
-        seg = np.repeat(np.arange(m), sizes)
-        seg_start = starts[seg]
-        last = starts + sizes - 1
-        extent = np.stack([pos[o[last], a] - pos[o[starts], a] for a, o in enumerate(orders)])
-        axis = np.argmax(extent, axis=0)
-        right = np.empty(n, dtype=bool)
-        rel = posn - seg_start
-        for a, o in enumerate(orders):
-            sel = axis[seg] == a
-            right[o[sel]] = rel[sel] >= n_left[seg[sel]]
-        for a, o in enumerate(orders):
-            lab = right[o]
-            left_count = np.cumsum(~lab) - ~lab  # left particles before each position
-            rank_left = left_count - left_count[seg_start]
-            new = np.where(lab, seg_start + n_left[seg] + (rel - rank_left), seg_start + rank_left)
-            out = np.empty_like(o)
-            out[new] = o
-            orders[a] = out
-        child_starts = np.stack([starts[internal], starts[internal] + n_left[internal]], axis=1)
-        child_sizes = np.stack([n_left[internal], sizes[internal] - n_left[internal]], axis=1)
-        starts, sizes = child_starts.ravel(), child_sizes.ravel()
-    leaf_order = orders[0]
-
-    # bottom-up: weights, centroids, representatives; details top-down in the end
-    levels: list[_Level] = [None] * len(depth_nodes)
-    w_next = c_next = rep_next = None
-    det_particle, det_scale = [None] * len(depth_nodes), [None] * len(depth_nodes)
-    for t in range(len(depth_nodes) - 1, -1, -1):
-        starts, sizes, _ = depth_nodes[t]
-        leaf = sizes == 1
-        m = starts.size
-        w = np.empty(m)
-        c = np.empty((m, dim))
-        rep = np.empty(m, dtype=np.int64)
-        lp = leaf_order[starts[leaf]]
-        w[leaf], c[leaf], rep[leaf] = weights[lp], pos[lp], lp
-        w_a = w_b = np.zeros(0)
-        dp_ = np.zeros(0, dtype=np.int64)
-        if w_next is not None and (~leaf).any():
-            w_a, w_b = w_next[0::2], w_next[1::2]
-            wi = w_a + w_b
-            ci = (w_a[:, None] * c_next[0::2] + w_b[:, None] * c_next[1::2]) / wi[:, None]
-            ra, rb = rep_next[0::2], rep_next[1::2]
-            da = np.sum((pos[ra] - ci) ** 2, axis=1)
-            db = np.sum((pos[rb] - ci) ** 2, axis=1)
-            keep_a = da <= db
-            w[~leaf], c[~leaf] = wi, ci
-            rep[~leaf] = np.where(keep_a, ra, rb)
-            dp_ = np.where(keep_a, rb, ra)
-        levels[t] = _Level(leaf=leaf, leaf_particle=lp, w=w, w_a=w_a, w_b=w_b)
-        det_particle[t] = dp_
-        det_scale[t] = np.power(w[~leaf], 1.0 / dim) if dp_.size else np.zeros(0)
-        w_next, c_next, rep_next = w, c, rep
-    det_level = [np.full(p.size, t + 1, dtype=np.int64) for t, p in enumerate(det_particle)]
+    pos = np.ascontiguousarray(pos)
+    orders = np.stack([np.argsort(pos[:, a]) for a in range(dim)]).astype(np.int64, copy=False)
+    depth_off, int_off, leaf, leaf_particle, w, w_a, w_b, det_particle, root_rep = call(
+        build_kd, pos, np.ascontiguousarray(weights), orders
+    )
+    levels = []
+    det_level = np.empty(n - 1, dtype=np.int64)
+    for t in range(depth_off.size - 1):
+        nodes = slice(depth_off[t], depth_off[t + 1])
+        merges = slice(int_off[t], int_off[t + 1])
+        leaf_t = leaf[nodes]
+        levels.append(
+            _Level(
+                leaf=leaf_t,
+                leaf_particle=leaf_particle[nodes][leaf_t],
+                w=w[nodes],
+                w_a=w_a[merges],
+                w_b=w_b[merges],
+            )
+        )
+        det_level[merges] = t + 1
     return HaarTree(
         n=n,
         dim=dim,
         levels=levels,
-        detail_particle=np.concatenate(det_particle).astype(np.int64),
-        detail_level=np.concatenate(det_level),
-        detail_scale=np.concatenate(det_scale),
-        scaling_particle=int(rep_next[0]),
-        total_weight=float(w_next[0]),
+        detail_particle=det_particle,
+        detail_level=det_level,
+        detail_scale=np.power(w[~leaf], 1.0 / dim),
+        scaling_particle=int(root_rep),
+        total_weight=float(w[0]),
     )
 
 
@@ -440,7 +389,7 @@ def inverse_reference(root: _Node, coeffs: dict, n: int, shape: tuple = ()) -> n
     return out
 
 
-#: Backends by name: the vectorised transform and the recursive reference.
+#: Backends by name: the compiled tree and vectorised transform, and the recursive reference.
 BACKENDS = {
     "fast": (build_tree, forward, inverse),
     "reference": (build_tree_reference, forward_reference, inverse_reference),

@@ -1,0 +1,265 @@
+"""Compiled (numba) kd tree of the scattered Haar transform (:func:`lifting.build_tree`).
+
+:func:`build_kd` builds the tree of :mod:`dsph_post.wavelets.lifting` as flat node arrays
+numbered breadth first (depth by depth, left to right): the ``i``-th node that splits has
+its children at ``2 i + 1`` and ``2 i + 2``, so the details come out in the transform's
+order (root down, left to right) without any sort.
+
+**Orders.** The caller passes each axis's ``argsort`` (numpy's, ties in any order);
+:func:`_break_ties` sorts every run of equal coordinates by the next coordinates
+(cyclically) and the index, which makes it the order of ``np.lexsort`` that the numpy
+build used: that coordinate, then the others, then the index (a total order).
+
+**Top-down**, one pass over the nodes of a depth: a node is a range of every axis order,
+sorted along that axis; its widest axis is the largest ``last - first`` coordinate of the
+range (the lowest axis on ties, as ``argmax``), its first ``ceil(m/2)`` particles along it
+go left, and every other axis order is partitioned stably by that flag (branch-free, the
+left count known in advance), so each child is again a sorted range of every order.
+
+**Bottom-up**, nodes in reverse order (children before parents): the weights ``W = W_a +
+W_b``, the weighted centroids ``(W_a c_a + W_b c_b) / W`` a coordinate at a time and the
+representatives (child ``a``'s when ``|p_a - c|^2 <= |p_b - c|^2``, the squares summed in
+coordinate order): the floating-point expressions of the numpy build and of
+:func:`lifting.build_tree_reference` in the same order, so every weight, centroid and
+representative is bit-identical to theirs (``tests/test_lifting.py`` compares int64 views).
+
+Importing this module compiles nothing; :func:`build_kd` is compiled on first call and
+cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Ranges of at most this many particles are finished by insertion sort.
+SMALL = 16
+
+
+@njit(cache=True, inline="always")
+def _less(pos, i, j, a, dim):
+    """Particle ``i`` before ``j`` along axis ``a``: coordinate ``a``, the next ones, index."""
+    for k in range(dim):
+        c = a + k
+        if c >= dim:
+            c -= dim
+        x = pos[i, c]
+        y = pos[j, c]
+        if x < y:
+            return True
+        if y < x:
+            return False
+    return i < j
+
+
+@njit(cache=True)
+def _sort_run(pos, order, lo, hi, a, dim):
+    """Sort ``order[lo:hi]`` along axis ``a`` (insertion sort when short, else heapsort)."""
+    if hi - lo <= SMALL:
+        for i in range(lo + 1, hi):
+            q = order[i]
+            j = i
+            while j > lo and _less(pos, q, order[j - 1], a, dim):
+                order[j] = order[j - 1]
+                j -= 1
+            order[j] = q
+        return
+    m = hi - lo
+    for top in range(m // 2 - 1, -1, -1):
+        _sift(pos, order, lo, top, m, a, dim)
+    for end in range(m - 1, 0, -1):
+        q = order[lo]
+        order[lo] = order[lo + end]
+        order[lo + end] = q
+        _sift(pos, order, lo, 0, end, a, dim)
+
+
+@njit(cache=True)
+def _sift(pos, order, lo, root, end, a, dim):
+    while True:
+        child = 2 * root + 1
+        if child >= end:
+            return
+        if child + 1 < end and _less(pos, order[lo + child], order[lo + child + 1], a, dim):
+            child += 1
+        if not _less(pos, order[lo + root], order[lo + child], a, dim):
+            return
+        q = order[lo + root]
+        order[lo + root] = order[lo + child]
+        order[lo + child] = q
+        root = child
+
+
+@njit(cache=True)
+def _break_ties(pos, order, a, dim):
+    """Sort every run of equal coordinate ``a`` in ``order`` by the other keys."""
+    n = order.size
+    lo = 0
+    while lo < n:
+        x = pos[order[lo], a]
+        hi = lo + 1
+        while hi < n and pos[order[hi], a] == x:
+            hi += 1
+        if hi - lo > 1:
+            _sort_run(pos, order, lo, hi, a, dim)
+        lo = hi
+
+
+@njit(cache=True)
+def build_kd(pos, weights, orders):
+    """The tree of :func:`lifting.build_tree` as flat breadth-first node arrays.
+
+    Parameters
+    ----------
+    pos : ndarray of float64, shape (n, dim), C-contiguous
+    weights : ndarray of float64, shape (n,)
+    orders : ndarray of int64, shape (dim, n)
+        Row ``a``: the particles sorted by coordinate ``a`` (ties in any order); used as
+        scratch (overwritten).
+
+    Returns
+    -------
+    depth_off : int64 (depths + 1,)
+        Nodes of depth ``t`` are ``depth_off[t] .. depth_off[t+1] - 1``.
+    int_off : int64 (depths + 1,)
+        Splitting nodes of depth ``t`` are details ``int_off[t] .. int_off[t+1] - 1``.
+    leaf : bool (2n - 1,)
+        One-particle nodes.
+    leaf_particle : int64 (2n - 1,)
+        A leaf's particle (-1 for the other nodes).
+    w : float64 (2n - 1,)
+        Node weights.
+    w_a, w_b : float64 (n - 1,)
+        The children's weights of every splitting node (detail order).
+    detail_particle : int64 (n - 1,)
+        The representative of the child that does not represent the merged node.
+    root_rep : int
+        The root's representative (holds the scaling coefficient).
+    """
+    n, dim = pos.shape
+    n_nodes = 2 * n - 1
+    for a in range(dim):
+        _break_ties(pos, orders[a], a, dim)
+    out = np.empty_like(orders)
+    right = np.zeros(n, np.uint8)  # 1: the particle goes to the right child
+    start = np.empty(n_nodes, np.int64)
+    size = np.empty(n_nodes, np.int64)
+    kid = np.full(n_nodes, -1, np.int64)  # the first child of a splitting node
+    depth_off = np.zeros(66, np.int64)
+    start[0] = 0
+    size[0] = n
+    depth_off[1] = 1
+    t = 0
+    nxt = 1
+    while True:
+        for j in range(depth_off[t], depth_off[t + 1]):
+            m = size[j]
+            s = start[j]
+            if m < 2:
+                for a in range(dim):
+                    out[a, s] = orders[a, s]
+                continue
+            e = s + m - 1
+            axis = 0
+            best = pos[orders[0, e], 0] - pos[orders[0, s], 0]
+            for a in range(1, dim):
+                ext = pos[orders[a, e], a] - pos[orders[a, s], a]
+                if ext > best:
+                    best = ext
+                    axis = a
+            n_left = (m + 1) // 2
+            split = orders[axis]
+            for i in range(s, s + n_left):
+                right[split[i]] = 0
+            for i in range(s + n_left, s + m):
+                right[split[i]] = 1
+            for a in range(dim):
+                src = orders[a]
+                dst = out[a]
+                if a == axis:  # already split there
+                    dst[s : s + m] = src[s : s + m]
+                    continue
+                # a stable partition, branch-free: n_left particles go left
+                left_at = s
+                right_at = s + n_left
+                for i in range(s, s + m):
+                    q = src[i]
+                    r = np.int64(right[q])
+                    dst[left_at + r * (right_at - left_at)] = q
+                    left_at += 1 - r
+                    right_at += r
+            kid[j] = nxt
+            start[nxt] = s
+            size[nxt] = n_left
+            start[nxt + 1] = s + n_left
+            size[nxt + 1] = m - n_left
+            nxt += 2
+        if nxt == depth_off[t + 1]:
+            break
+        orders, out = out, orders
+        t += 1
+        depth_off[t + 1] = nxt
+    leaf_order = orders[0]
+    n_depth = t + 1
+    # nodes of depths 1 .. t are the children of the splitting nodes of depths 0 .. t-1
+    int_off = np.empty(n_depth + 1, np.int64)
+    for t in range(n_depth):
+        int_off[t] = (depth_off[t + 1] - 1) // 2
+    int_off[n_depth] = n - 1
+
+    leaf = np.empty(n_nodes, np.bool_)
+    leaf_particle = np.full(n_nodes, -1, np.int64)
+    w = np.empty(n_nodes)
+    c = np.empty((n_nodes, dim))
+    rep = np.empty(n_nodes, np.int64)
+    w_a = np.empty(n - 1)
+    w_b = np.empty(n - 1)
+    detail_particle = np.empty(n - 1, np.int64)
+    for j in range(n_nodes - 1, -1, -1):
+        ka = kid[j]
+        if ka < 0:
+            q = leaf_order[start[j]]
+            leaf[j] = True
+            leaf_particle[j] = q
+            w[j] = weights[q]
+            for k in range(dim):
+                c[j, k] = pos[q, k]
+            rep[j] = q
+            continue
+        kb = ka + 1
+        wa = w[ka]
+        wb = w[kb]
+        wi = wa + wb
+        for k in range(dim):
+            c[j, k] = (wa * c[ka, k] + wb * c[kb, k]) / wi
+        ra = rep[ka]
+        rb = rep[kb]
+        da = 0.0
+        db = 0.0
+        for k in range(dim):
+            ea = pos[ra, k] - c[j, k]
+            eb = pos[rb, k] - c[j, k]
+            da += ea * ea
+            db += eb * eb
+        i = (ka - 1) // 2
+        leaf[j] = False
+        w[j] = wi
+        w_a[i] = wa
+        w_b[i] = wb
+        if da <= db:
+            rep[j] = ra
+            detail_particle[i] = rb
+        else:
+            rep[j] = rb
+            detail_particle[i] = ra
+    return (
+        depth_off[: n_depth + 1].copy(),
+        int_off,
+        leaf,
+        leaf_particle,
+        w,
+        w_a,
+        w_b,
+        detail_particle,
+        rep[0],
+    )
