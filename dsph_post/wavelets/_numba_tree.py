@@ -106,35 +106,11 @@ def _break_ties(pos, order, a, dim):
 
 
 @njit(cache=True)
-def build_kd(pos, weights, orders):
-    """The tree of :func:`lifting.build_tree` as flat breadth-first node arrays.
+def _split(pos, orders):
+    """Top-down: the nodes of every depth (see the module docstring).
 
-    Parameters
-    ----------
-    pos : ndarray of float64, shape (n, dim), C-contiguous
-    weights : ndarray of float64, shape (n,)
-    orders : ndarray of int64, shape (dim, n)
-        Row ``a``: the particles sorted by coordinate ``a`` (ties in any order); used as
-        scratch (overwritten).
-
-    Returns
-    -------
-    depth_off : int64 (depths + 1,)
-        Nodes of depth ``t`` are ``depth_off[t] .. depth_off[t+1] - 1``.
-    int_off : int64 (depths + 1,)
-        Splitting nodes of depth ``t`` are details ``int_off[t] .. int_off[t+1] - 1``.
-    leaf : bool (2n - 1,)
-        One-particle nodes.
-    leaf_particle : int64 (2n - 1,)
-        A leaf's particle (-1 for the other nodes).
-    w : float64 (2n - 1,)
-        Node weights.
-    w_a, w_b : float64 (n - 1,)
-        The children's weights of every splitting node (detail order).
-    detail_particle : int64 (n - 1,)
-        The representative of the child that does not represent the merged node.
-    root_rep : int
-        The root's representative (holds the scaling coefficient).
+    Returns ``depth_off``, the nodes' ``start`` in the orders, the first child ``kid`` of a
+    splitting node (-1 for a leaf) and the particles in leaf order.
     """
     n, dim = pos.shape
     n_nodes = 2 * n - 1
@@ -168,6 +144,17 @@ def build_kd(pos, weights, orders):
                     best = ext
                     axis = a
             n_left = (m + 1) // 2
+            kid[j] = nxt
+            start[nxt] = s
+            size[nxt] = n_left
+            start[nxt + 1] = s + n_left
+            size[nxt + 1] = m - n_left
+            nxt += 2
+            if m == 2:  # two leaves (half the nodes of the last split): no partition
+                for a in range(dim):
+                    out[a, s] = orders[axis, s]
+                    out[a, e] = orders[axis, e]
+                continue
             split = orders[axis]
             for i in range(s, s + n_left):
                 right[split[i]] = 0
@@ -188,30 +175,25 @@ def build_kd(pos, weights, orders):
                     dst[left_at + r * (right_at - left_at)] = q
                     left_at += 1 - r
                     right_at += r
-            kid[j] = nxt
-            start[nxt] = s
-            size[nxt] = n_left
-            start[nxt + 1] = s + n_left
-            size[nxt + 1] = m - n_left
-            nxt += 2
         if nxt == depth_off[t + 1]:
             break
         orders, out = out, orders
         t += 1
         depth_off[t + 1] = nxt
-    leaf_order = orders[0]
-    n_depth = t + 1
-    # nodes of depths 1 .. t are the children of the splitting nodes of depths 0 .. t-1
-    int_off = np.empty(n_depth + 1, np.int64)
-    for t in range(n_depth):
-        int_off[t] = (depth_off[t + 1] - 1) // 2
-    int_off[n_depth] = n - 1
+    return depth_off[: t + 2].copy(), start, kid, orders[0].astype(np.int64)
 
+
+@njit(cache=True)
+def _merge(pos, weights, start, kid, leaf_order):
+    """Bottom-up: weights, centroids and representatives (see the module docstring)."""
+    n, dim = pos.shape
+    n_nodes = 2 * n - 1
     leaf = np.empty(n_nodes, np.bool_)
     leaf_particle = np.full(n_nodes, -1, np.int64)
     w = np.empty(n_nodes)
-    c = np.empty((n_nodes, dim))
+    c = np.empty((n_nodes, dim))  # centroids
     rep = np.empty(n_nodes, np.int64)
+    rep_pos = np.empty((n_nodes, dim))  # the representative's position (read in order)
     w_a = np.empty(n - 1)
     w_b = np.empty(n - 1)
     detail_particle = np.empty(n - 1, np.int64)
@@ -224,21 +206,20 @@ def build_kd(pos, weights, orders):
             w[j] = weights[q]
             for k in range(dim):
                 c[j, k] = pos[q, k]
+                rep_pos[j, k] = pos[q, k]
             rep[j] = q
             continue
         kb = ka + 1
         wa = w[ka]
         wb = w[kb]
         wi = wa + wb
-        for k in range(dim):
-            c[j, k] = (wa * c[ka, k] + wb * c[kb, k]) / wi
-        ra = rep[ka]
-        rb = rep[kb]
         da = 0.0
         db = 0.0
         for k in range(dim):
-            ea = pos[ra, k] - c[j, k]
-            eb = pos[rb, k] - c[j, k]
+            ck = (wa * c[ka, k] + wb * c[kb, k]) / wi
+            c[j, k] = ck
+            ea = rep_pos[ka, k] - ck
+            eb = rep_pos[kb, k] - ck
             da += ea * ea
             db += eb * eb
         i = (ka - 1) // 2
@@ -246,20 +227,55 @@ def build_kd(pos, weights, orders):
         w[j] = wi
         w_a[i] = wa
         w_b[i] = wb
-        if da <= db:
-            rep[j] = ra
-            detail_particle[i] = rb
-        else:
-            rep[j] = rb
-            detail_particle[i] = ra
-    return (
-        depth_off[: n_depth + 1].copy(),
-        int_off,
-        leaf,
-        leaf_particle,
-        w,
-        w_a,
-        w_b,
-        detail_particle,
-        rep[0],
+        keep = ka if da <= db else kb
+        rep[j] = rep[keep]
+        detail_particle[i] = rep[ka + kb - keep]
+        for k in range(dim):
+            rep_pos[j, k] = rep_pos[keep, k]
+    return leaf, leaf_particle, w, w_a, w_b, detail_particle, rep[0]
+
+
+@njit(cache=True)
+def build_kd(pos, weights, orders):
+    """The tree of :func:`lifting.build_tree` as flat breadth-first node arrays.
+
+    Parameters
+    ----------
+    pos : ndarray of float64, shape (n, dim), C-contiguous
+    weights : ndarray of float64, shape (n,)
+    orders : ndarray of int32 or int64, shape (dim, n)
+        Row ``a``: the particles sorted by coordinate ``a`` (ties in any order); used as
+        scratch (overwritten).
+
+    Returns
+    -------
+    depth_off : int64 (depths + 1,)
+        Nodes of depth ``t`` are ``depth_off[t] .. depth_off[t+1] - 1``.
+    int_off : int64 (depths + 1,)
+        Splitting nodes of depth ``t`` are details ``int_off[t] .. int_off[t+1] - 1``.
+    leaf : bool (2n - 1,)
+        One-particle nodes.
+    leaf_particle : int64 (2n - 1,)
+        A leaf's particle (-1 for the other nodes).
+    w : float64 (2n - 1,)
+        Node weights.
+    w_a, w_b : float64 (n - 1,)
+        The children's weights of every splitting node (detail order).
+    detail_particle : int64 (n - 1,)
+        The representative of the child that does not represent the merged node.
+    root_rep : int
+        The root's representative (holds the scaling coefficient).
+    """
+    n = pos.shape[0]
+    depth_off, start, kid, leaf_order = _split(pos, orders)
+    n_depth = depth_off.size - 1
+    # nodes of depths 1 .. t are the children of the splitting nodes of depths 0 .. t-1
+    int_off = np.empty(n_depth + 1, np.int64)
+    for t in range(n_depth):
+        int_off[t] = (depth_off[t + 1] - 1) // 2
+    int_off[n_depth] = n - 1
+
+    leaf, leaf_particle, w, w_a, w_b, detail_particle, root_rep = _merge(
+        pos, weights, start, kid, leaf_order
     )
+    return depth_off, int_off, leaf, leaf_particle, w, w_a, w_b, detail_particle, root_rep
