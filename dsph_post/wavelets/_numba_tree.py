@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-#: Ranges of at most this many particles are finished by insertion sort.
+#: Runs of equal coordinates up to this long are sorted by insertion, longer ones by heapsort.
 SMALL = 16
 
 

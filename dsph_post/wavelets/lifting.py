@@ -153,11 +153,15 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
 
     Notes
     -----
-    :func:`dsph_post.wavelets._numba_tree.build_kd`: top-down, a quickselect per node of
-    its ``ceil(m/2)`` first particles along its widest axis (``O(n)`` expected per depth,
-    no sort); bottom-up, the weights, centroids and representatives with the arithmetic of
+    :func:`dsph_post.wavelets._numba_tree.build_kd`, compiled: numpy's ``argsort`` per
+    axis (its ties ordered by the other coordinates and the index), then top-down one pass
+    per depth that splits every node along its widest axis and partitions the other axis
+    orders stably (``O(n)`` per depth, no sort), and bottom-up one pass over the nodes for
+    the weights, centroids and representatives, with the arithmetic of
     :func:`build_tree_reference`, whose tree it is bit for bit. Here the flat node arrays
-    are cut into the per-depth tables of :class:`HaarTree`.
+    are cut into the per-depth tables of :class:`HaarTree`. Scene 6 (82,708 particles):
+    0.157-0.208 s for the numpy build it replaced, 0.032 s (``python -m benchmarks
+    coherent``, the same load, about 4.5).
     """
     from ..sph._compiled import call
     from ._numba_tree import build_kd
