@@ -159,9 +159,10 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
     orders stably (``O(n)`` per depth, no sort), and bottom-up one pass over the nodes for
     the weights, centroids and representatives, with the arithmetic of
     :func:`build_tree_reference`, whose tree it is bit for bit. Here the flat node arrays
-    are cut into the per-depth tables of :class:`HaarTree`. Scene 6 (82,708 particles):
-    0.157-0.208 s for the numpy build it replaced, 0.032 s (``python -m benchmarks
-    coherent``, the same load, about 4.5).
+    are cut into the per-depth tables of :class:`HaarTree`. Scene 6 (82,708 particles,
+    ``python -m benchmarks coherent`` run alternately at load 4-6): 0.032-0.100 s against
+    0.157-0.299 s for the numpy build (one lexsort per axis, then numpy passes per depth)
+    that it replaced.
     """
     from ..sph._compiled import call
     from ._numba_tree import build_kd
