@@ -160,9 +160,9 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
     the weights, centroids and representatives, with the arithmetic of
     :func:`build_tree_reference`, whose tree it is bit for bit. Here the flat node arrays
     are cut into the per-depth tables of :class:`HaarTree`. Scene 6 (82,708 particles,
-    ``python -m benchmarks coherent`` run alternately at load 4-6): 0.032-0.100 s against
-    0.157-0.299 s for the numpy build (one lexsort per axis, then numpy passes per depth)
-    that it replaced.
+    ``python -m benchmarks coherent``, the two run alternately): 0.013 s against 0.187 s
+    for the numpy build it replaced (one lexsort per axis, then numpy passes per depth) at
+    load 2-3; 0.032-0.100 s against 0.157-0.299 s at load 4-6.
     """
     from ..sph._compiled import call
     from ._numba_tree import build_kd
