@@ -51,3 +51,23 @@ def test_real_part_sequences_by_hand(allvars):
         np.testing.assert_allclose(s[nb.offsets[c] : nb.offsets[c + 1]], expect, rtol=1e-14)
     # hydrostatic pressure near 1e4 Pa, mass 0.4, rho 1000: s of order 1e-2
     assert 1e-4 < np.median(np.abs(s)) < 1.0
+
+
+@pytest.mark.realdata
+def test_compiled_sequences_equal_numpy_bit_for_bit(allvars):
+    """The compiled pass evaluates eqn 3 as the numpy reference does: the same bits, on
+    the real periodic part and on an empty list (a particle with no neighbour)."""
+    part = read_vtk(allvars / "vtkAll_0050.vtk")
+    fluid = np.nonzero(part["Type"] == 3)[0]
+    nb = find_neighbours(
+        part["pos"], 2 * H_2D, fluid, dim=2, periodic=((PERIOD_2D, 0, 0),), idp=part["Idp"]
+    )
+    fields = [part[k].astype(float) for k in ("Mass", "Press", "Rhop")]
+    fast = sequences(nb, *fields)
+    ref = sequences(nb, *fields, backend="numpy")
+    np.testing.assert_array_equal(fast.view(np.int64), ref.view(np.int64))
+    lone = find_neighbours(np.array([[0.0, 0, 0], [5.0, 0, 0]]), 0.3, centres=[0, 1], dim=2)
+    ones = np.ones(2)
+    assert sequences(lone, ones, ones, ones).size == 0
+    with pytest.raises(SettingsError):
+        sequences(lone, ones, ones, ones, backend="numba")

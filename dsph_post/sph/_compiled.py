@@ -8,6 +8,18 @@ it; the CLI would then exit 1 with a traceback instead of saving the finished pa
 
 from __future__ import annotations
 
+from functools import cache
+
+
+@cache
+def has_numba() -> bool:
+    """Whether numba imports: the compiled kernels' backends fall back to numpy without it."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return False
+    return True
+
 
 def call(fn, *args):
     """``fn(*args)``, re-raising a signal's exception that numba wrapped in SystemError."""

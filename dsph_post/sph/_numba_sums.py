@@ -167,3 +167,22 @@ def momentum_sum(
         out[k, 1] = sy if dim == 3 else 0.0
         out[k, 2] = sz
     return out
+
+
+@njit(cache=True)
+def sequence_values(offsets, indices, centres, mass, press, rho):
+    """Paper eqn 3 over the lists: ``m_j (p_j + p_i) / (rho_j rho_i)``, one value an entry.
+
+    The expression of :func:`dsph_post.sph.sequences.sequences`'s numpy reference, in the
+    same order, so the same bits; one pass instead of numpy's row-index repeat and five
+    gathers of the entries.
+    """
+    out = np.empty(indices.shape[0])
+    for c in range(offsets.shape[0] - 1):
+        i = np.uint64(centres[c])
+        pi = press[i]
+        ri = rho[i]
+        for e in range(np.uint64(offsets[c]), np.uint64(offsets[c + 1])):
+            j = np.uint64(indices[e])
+            out[e] = mass[j] * (press[j] + pi) / (rho[j] * ri)
+    return out

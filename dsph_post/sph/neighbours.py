@@ -565,17 +565,11 @@ BACKENDS = {
 }
 
 
-def _has_numba() -> bool:
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return False
-    return True
-
-
 def backend_name(backend: str) -> str:
     """The backend ``backend`` stands for: ``fast`` is ``numba`` when installed, else ``kdtree``."""
-    return ("numba" if _has_numba() else "kdtree") if backend == "fast" else backend
+    from ._compiled import has_numba
+
+    return ("numba" if has_numba() else "kdtree") if backend == "fast" else backend
 
 
 def count_neighbours(

@@ -95,13 +95,9 @@ def _choose_backend(backend: str) -> None:
 
 def _compiled(backend: str) -> bool:
     """Whether the compiled sums are used: backend ``fast`` and numba importable."""
-    if backend != "fast":
-        return False
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return False
-    return True
+    from ._compiled import has_numba
+
+    return backend == "fast" and has_numba()
 
 
 def _check_lists(neigh: Neighbours) -> np.ndarray:

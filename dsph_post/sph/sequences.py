@@ -14,13 +14,18 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import SettingsError
+from . import _compiled
 from .neighbours import Neighbours
 
 __all__ = ["sequences", "padded"]
 
 
 def sequences(
-    neigh: Neighbours, mass: np.ndarray, press: np.ndarray, rho: np.ndarray
+    neigh: Neighbours,
+    mass: np.ndarray,
+    press: np.ndarray,
+    rho: np.ndarray,
+    backend: str = "fast",
 ) -> np.ndarray:
     """Sequence values ``s_ij = m_j (p_j + p_i) / (rho_j rho_i)`` (paper eqn 3).
 
@@ -30,6 +35,10 @@ def sequences(
         Sorted neighbour lists of the centre particles.
     mass, press, rho : ndarray, shape (N,)
         Mass [kg], pressure [Pa] and density [kg/m^3] of every particle of the frame.
+    backend : {"fast", "numpy"}
+        ``fast``: one compiled pass over the lists (``_numba_sums.sequence_values``) when
+        numba is installed; ``numpy``: gathers of the entries, the reference. The same
+        expression in the same order: the same bits (``tests/test_sequences.py``).
 
     Returns
     -------
@@ -41,6 +50,20 @@ def sequences(
     rho = np.asarray(rho, dtype=np.float64)
     if not (mass.shape == press.shape == rho.shape) or mass.ndim != 1:
         raise SettingsError("mass, press and rho need one value a particle each")
+    if backend not in ("fast", "numpy"):
+        raise SettingsError(f"sequences backend must be 'fast' or 'numpy', got {backend!r}")
+    if backend == "fast" and _compiled.has_numba():
+        from . import _numba_sums
+
+        return _compiled.call(
+            _numba_sums.sequence_values,
+            np.ascontiguousarray(neigh.offsets, dtype=np.int64),
+            np.ascontiguousarray(neigh.indices, dtype=np.int64),
+            np.ascontiguousarray(neigh.centres, dtype=np.int64),
+            mass,
+            press,
+            rho,
+        )
     i = np.repeat(neigh.centres, neigh.counts)
     j = neigh.indices
     return mass[j] * (press[j] + press[i]) / (rho[j] * rho[i])

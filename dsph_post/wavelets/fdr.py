@@ -526,14 +526,6 @@ def _quantile_table(lengths: np.ndarray, q: float, kind: str, inside: bool, flen
     return z_flat, z_start, z_low
 
 
-def _has_numba() -> bool:
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return False
-    return True
-
-
 def _use_threads() -> bool:
     """Whether :func:`detect` splits the sequences over numba's threads.
 
@@ -563,8 +555,10 @@ def detect(
     :func:`detect_numpy` for the rest; both give the same result bit for bit. Same
     parameters, returns and errors as :func:`detect_numpy`.
     """
+    from ..sph._compiled import has_numba
+
     values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
-    if sigma in COMPILED_SIGMA and fdr_quantile in COMPILED_QUANTILE and _has_numba():
+    if sigma in COMPILED_SIGMA and fdr_quantile in COMPILED_QUANTILE and has_numba():
         return _detect_compiled(values, offsets, q, fdr_quantile, coefficients, None)
     return _detect_numpy(values, offsets, q, sigma, fdr_quantile, coefficients)
 
