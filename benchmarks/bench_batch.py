@@ -8,8 +8,10 @@ the same process, alternating (1, 2, 1, 2, ...) so both see the same machine loa
 part's median seconds in the stages (a worker slowed by the other shows here), the
 start-up of each process (its first part's seconds minus the median part, mostly loading
 the compiled kernels from numba's cache), the main process's tail after the last part
-(series, summary, tracks: serial whatever the job count) and the peak RSS of each process
-that computed parts (``RunResult.peak_rss_mib``, from the workers' own ``ru_maxrss``).
+(series, summary, tracks: serial whatever the job count), the peak RSS of each process
+that computed parts (``RunResult.peak_rss_mib``, from the workers' own ``ru_maxrss``) and
+how many ``.vtp`` files were written a second time for their track arrays (by a pool task,
+``tracks.TrackOrder``; by the main process, ``tracks.rebuild_tracks``).
 Then the ratio of the medians and the load average, and, with dask installed, one batch on
 ``--scheduler local`` (two worker processes).
 
@@ -31,10 +33,12 @@ import time
 from pathlib import Path
 
 import dsph_post
+from dsph_post.io import vtp
 from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_sloshing
+from dsph_post.tracks import TrackOrder
 
 PARTS = 8
 REPEATS = 3
@@ -57,16 +61,37 @@ def idle_estimate(run: dict, jobs: int) -> float:
 
 
 def batch(run: Path, out: Path, jobs: int, scheduler: str = "") -> dict:
-    """One batch; its wall time, per-part times, start-up, tail and peak RSS."""
+    """One batch; its wall time, per-part times, start-up, tail, peak RSS, .vtp rewrites."""
     settings = Settings()
     settings.run.jobs = jobs
     settings.run.scheduler = scheduler
     last = [0.0]
+    # the .vtp files that got their track arrays in a second write: by a pool task once
+    # the parts before them were done, or by rebuild_tracks in this process at the end
+    later: list[int] = []
+    rebuilt: list[Path] = []
+    collected, read = TrackOrder.collected, vtp.read_vtp
+
+    def counted(order: TrackOrder) -> list:
+        jobs = collected(order)
+        later.extend(n for n, _, _ in jobs)
+        return jobs
+
+    TrackOrder.collected = counted
+    # (a .vtp is read back only to be rewritten; a forked worker's reads go to its own copy)
+    vtp.read_vtp = lambda path: rebuilt.append(path) or read(path)
     cpu = cpu_seconds()
     start = time.perf_counter()
-    result = run_pipeline(
-        run, out, settings, force=True, on_part=lambda o: last.__setitem__(0, time.perf_counter())
-    )
+    try:
+        result = run_pipeline(
+            run,
+            out,
+            settings,
+            force=True,
+            on_part=lambda o: last.__setitem__(0, time.perf_counter()),
+        )
+    finally:
+        TrackOrder.collected, vtp.read_vtp = collected, read
     end = time.perf_counter()
     main_cpu, workers_cpu = (b - a for a, b in zip(cpu, cpu_seconds(), strict=True))
     assert result.counts()["done"] == PARTS, result.counts()
@@ -89,6 +114,8 @@ def batch(run: Path, out: Path, jobs: int, scheduler: str = "") -> dict:
         "main_cpu": main_cpu,
         "workers_cpu": workers_cpu,
         "n": rows[0]["n_particles"],
+        "later": len(later),
+        "rebuilt": len(rebuilt),
     }
 
 
@@ -99,12 +126,15 @@ def report(jobs: int, runs: list[dict]) -> float:
     startup = statistics.median(t for r in runs for t in r["startup"])
     cpu = statistics.median(r["main_cpu"] + r["workers_cpu"] for r in runs)
     rss = ", ".join(f"{m:.0f}" for m in runs[-1]["rss"])
+    later = "/".join(str(r["later"]) for r in runs)
+    rebuilt = "/".join(str(r["rebuilt"]) for r in runs)
     walls = ", ".join(f"{r['wall']:.1f}" for r in runs)
     print(
         f"jobs={jobs}: {PARTS} parts of {runs[0]['n']} particles, wall median {wall:.2f} s "
         f"(of {walls}); a part {part:.2f} s in the "
         f"stages; start-up per process {startup:.2f} s; main-process tail {tail:.2f} s; "
-        f"peak RSS per process {rss} MiB; CPU {cpu:.2f} s"
+        f"peak RSS per process {rss} MiB; CPU {cpu:.2f} s; .vtp given its track arrays "
+        f"by a pool task {later}, rewritten by the main process {rebuilt} (of {PARTS})"
     )
     return wall
 

@@ -29,7 +29,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,8 +56,10 @@ from .timeline import RunTimeline
 from .tracks import (
     SIDECAR_KEY,
     TRACKS,
+    PublishedPrefix,
+    TrackOrder,
     TrackPrefix,
-    prefix_before,
+    add_track_arrays,
     rebuild_tracks,
     sidecar_arrays,
     track_digest_of,
@@ -242,37 +244,21 @@ def _write_part_outputs(
     ctx: PartContext,
     entry: PartEntry,
     settings: Settings,
-    track_prefix: TrackPrefix | None = None,
+    track_prefix: TrackPrefix | PublishedPrefix | None = None,
 ) -> tuple[dict[str, str], str | None]:
     """Write one part's files; ``(outputs, digest of the track arrays its .vtp holds)``.
 
-    ``track_prefix``: the sums over the folder's parts before this one (a serial batch),
-    so the ``.vtp`` gets its track arrays now (:class:`~dsph_post.tracks.TrackPrefix`).
+    ``track_prefix``: the sums over the folder's parts before this one
+    (:class:`~dsph_post.tracks.TrackOrder`), so the ``.vtp`` gets its track arrays now; a
+    :class:`~dsph_post.tracks.PublishedPrefix` may have none yet (the ``.vtp`` is then
+    written without them). The ``.vtp`` is written last, to give the parts before this one
+    the most time to finish.
     """
     frame = ctx.frame
     written: dict[str, str] = {}
     stem = f"{case}_{entry.number:04d}"
     # particles followed across parts (dsph_post/tracks.py): this part's sidecar
     sidecar = sidecar_arrays(frame.idp, ctx.arrays)
-    track_digest = None
-    if settings.output.vtp:
-        rel = f"vtp/{stem}.vtp"
-        arrays = frame.arrays()
-        for name, values in ctx.arrays.items():
-            if name in arrays:
-                # a stage recomputes an input array (Vor from PartVTK): keep both
-                arrays[f"{name}_input"] = arrays.pop(name)
-            arrays[name] = values
-        if track_prefix is not None and sidecar is not None:
-            track = track_prefix.values(sidecar)
-            arrays.update(track)
-            track_digest = track_digest_of(track)
-        fields = {
-            "TimeValue": np.array([frame.time], dtype=np.float64),
-            "PartNumber": np.array([entry.number], dtype=np.int32),
-        }
-        write_vtp(out_dir / rel, frame.pos, arrays, fields, compressor=settings.output.compressor)
-        written["vtp"] = rel
     if sidecar is not None:
         rel = f"parts/{stem}_track.npz"
         write_sidecar(out_dir / rel, sidecar)
@@ -282,6 +268,27 @@ def _write_part_outputs(
             rel = f"parts/{stem}_{name}.csv"
             write_csv_atomic(out_dir / rel, table)
             written[name] = rel
+    track_digest = None
+    if settings.output.vtp:
+        rel = f"vtp/{stem}.vtp"
+        arrays = frame.arrays()
+        for name, values in ctx.arrays.items():
+            if name in arrays:
+                # a stage recomputes an input array (Vor from PartVTK): keep both
+                arrays[f"{name}_input"] = arrays.pop(name)
+            arrays[name] = values
+        track = None
+        if track_prefix is not None and sidecar is not None:
+            track = track_prefix.values(sidecar)
+        if track is not None:
+            arrays.update(track)
+            track_digest = track_digest_of(track)
+        fields = {
+            "TimeValue": np.array([frame.time], dtype=np.float64),
+            "PartNumber": np.array([entry.number], dtype=np.int32),
+        }
+        write_vtp(out_dir / rel, frame.pos, arrays, fields, compressor=settings.output.compressor)
+        written["vtp"] = rel
     return written, track_digest
 
 
@@ -292,11 +299,11 @@ def compute_part(
     settings: Settings,
     stages: list[Stage],
     out_dir: Path,
-    track_prefix: TrackPrefix | None = None,
+    track_prefix: TrackPrefix | PublishedPrefix | None = None,
 ) -> dict[str, Any]:
     """Process one part and write its outputs; returns its manifest record.
 
-    ``track_prefix``: see :func:`_write_part_outputs` (serial batches only).
+    ``track_prefix``: see :func:`_write_part_outputs` (from :meth:`TrackOrder.before`).
 
     A part that cannot be read gives a ``failed`` record with the message. Runs in a worker
     process when ``run.jobs > 1`` or on a dask worker (``run.scheduler``), so it touches
@@ -563,7 +570,7 @@ def _worker_sigterm(signum, frame) -> None:
 
 
 def _worker_init(parent: int) -> None:
-    """Worker initialiser: Ctrl-C is the main process's; die with it.
+    """Worker initialiser: Ctrl-C is the main process's; die with it; one numba thread.
 
     ``parent`` is the main process's PID (0: the parent this worker has at start).
 
@@ -584,15 +591,16 @@ def _worker_init(parent: int) -> None:
             pass
     if os.getppid() != _WORKER["parent"]:  # the parent died before prctl
         _worker_sigterm(signal.SIGTERM, None)
+    _single_threaded()
 
 
-def _compute_in_worker(*args) -> dict[str, Any]:
-    """:func:`compute_part` in a worker, which exits if the main process has died."""
+def _in_worker(fn: Callable, *args) -> Any:
+    """``fn(*args)`` (:func:`compute_part`, ...) in a worker; it exits if the main process died."""
     if os.getppid() != _WORKER["parent"]:  # where no PR_SET_PDEATHSIG exists
         os._exit(128 + signal.SIGTERM)
     _WORKER["busy"] = True
     try:
-        return compute_part(*args)
+        return fn(*args)
     except _ParentGone:
         os._exit(128 + signal.SIGTERM)
     finally:
@@ -780,15 +788,16 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
             else:
                 todo.append((entry, inputs))
         jobs = max(1, min(settings.run.jobs, len(todo)))
+        # each .vtp gets its track arrays as soon as the parts before it are done
+        tracks = TrackOrder(out_dir, records, [e.number for e, _ in todo], settings.output.vtp)
         if jobs == 1 and not settings.run.scheduler:
-            prefix: TrackPrefix | None = TrackPrefix()
-            added: list[int] = []
             for entry, inputs in todo:
-                if prefix is not None:
-                    prefix = prefix_before(prefix, added, out_dir, records, entry.number)
+                prefix = tracks.before(entry.number)
                 done_with(compute_part(run, entry, inputs, settings, stages, out_dir, prefix))
+                for n, path, values in tracks.collected():  # none: known before each part
+                    tracks.finished(n, add_track_arrays(path, values, settings.output.compressor))
         elif todo:
-            _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with)
+            _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with, tracks)
     except KeyboardInterrupt:
         interrupted = "SIGINT"
     except Terminated:
@@ -803,7 +812,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
                 status = "failed" if r.get("status") == "failed" else "done"
                 outcomes.append(PartOutcome(n, status, r.get("error", ""), r.get("summary", {})))
         # Whatever happened, the folder's series and summary describe what it holds.
-        _sweep(out_dir, records)
+        _sweep(out_dir, records)  # with any sums published for a part that never read them
         save_manifest()
         pvd, summary = _write_series(out_dir, run.case_name, records, settings)
         # tracks.csv and the .vtp track arrays from every part the folder holds
@@ -825,29 +834,55 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     return result
 
 
-def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with) -> None:
+def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with, tracks) -> None:
     """Compute ``todo`` on the batch's executor; on an interrupt keep what finished.
 
     The executor (:func:`_part_executor`) is ``jobs`` worker processes, or a dask cluster
     when ``settings.run.scheduler`` is set; the workers write each part's own files and
-    return its record, which ``done_with`` adds to the manifest in this process. On an
-    interrupt (or a worker's error) no new part starts, the parts already running finish
-    and are kept, then the error goes on.
+    return its record, which ``done_with`` adds to the manifest in this process. Parts are
+    submitted in part order, ``jobs`` at a time, so a task that adds a finished part's
+    track arrays (``tracks``: :class:`~dsph_post.tracks.TrackOrder`; the part finished
+    before the parts ahead of it) runs next, beside the other parts, not after them all.
+    On an interrupt (or a worker's error) no new part starts, the parts already running
+    finish and are kept, then the error goes on.
     """
+    compressor = settings.output.compressor
     with _part_executor(settings.run.scheduler, jobs) as (executor, task, stop):
-        futures = [
-            executor.submit(task, run, entry, inputs, settings, stages, out_dir)
-            for entry, inputs in todo
-        ]
+        queue = list(reversed(todo))
+        parts: dict[Future, int] = {}
+        finishing: dict[Future, int] = {}
+
+        def submit_parts() -> None:
+            while queue and len(parts) < jobs:
+                entry, inputs = queue.pop()
+                prefix = tracks.before(entry.number)
+                args = (run, entry, inputs, settings, stages, out_dir, prefix)
+                parts[executor.submit(task, compute_part, *args)] = entry.number
+
         try:
-            for future in as_completed(futures):
-                _collect(future, done_with)
+            submit_parts()
+            while parts or finishing:
+                ready, _ = wait([*parts, *finishing], return_when=FIRST_COMPLETED)
+                for future in ready:
+                    if future in finishing:
+                        tracks.finished(finishing.pop(future), future.result())
+                for future in sorted((f for f in ready if f in parts), key=parts.get):
+                    _collect(future, done_with)
+                    del parts[future]
+                for n, path, values in tracks.collected():
+                    future = executor.submit(task, add_track_arrays, path, values, compressor)
+                    finishing[future] = n
+                submit_parts()
         except BaseException:
+            futures = [*parts, *finishing]
             stop(futures)
             wait(futures)  # parts already running finish and are kept
             for future in futures:
                 if future.done() and not future.cancelled() and future.exception() is None:
-                    _collect(future, done_with)  # done_with skips one collected already
+                    if future in finishing:
+                        tracks.finished(finishing[future], future.result())
+                    else:
+                        _collect(future, done_with)  # done_with skips one collected already
             raise
 
 
@@ -877,11 +912,14 @@ def _part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
     """The executor the parts of a batch run on: ``(executor, task, stop)``.
 
     ``executor`` is a :class:`concurrent.futures.Executor`; each part is
-    ``executor.submit(task, run, entry, inputs, settings, stages, out_dir)``, whose result
-    is the part's record (:func:`compute_part`) or None for a part not begun; ``stop(futures)``
-    on an interrupt lets no further part begin (running ones finish). Leaving the context
-    shuts the executor down: the pool's processes end, a dask client is closed, and a
-    ``local`` cluster with it.
+    ``executor.submit(task, compute_part, run, entry, inputs, settings, stages, out_dir,
+    prefix)``, whose result is the part's record or None for a part not begun (any
+    function of the workers' share goes the same way: ``add_track_arrays``);
+    ``stop(futures)`` on an interrupt lets no further task begin (running ones finish).
+    The tasks run numba's kernels on one thread each (:func:`_single_threaded`; on any
+    dask cluster too): the parts are the parallelism, and N workers of a thread per core
+    each would oversubscribe the cores. Leaving the context shuts the executor down: the
+    pool's processes end, a dask client is closed, and a ``local`` cluster with it.
 
     Parameters
     ----------
@@ -909,7 +947,7 @@ def _part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
             future.cancel()  # only those not yet running are cancelled
 
     try:
-        yield pool, _compute_in_worker, stop
+        yield pool, _in_worker, stop
     finally:
         pool.shutdown(wait=True)
 
@@ -949,7 +987,7 @@ def _dask_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
     # Set on an interrupt: a part that has not begun returns None at once, a running one
     # finishes (a running dask task cannot be cancelled: it would write on unseen).
     stopped = distributed.Event(f"dsph-post-stop-{uuid.uuid4().hex}", client=client)
-    task = functools.partial(_compute_on_cluster, stopped.name)
+    task = functools.partial(_on_cluster, stopped.name)
     try:
         yield client.get_executor(pure=False), task, lambda futures: stopped.set()
     except distributed.KilledWorker as exc:  # a part whose workers died (memory?) 3 times
@@ -997,13 +1035,29 @@ def _local_worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _compute_on_cluster(stopped: str, *args) -> dict[str, Any] | None:
-    """:func:`compute_part` on a dask worker, unless the batch stopped before it began."""
+def _single_threaded() -> None:
+    """Numba's kernels on one thread in the calling thread (they then take their serial path).
+
+    A worker computes one part of several at once; numba's default, a thread per core in
+    every worker, would run N x cores threads on the cores. numba is imported here (a
+    forked worker has it from its parent already; a spawned one would with its first part).
+    numba's count is per thread: a ``--jobs`` worker runs its tasks in the thread of its
+    initialiser (:func:`_worker_init`), a dask worker in a pool thread, so each dask task
+    sets it (:func:`_on_cluster`; about a microsecond once numba's threads are started).
+    """
+    import numba
+
+    numba.set_num_threads(1)
+
+
+def _on_cluster(stopped: str, fn: Callable, *args) -> Any:
+    """``fn(*args)`` (:func:`compute_part`, ...) on a dask worker; None: the batch had stopped."""
     from distributed import Event
 
     if Event(stopped).is_set():
         return None
-    return compute_part(*args)
+    _single_threaded()  # here, not in _local_worker_init: numba's count is per thread
+    return fn(*args)
 
 
 def _write_series(

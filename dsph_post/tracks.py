@@ -21,6 +21,7 @@ parts is a cumulative-sum scan down that matrix (:func:`longest_runs`, with the 
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import zipfile
 from pathlib import Path
@@ -203,8 +204,13 @@ def track_digest_of(values: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def _add_to_vtp(path: Path, values: dict[str, np.ndarray], compressor: str) -> None:
-    """Rewrite one ``.vtp`` with ``values`` added or replaced (the rest as it was)."""
+def add_track_arrays(path: Path, values: dict[str, np.ndarray], compressor: str) -> str:
+    """Rewrite one ``.vtp`` with ``values`` added or replaced (the rest as it was).
+
+    Returns the digest of ``values`` (:func:`track_digest_of`), what the file now holds.
+    Runs in the main process (:func:`rebuild_tracks`) or as a pool task
+    (:meth:`TrackOrder.collected`).
+    """
     from .io.vtp import read_vtp, write_vtp
 
     points, arrays, fields = read_vtp(path)
@@ -212,6 +218,7 @@ def _add_to_vtp(path: Path, values: dict[str, np.ndarray], compressor: str) -> N
         arrays.pop(name, None)
     arrays.update(values)
     write_vtp(path, points, arrays, fields, compressor=compressor)
+    return track_digest_of(values)
 
 
 class TrackPrefix:
@@ -245,6 +252,25 @@ class TrackPrefix:
         if self.delta is not None and "delta" in sidecar:
             out["movement_cumulative"] = self._at(self.delta, idp) + sidecar["delta"]
         return out
+
+    def save(self, path: Path) -> None:
+        """Write the sums atomically, a stored ``.npz`` (a worker reads it: PublishedPrefix)."""
+        from .synth.rundir import write_npz
+
+        arrays = {"idps": self.idps, "disc": self.disc}
+        if self.delta is not None:
+            arrays["delta"] = self.delta
+        with atomic_path(path) as tmp:
+            write_npz(tmp, arrays, compress=False)
+
+    @classmethod
+    def load(cls, path: Path) -> TrackPrefix:
+        """The sums :meth:`save` wrote (``OSError`` when there is no such file)."""
+        prefix = cls()
+        with np.load(path, allow_pickle=False) as data:
+            prefix.idps, prefix.disc = data["idps"], data["disc"]
+            prefix.delta = data["delta"] if "delta" in data.files else None
+        return prefix
 
     def add(self, sidecar: dict[str, np.ndarray]) -> None:
         """Take one more part (the next in part order) into the sums."""
@@ -282,6 +308,128 @@ def prefix_before(
             return None
         added.append(n)
     return prefix
+
+
+class PublishedPrefix:
+    """The :class:`TrackPrefix` of a part that the main process may publish while it runs.
+
+    With ``--jobs`` or a dask cluster a part is submitted before the parts ahead of it are
+    done, so its sums are not known then. The main process writes them to ``path`` as soon
+    as they are (:meth:`TrackOrder.collected`); the worker looks for them when it writes
+    the part's ``.vtp``, after the stages. Not there yet: the ``.vtp`` is written without
+    track arrays and a small task adds them once the sums are known.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def values(self, sidecar: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+        """:meth:`TrackPrefix.values` from the published sums; None while there are none."""
+        try:
+            prefix = TrackPrefix.load(self.path)
+        except FileNotFoundError:
+            return None
+        return prefix.values(sidecar)
+
+
+class TrackOrder:
+    """Each part's ``.vtp`` track arrays as early as the part order allows (one batch).
+
+    The sums over the parts before part ``k`` (:class:`TrackPrefix`) are known once every
+    part of the batch before ``k`` is done; the parts of the folder this batch does not
+    compute are done from the start. :meth:`before` gives the part's task what it writes
+    its track arrays from: the sums themselves when they are known at submission (every
+    part of a serial batch, the first of a parallel one), else a :class:`PublishedPrefix`
+    that :meth:`collected` fills in when they become known. A part that was written
+    without them (it finished first) gets a task that adds them (:func:`add_track_arrays`).
+    Whatever is left (an interrupt, an unreadable sidecar) is done by
+    :func:`rebuild_tracks`, which checks every part's digest; the values are the same
+    either way (the sums are the sequential additions of :func:`track_table`'s cumsum).
+    Published sums are removed once their part is collected; those of an interrupted batch
+    are files no record lists, which the batch's sweep removes (``pipeline._sweep``).
+
+    Parameters
+    ----------
+    out_dir : Path
+        The output folder.
+    records : dict
+        The batch's manifest records by part, updated by the caller as parts finish.
+    numbers : list of int
+        The parts this batch computes, in part order.
+    enabled : bool
+        False: no track arrays go to the ``.vtp`` files (``output.vtp`` off).
+    """
+
+    def __init__(
+        self, out_dir: Path, records: dict[int, dict], numbers: list[int], enabled: bool = True
+    ) -> None:
+        import uuid
+
+        self.out_dir, self.records, self.numbers = out_dir, records, list(numbers)
+        self.prefix: TrackPrefix | None = TrackPrefix() if enabled else None
+        self.added: list[int] = []
+        self.next = 0  # self.numbers[:self.next]: collected and given their track arrays
+        self.waiting: dict[int, Path] = {}  # parts handed a PublishedPrefix, by number
+        self.published: set[int] = set()
+        self._token = uuid.uuid4().hex[:12]  # no file of another batch is read as this one's
+
+    def before(self, number: int) -> TrackPrefix | PublishedPrefix | None:
+        """What part ``number``'s task writes its track arrays from (None: nothing)."""
+        if self.prefix is None:
+            return None
+        if self.next < len(self.numbers) and self.numbers[self.next] == number:
+            self.prefix = prefix_before(self.prefix, self.added, self.out_dir, self.records, number)
+            if self.prefix is not None:
+                return copy.copy(self.prefix)  # a snapshot: add() rebinds, never mutates
+            return None
+        path = self.out_dir / "parts" / f".prefix-{self._token}-{number:04d}.npz"
+        self.waiting[number] = path
+        return PublishedPrefix(path)
+
+    def collected(self) -> list[tuple[int, Path, dict[str, np.ndarray]]]:
+        """After a part's record went into ``records``: the track arrays now to be added.
+
+        Advances over the parts whose predecessors are all done: a part still running gets
+        its published sums, one written without track arrays is returned as ``(part,
+        .vtp path, values)`` for :func:`add_track_arrays` (then :meth:`finished`).
+        """
+        jobs = []
+        while self.prefix is not None and self.next < len(self.numbers):
+            n = self.numbers[self.next]
+            self.prefix = prefix_before(self.prefix, self.added, self.out_dir, self.records, n)
+            if self.prefix is None:
+                break
+            path = self.waiting.get(n)
+            if n not in self.records:  # running: it reads its sums when it writes the .vtp
+                if path is not None and n not in self.published:
+                    self.prefix.save(path)
+                    self.published.add(n)
+                break
+            if path is not None:
+                path.unlink(missing_ok=True)
+                del self.waiting[n]
+            record = self.records[n]
+            outputs = record.get("outputs") or {}
+            vtp = record.get("vtp")
+            if (
+                record.get("status") == "done"
+                and vtp
+                and SIDECAR_KEY in outputs
+                and "track_digest" not in record
+            ):
+                try:
+                    sidecar = read_sidecar(self.out_dir / outputs[SIDECAR_KEY])
+                except InputError:
+                    self.prefix = None  # rebuild_tracks reports it
+                    break
+                jobs.append((n, self.out_dir / vtp, self.prefix.values(sidecar)))
+            self.next += 1
+        return jobs
+
+    def finished(self, number: int, digest: str | None) -> None:
+        """The track arrays were added to part ``number``'s ``.vtp`` (None: not done)."""
+        if digest is not None:
+            self.records[number]["track_digest"] = digest
 
 
 def rebuild_tracks(
@@ -326,6 +474,6 @@ def rebuild_tracks(
         values = {name: mat[k, cols] for name, mat in cumulative.items()}
         digest = track_digest_of(values)
         if records[n].get("track_digest") != digest:
-            _add_to_vtp(out_dir / rel, values, compressor)
+            add_track_arrays(out_dir / rel, values, compressor)
             records[n]["track_digest"] = digest
     return path

@@ -102,6 +102,20 @@ def test_scheduler_local_from_the_cli(small_run: Path, tmp_path: Path):
     assert os.getpid() not in {p["worker"]["pid"] for p in manifest["parts"]}
 
 
+def test_local_cluster_workers_run_numba_on_one_thread():
+    """--scheduler local: like a --jobs worker, each runs its kernels on one thread."""
+    import numba
+
+    from dsph_post.pipeline import _part_executor
+
+    environ = dict(os.environ)
+    with _part_executor("local", 2) as (executor, task, _):
+        threads = [executor.submit(task, numba.get_num_threads) for _ in range(4)]
+        assert [f.result() for f in threads] == [1, 1, 1, 1]
+    assert dict(os.environ) == environ
+    assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
+
+
 def test_an_unreachable_scheduler_is_a_clear_error(small_run: Path, tmp_path: Path):
     import dask
 

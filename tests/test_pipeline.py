@@ -428,6 +428,21 @@ def test_two_jobs_give_the_same_outputs_as_one(small_run: Path, tmp_path: Path):
         load_settings(tmp_path / "bad.toml")
 
 
+def test_workers_run_numba_on_one_thread():
+    """--jobs N: each worker's kernels on one thread (the parts are the parallelism).
+
+    The main process, which computes the parts of a serial batch, keeps numba's default.
+    """
+    import numba
+
+    from dsph_post.pipeline import _part_executor
+
+    with _part_executor("", 2) as (executor, task, _):
+        threads = [executor.submit(task, numba.get_num_threads) for _ in range(4)]
+        assert [f.result() for f in threads] == [1, 1, 1, 1]
+    assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
+
+
 def test_a_3d_run_end_to_end(tmp_path: Path):
     """A small 3D box of fluid on a wall layer: bi4 + head + case XML, then the batch."""
     from dataclasses import replace

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -189,24 +191,132 @@ def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch
     from dsph_post import tracks
 
     calls = []
-    real = tracks._add_to_vtp
-    monkeypatch.setattr(tracks, "_add_to_vtp", lambda *a: calls.append(a[0]) or real(*a))
-    from dsph_post.settings import Settings
-
+    real = tracks.add_track_arrays
+    monkeypatch.setattr(tracks, "add_track_arrays", lambda *a: calls.append(a[0]) or real(*a))
     out = tmp_path / "out"
     run_pipeline(rundir, out)
     assert calls == []
     assert_tracks_match(out, list(range(PARTS)))
-    # bit for bit the arrays of a batch that adds them afterwards (two jobs: any order)
-    settings = Settings()
-    settings.run.jobs = 2
-    run_pipeline(rundir, tmp_path / "two", settings=settings)
-    assert len(calls) == PARTS
+    # bit for bit the arrays of a batch that adds them afterwards (rebuild_tracks)
     for part in range(PARTS):
         for name in tracks.TRACK_ARRAYS:
-            np.testing.assert_array_equal(
-                vtp_of(out, part)[name], vtp_of(tmp_path / "two", part)[name]
-            )
+            np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
     # a part recomputed before the parts after it: those are rewritten, as before
     run_pipeline(rundir, out, parts="1", force=True)
     assert_tracks_match(out, list(range(PARTS)))
+
+
+def test_track_order_gives_each_part_the_sums_of_the_parts_before_it(full, tmp_path):
+    """Parts collected out of order: published sums, add-later jobs, bit for bit the cumsum."""
+    import json
+    import shutil
+
+    from dsph_post.tracks import PublishedPrefix, TrackOrder, TrackPrefix, read_sidecar, track_table
+
+    out = tmp_path / "out"
+    shutil.copytree(full, out)
+    done = {p["part"]: p for p in json.loads((out / "manifest.json").read_text())["parts"]}
+    for record in done.values():
+        del record["track_digest"]  # as a worker that had no sums returns it
+    sidecars = [read_sidecar(out / done[n]["outputs"]["track"]) for n in range(PARTS)]
+    _, idps, cumulative = track_table(list(range(PARTS)), sidecars)
+
+    def want(n):
+        cols = np.searchsorted(idps, sidecars[n]["idp"])
+        return {name: mat[n, cols] for name, mat in cumulative.items()}
+
+    def check(values, n):
+        assert sorted(values) == sorted(want(n))
+        for name, array in values.items():  # the same bytes (zeros' signs included)
+            assert array.dtype == want(n)[name].dtype
+            np.testing.assert_array_equal(array.view(np.uint8), want(n)[name].view(np.uint8))
+
+    # part 0 is kept from an earlier batch; this one computes 1, 2 and 3
+    records = {0: done[0]}
+    order = TrackOrder(out, records, [1, 2, 3])
+    first = order.before(1)
+    assert isinstance(first, TrackPrefix)  # the parts before it are all done
+    check(first.values(sidecars[1]), 1)
+    later = {n: order.before(n) for n in (2, 3)}
+    assert all(isinstance(p, PublishedPrefix) for p in later.values())
+    assert later[2].values(sidecars[2]) is None  # nothing published yet
+    # part 3 finishes first, written without track arrays: nothing known yet
+    records[3] = done[3]
+    assert order.collected() == []
+    # part 1 comes back with its arrays: part 2, still running, gets its sums
+    records[1] = {**done[1], "track_digest": "from the worker"}
+    assert order.collected() == []
+    check(later[2].values(sidecars[2]), 2)
+    assert later[3].values(sidecars[3]) is None
+    # part 2 finished before it saw them: it and part 3 get their arrays added
+    records[2] = done[2]
+    jobs = order.collected()
+    assert [n for n, _, _ in jobs] == [2, 3]
+    for n, path, values in jobs:
+        assert path == out / done[n]["vtp"]
+        check(values, n)
+        order.finished(n, "digest")
+    assert records[2]["track_digest"] == records[3]["track_digest"] == "digest"
+    assert not list((out / "parts").glob(".prefix-*")), "published sums are removed"
+    assert order.collected() == []
+
+
+def _logged_add(path, values, compressor):
+    """tracks.add_track_arrays, logged with the calling process (run in pool workers)."""
+    with open(_LOG["path"], "a") as fh:
+        fh.write(f"{os.getpid()} {Path(path).name}\n")
+    return _LOG["real"](path, values, compressor)
+
+
+def _part_1_last(run, entry, *args, **kwargs):
+    """pipeline.process_part, but part 1 waits until part 3's .vtp is written."""
+    if entry.number == 1:
+        other = _LOG["out"] / "vtp" / f"{CASE}_0003.vtp"
+        for _ in range(1200):
+            if other.is_file():
+                break
+            time.sleep(0.05)
+    return _LOG["process"](run, entry, *args, **kwargs)
+
+
+_LOG: dict = {}
+
+
+def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, monkeypatch):
+    """--jobs 2 with part 1 last: it reads the sums published while it ran, parts 2 and 3
+    (written before part 1 was done) get theirs in a pool task; the main process rewrites
+    no .vtp, and the arrays are bit for bit the serial batch's."""
+    import functools
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dsph_post import pipeline, tracks
+    from dsph_post.settings import Settings
+
+    out = tmp_path / "out"
+    _LOG.update(
+        path=tmp_path / "calls.txt",
+        out=out,
+        real=tracks.add_track_arrays,
+        process=pipeline.process_part,
+    )
+    monkeypatch.setattr(tracks, "add_track_arrays", _logged_add)  # rebuild_tracks'
+    monkeypatch.setattr(pipeline, "add_track_arrays", _logged_add)  # the pool task
+    monkeypatch.setattr(pipeline, "process_part", _part_1_last)
+    # the workers inherit the patches (fork, the default on Linux up to Python 3.13)
+    fork = multiprocessing.get_context("fork")
+    monkeypatch.setattr(
+        pipeline, "ProcessPoolExecutor", functools.partial(ProcessPoolExecutor, mp_context=fork)
+    )
+    settings = Settings()
+    settings.run.jobs = 2
+    result = run_pipeline(rundir, out, settings=settings)
+    assert result.counts()["done"] == PARTS
+    calls = [line.split() for line in _LOG["path"].read_text().splitlines()]
+    assert sorted(name for _, name in calls) == [f"{CASE}_0002.vtp", f"{CASE}_0003.vtp"]
+    assert str(os.getpid()) not in {pid for pid, _ in calls}, "no rewrite in the main process"
+    assert_tracks_match(out, list(range(PARTS)))
+    for part in range(PARTS):
+        for name in tracks.TRACK_ARRAYS:
+            np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
+    assert not list((out / "parts").glob(".prefix-*"))
