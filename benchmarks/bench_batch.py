@@ -125,6 +125,7 @@ def report(jobs: int, runs: list[dict]) -> float:
     tail = statistics.median(r["tail"] for r in runs)
     startup = statistics.median(t for r in runs for t in r["startup"])
     cpu = statistics.median(r["main_cpu"] + r["workers_cpu"] for r in runs)
+    main_cpu = statistics.median(r["main_cpu"] for r in runs)
     rss = ", ".join(f"{m:.0f}" for m in runs[-1]["rss"])
     later = "/".join(str(r["later"]) for r in runs)
     rebuilt = "/".join(str(r["rebuilt"]) for r in runs)
@@ -133,8 +134,9 @@ def report(jobs: int, runs: list[dict]) -> float:
         f"jobs={jobs}: {PARTS} parts of {runs[0]['n']} particles, wall median {wall:.2f} s "
         f"(of {walls}); a part {part:.2f} s in the "
         f"stages; start-up per process {startup:.2f} s; main-process tail {tail:.2f} s; "
-        f"peak RSS per process {rss} MiB; CPU {cpu:.2f} s; .vtp given its track arrays "
-        f"by a pool task {later}, rewritten by the main process {rebuilt} (of {PARTS})"
+        f"peak RSS per process {rss} MiB; CPU {cpu:.2f} s (main process {main_cpu:.2f} s); "
+        f".vtp given its track arrays by a pool task {later}, rewritten by the main "
+        f"process {rebuilt} (of {PARTS})"
     )
     return wall
 

@@ -131,15 +131,15 @@ def longest_runs_reference(flags: np.ndarray) -> np.ndarray:
     return out
 
 
-def _matrix(idps: np.ndarray, sidecars: list[dict[str, np.ndarray]], key: str | None, dtype):
+def _matrix(cols: list[np.ndarray], sidecars: list[dict[str, np.ndarray]], key, dtype, n: int):
     """Parts x particles matrix of ``key`` (0 where a particle is absent from a part).
 
-    ``key`` None: True where the particle is in the part.
+    ``cols``: each sidecar's columns (its Idps' places among the sorted Idps); ``key``
+    None: True where the particle is in the part.
     """
-    mat = np.zeros((len(sidecars), idps.size), dtype=dtype)
+    mat = np.zeros((len(sidecars), n), dtype=dtype)
     for k, side in enumerate(sidecars):  # a loop over parts, not particles
-        cols = np.searchsorted(idps, side["idp"])
-        mat[k, cols] = True if key is None else side[key]
+        mat[k, cols[k]] = True if key is None else side[key]
     return mat
 
 
@@ -165,9 +165,19 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     """
     import pandas as pd
 
-    idps = np.unique(np.concatenate([s["idp"] for s in sidecars]))
-    present = _matrix(idps, sidecars, None, bool)
-    disc = _matrix(idps, sidecars, "disc", bool)
+    # sorted unique Idps by a sort: np.unique's hash took 0.11 s for 8 x 85,524 (numpy 2.4),
+    # the sort 0.015 s; each part's columns found once (they were 5 searches a part)
+    idps = np.sort(np.concatenate([s["idp"] for s in sidecars]))
+    first = np.ones(idps.size, dtype=bool)
+    first[1:] = idps[1:] != idps[:-1]
+    idps = idps[first]
+    cols = [np.searchsorted(idps, s["idp"]) for s in sidecars]
+
+    def matrix(key, dtype):
+        return _matrix(cols, sidecars, key, dtype, idps.size)
+
+    present = matrix(None, bool)
+    disc = matrix("disc", bool)
     nums = np.asarray(numbers)
     table = {
         "idp": idps,
@@ -182,10 +192,10 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     }
     cumulative = {"disc_parts": np.cumsum(disc, axis=0, dtype=np.int32)}
     if all("coherent" in s for s in sidecars):
-        table["coherent_parts"] = _matrix(idps, sidecars, "coherent", bool).sum(axis=0)
+        table["coherent_parts"] = matrix("coherent", bool).sum(axis=0)
     if all("selected" in s for s in sidecars):
-        table["selected_parts"] = _matrix(idps, sidecars, "selected", bool).sum(axis=0)
-        moved = np.cumsum(_matrix(idps, sidecars, "delta", np.float64), axis=0)
+        table["selected_parts"] = matrix("selected", bool).sum(axis=0)
+        moved = np.cumsum(matrix("delta", np.float64), axis=0)
         table["movement_cumulative"] = moved[-1]
         cumulative["movement_cumulative"] = moved
     frame = pd.DataFrame(table, columns=list(COLUMNS))
