@@ -131,6 +131,17 @@ def longest_runs_reference(flags: np.ndarray) -> np.ndarray:
     return out
 
 
+def _sorted_unique(values: np.ndarray) -> np.ndarray:
+    """``np.unique(values)`` by a sort.
+
+    numpy 2.4's ``unique`` hashes: 0.11 s for 8 x 85,524 Idps here, the sort 0.015 s.
+    """
+    values = np.sort(values)
+    first = np.ones(values.size, dtype=bool)
+    first[1:] = values[1:] != values[:-1]
+    return values[first]
+
+
 def _matrix(cols: list[np.ndarray], sidecars: list[dict[str, np.ndarray]], key, dtype, n: int):
     """Parts x particles matrix of ``key`` (0 where a particle is absent from a part).
 
@@ -165,13 +176,8 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     """
     import pandas as pd
 
-    # sorted unique Idps by a sort: np.unique's hash took 0.11 s for 8 x 85,524 (numpy 2.4),
-    # the sort 0.015 s; each part's columns found once (they were 5 searches a part)
-    idps = np.sort(np.concatenate([s["idp"] for s in sidecars]))
-    first = np.ones(idps.size, dtype=bool)
-    first[1:] = idps[1:] != idps[:-1]
-    idps = idps[first]
-    cols = [np.searchsorted(idps, s["idp"]) for s in sidecars]
+    idps = _sorted_unique(np.concatenate([s["idp"] for s in sidecars]))
+    cols = [np.searchsorted(idps, s["idp"]) for s in sidecars]  # once a part, not a matrix
 
     def matrix(key, dtype):
         return _matrix(cols, sidecars, key, dtype, idps.size)
@@ -247,20 +253,26 @@ class TrackPrefix:
         self.disc = np.zeros(0, dtype=np.int32)
         self.delta: np.ndarray | None = np.zeros(0)  # None once a part has no delta
 
-    def _at(self, values: np.ndarray, idp: np.ndarray) -> np.ndarray:
+    def _find(self, idp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where each of ``idp`` is among the sums' Idps, and whether it is there."""
         pos = np.searchsorted(self.idps, idp)
         found = pos < self.idps.size
         found[found] = self.idps[pos[found]] == idp[found]
-        out = np.zeros(idp.size, dtype=values.dtype)
+        return pos, found
+
+    @staticmethod
+    def _at(values: np.ndarray, where: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        pos, found = where
+        out = np.zeros(pos.size, dtype=values.dtype)
         out[found] = values[pos[found]]
         return out
 
     def values(self, sidecar: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The track arrays of a part with ``sidecar`` (in its point order), this one included."""
-        idp = sidecar["idp"]
-        out = {"disc_parts": self._at(self.disc, idp) + sidecar["disc"].astype(np.int32)}
+        where = self._find(sidecar["idp"])
+        out = {"disc_parts": self._at(self.disc, where) + sidecar["disc"].astype(np.int32)}
         if self.delta is not None and "delta" in sidecar:
-            out["movement_cumulative"] = self._at(self.delta, idp) + sidecar["delta"]
+            out["movement_cumulative"] = self._at(self.delta, where) + sidecar["delta"]
         return out
 
     def save(self, path: Path) -> None:
@@ -283,13 +295,32 @@ class TrackPrefix:
         return prefix
 
     def add(self, sidecar: dict[str, np.ndarray]) -> None:
-        """Take one more part (the next in part order) into the sums."""
-        idps = np.union1d(self.idps, sidecar["idp"])
-        disc = self._at(self.disc, idps)
-        cols = np.searchsorted(idps, sidecar["idp"])
+        """Take one more part (the next in part order) into the sums.
+
+        New arrays (a :meth:`TrackOrder.before` snapshot keeps the old ones). The union of
+        the Idps only when the part has new ones: with ``np.union1d`` (numpy 2.4 hashes) a
+        part of 85,524 Idps took 73 ms, now 20 ms (the same particles, in another order).
+        """
+        idp = sidecar["idp"]
+        pos, found = self._find(idp)
+        if found.all():  # no new particle (the usual case): the same columns
+            idps, cols = self.idps, pos
+
+            def grown(values: np.ndarray) -> np.ndarray:
+                return values.copy()
+
+        else:
+            idps = _sorted_unique(np.concatenate([self.idps, idp]))
+            cols = np.searchsorted(idps, idp)
+            where = self._find(idps)
+
+            def grown(values: np.ndarray) -> np.ndarray:
+                return self._at(values, where)
+
+        disc = grown(self.disc)
         disc[cols] += sidecar["disc"].astype(np.int32)
         if self.delta is not None and "delta" in sidecar:
-            delta = self._at(self.delta, idps)
+            delta = grown(self.delta)
             delta[cols] += sidecar["delta"]
             self.delta = delta
         else:

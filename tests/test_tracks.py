@@ -206,6 +206,41 @@ def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch
     assert_tracks_match(out, list(range(PARTS)))
 
 
+def test_track_prefix_equals_the_track_table_cumsum_as_particles_come_and_go():
+    """TrackPrefix's sums, part after part, are track_table's cumulative rows bit for bit.
+
+    Parts with particles that leave, come back and are new (the union path of add), in a
+    shuffled point order, with and without movement.
+    """
+    from dsph_post.tracks import TrackPrefix, track_table
+
+    rng = np.random.default_rng(5)
+    for movement in (True, False):
+        sidecars = []
+        for _ in range(6):
+            idp = rng.permutation(np.flatnonzero(rng.random(400) < 0.7)).astype(np.int64)
+            side = {"idp": idp, "disc": rng.random(idp.size) < 0.4}
+            if movement:
+                side["selected"] = rng.random(idp.size) < 0.5
+                side["delta"] = np.where(side["selected"], rng.normal(size=idp.size), 0.0)
+            sidecars.append(side)
+        _, idps, cumulative = track_table(list(range(len(sidecars))), sidecars)
+        prefix = TrackPrefix()
+        for k, side in enumerate(sidecars):
+            before = prefix.idps
+            values = prefix.values(side)
+            cols = np.searchsorted(idps, side["idp"])
+            assert sorted(values) == sorted(cumulative)
+            for name, mat in cumulative.items():
+                assert values[name].dtype == mat.dtype
+                np.testing.assert_array_equal(
+                    values[name].view(np.uint8), mat[k, cols].view(np.uint8)
+                )
+            prefix.add(side)
+            assert np.all(np.diff(prefix.idps) > 0)
+            assert before is not prefix.idps or np.isin(side["idp"], before).all()
+
+
 def test_track_order_gives_each_part_the_sums_of_the_parts_before_it(full, tmp_path):
     """Parts collected out of order: published sums, add-later jobs, bit for bit the cumsum."""
     import json
