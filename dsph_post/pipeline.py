@@ -1043,7 +1043,7 @@ def _single_threaded() -> None:
     forked worker has it from its parent already; a spawned one would with its first part).
     numba's count is per thread: a ``--jobs`` worker runs its tasks in the thread of its
     initialiser (:func:`_worker_init`), a dask worker in a pool thread, so each dask task
-    sets it (:func:`_on_cluster`; about a microsecond once numba's threads are started).
+    sets it (:func:`_on_cluster`; 2 us a call once numba's threads are started, measured).
     """
     import numba
 

@@ -11,7 +11,10 @@ sidecars of every part the folder holds:
 - the per-particle arrays ``disc_parts`` and ``movement_cumulative`` of every ``.vtp``: the
   counts and sums over the folder's parts up to and including that part, so the ParaView
   time series shows them growing. A ``.vtp`` is rewritten (atomically) only when these two
-  arrays change; the digest of what it holds is kept in its manifest record.
+  arrays change; the digest of what it holds is kept in its manifest record. During the
+  batch each part's ``.vtp`` gets them as soon as the parts before it are done
+  (:class:`TrackOrder`: at its first write, or by a small task on the workers), so this
+  check after it normally rewrites nothing.
 
 Everything is vectorised over particles: a parts-by-particles matrix indexed with
 ``np.searchsorted`` on the run's sorted Idps; the longest run of consecutive discontinuous
