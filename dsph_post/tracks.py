@@ -11,7 +11,10 @@ sidecars of every part the folder holds:
 - the per-particle arrays ``disc_parts`` and ``movement_cumulative`` of every ``.vtp``: the
   counts and sums over the folder's parts up to and including that part, so the ParaView
   time series shows them growing. A ``.vtp`` is rewritten (atomically) only when these two
-  arrays change; the digest of what it holds is kept in its manifest record.
+  arrays change; the digest of what it holds is kept in its manifest record. During the
+  batch each part's ``.vtp`` gets them as soon as the parts before it are done
+  (:class:`TrackOrder`: at its first write, or by a small task on the workers), so this
+  check after it normally rewrites nothing.
 
 Everything is vectorised over particles: a parts-by-particles matrix indexed with
 ``np.searchsorted`` on the run's sorted Idps; the longest run of consecutive discontinuous
@@ -21,6 +24,7 @@ parts is a cumulative-sum scan down that matrix (:func:`longest_runs`, with the 
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import zipfile
 from pathlib import Path
@@ -130,15 +134,26 @@ def longest_runs_reference(flags: np.ndarray) -> np.ndarray:
     return out
 
 
-def _matrix(idps: np.ndarray, sidecars: list[dict[str, np.ndarray]], key: str | None, dtype):
+def _sorted_unique(values: np.ndarray) -> np.ndarray:
+    """``np.unique(values)`` by a sort.
+
+    numpy 2.4's ``unique`` hashes: 0.11 s for 8 x 85,524 Idps here, the sort 0.015 s.
+    """
+    values = np.sort(values)
+    first = np.ones(values.size, dtype=bool)
+    first[1:] = values[1:] != values[:-1]
+    return values[first]
+
+
+def _matrix(cols: list[np.ndarray], sidecars: list[dict[str, np.ndarray]], key, dtype, n: int):
     """Parts x particles matrix of ``key`` (0 where a particle is absent from a part).
 
-    ``key`` None: True where the particle is in the part.
+    ``cols``: each sidecar's columns (its Idps' places among the sorted Idps); ``key``
+    None: True where the particle is in the part.
     """
-    mat = np.zeros((len(sidecars), idps.size), dtype=dtype)
+    mat = np.zeros((len(sidecars), n), dtype=dtype)
     for k, side in enumerate(sidecars):  # a loop over parts, not particles
-        cols = np.searchsorted(idps, side["idp"])
-        mat[k, cols] = True if key is None else side[key]
+        mat[k, cols[k]] = True if key is None else side[key]
     return mat
 
 
@@ -164,9 +179,14 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     """
     import pandas as pd
 
-    idps = np.unique(np.concatenate([s["idp"] for s in sidecars]))
-    present = _matrix(idps, sidecars, None, bool)
-    disc = _matrix(idps, sidecars, "disc", bool)
+    idps = _sorted_unique(np.concatenate([s["idp"] for s in sidecars]))
+    cols = [np.searchsorted(idps, s["idp"]) for s in sidecars]  # once a part, not a matrix
+
+    def matrix(key, dtype):
+        return _matrix(cols, sidecars, key, dtype, idps.size)
+
+    present = matrix(None, bool)
+    disc = matrix("disc", bool)
     nums = np.asarray(numbers)
     table = {
         "idp": idps,
@@ -181,10 +201,10 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     }
     cumulative = {"disc_parts": np.cumsum(disc, axis=0, dtype=np.int32)}
     if all("coherent" in s for s in sidecars):
-        table["coherent_parts"] = _matrix(idps, sidecars, "coherent", bool).sum(axis=0)
+        table["coherent_parts"] = matrix("coherent", bool).sum(axis=0)
     if all("selected" in s for s in sidecars):
-        table["selected_parts"] = _matrix(idps, sidecars, "selected", bool).sum(axis=0)
-        moved = np.cumsum(_matrix(idps, sidecars, "delta", np.float64), axis=0)
+        table["selected_parts"] = matrix("selected", bool).sum(axis=0)
+        moved = np.cumsum(matrix("delta", np.float64), axis=0)
         table["movement_cumulative"] = moved[-1]
         cumulative["movement_cumulative"] = moved
     frame = pd.DataFrame(table, columns=list(COLUMNS))
@@ -203,8 +223,13 @@ def track_digest_of(values: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def _add_to_vtp(path: Path, values: dict[str, np.ndarray], compressor: str) -> None:
-    """Rewrite one ``.vtp`` with ``values`` added or replaced (the rest as it was)."""
+def add_track_arrays(path: Path, values: dict[str, np.ndarray], compressor: str) -> str:
+    """Rewrite one ``.vtp`` with ``values`` added or replaced (the rest as it was).
+
+    Returns the digest of ``values`` (:func:`track_digest_of`), what the file now holds.
+    Runs in the main process (:func:`rebuild_tracks`) or as a pool task
+    (:meth:`TrackOrder.collected`).
+    """
     from .io.vtp import read_vtp, write_vtp
 
     points, arrays, fields = read_vtp(path)
@@ -212,6 +237,7 @@ def _add_to_vtp(path: Path, values: dict[str, np.ndarray], compressor: str) -> N
         arrays.pop(name, None)
     arrays.update(values)
     write_vtp(path, points, arrays, fields, compressor=compressor)
+    return track_digest_of(values)
 
 
 class TrackPrefix:
@@ -230,30 +256,74 @@ class TrackPrefix:
         self.disc = np.zeros(0, dtype=np.int32)
         self.delta: np.ndarray | None = np.zeros(0)  # None once a part has no delta
 
-    def _at(self, values: np.ndarray, idp: np.ndarray) -> np.ndarray:
+    def _find(self, idp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where each of ``idp`` is among the sums' Idps, and whether it is there."""
         pos = np.searchsorted(self.idps, idp)
         found = pos < self.idps.size
         found[found] = self.idps[pos[found]] == idp[found]
-        out = np.zeros(idp.size, dtype=values.dtype)
+        return pos, found
+
+    @staticmethod
+    def _at(values: np.ndarray, where: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        pos, found = where
+        out = np.zeros(pos.size, dtype=values.dtype)
         out[found] = values[pos[found]]
         return out
 
     def values(self, sidecar: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The track arrays of a part with ``sidecar`` (in its point order), this one included."""
-        idp = sidecar["idp"]
-        out = {"disc_parts": self._at(self.disc, idp) + sidecar["disc"].astype(np.int32)}
+        where = self._find(sidecar["idp"])
+        out = {"disc_parts": self._at(self.disc, where) + sidecar["disc"].astype(np.int32)}
         if self.delta is not None and "delta" in sidecar:
-            out["movement_cumulative"] = self._at(self.delta, idp) + sidecar["delta"]
+            out["movement_cumulative"] = self._at(self.delta, where) + sidecar["delta"]
         return out
 
+    def save(self, path: Path) -> None:
+        """Write the sums atomically, a stored ``.npz`` (a worker reads it: PublishedPrefix)."""
+        from .synth.rundir import write_npz
+
+        arrays = {"idps": self.idps, "disc": self.disc}
+        if self.delta is not None:
+            arrays["delta"] = self.delta
+        with atomic_path(path) as tmp:
+            write_npz(tmp, arrays, compress=False)
+
+    @classmethod
+    def load(cls, path: Path) -> TrackPrefix:
+        """The sums :meth:`save` wrote (``OSError`` when there is no such file)."""
+        prefix = cls()
+        with np.load(path, allow_pickle=False) as data:
+            prefix.idps, prefix.disc = data["idps"], data["disc"]
+            prefix.delta = data["delta"] if "delta" in data.files else None
+        return prefix
+
     def add(self, sidecar: dict[str, np.ndarray]) -> None:
-        """Take one more part (the next in part order) into the sums."""
-        idps = np.union1d(self.idps, sidecar["idp"])
-        disc = self._at(self.disc, idps)
-        cols = np.searchsorted(idps, sidecar["idp"])
+        """Take one more part (the next in part order) into the sums.
+
+        New arrays (a :meth:`TrackOrder.before` snapshot keeps the old ones). The union of
+        the Idps only when the part has new ones: with ``np.union1d`` (numpy 2.4 hashes) a
+        part of 85,524 Idps took 73 ms, now 20 ms (the same particles, in another order).
+        """
+        idp = sidecar["idp"]
+        pos, found = self._find(idp)
+        if found.all():  # no new particle (the usual case): the same columns
+            idps, cols = self.idps, pos
+
+            def grown(values: np.ndarray) -> np.ndarray:
+                return values.copy()
+
+        else:
+            idps = _sorted_unique(np.concatenate([self.idps, idp]))
+            cols = np.searchsorted(idps, idp)
+            where = self._find(idps)
+
+            def grown(values: np.ndarray) -> np.ndarray:
+                return self._at(values, where)
+
+        disc = grown(self.disc)
         disc[cols] += sidecar["disc"].astype(np.int32)
         if self.delta is not None and "delta" in sidecar:
-            delta = self._at(self.delta, idps)
+            delta = grown(self.delta)
             delta[cols] += sidecar["delta"]
             self.delta = delta
         else:
@@ -282,6 +352,128 @@ def prefix_before(
             return None
         added.append(n)
     return prefix
+
+
+class PublishedPrefix:
+    """The :class:`TrackPrefix` of a part that the main process may publish while it runs.
+
+    With ``--jobs`` or a dask cluster a part is submitted before the parts ahead of it are
+    done, so its sums are not known then. The main process writes them to ``path`` as soon
+    as they are (:meth:`TrackOrder.collected`); the worker looks for them when it writes
+    the part's ``.vtp``, after the stages. Not there yet: the ``.vtp`` is written without
+    track arrays and a small task adds them once the sums are known.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def values(self, sidecar: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+        """:meth:`TrackPrefix.values` from the published sums; None while there are none."""
+        try:
+            prefix = TrackPrefix.load(self.path)
+        except FileNotFoundError:
+            return None
+        return prefix.values(sidecar)
+
+
+class TrackOrder:
+    """Each part's ``.vtp`` track arrays as early as the part order allows (one batch).
+
+    The sums over the parts before part ``k`` (:class:`TrackPrefix`) are known once every
+    part of the batch before ``k`` is done; the parts of the folder this batch does not
+    compute are done from the start. :meth:`before` gives the part's task what it writes
+    its track arrays from: the sums themselves when they are known at submission (every
+    part of a serial batch, the first of a parallel one), else a :class:`PublishedPrefix`
+    that :meth:`collected` fills in when they become known. A part that was written
+    without them (it finished first) gets a task that adds them (:func:`add_track_arrays`).
+    Whatever is left (an interrupt, an unreadable sidecar) is done by
+    :func:`rebuild_tracks`, which checks every part's digest; the values are the same
+    either way (the sums are the sequential additions of :func:`track_table`'s cumsum).
+    Published sums are removed once their part is collected; those of an interrupted batch
+    are files no record lists, which the batch's sweep removes (``pipeline._sweep``).
+
+    Parameters
+    ----------
+    out_dir : Path
+        The output folder.
+    records : dict
+        The batch's manifest records by part, updated by the caller as parts finish.
+    numbers : list of int
+        The parts this batch computes, in part order.
+    enabled : bool
+        False: no track arrays go to the ``.vtp`` files (``output.vtp`` off).
+    """
+
+    def __init__(
+        self, out_dir: Path, records: dict[int, dict], numbers: list[int], enabled: bool = True
+    ) -> None:
+        import uuid
+
+        self.out_dir, self.records, self.numbers = out_dir, records, list(numbers)
+        self.prefix: TrackPrefix | None = TrackPrefix() if enabled else None
+        self.added: list[int] = []
+        self.next = 0  # self.numbers[:self.next]: collected and given their track arrays
+        self.waiting: dict[int, Path] = {}  # parts handed a PublishedPrefix, by number
+        self.published: set[int] = set()
+        self._token = uuid.uuid4().hex[:12]  # no file of another batch is read as this one's
+
+    def before(self, number: int) -> TrackPrefix | PublishedPrefix | None:
+        """What part ``number``'s task writes its track arrays from (None: nothing)."""
+        if self.prefix is None:
+            return None
+        if self.next < len(self.numbers) and self.numbers[self.next] == number:
+            self.prefix = prefix_before(self.prefix, self.added, self.out_dir, self.records, number)
+            if self.prefix is not None:
+                return copy.copy(self.prefix)  # a snapshot: add() rebinds, never mutates
+            return None
+        path = self.out_dir / "parts" / f".prefix-{self._token}-{number:04d}.npz"
+        self.waiting[number] = path
+        return PublishedPrefix(path)
+
+    def collected(self) -> list[tuple[int, Path, dict[str, np.ndarray]]]:
+        """After a part's record went into ``records``: the track arrays now to be added.
+
+        Advances over the parts whose predecessors are all done: a part still running gets
+        its published sums, one written without track arrays is returned as ``(part,
+        .vtp path, values)`` for :func:`add_track_arrays` (then :meth:`finished`).
+        """
+        jobs = []
+        while self.prefix is not None and self.next < len(self.numbers):
+            n = self.numbers[self.next]
+            self.prefix = prefix_before(self.prefix, self.added, self.out_dir, self.records, n)
+            if self.prefix is None:
+                break
+            path = self.waiting.get(n)
+            if n not in self.records:  # running: it reads its sums when it writes the .vtp
+                if path is not None and n not in self.published:
+                    self.prefix.save(path)
+                    self.published.add(n)
+                break
+            if path is not None:
+                path.unlink(missing_ok=True)
+                del self.waiting[n]
+            record = self.records[n]
+            outputs = record.get("outputs") or {}
+            vtp = record.get("vtp")
+            if (
+                record.get("status") == "done"
+                and vtp
+                and SIDECAR_KEY in outputs
+                and "track_digest" not in record
+            ):
+                try:
+                    sidecar = read_sidecar(self.out_dir / outputs[SIDECAR_KEY])
+                except InputError:
+                    self.prefix = None  # rebuild_tracks reports it
+                    break
+                jobs.append((n, self.out_dir / vtp, self.prefix.values(sidecar)))
+            self.next += 1
+        return jobs
+
+    def finished(self, number: int, digest: str | None) -> None:
+        """The track arrays were added to part ``number``'s ``.vtp`` (None: not done)."""
+        if digest is not None:
+            self.records[number]["track_digest"] = digest
 
 
 def rebuild_tracks(
@@ -326,6 +518,6 @@ def rebuild_tracks(
         values = {name: mat[k, cols] for name, mat in cumulative.items()}
         digest = track_digest_of(values)
         if records[n].get("track_digest") != digest:
-            _add_to_vtp(out_dir / rel, values, compressor)
+            add_track_arrays(out_dir / rel, values, compressor)
             records[n]["track_digest"] = digest
     return path
