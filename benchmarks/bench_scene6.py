@@ -12,8 +12,8 @@ sloshing tank at dp = 0.001, about 85,500 particles, bi4, with a next part so th
   same for every centre), the per-particle detector loop (``detect_reference``), the
   vorticity loop (``vorticity_reference``), the recursive kd tree and transform
   (``build_tree_reference``, ``forward_reference``) and both acceleration loops on the
-  particles ``movement`` selects, each timed whole once. ``kernel`` and ``sequences``
-  have no slower reference (vectorised numpy is their reference): their fast times count.
+  particles ``movement`` selects, and the numpy gathers of the sequences (eqn 3), each
+  timed whole once. ``kernel`` has no slower reference: its fast time counts.
 
 ``DSPH_BENCH_QUICK=1``: dp = 0.002. Output: a table, and ``out/bench/scene6.csv``.
 """
@@ -39,6 +39,7 @@ from dsph_post.sph.operators import (
     segment_acceleration_reference,
     vorticity_reference,
 )
+from dsph_post.sph.sequences import sequences
 from dsph_post.stages import plan
 from dsph_post.stages.movement import momentum_inputs
 from dsph_post.stages.vorticity import scalar_vorticity
@@ -65,7 +66,9 @@ def references(ctx, settings: Settings) -> dict[str, float]:
     t_sample, _ = _once(lambda: reference_neighbours(frame.pos, 2 * const.h, sample, **where))
     out = {"neighbours": t_sample * neigh.n_centres / SAMPLE}
     out["kernel"] = ctx.seconds["kernel"]
-    out["sequences"] = ctx.seconds["sequences"]
+    out["sequences"], _ = _once(
+        lambda: sequences(neigh, frame.mass, frame.press, frame.rho, backend="numpy")
+    )
     out["discontinuities"], _ = _once(
         lambda: detect_reference(ctx.results["sequences"], neigh.offsets)
     )
