@@ -28,19 +28,20 @@ The variants: the neighbour search (``numba`` against ``kdtree``: identical list
 noise level (per-particle against pooled sigma), the FDR quantile, the coherent transform
 (scattered against the grid, whose wavelet ``[coherent] wavelet`` is the only transform
 order there is to choose: METHOD.md fixes the detector's wavelet to coif1, so it has no
-order option), the corrected vorticity, float32 inputs and the ``fast`` profile. The
+order option), the corrected vorticity and float32 inputs. The
 pipeline computes in float64 throughout and has no float32 path: "float32" is every float
 field of the frame rounded to float32 (as a file holds them) and computed in float64. The
 synthetic scenes already hold float32 positions, velocities and densities, so there only
 the pressure and mass are rounded.
 
-Then :func:`real_runs`: the ``fast`` profile against the default on every bi4 part of the
-real runs (v5.0 CaseOpenFtMove, v5.4 CaseSloshingMotion; ``$DSPH_DATA`` or
+Then :func:`real_runs`: every variant against the default on every bi4 part of the real
+runs (v5.0 CaseOpenFtMove, v5.4 CaseSloshingMotion; ``$DSPH_DATA`` or
 ``../shared/dualsphysics``, skipped without it): seconds a part (stages, the part read
-once) and the share of fluid particles whose flag ``disc_count > 0`` changes.
+once) and the share of fluid particles whose flag ``disc_count > 0`` changes (the issue's
+"fewer than 1% of the flags changed on the real runs" for a faster setting).
 
 Writes ``out/bench/tradeoffs.csv``, ``out/bench/tradeoffs.png`` and
-``out/bench/fast_profile.csv``. ``DSPH_BENCH_QUICK=1``: scene 6 at dp 0.002 (22k
+``out/bench/real_runs.csv``. ``DSPH_BENCH_QUICK=1``: scene 6 at dp 0.002 (22k
 particles, else 0.001: 85k), smaller error scenes, 3 repeats and 4 parts a real run.
 """
 
@@ -58,7 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dsph_post.settings import PROFILES, Settings
+from dsph_post.settings import Settings
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.synth.scenes import SCENES
 
@@ -104,7 +105,6 @@ VARIANTS = (
     Variant("coherent grid bior1.3", {"coherent": {"transform": "grid", "wavelet": "bior1.3"}}),
     Variant("vorticity corrected", {"vorticity": {"corrected": True}}),
     Variant("float32 inputs", {}, float32=True),
-    Variant("profile fast", PROFILES["fast"]),
 )
 
 
@@ -299,55 +299,60 @@ def plot(rows: list[dict], path: Path) -> Path:
 REAL_RUNS = ("v5.0-CaseOpenFtMove_out", "v5.4-CaseSloshingMotion_dp0.004_out")
 
 
-def compare_profile(run_path: Path, profile: str = "fast", parts=None, repeats: int = 1):
-    """The profile against the defaults on the bi4 parts of a real run, part by part.
+def compare_on_real_run(run_path: Path, variants=VARIANTS, parts=None, repeats: int = 1):
+    """Every variant against the defaults on the bi4 parts of a real run, part by part.
 
-    Returns rows: part, fluid particles, seconds of the stages with the defaults and with
-    the profile (medians of ``repeats``, the two taking turns, the part read once), their
-    ratio, the fluid particles whose ``disc_count > 0`` differs, those whose ``coherent``
-    label differs and those the profile leaves unclassified (the grid's uncaptured).
+    Returns rows: run, part, variant, fluid particles, seconds of the stages with the
+    variant and with the defaults (medians of ``repeats``, the variants taking turns, the
+    part read once), their ratio, the fluid particles whose ``disc_count > 0`` differs,
+    those whose ``coherent`` label differs and those left unclassified (the grid's
+    uncaptured).
     """
     from dsph_post.api import open_run
     from dsph_post.pipeline import process_part
 
     run = open_run(run_path, source="bi4")
     stages = plan(None)
-    chosen = {"default": Settings(), profile: Settings().update(PROFILES[profile])}
     numbers = run.parts if parts is None else [p for p in run.parts if p in set(parts)]
-    process_part(run.rundir, run.entry(numbers[0]), chosen["default"], stages)  # warm-up
+    process_part(run.rundir, run.entry(numbers[0]), Settings(), stages)  # warm-up
+    chosen = [(v, v.settings()) for v in variants]
     rows = []
     for number in numbers:
         entry, frame = run.entry(number), run.frame(number).frame
-        secs: dict[str, list[float]] = {k: [] for k in chosen}
+        secs: dict[str, list[float]] = {v.name: [] for v, _ in chosen}
         flags, labels = {}, {}
         for _ in range(repeats):
-            for name, settings in chosen.items():
+            for v, settings in chosen:
+                part = as_float32(frame) if v.float32 else frame
                 start = time.perf_counter()
                 ctx = process_part(
-                    run.rundir, entry, settings, stages, frame=dataclasses.replace(frame, notes=[])
+                    run.rundir, entry, settings, stages, frame=dataclasses.replace(part, notes=[])
                 )
-                secs[name].append(time.perf_counter() - start)
-                flags[name] = ctx.results["discontinuities"].disc_count > 0
-                labels[name] = ctx.results["coherent"].label
-        t0, t1 = statistics.median(secs["default"]), statistics.median(secs[profile])
-        rows.append(
-            {
-                "run": Path(run_path).name,
-                "part": number,
-                "n_fluid": int(flags["default"].size),
-                "seconds_default": t0,
-                f"seconds_{profile}": t1,
-                "time_ratio": t1 / t0,
-                "flags_changed": int(np.count_nonzero(flags["default"] != flags[profile])),
-                "coherent_changed": int(np.count_nonzero(labels["default"] != labels[profile])),
-                f"unclassified_{profile}": int(np.count_nonzero(labels[profile] < 0)),
-            }
-        )
+                secs[v.name].append(time.perf_counter() - start)
+                flags[v.name] = ctx.results["discontinuities"].disc_count > 0
+                labels[v.name] = ctx.results["coherent"].label
+        t0 = statistics.median(secs["default"])
+        for v, _ in chosen:
+            t1 = statistics.median(secs[v.name])
+            rows.append(
+                {
+                    "run": Path(run_path).name,
+                    "part": number,
+                    "variant": v.name,
+                    "n_fluid": int(flags["default"].size),
+                    "seconds_default": t0,
+                    "seconds": t1,
+                    "time_ratio": t1 / t0,
+                    "flags_changed": int(np.count_nonzero(flags["default"] != flags[v.name])),
+                    "coherent_changed": int(np.count_nonzero(labels["default"] != labels[v.name])),
+                    "unclassified": int(np.count_nonzero(labels[v.name] < 0)),
+                }
+            )
     return rows
 
 
 def real_runs(quick: bool = False) -> list[dict]:
-    """:func:`compare_profile` on the real runs (four parts of each when ``quick``)."""
+    """:func:`compare_on_real_run` on the real runs (four parts of each when ``quick``)."""
     data = _data_dir()
     if data is None:
         print("real data not found ($DSPH_DATA or ../shared/dualsphysics): real runs skipped")
@@ -358,7 +363,7 @@ def real_runs(quick: bool = False) -> list[dict]:
 
         numbers = open_run(data / name, source="bi4").parts
         chosen = numbers[:: max(1, len(numbers) // 4)][:4] if quick else None
-        rows += compare_profile(data / name, parts=chosen, repeats=1 if quick else 3)
+        rows += compare_on_real_run(data / name, parts=chosen, repeats=1 if quick else 3)
     return rows
 
 
@@ -403,25 +408,26 @@ def main() -> None:
 
     real = real_runs(quick)
     if real:
-        print(f"profile fast against the defaults on the real runs (bi4 parts), load "
+        print(f"every variant against the defaults on the real runs (bi4 parts), load "
               f"{os.getloadavg()[0]:.2f}:")  # fmt: skip
-        print("| run | parts | fluid particles | s a part default | s a part fast | ratio |"
-              " flags changed | coherent label changed | unclassified (fast) |")  # fmt: skip
-        print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+        print("| run | variant | parts | fluid particles | s a part default | s a part variant |"
+              " ratio | flags changed | coherent label changed | unclassified |")  # fmt: skip
+        print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
         for name in REAL_RUNS:
-            rs = [r for r in real if r["run"] == name]
-            n = sum(r["n_fluid"] for r in rs)
-            changed = sum(r["flags_changed"] for r in rs)
-            label = sum(r["coherent_changed"] for r in rs)
-            lost = sum(r["unclassified_fast"] for r in rs)
-            t0 = statistics.median(r["seconds_default"] for r in rs)
-            t1 = statistics.median(r["seconds_fast"] for r in rs)
-            print(
-                f"| {name} | {len(rs)} | {n} | {t0:.3f} | {t1:.3f} | {t1 / t0:.2f} | "
-                f"{changed} ({100 * changed / n:.3f}%) | {100 * label / n:.1f}% | "
-                f"{100 * lost / n:.1f}% |"
-            )
-        print(f"wrote {write_csv(real, OUT / 'fast_profile.csv')}")
+            for v in VARIANTS[1:]:
+                rs = [r for r in real if r["run"] == name and r["variant"] == v.name]
+                n = sum(r["n_fluid"] for r in rs)
+                changed = sum(r["flags_changed"] for r in rs)
+                label = sum(r["coherent_changed"] for r in rs)
+                lost = sum(r["unclassified"] for r in rs)
+                t0 = statistics.median(r["seconds_default"] for r in rs)
+                t1 = statistics.median(r["seconds"] for r in rs)
+                print(
+                    f"| {name} | {v.name} | {len(rs)} | {n} | {t0:.3f} | {t1:.3f} | "
+                    f"{t1 / t0:.2f} | {changed} ({100 * changed / n:.3f}%) | "
+                    f"{100 * label / n:.1f}% | {100 * lost / n:.1f}% |"
+                )
+        print(f"wrote {write_csv(real, OUT / 'real_runs.csv')}")
 
 
 if __name__ == "__main__":

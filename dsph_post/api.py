@@ -417,19 +417,13 @@ def _settings(
     settings: Settings | str | Path | None,
     sections: Mapping[str, Any],
     batch: bool,
-    profile: str | None = None,
 ) -> Settings:
-    """Defaults (a profile, a settings file / object), updated by the keyword sections."""
+    """Defaults (or a settings file / object), updated by the keyword sections."""
     if isinstance(settings, Settings):
-        if profile is not None:
-            raise SettingsError(
-                f"{ORIGIN}: profile='{profile}' given with a Settings object, which sets "
-                "every option; give the profile with a settings file or none"
-            )
         base = Settings()
         base.update(settings.to_dict(), origin=ORIGIN)
     else:
-        base = load_settings(settings, profile=profile)
+        base = load_settings(settings)
     if not batch:
         given = [name for name in sections if name in BATCH_SECTIONS]
         if given:
@@ -534,7 +528,6 @@ def analyse(
     *,
     part: int | None = None,
     settings: Settings | str | Path | None = None,
-    profile: str | None = None,
     **sections: Mapping[str, Any],
 ) -> Analysis:
     """Run the pipeline's stages on one part, as ``dsph-post run`` does.
@@ -551,9 +544,6 @@ def analyse(
         The part of a run or folder to analyse.
     settings : Settings, str or Path, optional
         A settings object or TOML file as the starting point (default: the defaults).
-    profile : str, optional
-        A named set of overrides (``"fast"``, :data:`dsph_post.settings.PROFILES`) applied
-        before the settings file and ``sections``.
     **sections : dict
         Sections of the settings file, one keyword each with a dict of its keys:
         ``discontinuities={"q": 0.05}, coherent={"c": 2.0}``; checked with the settings
@@ -580,7 +570,7 @@ def analyse(
         target = read(target, part=part)
     elif part is not None and part != target.number:
         raise SettingsError(f"{ORIGIN}.analyse: part={part} given with part {target.number}")
-    chosen = _settings(settings, sections, batch=False, profile=profile)
+    chosen = _settings(settings, sections, batch=False)
     chosen.input.source = target.run.source
     chosen.input.case = target.run.case
     chosen.input.merge_extra = target.run.rundir.merge_extra
@@ -609,7 +599,6 @@ def run(
     stages: str | Iterable[str] | None = None,
     settings: Settings | str | Path | None = None,
     force: bool = False,
-    profile: str | None = None,
     **sections: Mapping[str, Any],
 ) -> RunResult:
     """The batch, ``dsph-post run PATH -o OUT``: every selected part into ``out``.
@@ -628,8 +617,6 @@ def run(
         A settings object or TOML file as the starting point.
     force : bool
         Recompute the selected parts; replace a folder made with other settings.
-    profile : str, optional
-        A named set of overrides (``"fast"``), as for :func:`analyse`.
     **sections : dict
         Sections of the settings file (``input={"source": "bi4"}``, ``run={"jobs": 2}``,
         ``coherent={"c": 2.0}``), as for :func:`analyse`.
@@ -642,7 +629,7 @@ def run(
     """
     from .pipeline import run_pipeline
 
-    chosen = _settings(settings, sections, batch=True, profile=profile)
+    chosen = _settings(settings, sections, batch=True)
     return run_pipeline(path, out, chosen, parts=parts, requests=_requests(stages), force=force)
 
 

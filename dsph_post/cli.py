@@ -19,7 +19,6 @@ import click
 
 from . import __version__
 from .errors import DsphPostError
-from .settings import PROFILES
 
 # numpy, the readers, the stages and the plotting modules are imported inside the commands
 # that use them, so `dsph-post --help` starts fast (tests/test_import_time.py).
@@ -148,12 +147,6 @@ class _RunCommand(click.Command):
     type=click.Path(path_type=Path),
     help="TOML settings file (see README).",
 )
-@click.option(
-    "--profile",
-    default=None,
-    type=click.Choice(sorted(PROFILES)),
-    help="Named overrides of the defaults, applied before --settings (fast: docs/performance.md).",
-)
 @SOURCE_OPTION
 @CASE_OPTION
 @click.option(
@@ -179,7 +172,6 @@ def run(
     parts: str | None,
     stages: str | None,
     settings_file: Path | None,
-    profile: str | None,
     source: str | None,
     case: Path | None,
     force: bool,
@@ -194,7 +186,7 @@ def run(
     from .pipeline import BatchInterrupted, Terminated, run_pipeline
     from .settings import load_settings
 
-    settings = load_settings(settings_file, profile=profile)
+    settings = load_settings(settings_file)
     if source:
         settings.input.source = source
     if case:

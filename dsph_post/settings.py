@@ -178,36 +178,9 @@ def choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
         raise SettingsError(f"{name} must be one of {', '.join(allowed)}; got '{value}'")
 
 
-#: Named sets of overrides of the defaults (``dsph-post run --profile NAME``,
-#: ``dp.run(..., profile=NAME)``): applied before the settings file and the command line, so
-#: both still override them; the manifest records the resulting values like any setting.
-#: ``fast``: the best measured (``python -m benchmarks tradeoffs``, docs/performance.md "Run
-#: time against error"): the paper's grid transform for the coherent vorticity, which
-#: changes no discontinuity flag of the real runs but only saves about 10% of a part (no
-#: setting that keeps the flags touches the neighbour search or the detector).
-PROFILES: dict[str, dict[str, dict[str, Any]]] = {
-    "fast": {"coherent": {"transform": "grid"}},
-}
-
-
-def apply_profile(settings: Settings, name: str) -> Settings:
-    """Apply the overrides of profile ``name`` (:data:`PROFILES`) to ``settings``; returns it.
-
-    Raises
-    ------
-    SettingsError
-        An unknown profile name.
-    """
-    if name not in PROFILES:
-        raise SettingsError(f"unknown profile '{name}' (known: {', '.join(PROFILES)})")
-    return settings.update(PROFILES[name], origin=f"profile {name}")
-
-
-def load_settings(path: str | Path | None = None, profile: str | None = None) -> Settings:
-    """Defaults, then the profile ``profile`` when given, then the TOML file at ``path``."""
+def load_settings(path: str | Path | None = None) -> Settings:
+    """Defaults, updated by the TOML file at ``path`` when given."""
     settings = Settings()
-    if profile is not None:
-        apply_profile(settings, profile)
     if path is not None:
         path = Path(path)
         try:
