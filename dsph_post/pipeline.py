@@ -1047,6 +1047,9 @@ def _single_threaded() -> None:
     """
     import numba
 
+    from .sph._compiled import forksafe_layer
+
+    forksafe_layer()  # set_num_threads starts numba's threads: the layer is chosen now
     numba.set_num_threads(1)
 
 
