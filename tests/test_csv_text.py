@@ -58,3 +58,25 @@ def test_written_atomically_and_read_back(tmp_path):
     np.testing.assert_array_equal(back["Idp"], table["Idp"])
     np.testing.assert_array_equal(back["x32"].isna(), table["x32"].isna())
     assert list(tmp_path.iterdir()) == [path]
+
+
+def test_few_distinct_values_give_the_same_text_as_pandas():
+    """The lookups of repeated values (counts, breaks, zeros) against pandas' own text,
+    with NaN, infinities, both zeros, float32 and unsigned, large and small spans."""
+    rng = np.random.default_rng(5)
+    n = 5000
+    rep = rng.choice([0.0, 1.5, np.nan, 1e-7, 3.0, np.inf, -np.inf, 2.0 / 3.0], n)
+    table = pd.DataFrame(
+        {
+            "count": rng.integers(0, 21, n),
+            "neg": rng.integers(-3, 4, n).astype(np.int8),
+            "big": rng.integers(2**62, 2**62 + 40, n),
+            "u64": rng.integers(0, 30, n).astype(np.uint64),
+            "wide": rng.integers(0, 10**9, n),
+            "rep": rep,
+            "rep32": rep.astype(np.float32),
+            "zeros": np.where(rng.random(n) < 0.5, 0.0, -0.0),
+            "breaks": np.where(rng.random(n) < 0.7, np.nan, rng.integers(1, 30, n)),
+        }
+    )
+    assert csv_text(table) == table.to_csv(index=False, float_format="%.9g")

@@ -116,11 +116,12 @@ def csv_text(table) -> str:
     for name in table.columns:
         values = table[name].to_numpy()
         kind = values.dtype.kind
-        if kind in "iub":
+        if kind in "iu":
+            columns.append(_int_text(values))
+        elif kind == "b":
             columns.append(list(map(str, values.tolist())))
         elif kind == "f":
-            fmt = CSV_FLOAT_FORMAT
-            columns.append([fmt % v if v == v else "" for v in values.tolist()])
+            columns.append(_float_text(values))
         elif kind == "O" and all(
             type(v) is str and v and not any(c in v for c in ',"\r\n') for v in values
         ):
@@ -134,6 +135,44 @@ def csv_text(table) -> str:
     lines = [",".join(names)]
     lines.extend(map(",".join, zip(*columns, strict=True)))
     return os.linesep.join(lines) + os.linesep
+
+
+def _int_text(values):
+    """``str`` of every integer; a column of few distinct values by a lookup of each one's.
+
+    ``tracks.csv``'s counts (0 to the number of parts) and the tables' lengths and breaks:
+    formatting each distinct value once and gathering the texts (numpy, object array) took
+    1-2 ms instead of 8-17 ms for 85,524 values.
+    """
+    import numpy as np
+
+    if values.size > 256:
+        low = values.min()
+        span = int(values.max()) - int(low)
+        if span < values.size // 8:
+            text = np.array([str(v) for v in range(int(low), int(low) + span + 1)], dtype=object)
+            # the offsets in a type that holds them (int8's 127 - (-128) does not)
+            offset = values - low if values.dtype.kind == "u" else values.astype(np.int64) - low
+            return text[offset.astype(np.intp)].tolist()
+    return list(map(str, values.tolist()))
+
+
+def _float_text(values):
+    """``CSV_FLOAT_FORMAT`` of every float, NaN empty; few distinct values formatted once.
+
+    The distinct values by :func:`numpy.unique` (NaNs as one) when they are at most a
+    quarter of the column and no zero is negative (``unique`` would merge -0.0, written
+    ``-0``, with 0.0).
+    """
+    import numpy as np
+
+    fmt = CSV_FLOAT_FORMAT
+    if values.size > 256 and not np.any((values == 0) & np.signbit(values)):
+        uniq, inverse = np.unique(values, return_inverse=True)
+        if uniq.size <= values.size // 4:
+            text = np.array([fmt % v if v == v else "" for v in uniq.tolist()], dtype=object)
+            return text[inverse.reshape(-1)].tolist()
+    return [fmt % v if v == v else "" for v in values.tolist()]
 
 
 def write_csv_atomic(path: str | Path, table) -> None:
