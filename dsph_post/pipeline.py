@@ -168,6 +168,45 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
+def manifest_text(manifest: dict[str, Any], cache: dict[str, str] | None = None) -> str:
+    """The manifest as JSON: indented, but each part's record on one line.
+
+    It is saved after every part, so its cost grows with the parts done: with
+    ``json.dumps(indent=1)`` (the json module's pure-Python encoder: ``indent`` turns off
+    its C one) a 101-part run spent 2.8 s of 8.4 s in it (cProfile), more than in its
+    stages. The records are written by the C encoder, one line each; the values are those
+    of :func:`_json_safe` (non-finite floats as null) and ``json.loads`` gives the same
+    data back. ``cache`` (kept by the caller from one save to the next) maps a record's
+    plain C-encoded text to its line, so an unchanged record is not converted again (it
+    is replaced by the records of this save).
+    """
+    lines = []
+    for key, value in manifest.items():
+        name = json.dumps(key)
+        if key == "parts" and value:
+            records = []
+            seen: dict[str, str] = {}
+            for record in value:
+                raw = json.dumps(record, default=_json_scalar)  # the record's exact content
+                line = seen.get(raw) or (cache or {}).get(raw) or json.dumps(_json_safe(record))
+                seen[raw] = line
+                records.append(line)
+            if cache is not None:
+                cache.clear()
+                cache.update(seen)
+            lines.append(f"{name}: [\n  " + ",\n  ".join(records) + "\n ]")
+        else:
+            lines.append(f"{name}: " + json.dumps(_json_safe(value), indent=1).replace("\n", "\n "))
+    return "{\n " + ",\n ".join(lines) + "\n}"
+
+
+def _json_scalar(value: Any) -> Any:
+    """A numpy scalar as its Python value (``json.dumps``'s ``default``), as _json_safe does."""
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
 def _constants_dict(run: RunDir) -> dict[str, Any]:
     c = run.constants
     if c is None:
@@ -732,9 +771,11 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     if on_start is not None:
         on_start(len(entries))
 
+    record_lines: dict[str, str] = {}  # manifest_text's cache, from one save to the next
+
     def save_manifest() -> None:
         manifest["parts"] = [records[n] for n in sorted(records)]
-        write_text_atomic(out_dir / MANIFEST, json.dumps(_json_safe(manifest), indent=1))
+        write_text_atomic(out_dir / MANIFEST, manifest_text(manifest, record_lines))
 
     def finish(outcome: PartOutcome, notes: list[str]) -> None:
         for note in notes:

@@ -492,3 +492,40 @@ def test_a_3d_run_end_to_end(tmp_path: Path):
     interior = int(np.count_nonzero((r > 0) & (r <= 2.6 + 1e-9)))
     assert seq.max() == interior
     assert np.all(arrays["disc_status"][arrays["Type"] == FLUID] != 1)  # never too_short
+
+
+def test_the_manifest_text_is_the_manifest_with_a_line_per_part():
+    """manifest_text gives json.loads the data json.dumps(_json_safe(...)) would, NaN as
+    null and numpy scalars as numbers, with one line per part record."""
+    import json
+
+    from dsph_post.pipeline import _json_safe, manifest_text
+
+    record = {
+        "part": np.int64(3),
+        "time": np.float32(0.25),
+        "stats": {"a": float("nan"), "b": [1, np.float64(2.5), {"c": float("inf")}]},
+        "outputs": {"vtp": "vtp/x.vtp"},
+        "status": "done",
+    }
+    manifest = {
+        "version": "1",
+        "settings": {"discontinuities": {"q": 0.025}, "empty": {}},
+        "warnings": ["a", 'quote " here'],
+        "parts": [record, dict(record, part=4)],
+        "after": [],
+    }
+    text = manifest_text(manifest)
+    assert json.loads(text) == json.loads(json.dumps(_json_safe(manifest), indent=1))
+    lines = text.splitlines()
+    assert sum(line.lstrip().startswith('{"part":') for line in lines) == 2
+    assert json.loads(manifest_text({"parts": [], "x": 1})) == {"parts": [], "x": 1}
+    # the cache of one save for the next: a record changed in place (a track digest added
+    # after the batch) is written changed, the others from the cache
+    cache: dict[str, str] = {}
+    first = manifest_text(manifest, cache)
+    assert first == text and len(cache) == 2
+    manifest["parts"][1]["track_digest"] = "abc"
+    again = json.loads(manifest_text(manifest, cache))
+    assert again["parts"][1]["track_digest"] == "abc" and "track_digest" not in again["parts"][0]
+    assert again == json.loads(json.dumps(_json_safe(manifest), indent=1))
