@@ -43,7 +43,8 @@ def forksafe_layer() -> None:
     as it enters parallel code ("fork() called from a process already using GNU OpenMP").
     The layer is chosen once a process, when numba starts its threads (the first parallel
     call, or ``numba.get_num_threads``/``set_num_threads``): a no-op after that. Called on
-    importing :mod:`dsph_post.sph._numba` and by :func:`threads`.
+    importing :mod:`dsph_post.sph._numba`, by :func:`threads`, by the detector's threaded
+    path and by the pipeline's workers before they set one thread.
     """
     import os
 
