@@ -205,6 +205,18 @@ def run12(run2d: Path, tmp_path: Path) -> Path:
 N_SLOW = 12
 
 
+def slow_settings(folder: Path) -> list[str]:
+    """``--settings`` of a file choosing the reference detector (the per-particle loop).
+
+    It takes about 1 s a part of the real 2D run, against 0.03 s for the compiled stages,
+    so a batch of these parts lasts long enough for a signal or a second batch to land
+    while it runs (with the compiled stages the whole batch could end first).
+    """
+    path = folder / "slow.toml"
+    path.write_text('[discontinuities]\nbackend = "reference"\n')
+    return ["--settings", str(path)]
+
+
 @pytest.mark.parametrize(
     ("signum", "code", "jobs"), [(signal.SIGINT, EXIT_SIGINT, 1), (signal.SIGTERM, EXIT_SIGTERM, 2)]
 )
@@ -212,7 +224,7 @@ def test_an_interrupted_batch_saves_what_it_finished(
     run12: Path, tmp_path: Path, signum, code, jobs
 ):
     out = tmp_path / "out"
-    args = ["run", run12, "-o", out, "-j", jobs]
+    args = ["run", run12, "-o", out, "-j", jobs, *slow_settings(tmp_path)]
     proc = start(args, tmp_path)
     wait_for_a_done_part(proc, out)
     proc.send_signal(signum)
@@ -234,7 +246,7 @@ def test_an_interrupted_batch_saves_what_it_finished(
     assert again.returncode == 0, err
     assert f"{N_SLOW - len(saved)} part(s) processed, {len(saved)} unchanged" in err + _
     whole = tmp_path / "whole"
-    assert invoke("run", run12, "-o", whole).exit_code == 0
+    assert invoke("run", run12, "-o", whole, *slow_settings(tmp_path)).exit_code == 0
     assert_consistent(out, list(range(N_SLOW)))
     assert (out / f"{CASE}.pvd").read_bytes() == (whole / f"{CASE}.pvd").read_bytes()
     for rel in vtp_files(whole):

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_output_folder import CASE, ROOT, manifest_done
+from test_output_folder import CASE, ROOT, manifest_done, slow_settings
 
 from dsph_post.io.atomic import remove_stale_temporaries
 
@@ -68,6 +68,7 @@ def start_batch(args: list, cwd: Path, handler: bool = True) -> subprocess.Popen
             "from dsph_post.pipeline import run_pipeline\n"
             "from dsph_post.settings import Settings\n"
             "s = Settings(); s.run.jobs = 2\n"
+            's.discontinuities.backend = "reference"\n'  # as slow_settings: a long batch
             "run_pipeline(sys.argv[1], sys.argv[2], s)\n"
         )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -111,7 +112,8 @@ def assert_workers_end(workers: list[int]) -> None:
 def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how: str):
     out = tmp_path / "out"
     if how == "SIGKILL":
-        proc = start_batch(["run", run_all, "-o", out, "-j", "2"], tmp_path)
+        args = ["run", run_all, "-o", out, "-j", "2", *slow_settings(tmp_path)]
+        proc = start_batch(args, tmp_path)
     else:
         proc = start_batch([run_all, out], tmp_path, handler=False)
     try:
@@ -134,7 +136,7 @@ def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how:
 
 def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(run_all: Path, tmp_path: Path):
     out = tmp_path / "out"
-    proc = start_batch(["run", run_all, "-o", out, "-j", "2"], tmp_path)
+    proc = start_batch(["run", run_all, "-o", out, "-j", "2", *slow_settings(tmp_path)], tmp_path)
     try:
         workers = wait_for_workers_and_a_part(proc, out)
         proc.send_signal(signal.SIGTERM)
