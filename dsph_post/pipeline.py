@@ -51,6 +51,7 @@ from .io.lock import lock_folder
 from .io.vtp import write_pvd, write_vtp
 from .outputs import MANIFEST, SUMMARY, load_manifest, series_file
 from .settings import BATCH_SECTIONS, Settings
+from .sph._compiled import one_thread
 from .stages import PartContext, Stage, plan, run_stages
 from .timeline import RunTimeline
 from .tracks import (
@@ -630,7 +631,7 @@ def _worker_init(parent: int) -> None:
             pass
     if os.getppid() != _WORKER["parent"]:  # the parent died before prctl
         _worker_sigterm(signal.SIGTERM, None)
-    _single_threaded()
+    one_thread()
 
 
 def _in_worker(fn: Callable, *args) -> Any:
@@ -957,9 +958,9 @@ def _part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
     prefix)``, whose result is the part's record or None for a part not begun (any
     function of the workers' share goes the same way: ``add_track_arrays``);
     ``stop(futures)`` on an interrupt lets no further task begin (running ones finish).
-    The tasks run numba's kernels on one thread each (:func:`_single_threaded`; on any
-    dask cluster too): the parts are the parallelism, and N workers of a thread per core
-    each would oversubscribe the cores. Leaving the context shuts the executor down: the
+    The tasks run numba's kernels on one thread each (:func:`~.sph._compiled.one_thread`;
+    on any dask cluster too): the parts are the parallelism, and N workers of a thread per
+    core each would oversubscribe the cores. Leaving the context shuts the executor down: the
     pool's processes end, a dask client is closed, and a ``local`` cluster with it.
 
     Parameters
@@ -1076,31 +1077,13 @@ def _local_worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _single_threaded() -> None:
-    """Numba's kernels on one thread in the calling thread (they then take their serial path).
-
-    A worker computes one part of several at once; numba's default, a thread per core in
-    every worker, would run N x cores threads on the cores. numba is imported here (a
-    forked worker has it from its parent already; a spawned one would with its first part).
-    numba's count is per thread: a ``--jobs`` worker runs its tasks in the thread of its
-    initialiser (:func:`_worker_init`), a dask worker in a pool thread, so each dask task
-    sets it (:func:`_on_cluster`; 2 us a call once numba's threads are started, measured).
-    """
-    import numba
-
-    from .sph._compiled import forksafe_layer
-
-    forksafe_layer()  # set_num_threads starts numba's threads: the layer is chosen now
-    numba.set_num_threads(1)
-
-
 def _on_cluster(stopped: str, fn: Callable, *args) -> Any:
     """``fn(*args)`` (:func:`compute_part`, ...) on a dask worker; None: the batch had stopped."""
     from distributed import Event
 
     if Event(stopped).is_set():
         return None
-    _single_threaded()  # here, not in _local_worker_init: numba's count is per thread
+    one_thread()  # here, not in _local_worker_init: numba's count is per thread
     return fn(*args)
 
 

@@ -72,3 +72,20 @@ def threads() -> int:
 
     forksafe_layer()
     return int(numba.get_num_threads())
+
+
+def one_thread() -> None:
+    """Numba's kernels on one thread in the calling thread (they then take their serial path).
+
+    For the pipeline's part workers (a ``--jobs`` worker's initialiser, each dask task): a
+    worker computes one part of several at once, and numba's default, a thread per core
+    in every worker, would run N x cores threads on the cores. numba's count is per
+    thread: a ``--jobs`` worker runs its tasks in the thread of its initialiser, a dask
+    worker in a pool thread, so each dask task sets it (2 us a call once numba's threads
+    are started, measured). ``set_num_threads`` starts numba's threads, so the fork-safe
+    layer is asked for first (:func:`forksafe_layer`).
+    """
+    import numba
+
+    forksafe_layer()
+    numba.set_num_threads(1)
