@@ -93,7 +93,7 @@ def _choose_backend(backend: str) -> None:
         raise SettingsError(f"backend must be 'fast' or 'numpy', got {backend!r}")
 
 
-def _compiled(backend: str) -> bool:
+def _use_compiled(backend: str) -> bool:
     """Whether the compiled sums are used: backend ``fast`` and numba importable."""
     from ._compiled import has_numba
 
@@ -384,7 +384,7 @@ def vorticity(
     """
     vel = _per_particle("vel", vel, None, vector=True)
     _choose_backend(backend)
-    if not corrected and _compiled(backend):
+    if not corrected and _use_compiled(backend):
         from . import _numba_sums
         from ._compiled import call as compiled_call
 
@@ -659,7 +659,7 @@ def acceleration(
     vel, press, mass, rho, boundary, gravity = _check_momentum(
         vel, press, mass, rho, boundary, gravity, cs0, alpha, visco_bound_factor
     )
-    if not tensile and _compiled(backend):
+    if not tensile and _use_compiled(backend):
         rows = _rows(neigh, rows)
         h_rows, scalar = _row_h(h, neigh, rows)
         total = _momentum_compiled(
@@ -886,7 +886,7 @@ def segment_acceleration(
     has = np.isfinite(h1_rows)
     k = np.asarray(disc_first)[rows].astype(np.int64)
     nh = int(has.sum())
-    compiled = not tensile and _compiled(backend)
+    compiled = not tensile and _use_compiled(backend)
     if compiled:
         total = _momentum_compiled(
             rows[has], neigh.offsets[rows[has]] + k[has], neigh, vel, press, mass, rho,
