@@ -42,7 +42,7 @@ def test_the_same_text_as_pandas(seed):
         pd.DataFrame({"x": [1.0, np.nan]}),  # one column: the csv module quotes an empty field
         pd.DataFrame({"s": ["a,b", "c"], "x": [1.0, 2.0]}),  # a string that needs quoting
         pd.DataFrame({"s": ["", "c"], "x": [1.0, 2.0]}),
-        pd.DataFrame({"n": pd.array([1, None], dtype="Int64"), "x": [1.0, 2.0]}),  # nullable
+        pd.DataFrame({"n": pd.array([1.0, None], dtype="Float64"), "x": [1.0, 2.0]}),  # nullable
         pd.DataFrame({"o": [1, "a"], "x": [1.0, 2.0]}),  # mixed
     ],
 )
@@ -80,3 +80,35 @@ def test_few_distinct_values_give_the_same_text_as_pandas():
         }
     )
     assert csv_text(table) == table.to_csv(index=False, float_format="%.9g")
+
+
+def test_nullable_integers_give_the_same_text_as_pandas(monkeypatch):
+    """pandas' Int64/UInt64/Int8 (the flagged table's breaks), missing values empty, all
+    missing, none missing, a span too wide for the lookup, the extremes of each type."""
+    rng = np.random.default_rng(9)
+    n = 4000
+    missing = rng.random(n) < 0.4
+
+    def masked(values, dtype):
+        arr = pd.array(values, dtype=dtype)
+        arr[missing] = pd.NA
+        return arr
+
+    table = pd.DataFrame(
+        {
+            "breaks": masked(rng.integers(1, 30, n), "Int64"),
+            "wide": masked(rng.integers(-(2**62), 2**62, n), "Int64"),
+            "u64": masked(rng.integers(2**63, 2**64 - 1, n, dtype=np.uint64), "UInt64"),
+            "i8": masked(rng.integers(-128, 128, n), "Int8"),
+            "none_missing": pd.array(rng.integers(0, 5, n), dtype="Int64"),
+            "all_missing": pd.array([pd.NA] * n, dtype="Int64"),
+            "x": rng.random(n),
+        }
+    )
+    expected = [t.to_csv(index=False, float_format="%.9g") for t in (table, table.iloc[:3])]
+
+    def no_pandas(*args, **kwargs):
+        raise AssertionError("left to pandas' writer")
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", no_pandas)  # formatted here, not by pandas
+    assert [csv_text(table), csv_text(table.iloc[:3])] == expected

@@ -109,12 +109,24 @@ def csv_text(table) -> str:
     The same text, made faster for the tool's large tables (``tracks.csv``, the flagged
     particles): integer, boolean and float columns (NaN empty) and plain strings are
     formatted column by column in Python, about twice as fast as pandas' writer with a
-    ``float_format``; any other table (nullable or mixed columns, a string that needs
-    quoting) is written by pandas itself.
+    ``float_format``; pandas' nullable integers (``Int64``: the flagged table's breaks) too,
+    a missing value empty as pandas writes it. Any other table (nullable floats or
+    booleans, mixed columns, a string that needs quoting) is written by pandas itself.
     """
+    import numpy as np
+    import pandas as pd
+
     columns = []
     for name in table.columns:
-        values = table[name].to_numpy()
+        column = table[name]
+        if isinstance(column.dtype, pd.api.extensions.ExtensionDtype) and column.dtype.kind in "iu":
+            missing = column.isna().to_numpy()
+            ints = column.to_numpy(dtype=column.dtype.numpy_dtype, na_value=0)
+            text = np.array(_int_text(ints), dtype=object)
+            text[missing] = ""
+            columns.append(text.tolist())
+            continue
+        values = column.to_numpy()
         kind = values.dtype.kind
         if kind in "iu":
             columns.append(_int_text(values))
