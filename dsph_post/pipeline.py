@@ -349,22 +349,47 @@ def compute_part(
     process when ``run.jobs > 1`` or on a dask worker (``run.scheduler``), so it touches
     only this part's own files and returns only this small record (the arrays stay in the
     worker). The record's ``worker`` says which process made the part and its peak
-    resident memory so far (:func:`worker_memory`).
+    resident memory so far (:func:`worker_memory`). A serial batch calls its two halves,
+    :func:`process_part` and :func:`write_part`, itself (:func:`_run_serial`).
     """
     try:
         ctx = process_part(run, entry, settings, stages)
+    except InputError as exc:
+        return _failed_record(entry, inputs, exc)
+    return write_part(run, entry, inputs, settings, out_dir, ctx, track_prefix)
+
+
+def _failed_record(entry: PartEntry, inputs: dict[str, str], exc: InputError) -> dict[str, Any]:
+    return {
+        "part": entry.number,
+        "time": entry.time,
+        "status": "failed",
+        "error": str(exc),
+        "inputs": inputs,
+        "worker": worker_memory(),
+    }
+
+
+def write_part(
+    run: RunDir,
+    entry: PartEntry,
+    inputs: dict[str, str],
+    settings: Settings,
+    out_dir: Path,
+    ctx: PartContext,
+    track_prefix: TrackPrefix | PublishedPrefix | None = None,
+) -> dict[str, Any]:
+    """Write the files of a part :func:`process_part` computed; returns its manifest record.
+
+    Touches only this part's own files, so it may run on a thread beside the next part's
+    stages (:func:`_run_serial`).
+    """
+    try:
         written, track_digest = _write_part_outputs(
             out_dir, run.case_name, ctx, entry, settings, track_prefix
         )
     except InputError as exc:
-        return {
-            "part": entry.number,
-            "time": entry.time,
-            "status": "failed",
-            "error": str(exc),
-            "inputs": inputs,
-            "worker": worker_memory(),
-        }
+        return _failed_record(entry, inputs, exc)
     record = {
         "part": entry.number,
         "time": ctx.frame.time,
@@ -833,11 +858,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
         # each .vtp gets its track arrays as soon as the parts before it are done
         tracks = TrackOrder(out_dir, records, [e.number for e, _ in todo], settings.output.vtp)
         if jobs == 1 and not settings.run.scheduler:
-            for entry, inputs in todo:
-                prefix = tracks.before(entry.number)
-                done_with(compute_part(run, entry, inputs, settings, stages, out_dir, prefix))
-                for n, path, values in tracks.collected():  # none: known before each part
-                    tracks.finished(n, add_track_arrays(path, values, settings.output.compressor))
+            _run_serial(todo, run, settings, stages, out_dir, done_with, tracks)
         elif todo:
             _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with, tracks)
     except KeyboardInterrupt:
@@ -874,6 +895,57 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     if interrupted:
         raise BatchInterrupted(result, interrupted, len(entries))
     return result
+
+
+def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None:
+    """Compute ``todo`` in this process, each part's files written while the next computes.
+
+    The stages run on this (the main) thread, part after part; a part's files
+    (:func:`write_part`: the ``.vtp``, its tables and sidecar) are written on a second
+    thread while the next part's stages run, which leaves the GIL to it most of the time
+    (the compiled kernels release it, numpy's loops too). So at most two parts are in
+    memory at once, the one computing and the one being written (its neighbour lists and
+    other stage results already dropped). A part's record goes to ``done_with`` once its
+    files are written, before the next part's are begun, so each ``.vtp`` still gets its
+    track arrays from the parts before it (``tracks``: :class:`~dsph_post.tracks.TrackOrder`).
+    On an interrupt the part being written is finished and kept, then the error goes on.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    compressor = settings.output.compressor
+
+    def collect(future: Future) -> None:
+        done_with(future.result())
+        for n, path, values in tracks.collected():  # none: known before each part
+            tracks.finished(n, add_track_arrays(path, values, compressor))
+
+    writing: Future | None = None
+    with ThreadPoolExecutor(1, thread_name_prefix="dsph-post-write") as writer:
+        try:
+            for entry, inputs in todo:
+                try:
+                    ctx: PartContext | InputError = process_part(run, entry, settings, stages)
+                except InputError as exc:
+                    ctx = exc
+                if writing is not None:
+                    collect(writing)
+                    writing = None
+                if isinstance(ctx, InputError):
+                    done_with(_failed_record(entry, inputs, ctx))
+                    continue
+                ctx.results.clear()  # neighbour lists and the like: not written
+                ctx.timeline = None
+                prefix = tracks.before(entry.number)
+                args = (run, entry, inputs, settings, out_dir, ctx, prefix)
+                writing = writer.submit(write_part, *args)
+        except BaseException:
+            if writing is not None:
+                wait([writing])  # the part being written is kept (done_with skips a repeat)
+                if writing.exception() is None:
+                    collect(writing)
+            raise
+        if writing is not None:
+            collect(writing)
 
 
 def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with, tracks) -> None:

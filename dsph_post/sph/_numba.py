@@ -72,7 +72,7 @@ RSQ_MARGIN = 1e-9
 RANK_MAX = 64
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cell_sort(p, support, centres):
     """Bin the particles by cell (stable counting sort) and prepare the arrays of both passes.
 
@@ -162,7 +162,7 @@ def cell_sort(p, support, centres):
     return lo, cell, ncell, order, start, ps, csort, crow
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _range(x, lo, cell, nc):
     """First and last cell index (clipped to the grid) within one cell of coordinate ``x``."""
     v = (x - lo) / cell
@@ -180,7 +180,7 @@ def _range(x, lo, cell, nc):
 # slower, measured) and index the sorted arrays with unsigned integers.
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three):
     """Entries of one centre by the exact ``sqrt(r^2) <= support`` on every candidate.
 
@@ -284,7 +284,7 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
     return counts, cand
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _sort_row(nk, key_r, key_id, perm):
     """``perm[:nk]``: the hits of a row in ``(r, Idp)`` order, stable.
 
@@ -479,7 +479,7 @@ def _fill_rows(
             kept[c] = e - e0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def compact_rows(offsets, kept, out_j, out_d, out_r):
     """Move the rows down over the entries the dedupe dropped; the new offsets and size.
 
@@ -517,8 +517,8 @@ def _parallel_copy(fn):
 
 
 #: :func:`_count_rows` compiled serial (``prange`` is ``range``) and with threads.
-count_pairs = njit(cache=True)(_count_rows)
-count_pairs_parallel = njit(cache=True, parallel=True)(_parallel_copy(_count_rows))
+count_pairs = njit(cache=True, nogil=True)(_count_rows)
+count_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_count_rows))
 #: :func:`_fill_rows` compiled serial and with threads.
-fill_pairs = njit(cache=True)(_fill_rows)
-fill_pairs_parallel = njit(cache=True, parallel=True)(_parallel_copy(_fill_rows))
+fill_pairs = njit(cache=True, nogil=True)(_fill_rows)
+fill_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_fill_rows))

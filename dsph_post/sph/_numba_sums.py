@@ -29,7 +29,7 @@ from numba import njit
 KERNEL_CODES = {"wendland": 0, "cubic": 1, "quadratic": 2}
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def grad_factor(kind, q, a, scale):
     """``F = (1/r) dW/dr`` of one pair, ``q = r / h``, ``scale = Kernel.grad_scale(h)``.
 
@@ -53,7 +53,7 @@ def grad_factor(kind, q, a, scale):
     return 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def grad_factors(kind, r, h, a, scale):
     """:func:`grad_factor` of every ``r[e]`` with ``h[e]`` and ``scale[e]`` (tests)."""
     out = np.empty(r.shape[0])
@@ -62,7 +62,7 @@ def grad_factors(kind, r, h, a, scale):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def vorticity_sum(
     offsets, indices, centres, distances, disp, vel, mass, rho, h_row, scale_row, kind, a,
     dim, centre_volume,
@@ -112,7 +112,7 @@ def vorticity_sum(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def momentum_sum(
     rows, stops, offsets, indices, centres, distances, disp, h_row, scale_row, kind, a, vel,
     press, mass, rho, boundary, cs0, alpha, visco_bound_factor, eps_visco, dim,
@@ -169,7 +169,7 @@ def momentum_sum(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def sequence_values(offsets, indices, centres, mass, press, rho):
     """Paper eqn 3 over the lists: ``m_j (p_j + p_i) / (rho_j rho_i)``, one value an entry.
 

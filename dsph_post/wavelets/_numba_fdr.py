@@ -51,7 +51,7 @@ INSERTION_MAX = 48
 _OK, _TOO_SHORT, _DEGENERATE, _ISOLATED = 0, 1, 2, 3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _median(a, m):
     """The two middle order statistics ``(lo, hi)`` of ``a[:m]`` (``a`` is reordered).
 
@@ -94,7 +94,7 @@ def _median(a, m):
     return lo, hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _order_descending(absd, idx, n_idx):
     """Sort ``idx[:n_idx]`` (increasing indices) by decreasing ``absd``, ties by index."""
     if n_idx > INSERTION_MAX:
@@ -113,7 +113,7 @@ def _order_descending(absd, idx, n_idx):
         idx[j + 1] = cur
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rows(
     lo,
     hi,
@@ -259,7 +259,7 @@ def _rows(
             first[c] = scratch[start]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def detect_rows(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start, z_low):
     """Detect on every sequence, serially.
 
@@ -291,7 +291,7 @@ def detect_rows(values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_
     return _compress(offsets, out)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True)
 def detect_rows_parallel(
     values, offsets, filt, inside, min_length, mad, rtol, z_flat, z_start, z_low
 ):
@@ -327,7 +327,7 @@ def detect_rows_parallel(
     return _compress(offsets, out)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _outputs(n_seq, nnz):
     return (
         np.empty(n_seq, dtype=np.uint8),
@@ -340,7 +340,7 @@ def _outputs(n_seq, nnz):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _compress(offsets, out):
     """The breaks of every row, out of its scratch slot, as CSR."""
     status, sig_out, thr_out, m_out, count, first, scratch = out

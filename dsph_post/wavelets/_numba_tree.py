@@ -38,7 +38,7 @@ from numba import njit
 SMALL = 16
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, nogil=True, inline="always")
 def _less(pos, i, j, a, dim):
     """Particle ``i`` before ``j`` along axis ``a``: coordinate ``a``, the next ones, index."""
     for k in range(dim):
@@ -54,7 +54,7 @@ def _less(pos, i, j, a, dim):
     return i < j
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sort_run(pos, order, lo, hi, a, dim):
     """Sort ``order[lo:hi]`` along axis ``a`` (insertion sort when short, else heapsort)."""
     if hi - lo <= SMALL:
@@ -76,7 +76,7 @@ def _sort_run(pos, order, lo, hi, a, dim):
         _sift(pos, order, lo, 0, end, a, dim)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _sift(pos, order, lo, root, end, a, dim):
     while True:
         child = 2 * root + 1
@@ -92,7 +92,7 @@ def _sift(pos, order, lo, root, end, a, dim):
         root = child
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _break_ties(pos, order, a, dim):
     """Sort every run of equal coordinate ``a`` in ``order`` by the other keys."""
     n = order.size
@@ -107,7 +107,7 @@ def _break_ties(pos, order, a, dim):
         lo = hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _split(pos, orders):
     """Top-down: the nodes of every depth (see the module docstring).
 
@@ -185,7 +185,7 @@ def _split(pos, orders):
     return depth_off[: t + 2].copy(), start, kid, orders[0].astype(np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _merge(pos, weights, start, kid, leaf_order):
     """Bottom-up: weights, centroids and representatives (see the module docstring)."""
     n, dim = pos.shape
@@ -237,7 +237,7 @@ def _merge(pos, weights, start, kid, leaf_order):
     return leaf, leaf_particle, w, w_a, w_b, detail_particle, rep[0]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def build_kd(pos, weights, orders):
     """The tree of :func:`lifting.build_tree` as flat breadth-first node arrays.
 
