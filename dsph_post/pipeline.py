@@ -118,13 +118,17 @@ def file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def _inputs_of(run: RunDir, entry: PartEntry, stages: list[Stage]) -> dict[str, str]:
+def _inputs_of(
+    run: RunDir, entry: PartEntry, stages: list[Stage], digests: dict[Path, str] | None = None
+) -> dict[str, str]:
     """Fingerprints of what a part's results depend on.
 
     Its files, the constants, and its time (which may come from Run.out or TimeOut, so a
     new Run.out changes it); with a stage that reads the parts around it (``movement``),
     also those parts' files and times (the next part in any series and in the primary
-    one, and the previous part where there is no next).
+    one, and the previous part where there is no next). ``digests``: the files' digests
+    already taken in this batch, by path (added to), so a part's file read as the one
+    after the last part is not hashed again.
     """
     files = [entry.path, *entry.secondary]
     if run.constants_source is not None:
@@ -140,7 +144,12 @@ def _inputs_of(run: RunDir, entry: PartEntry, stages: list[Stage]) -> dict[str, 
                     files.append(near.path)
                     times[f"time_{other:04d}"] = near
                     break
-    inputs = {str(p.resolve()): file_digest(p) for p in dict.fromkeys(files)}
+    if digests is None:
+        digests = {}
+    for p in dict.fromkeys(files):
+        if p not in digests:
+            digests[p] = file_digest(p)
+    inputs = {str(p.resolve()): digests[p] for p in dict.fromkeys(files)}
     for key, part in times.items():
         inputs[key] = f"{part.time!r} ({part.time_source})"
     return inputs
@@ -335,7 +344,7 @@ def _write_part_outputs(
 def compute_part(
     run: RunDir,
     entry: PartEntry,
-    inputs: dict[str, str],
+    inputs: dict[str, str] | None,
     settings: Settings,
     stages: list[Stage],
     out_dir: Path,
@@ -351,7 +360,10 @@ def compute_part(
     worker). The record's ``worker`` says which process made the part and its peak
     resident memory so far (:func:`worker_memory`). A serial batch calls its two halves,
     :func:`process_part` and :func:`write_part`, itself (:func:`_run_serial`).
+    ``inputs`` None: :func:`_inputs_of` them here.
     """
+    if inputs is None:
+        inputs = _inputs_of(run, entry, stages)
     try:
         ctx = process_part(run, entry, settings, stages)
     except InputError as exc:
@@ -838,10 +850,12 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
 
     interrupted: str | None = None
     try:
-        todo: list[tuple[PartEntry, dict[str, str]]] = []
+        # a part with nothing to reuse is fingerprinted where it is computed (a worker)
+        todo: list[tuple[PartEntry, dict[str, str] | None]] = []
+        digests: dict[Path, str] = {}
         for entry in entries:
-            inputs = _inputs_of(run, entry, stages)
             prev = reusable.get(entry.number)
+            inputs = None if prev is None else _inputs_of(run, entry, stages, digests)
             if (
                 prev is not None
                 and prev.get("inputs") == inputs
@@ -920,9 +934,12 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None
             tracks.finished(n, add_track_arrays(path, values, compressor))
 
     writing: Future | None = None
+    digests: dict[Path, str] = {}  # each file hashed once (a part's, then as the next part)
     with ThreadPoolExecutor(1, thread_name_prefix="dsph-post-write") as writer:
         try:
             for entry, inputs in todo:
+                if inputs is None:
+                    inputs = _inputs_of(run, entry, stages, digests)
                 try:
                     ctx: PartContext | InputError = process_part(run, entry, settings, stages)
                 except InputError as exc:

@@ -237,6 +237,54 @@ def test_an_interrupt_while_a_part_is_collected_keeps_it_once(
     ]
 
 
+def test_a_serial_batch_writes_a_part_beside_the_next_and_keeps_it_on_an_interrupt(
+    small_run: Path, tmp_path: Path, monkeypatch
+):
+    """One job: part k's files are written on a second thread while part k+1 computes
+    (pipeline._run_serial). An interrupt in part 2's stages, while part 1 is still being
+    written, keeps part 1 whole: in the manifest, the summary, the series and vtp/."""
+    import threading
+    import time
+
+    from dsph_post import pipeline
+
+    threads: dict[int, str] = {}
+    real_write, real_process = pipeline.write_part, pipeline.process_part
+    started = threading.Event()
+
+    def slow_write(run, entry, *args):
+        threads[entry.number] = threading.current_thread().name
+        if entry.number == 1:
+            started.set()
+            time.sleep(0.5)  # still writing when part 2's stages are interrupted
+        return real_write(run, entry, *args)
+
+    def process(run, entry, *args, **kwargs):
+        if entry.number == 2:
+            assert started.wait(10)
+            raise KeyboardInterrupt
+        return real_process(run, entry, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "write_part", slow_write)
+    monkeypatch.setattr(pipeline, "process_part", process)
+    out = tmp_path / "out"
+    with pytest.raises(pipeline.BatchInterrupted) as stop:
+        run_pipeline(small_run, out)
+    assert threads.keys() == {0, 1}
+    assert all(name.startswith("dsph-post-write") for name in threads.values())
+    assert sorted(o.part for o in stop.value.result.outcomes) == [0, 1] and stop.value.saved == 2
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [p["part"] for p in manifest["parts"]] == [0, 1]
+    assert pd.read_csv(out / "summary.csv")["part"].tolist() == [0, 1]
+    assert sorted(p.name for p in (out / "vtp").iterdir()) == [
+        f"CaseOpenFtMove_{k:04d}.vtp" for k in (0, 1)
+    ]
+    assert not list(out.rglob("*.tmp")), "no half-written file is left"
+    monkeypatch.undo()
+    resumed = run_pipeline(small_run, out)
+    assert [o.status for o in resumed.outcomes] == ["skipped", "skipped", "done", "done"]
+
+
 def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
     part = small_run / "data" / "Part_0001.bi4"
     part.write_bytes(part.read_bytes()[:5000])
