@@ -44,6 +44,7 @@ def test_the_same_text_as_pandas(seed):
         pd.DataFrame({"s": ["", "c"], "x": [1.0, 2.0]}),
         pd.DataFrame({"n": pd.array([1.0, None], dtype="Float64"), "x": [1.0, 2.0]}),  # nullable
         pd.DataFrame({"o": [1, "a"], "x": [1.0, 2.0]}),  # mixed
+        pd.DataFrame([[1, 2.0, 3]], columns=["a", "x", "a"]),  # a name twice
     ],
 )
 def test_what_it_cannot_format_is_left_to_pandas(table):
@@ -112,3 +113,30 @@ def test_nullable_integers_give_the_same_text_as_pandas(monkeypatch):
 
     monkeypatch.setattr(pd.DataFrame, "to_csv", no_pandas)  # formatted here, not by pandas
     assert [csv_text(table), csv_text(table.iloc[:3])] == expected
+
+
+def test_edge_values_give_the_same_text_as_pandas(monkeypatch):
+    """Integer extremes, non-ASCII and pandas string columns, booleans, no rows."""
+    table = pd.DataFrame(
+        {
+            "i64": np.array([np.iinfo(np.int64).min, -1, 0, np.iinfo(np.int64).max]),
+            "u64": np.array([0, 1, 2**63, np.iinfo(np.uint64).max], dtype=np.uint64),
+            "i16": np.array([-32768, 0, 7, 32767], dtype=np.int16),
+            "flag": [True, False, False, True],
+            "name": ["dépôt", "水", "a b", "x"],
+            "label": pd.array(["lower", "upper", "lower", "all"], dtype="string"),
+            "x": [np.nan, -0.0, 1e300, -np.inf],
+        }
+    )
+    expected = [t.to_csv(index=False, float_format="%.9g") for t in (table, table.iloc[:0])]
+
+    def no_pandas(*args, **kwargs):
+        raise AssertionError("left to pandas' writer")
+
+    monkeypatch.setattr(pd.DataFrame, "to_csv", no_pandas)
+    assert [csv_text(table), csv_text(table.iloc[:0])] == expected
+
+
+def test_a_missing_string_is_left_to_pandas():
+    table = pd.DataFrame({"s": pd.array(["a", None], dtype="string"), "x": [1.0, 2.0]})
+    assert csv_text(table) == table.to_csv(index=False, float_format="%.9g")

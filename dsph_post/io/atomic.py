@@ -107,74 +107,132 @@ def csv_text(table) -> str:
     """The CSV text of a DataFrame, as ``table.to_csv(index=False, float_format="%.9g")``.
 
     The same text, made faster for the tool's large tables (``tracks.csv``, the flagged
-    particles): integer, boolean and float columns (NaN empty) and plain strings are
-    formatted column by column in Python, about twice as fast as pandas' writer with a
-    ``float_format``; pandas' nullable integers (``Int64``: the flagged table's breaks) too,
-    a missing value empty as pandas writes it. Any other table (nullable floats or
-    booleans, mixed columns, a string that needs quoting) is written by pandas itself.
+    particles, :func:`csv_bytes`).
+    """
+    return csv_bytes(table).decode("utf-8")
+
+
+def csv_bytes(table) -> bytes:
+    """:func:`csv_text` as UTF-8 bytes (what :func:`write_csv_atomic` writes).
+
+    Integer columns (pandas' nullable ones too, a missing value empty), booleans, floats
+    (``CSV_FLOAT_FORMAT``, NaN empty) and plain strings are turned into texts and codes
+    (:func:`_column_texts`) and joined by a compiled kernel (:mod:`._numba_csv`): about
+    6 times faster than pandas' writer with a ``float_format`` on a scene-6 ``tracks.csv``
+    (21 against 137 ms for 85,524 rows). Any other table (nullable floats or booleans,
+    mixed columns, a string that needs quoting, odd column names, one column, no numba)
+    is written by pandas itself, the reference.
+    """
+    import numpy as np
+
+    from ..sph._compiled import has_numba
+
+    names = [str(n) for n in table.columns]
+    columns = None
+    if (
+        has_numba()
+        and table.columns.is_unique  # else table[name] is a DataFrame
+        and len(names) >= 2  # one column: the csv module quotes an empty field ('""')
+        and not any(not n or any(c in n for c in ',"\r\n') for n in names)  # quoting
+    ):
+        columns = [_column_texts(table[name]) for name in table.columns]
+    if columns is None or any(c is None for c in columns):
+        return table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT).encode("utf-8")
+    from ._numba_csv import assemble
+
+    blobs, starts, codes = [], [], []
+    size = texts = 0
+    for blob, begin, code in columns:
+        blobs.append(blob)
+        starts.append(begin[:-1] + size)
+        codes.append(code + texts)
+        size += blob.size
+        texts += begin.size - 1
+    starts.append(np.array([size], dtype=np.int64))
+    eol = np.frombuffer(os.linesep.encode(), dtype=np.uint8)
+    body = assemble(
+        np.concatenate(blobs),
+        np.concatenate(starts),
+        np.stack(codes).astype(np.int64, copy=False),
+        eol,
+    )
+    return (",".join(names) + os.linesep).encode("utf-8") + body.tobytes()
+
+
+def _texts(texts: list[str]):
+    """Python strings as ``(blob, starts)`` of their UTF-8 bytes."""
+    import numpy as np
+
+    encoded = [t.encode("utf-8") for t in texts]
+    starts = np.zeros(len(encoded) + 1, dtype=np.int64)
+    np.cumsum([len(e) for e in encoded], out=starts[1:])
+    return np.frombuffer(b"".join(encoded), dtype=np.uint8), starts
+
+
+def _column_texts(column):
+    """One column as ``(blob, starts, codes)``: its distinct texts and each row's text.
+
+    None: a column pandas must write (see :func:`csv_bytes`).
     """
     import numpy as np
     import pandas as pd
 
-    columns = []
-    for name in table.columns:
-        column = table[name]
-        if isinstance(column.dtype, pd.api.extensions.ExtensionDtype) and column.dtype.kind in "iu":
-            missing = column.isna().to_numpy()
-            ints = column.to_numpy(dtype=column.dtype.numpy_dtype, na_value=0)
-            text = np.array(_int_text(ints), dtype=object)
-            text[missing] = ""
-            columns.append(text.tolist())
-            continue
+    from ._numba_csv import int_texts
+
+    n = len(column)
+    missing = None
+    if isinstance(column.dtype, pd.api.extensions.ExtensionDtype):
+        if column.dtype.kind not in "iu":
+            return None if not isinstance(column.dtype, pd.StringDtype) else _string_texts(column)
+        missing = column.isna().to_numpy()
+        values = column.to_numpy(dtype=column.dtype.numpy_dtype, na_value=0)
+    else:
         values = column.to_numpy()
-        kind = values.dtype.kind
-        if kind in "iu":
-            columns.append(_int_text(values))
-        elif kind == "b":
-            columns.append(list(map(str, values.tolist())))
-        elif kind == "f":
-            columns.append(_float_text(values))
-        elif kind == "O" and all(
-            type(v) is str and v and not any(c in v for c in ',"\r\n') for v in values
-        ):
-            columns.append(list(values))
+    kind = values.dtype.kind
+    if kind in "iu":
+        if kind == "u":
+            magnitude, negative = values.astype(np.uint64), np.zeros(n, dtype=bool)
         else:
-            return table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
-    names = [str(n) for n in table.columns]
-    if len(names) < 2 or any(not n or any(c in n for c in ',"\r\n') for n in names):
-        # one column: the csv module quotes an empty field ('""'); odd names: quoting
-        return table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT)
-    lines = [",".join(names)]
-    lines.extend(map(",".join, zip(*columns, strict=True)))
-    return os.linesep.join(lines) + os.linesep
+            signed = values.astype(np.int64)
+            negative = signed < 0
+            magnitude = signed.view(np.uint64).copy()
+            magnitude[negative] = ~magnitude[negative] + np.uint64(1)  # two's complement
+        blob, starts = int_texts(magnitude, negative)
+        codes = np.arange(n, dtype=np.int64)
+        if missing is not None and missing.any():
+            starts = np.append(starts, starts[-1])  # one more text, empty
+            codes[missing] = n
+        return blob, starts, codes
+    if kind == "b":
+        blob, starts = _texts(["False", "True"])
+        return blob, starts, values.astype(np.int64)
+    if kind == "f":
+        texts, codes = _float_texts(values)
+        return (*_texts(texts), codes)
+    if kind == "O":
+        return _string_texts(column)
+    return None
 
 
-def _int_text(values):
-    """``str`` of every integer; a column of few distinct values by a lookup of each one's.
-
-    ``tracks.csv``'s counts (0 to the number of parts) and the tables' lengths and breaks:
-    formatting each distinct value once and gathering the texts (numpy, object array) took
-    1-2 ms instead of 8-17 ms for 85,524 values.
-    """
+def _string_texts(column):
+    """A column of plain strings (no quoting, none empty or missing); else None."""
     import numpy as np
+    import pandas as pd
 
-    if values.size > 256:
-        low = values.min()
-        span = int(values.max()) - int(low)
-        if span < values.size // 8:
-            text = np.array([str(v) for v in range(int(low), int(low) + span + 1)], dtype=object)
-            # the offsets in a type that holds them (int8's 127 - (-128) does not)
-            offset = values - low if values.dtype.kind == "u" else values.astype(np.int64) - low
-            return text[offset.astype(np.intp)].tolist()
-    return list(map(str, values.tolist()))
+    codes, uniques = pd.factorize(column.to_numpy(dtype=object), use_na_sentinel=True)
+    if (codes < 0).any() or not all(
+        type(v) is str and v and not any(c in v for c in ',"\r\n') for v in uniques
+    ):
+        return None
+    return (*_texts(list(uniques)), codes.astype(np.int64))
 
 
-def _float_text(values):
-    """``CSV_FLOAT_FORMAT`` of every float, NaN empty; few distinct values formatted once.
+def _float_texts(values):
+    """``CSV_FLOAT_FORMAT`` of each distinct float, NaN empty, and each value's text number.
 
     The distinct values by :func:`numpy.unique` (NaNs as one) when they are at most a
     quarter of the column and no zero is negative (``unique`` would merge -0.0, written
-    ``-0``, with 0.0).
+    ``-0``, with 0.0); else every value is formatted.
     """
     import numpy as np
 
@@ -182,11 +240,12 @@ def _float_text(values):
     if values.size > 256 and not np.any((values == 0) & np.signbit(values)):
         uniq, inverse = np.unique(values, return_inverse=True)
         if uniq.size <= values.size // 4:
-            text = np.array([fmt % v if v == v else "" for v in uniq.tolist()], dtype=object)
-            return text[inverse.reshape(-1)].tolist()
-    return [fmt % v if v == v else "" for v in values.tolist()]
+            texts = [fmt % v if v == v else "" for v in uniq.tolist()]
+            return texts, inverse.reshape(-1).astype(np.int64)
+    texts = [fmt % v if v == v else "" for v in values.tolist()]
+    return texts, np.arange(values.size, dtype=np.int64)
 
 
 def write_csv_atomic(path: str | Path, table) -> None:
-    """Write a DataFrame as CSV (:func:`csv_text`) atomically."""
-    write_text_atomic(path, csv_text(table))
+    """Write a DataFrame as CSV (:func:`csv_bytes`) atomically."""
+    write_bytes_atomic(path, csv_bytes(table))
