@@ -116,9 +116,24 @@ def longest_runs(flags: np.ndarray) -> np.ndarray:
     flags = np.asarray(flags, dtype=bool)
     if flags.shape[0] == 0:
         return np.zeros(flags.shape[1], dtype=np.int64)
-    c = np.cumsum(flags, axis=0, dtype=np.int64)
-    reset = np.maximum.accumulate(np.where(flags, 0, c), axis=0)
+    c = down_parts(np.add, flags, np.int64)
+    reset = down_parts(np.maximum, np.where(flags, 0, c), np.int64)
     return (c - reset).max(axis=0)
+
+
+def down_parts(ufunc: np.ufunc, mat: np.ndarray, dtype) -> np.ndarray:
+    """``ufunc.accumulate(mat, axis=0, dtype=dtype)`` a row at a time (a loop over parts).
+
+    The same operations in the same order (``np.add``: bit-identical to ``np.cumsum``),
+    4-10 times faster on parts x particles matrices than numpy's accumulation down the
+    first axis (8 x 85,524: 0.2-0.6 against 2.6 ms).
+    """
+    out = np.empty(mat.shape, dtype=dtype)
+    if mat.shape[0]:
+        out[0] = mat[0]
+        for k in range(1, mat.shape[0]):  # a loop over parts, not particles
+            ufunc(out[k - 1], mat[k], out=out[k])
+    return out
 
 
 def longest_runs_reference(flags: np.ndarray) -> np.ndarray:
@@ -145,19 +160,48 @@ def _sorted_unique(values: np.ndarray) -> np.ndarray:
     return values[first]
 
 
-def _matrix(cols: list[np.ndarray], sidecars: list[dict[str, np.ndarray]], key, dtype, n: int):
+def track_columns(
+    sidecars: list[dict[str, np.ndarray]],
+) -> tuple[np.ndarray, list[np.ndarray | None]]:
+    """The sorted Idps of all the parts, and each part's columns among them.
+
+    A part's columns are where its Idps are among the sorted ones; None when they are all
+    of them in order (the part holds exactly ``idps``, sorted: no index needed). A part
+    with the same Idps in the same order as the part before it (the usual case, from one
+    part to the next) shares its columns, so the sort and the search are made once.
+    """
+    arrays = [s["idp"] for s in sidecars]
+    same = [k > 0 and np.array_equal(arrays[k], arrays[k - 1]) for k in range(len(arrays))]
+    idps = _sorted_unique(np.concatenate([a for a, s in zip(arrays, same, strict=True) if not s]))
+    cols: list[np.ndarray | None] = []
+    for a, s in zip(arrays, same, strict=True):
+        if s:
+            cols.append(cols[-1])
+        elif np.array_equal(a, idps):
+            cols.append(None)
+        else:
+            cols.append(np.searchsorted(idps, a))
+    return idps, cols
+
+
+def _matrix(cols: list[np.ndarray | None], sidecars: list[dict[str, np.ndarray]], key, dtype, n):
     """Parts x particles matrix of ``key`` (0 where a particle is absent from a part).
 
-    ``cols``: each sidecar's columns (its Idps' places among the sorted Idps); ``key``
-    None: True where the particle is in the part.
+    ``cols``: each sidecar's columns (:func:`track_columns`); ``key`` None: True where the
+    particle is in the part.
     """
     mat = np.zeros((len(sidecars), n), dtype=dtype)
     for k, side in enumerate(sidecars):  # a loop over parts, not particles
-        mat[k, cols[k]] = True if key is None else side[key]
+        where = slice(None) if cols[k] is None else cols[k]
+        mat[k, where] = True if key is None else side[key]
     return mat
 
 
-def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
+def track_table(
+    numbers: list[int],
+    sidecars: list[dict[str, np.ndarray]],
+    columns: tuple[np.ndarray, list[np.ndarray | None]] | None = None,
+):
     """``tracks.csv`` as a DataFrame, and the cumulative matrices for the ``.vtp`` arrays.
 
     Parameters
@@ -166,6 +210,8 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
         The part numbers, in order (the folder's parts).
     sidecars : list of dict
         Their sidecars (:func:`sidecar_arrays`).
+    columns : tuple, optional
+        :func:`track_columns` of ``sidecars``, when the caller has it.
 
     Returns
     -------
@@ -179,8 +225,7 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
     """
     import pandas as pd
 
-    idps = _sorted_unique(np.concatenate([s["idp"] for s in sidecars]))
-    cols = [np.searchsorted(idps, s["idp"]) for s in sidecars]  # once a part, not a matrix
+    idps, cols = track_columns(sidecars) if columns is None else columns
 
     def matrix(key, dtype):
         return _matrix(cols, sidecars, key, dtype, idps.size)
@@ -199,12 +244,12 @@ def track_table(numbers: list[int], sidecars: list[dict[str, np.ndarray]]):
         "first_part": nums[np.argmax(present, axis=0)],
         "last_part": nums[present.shape[0] - 1 - np.argmax(present[::-1], axis=0)],
     }
-    cumulative = {"disc_parts": np.cumsum(disc, axis=0, dtype=np.int32)}
+    cumulative = {"disc_parts": down_parts(np.add, disc, np.int32)}
     if all("coherent" in s for s in sidecars):
         table["coherent_parts"] = matrix("coherent", bool).sum(axis=0)
     if all("selected" in s for s in sidecars):
         table["selected_parts"] = matrix("selected", bool).sum(axis=0)
-        moved = np.cumsum(matrix("delta", np.float64), axis=0)
+        moved = down_parts(np.add, matrix("delta", np.float64), np.float64)
         table["movement_cumulative"] = moved[-1]
         cumulative["movement_cumulative"] = moved
     frame = pd.DataFrame(table, columns=list(COLUMNS))
@@ -508,14 +553,16 @@ def rebuild_tracks(
         path.unlink(missing_ok=True)
         return None
     sidecars = [read_sidecar(out_dir / records[n]["outputs"][SIDECAR_KEY]) for n in done]
-    table, idps, cumulative = track_table(done, sidecars)
+    columns = track_columns(sidecars)
+    table, idps, cumulative = track_table(done, sidecars, columns)
     write_csv_atomic(path, table)
+    cols = columns[1]
     for k, n in enumerate(done):
         rel = records[n].get("vtp")
         if not rel or not (out_dir / rel).is_file():
             continue
-        cols = np.searchsorted(idps, sidecars[k]["idp"])
-        values = {name: mat[k, cols] for name, mat in cumulative.items()}
+        where = slice(None) if cols[k] is None else cols[k]
+        values = {name: mat[k, where] for name, mat in cumulative.items()}
         digest = track_digest_of(values)
         if records[n].get("track_digest") != digest:
             add_track_arrays(out_dir / rel, values, compressor)

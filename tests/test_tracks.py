@@ -355,3 +355,43 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
         for name in tracks.TRACK_ARRAYS:
             np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
     assert not list((out / "parts").glob(".prefix-*"))
+
+
+def test_down_parts_and_track_columns_match_numpy():
+    """down_parts is numpy's accumulation down the parts bit for bit; track_columns gives
+    each part's places among the sorted Idps (None: all of them in order), shared by a
+    part with the same Idps as the one before it, and track_table the same either way."""
+    from dsph_post.tracks import down_parts, track_columns, track_table
+
+    rng = np.random.default_rng(11)
+    d = rng.normal(size=(7, 500))
+    b = rng.random((7, 500)) < 0.3
+    np.testing.assert_array_equal(
+        down_parts(np.add, d, np.float64).view(np.uint64), np.cumsum(d, axis=0).view(np.uint64)
+    )
+    np.testing.assert_array_equal(down_parts(np.add, b, np.int32), np.cumsum(b, 0, np.int32))
+    i = rng.integers(0, 9, (7, 500))
+    np.testing.assert_array_equal(down_parts(np.maximum, i, np.int64), np.maximum.accumulate(i))
+    assert down_parts(np.add, d[:0], np.float64).shape == (0, 500)
+
+    base = np.arange(0, 1000, 2, dtype=np.int64)
+    shuffled = rng.permutation(base)
+    parts = [base, base.copy(), shuffled, shuffled.copy(), base[::-1], base[::2]]
+    sidecars = [{"idp": p, "disc": rng.random(p.size) < 0.5} for p in parts]
+    idps, cols = track_columns(sidecars)
+    np.testing.assert_array_equal(idps, np.unique(np.concatenate(parts)))
+    for p, c in zip(parts, cols, strict=True):
+        np.testing.assert_array_equal(idps[slice(None) if c is None else c], p)
+    assert cols[0] is None is cols[1] and cols[3] is cols[2] and cols[4] is not None
+    table, _, cumulative = track_table(list(range(len(parts))), sidecars)
+    # the same table from columns made by a plain search, with no sharing
+    plain = (idps, [np.searchsorted(idps, p) for p in parts])
+    table2, _, cumulative2 = track_table(list(range(len(parts))), sidecars, plain)
+    pd.testing.assert_frame_equal(table, table2)
+    np.testing.assert_array_equal(cumulative["disc_parts"], cumulative2["disc_parts"])
+    # a new particle in a later part: no part holds all the Idps in order
+    grown = [{"idp": p, "disc": rng.random(p.size) < 0.5} for p in (base, np.append(base, 7))]
+    idps, cols = track_columns(grown)
+    assert idps.size == base.size + 1 and all(c is not None for c in cols)
+    for side, c in zip(grown, cols, strict=True):
+        np.testing.assert_array_equal(idps[c], side["idp"])
