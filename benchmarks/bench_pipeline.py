@@ -15,7 +15,9 @@ Three comparisons, each measured in the same run on the same points:
    written by :func:`dsph_post.synth.rundir.write_run`, each run into a fresh folder) per
    part against reading the part (``RunDir.load``) and ``run_stages`` alone (aim: reading
    and writing add at most 50%), then one profiled run: the share of each output step
-   (``.vtp``, sidecars, per-part tables, tracks, series and summary, manifest, hashes).
+   (``.vtp``, sidecars, per-part tables, tracks, series and summary, manifest, hashes;
+   a part's files are written on a second thread while the next part computes, so their
+   time overlaps the stages').
 
 Medians over repetitions; the machine is a noisy shared 2-core box, so ratios matter.
 Set ``DSPH_BENCH_QUICK=1`` for a smaller scene (dp = 0.002).
@@ -35,6 +37,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from dsph_post import pipeline
 from dsph_post.io.discover import discover
 from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
@@ -203,14 +206,31 @@ def pipeline_overhead(repeats: int = 3) -> None:
             f"(aim <= 50%); of which reading {100 * read / work:.0f}%"
         )
 
-        prof = cProfile.Profile()
+        # each part's files are written on a second thread (pipeline._run_serial), which
+        # a profiler enabled in this thread does not see: it gets its own
+        prof, writer = cProfile.Profile(), cProfile.Profile()
+        write_part = pipeline.write_part
+
+        def profiled(*args):
+            writer.enable()
+            try:
+                return write_part(*args)
+            finally:
+                writer.disable()
+
+        pipeline.write_part = profiled
         prof.enable()
-        whole(repeats)
-        prof.disable()
+        try:
+            whole(repeats)
+        finally:
+            prof.disable()
+            pipeline.write_part = write_part
         stats = pstats.Stats(prof)
         total = _cumulative(stats, "pipeline.py:run_pipeline")
         in_stages = _cumulative(stats, "__init__.py:run_stages")
+        stats.add(writer)
         print(f"one profiled run: {total:.2f} s, stages {in_stages:.2f} s (profiling inflates)")
+        print("  (part outputs: on the writer thread, beside the next part's stages)")
         for label, keys in OUTPUT_STEPS.items():
             t = sum(_cumulative(stats, key) for key in keys)
             print(f"  {label:38s} {t:6.2f} s  {100 * t / in_stages:5.1f}% of the stages")

@@ -163,10 +163,13 @@ def _texts(texts: list[str]):
     """Python strings as ``(blob, starts)`` of their UTF-8 bytes."""
     import numpy as np
 
-    encoded = [t.encode("utf-8") for t in texts]
-    starts = np.zeros(len(encoded) + 1, dtype=np.int64)
-    np.cumsum([len(e) for e in encoded], out=starts[1:])
-    return np.frombuffer(b"".join(encoded), dtype=np.uint8), starts
+    blob = "".join(texts).encode("utf-8")
+    lengths = np.fromiter(map(len, texts), dtype=np.int64, count=len(texts))
+    if len(blob) != lengths.sum():  # not all ASCII: the lengths in bytes
+        lengths = np.fromiter((len(t.encode("utf-8")) for t in texts), np.int64, len(texts))
+    starts = np.zeros(len(texts) + 1, dtype=np.int64)
+    np.cumsum(lengths, out=starts[1:])
+    return np.frombuffer(blob, dtype=np.uint8), starts
 
 
 def _column_texts(column):
