@@ -914,7 +914,9 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
 def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None:
     """Compute ``todo`` in this process, each part's files written while the next computes.
 
-    The stages run on this (the main) thread, part after part; a part's files
+    The stages run on this (the main) thread, part after part (a part whose positions
+    the part before it read for its ``movement`` is not read again:
+    :meth:`RunTimeline.loaded`); a part's files
     (:func:`write_part`: the ``.vtp``, its tables and sidecar) are written on a second
     thread while the next part's stages run, which leaves the GIL to it most of the time
     (the compiled kernels release it, numpy's loops too). So at most two parts are in
@@ -935,13 +937,18 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None
 
     writing: Future | None = None
     digests: dict[Path, str] = {}  # each file hashed once (a part's, then as the next part)
+    before: RunTimeline | None = None  # the last part's, which may have read this one
     with ThreadPoolExecutor(1, thread_name_prefix="dsph-post-write") as writer:
         try:
             for entry, inputs in todo:
                 if inputs is None:
                     inputs = _inputs_of(run, entry, stages, digests)
+                frame = before.loaded(entry) if before is not None else None
+                before = None
                 try:
-                    ctx: PartContext | InputError = process_part(run, entry, settings, stages)
+                    ctx: PartContext | InputError = process_part(
+                        run, entry, settings, stages, frame
+                    )
                 except InputError as exc:
                     ctx = exc
                 if writing is not None:
@@ -951,7 +958,7 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None
                     done_with(_failed_record(entry, inputs, ctx))
                     continue
                 ctx.results.clear()  # neighbour lists and the like: not written
-                ctx.timeline = None
+                before, ctx.timeline = ctx.timeline, None
                 prefix = tracks.before(entry.number)
                 args = (run, entry, inputs, settings, out_dir, ctx, prefix)
                 writing = writer.submit(write_part, *args)

@@ -12,8 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .frame import build_frame
-from .io import read_raw
+from .frame import Frame
 from .io.discover import PartEntry, RunDir
 
 
@@ -32,7 +31,7 @@ class RunTimeline:
         self.run = run
         self.entry = entry
         self._numbers = {False: run.numbers(), True: run.numbers(run.primary)}
-        self._positions: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._frames: dict[int, tuple[Frame, tuple[int, int] | None]] = {}
 
     def adjacent(self, step: int, same_series: bool = False) -> int | None:
         """The part ``step`` places after (``step > 0``) or before this one, or None.
@@ -57,12 +56,36 @@ class RunTimeline:
 
     def positions(self, part: int) -> tuple[np.ndarray, np.ndarray]:
         """Idp (sorted) and positions of ``part``'s particles, read once."""
-        if part not in self._positions:
+        if part not in self._frames:
             entry = self.run.entry(part)
-            raw = read_raw(entry.path)
-            frame = build_frame(raw, self.run.constants)
-            self._positions[part] = (frame.idp, frame.pos)
-        return self._positions[part]
+            signature = _signature(entry.path)
+            self._frames[part] = (self.run.load(entry, merge=False), signature)
+        frame, _ = self._frames[part]
+        return frame.idp, frame.pos
+
+    def loaded(self, entry: PartEntry) -> Frame | None:
+        """The frame :meth:`RunDir.load` gives for ``entry``, if :meth:`positions` read it.
+
+        So a serial batch does not read the next part twice (its positions for this
+        part's ``movement``, then the part itself). None when it was not read, when the
+        load would add extras from other files (merged secondary series), or when its
+        file changed since (size or modification time).
+        """
+        held = self._frames.get(entry.number)
+        if held is None or (self.run.merge_extra and entry.secondary):
+            return None
+        frame, signature = held
+        if signature is None or signature != _signature(entry.path):
+            return None
+        return frame
+
+
+def _signature(path: Path) -> tuple[int, int] | None:
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return stat.st_size, stat.st_mtime_ns
 
 
 class FramesTimeline:

@@ -285,6 +285,57 @@ def test_a_serial_batch_writes_a_part_beside_the_next_and_keeps_it_on_an_interru
     assert [o.status for o in resumed.outcomes] == ["skipped", "skipped", "done", "done"]
 
 
+@pytest.mark.parametrize("mode", ["bi4", "touched", "merged"])
+def test_a_serial_batch_reads_each_part_once(
+    small_run: Path, tmp_path: Path, monkeypatch, mode: str
+):
+    """The next part's positions, read for a part's movement, are that part's frame when
+    its turn comes (RunTimeline.loaded): each bi4 file is read once, with the outputs of
+    a batch that reads every part anew (two jobs). A file changed in between is read
+    again; a run whose parts merge another series' extras is not taken this way."""
+    import os
+    from collections import Counter
+
+    from dsph_post import pipeline
+    from dsph_post.io import discover as discovering
+
+    touched = mode == "touched"
+    if mode != "merged":
+        shutil.rmtree(small_run / "particles")  # bi4 only: nothing to merge into a frame
+    reads: Counter[str] = Counter()
+    real_read, real_process = discovering.read_raw, pipeline.process_part
+
+    def counted(path, *args, **kwargs):
+        reads[Path(path).name] += 1
+        return real_read(path, *args, **kwargs)
+
+    def process(run, entry, *args, **kwargs):
+        ctx = real_process(run, entry, *args, **kwargs)
+        if touched and entry.number == 0:  # part 1 rewritten after part 0 read it
+            path = small_run / "data" / "Part_0001.bi4"
+            os.utime(path, ns=(path.stat().st_atime_ns, path.stat().st_mtime_ns + 10**9))
+        return ctx
+
+    monkeypatch.setattr(discovering, "read_raw", counted)
+    monkeypatch.setattr(pipeline, "process_part", process)
+    serial = run_pipeline(small_run, tmp_path / "one")
+    assert serial.counts()["done"] == 4
+    parts = {f"Part_{k:04d}.bi4": 1 for k in range(4)}
+    if touched:
+        parts["Part_0001.bi4"] = 2
+    if mode == "merged":  # the timeline's frame has no extras: each part is read again
+        parts = {name: 1 if name == "Part_0000.bi4" else 2 for name in parts}
+    assert {k: v for k, v in reads.items() if k in parts} == parts
+    seconds = [o.row["seconds_read"] for o in sorted(serial.outcomes, key=lambda o: o.part)]
+    assert seconds[0] > 0
+    assert all((t < 1e-3) == (mode != "merged") for t in seconds[2:])
+    monkeypatch.undo()
+    settings = Settings()
+    settings.run.jobs = 2
+    run_pipeline(small_run, tmp_path / "two", settings)
+    assert_same_outputs(tmp_path / "one", tmp_path / "two")
+
+
 def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
     part = small_run / "data" / "Part_0001.bi4"
     part.write_bytes(part.read_bytes()[:5000])

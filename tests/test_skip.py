@@ -23,7 +23,6 @@ import pytest
 from click.testing import CliRunner
 
 import dsph_post.io.discover as discover_mod
-import dsph_post.timeline as timeline_mod
 from dsph_post.cli import main
 from dsph_post.io.vtp import read_vtp
 from dsph_post.pipeline import run_pipeline
@@ -108,8 +107,7 @@ def test_second_run_skips_and_reads_no_part(run_dir: Path, tmp_path: Path, monke
         raise AssertionError("a part file was parsed on the re-run")
 
     monkeypatch.setattr(discover_mod, "read_raw", no_read)
-    monkeypatch.setattr(discover_mod, "build_frame", no_read)
-    monkeypatch.setattr(timeline_mod, "read_raw", no_read)
+    monkeypatch.setattr(discover_mod, "build_frame", no_read)  # the timeline reads by load too
     forbid(monkeypatch, neighbours_mod, "find_neighbours")
     again = run_pipeline(run_dir, out)
     assert [(o.status, o.message) for o in again.outcomes] == [("skipped", "unchanged")] * 2

@@ -251,8 +251,12 @@ class RunDir:
         _set_time(entry, best.fmt, self.part_times, self.part_times_source, self.constants, [])
         return entry
 
-    def load(self, entry: PartEntry) -> Frame:
-        """Read one part into a :class:`Frame`, merging secondary-series extras by Idp."""
+    def load(self, entry: PartEntry, merge: bool = True) -> Frame:
+        """Read one part into a :class:`Frame`, merging secondary-series extras by Idp.
+
+        ``merge`` False: not the extras (the frame of the part's own file; a stage that
+        needs only another part's positions, :class:`~dsph_post.timeline.RunTimeline`).
+        """
         if entry.problem:
             raise InputError(entry.path, entry.problem)
         log.debug(
@@ -268,7 +272,7 @@ class RunDir:
         if raw.part is None:
             raw.part = entry.number
         frame = build_frame(raw, self.constants)
-        if self.merge_extra:
+        if merge and self.merge_extra:
             for other in entry.secondary:
                 log.debug("part %04d: merging arrays of %s", entry.number, other)
                 _merge_extras(frame, other, self.constants)
