@@ -80,6 +80,7 @@ def batch(run: Path, out: Path, jobs: int, scheduler: str = "") -> dict:
     TrackOrder.collected = counted
     # (a .vtp is read back only to be rewritten; a forked worker's reads go to its own copy)
     vtp.read_vtp = lambda path: rebuilt.append(path) or read(path)
+    os.sync()  # the last batch's files written back first, not during this one
     cpu = cpu_seconds()
     start = time.perf_counter()
     try:

@@ -156,7 +156,7 @@ def _cumulative(stats: pstats.Stats, key: str) -> float:
     )
 
 
-def pipeline_overhead(repeats: int = 3) -> None:
+def pipeline_overhead(repeats: int = 5) -> None:
     """Comparison 3: the whole batch per part against read + run_stages alone."""
     dp = 0.002 if os.environ.get("DSPH_BENCH_QUICK") else 0.001
     print(f"load average {os.getloadavg()}")
@@ -186,6 +186,9 @@ def pipeline_overhead(repeats: int = 3) -> None:
             return read, work
 
         def whole(k: int) -> float:
+            # the last batch's files to disk first: their write-back, due any time, would
+            # otherwise stall this batch's writes (28-60 % between runs without this)
+            os.sync()
             start = time.perf_counter()
             result = run_pipeline(run, root / f"out{k}")
             assert result.counts()["done"] == n_parts
