@@ -919,9 +919,10 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None
     :meth:`RunTimeline.loaded`); a part's files
     (:func:`write_part`: the ``.vtp``, its tables and sidecar) are written on a second
     thread while the next part's stages run, which leaves the GIL to it most of the time
-    (the compiled kernels release it, numpy's loops too). So at most two parts are in
-    memory at once, the one computing and the one being written (its neighbour lists and
-    other stage results already dropped). A part's record goes to ``done_with`` once its
+    (the compiled kernels release it, numpy's loops too). So at most three parts are in
+    memory at once: the one computing, the one being written (its neighbour lists and
+    other stage results already dropped) and the next part's frame, which the computing
+    part's ``movement`` read. A part's record goes to ``done_with`` once its
     files are written, before the next part's are begun, so each ``.vtp`` still gets its
     track arrays from the parts before it (``tracks``: :class:`~dsph_post.tracks.TrackOrder`).
     On an interrupt the part being written is finished and kept, then the error goes on.
