@@ -174,6 +174,7 @@ def pipeline_overhead(repeats: int = 5) -> None:
         stages, settings = plan(None), Settings()
 
         def alone() -> tuple[float, float]:
+            os.sync()  # as before each whole batch: the last batch's write-back not in this
             read = work = 0.0
             for entry in rundir.select(None):
                 start = time.perf_counter()
