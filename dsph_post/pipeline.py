@@ -9,7 +9,9 @@ Outputs (METHOD.md section 7), all written atomically (temporary file, then rena
 - ``OUT/parts/<case>_NNNN_track.npz`` and ``OUT/tracks.csv``: particles followed across
   the folder's parts by Idp (dsph_post/tracks.py, rebuilt after every batch);
 - ``OUT/manifest.json``: tool version, settings, input fingerprints and each part's
-  summary row, rewritten after every part so an interrupted batch resumes where it stopped
+  summary row, rewritten after every part (in a long run, once a save takes long, at a
+  pace bounded by its cost: ``MANIFEST_PACE``) and at the end, so an interrupted batch
+  resumes where it stopped
   and an unchanged part is skipped on a re-run.
 
 A part that cannot be read is reported (``status = failed`` with the message) and the
@@ -181,9 +183,9 @@ def _json_safe(value: Any) -> Any:
 def manifest_text(manifest: dict[str, Any], cache: dict[str, str] | None = None) -> str:
     """The manifest as JSON: indented, but each part's record on one line.
 
-    It is saved after every part, so its cost grows with the parts done: with
-    ``json.dumps(indent=1)`` (the json module's pure-Python encoder: ``indent`` turns off
-    its C one) a 101-part run spent 2.8 s of 8.4 s in it (cProfile), more than in its
+    It is saved after every part (:data:`MANIFEST_PACE`), so its cost grows with the parts
+    done: with ``json.dumps(indent=1)`` (the json module's pure-Python encoder: ``indent``
+    turns off its C one) a 101-part run spent 2.8 s of 8.4 s in it (cProfile), more than in its
     stages. The records are written by the C encoder, one line each; the values are those
     of :func:`_json_safe` (non-finite floats as null) and ``json.loads`` gives the same
     data back. ``cache`` (kept by the caller from one save to the next) maps a record's
@@ -557,6 +559,17 @@ def _differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) -
     return out
 
 
+#: A batch saves its manifest after a part only once the time since the last save is this
+#: many times what that save took, so the saves take at most about a tenth of the batch.
+#: The manifest grows with the parts (about 3.8 KB a record) and each save encodes every
+#: record: 63 ms at 1,000 parts, 124 ms at 2,000, where a part of the v5.4 sloshing tank
+#: (4,928 fluid particles) takes about 40 ms in a batch.
+#: Until a run is that long every part is saved (a save of 100 records: about 6 ms). The
+#: manifest is always saved at the end and on an interrupt; a batch killed outright
+#: (``kill -9``) loses at most the last interval's records, whose parts are then swept and
+#: computed again.
+MANIFEST_PACE = 10.0
+
 #: Files and folders of an output folder that a batch owns.
 _OWNED_DIRS = ("vtp", "parts")
 
@@ -810,16 +823,23 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
         on_start(len(entries))
 
     record_lines: dict[str, str] = {}  # manifest_text's cache, from one save to the next
+    last_save = [0.0, 0.0]  # when the last save ended, and how long it took
 
-    def save_manifest() -> None:
+    def save_manifest(when_due: bool = False) -> None:
+        """Save the manifest; ``when_due``: only if :data:`MANIFEST_PACE` allows it now."""
+        start = time.perf_counter()
+        if when_due and start - last_save[0] < MANIFEST_PACE * last_save[1]:
+            return
         manifest["parts"] = [records[n] for n in sorted(records)]
         write_text_atomic(out_dir / MANIFEST, manifest_text(manifest, record_lines))
+        end = time.perf_counter()
+        last_save[:] = [end, end - start]
 
     def finish(outcome: PartOutcome, notes: list[str]) -> None:
         for note in notes:
             if note not in manifest["warnings"]:
                 manifest["warnings"].append(note)
-        save_manifest()
+        save_manifest(when_due=True)
         outcomes.append(outcome)
         if on_part is not None:
             on_part(outcome)

@@ -336,6 +336,38 @@ def test_a_serial_batch_reads_each_part_once(
     assert_same_outputs(tmp_path / "one", tmp_path / "two")
 
 
+def test_manifest_saves_keep_pace_with_their_cost(small_run: Path, tmp_path: Path, monkeypatch):
+    """Every part's record is saved when each save is due (pace 0); a slow save (a long
+    run's manifest) is followed by the next no sooner than MANIFEST_PACE times its own
+    duration, and the manifest at the end lists every part."""
+    import time
+
+    from dsph_post import pipeline
+
+    saves: list[int] = []
+    delay = [0.0]
+    real = pipeline.write_text_atomic
+
+    def write(path, text):
+        if Path(path).name == "manifest.json":
+            time.sleep(delay[0])
+            saves.append(len(json.loads(text)["parts"]))
+        real(path, text)
+
+    monkeypatch.setattr(pipeline, "write_text_atomic", write)
+    monkeypatch.setattr(pipeline, "MANIFEST_PACE", 0.0)  # every save due
+    run_pipeline(small_run, tmp_path / "fast")
+    assert saves == [1, 2, 3, 4, 4, 4]  # each part, then the end's two saves
+    monkeypatch.setattr(pipeline, "MANIFEST_PACE", 10.0)
+    saves.clear()
+    delay[0] = 0.5  # the next save no sooner than 5 s later: after the batch
+    result = run_pipeline(small_run, tmp_path / "slow")
+    assert result.seconds < pipeline.MANIFEST_PACE * delay[0]
+    assert saves == [1, 4, 4]
+    manifest = json.loads((tmp_path / "slow" / "manifest.json").read_text())
+    assert [p["part"] for p in manifest["parts"]] == [0, 1, 2, 3]
+
+
 def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
     part = small_run / "data" / "Part_0001.bi4"
     part.write_bytes(part.read_bytes()[:5000])
