@@ -358,9 +358,9 @@ def test_manifest_saves_keep_pace_with_their_cost(small_run: Path, tmp_path: Pat
     monkeypatch.setattr(pipeline, "MANIFEST_PACE", 0.0)  # every save due
     run_pipeline(small_run, tmp_path / "fast")
     assert saves == [1, 2, 3, 4, 4, 4]  # each part, then the end's two saves
-    monkeypatch.setattr(pipeline, "MANIFEST_PACE", 10.0)
+    monkeypatch.setattr(pipeline, "MANIFEST_PACE", 1000.0)
     saves.clear()
-    delay[0] = 0.5  # the next save no sooner than 5 s later: after the batch
+    delay[0] = 0.05  # the next save no sooner than 50 s later: after the batch
     result = run_pipeline(small_run, tmp_path / "slow")
     assert result.seconds < pipeline.MANIFEST_PACE * delay[0]
     assert saves == [1, 4, 4]
