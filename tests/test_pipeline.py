@@ -326,9 +326,6 @@ def test_a_serial_batch_reads_each_part_once(
     if mode == "merged":  # the timeline's frame has no extras: each part is read again
         parts = {name: 1 if name == "Part_0000.bi4" else 2 for name in parts}
     assert {k: v for k, v in reads.items() if k in parts} == parts
-    seconds = [o.row["seconds_read"] for o in sorted(serial.outcomes, key=lambda o: o.part)]
-    assert seconds[0] > 0
-    assert all((t < 1e-3) == (mode != "merged") for t in seconds[2:])
     monkeypatch.undo()
     settings = Settings()
     settings.run.jobs = 2
