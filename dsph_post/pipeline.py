@@ -253,7 +253,9 @@ def process_part(
 ) -> PartContext:
     """Read one part and run ``stages`` on it (no output written).
 
-    ``frame``: the part already read (``dsph_post.analyse``), so it is not read again.
+    ``frame``: the part already read (``dsph_post.analyse``; a serial batch's part that
+    the part before it read for ``movement``, :meth:`RunTimeline.loaded`), so it is not
+    read again.
     """
     _require_constants(run)
     start = time.perf_counter()

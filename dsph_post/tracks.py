@@ -162,29 +162,30 @@ def _sorted_unique(values: np.ndarray) -> np.ndarray:
 
 def track_columns(
     sidecars: list[dict[str, np.ndarray]],
-) -> tuple[np.ndarray, list[np.ndarray | None]]:
+) -> tuple[np.ndarray, list[np.ndarray | slice]]:
     """The sorted Idps of all the parts, and each part's columns among them.
 
-    A part's columns are where its Idps are among the sorted ones; None when they are all
-    of them in order (the part holds exactly ``idps``, sorted: no index needed). A part
+    A part's columns index the sorted Idps where its own are (``idps[cols] == idp``): the
+    whole ``slice(None)`` when they are all of them in order (the part holds exactly
+    ``idps``, sorted: no gather needed). A part
     with the same Idps in the same order as the part before it (the usual case, from one
     part to the next) shares its columns, so the sort and the search are made once.
     """
     arrays = [s["idp"] for s in sidecars]
     same = [k > 0 and np.array_equal(arrays[k], arrays[k - 1]) for k in range(len(arrays))]
     idps = _sorted_unique(np.concatenate([a for a, s in zip(arrays, same, strict=True) if not s]))
-    cols: list[np.ndarray | None] = []
+    cols: list[np.ndarray | slice] = []
     for a, s in zip(arrays, same, strict=True):
         if s:
             cols.append(cols[-1])
         elif np.array_equal(a, idps):
-            cols.append(None)
+            cols.append(slice(None))
         else:
             cols.append(np.searchsorted(idps, a))
     return idps, cols
 
 
-def _matrix(cols: list[np.ndarray | None], sidecars: list[dict[str, np.ndarray]], key, dtype, n):
+def _matrix(cols: list[np.ndarray | slice], sidecars: list[dict[str, np.ndarray]], key, dtype, n):
     """Parts x particles matrix of ``key`` (0 where a particle is absent from a part).
 
     ``cols``: each sidecar's columns (:func:`track_columns`); ``key`` None: True where the
@@ -192,15 +193,14 @@ def _matrix(cols: list[np.ndarray | None], sidecars: list[dict[str, np.ndarray]]
     """
     mat = np.zeros((len(sidecars), n), dtype=dtype)
     for k, side in enumerate(sidecars):  # a loop over parts, not particles
-        where = slice(None) if cols[k] is None else cols[k]
-        mat[k, where] = True if key is None else side[key]
+        mat[k, cols[k]] = True if key is None else side[key]
     return mat
 
 
 def track_table(
     numbers: list[int],
     sidecars: list[dict[str, np.ndarray]],
-    columns: tuple[np.ndarray, list[np.ndarray | None]] | None = None,
+    columns: tuple[np.ndarray, list[np.ndarray | slice]] | None = None,
 ):
     """``tracks.csv`` as a DataFrame, and the cumulative matrices for the ``.vtp`` arrays.
 
@@ -561,8 +561,7 @@ def rebuild_tracks(
         rel = records[n].get("vtp")
         if not rel or not (out_dir / rel).is_file():
             continue
-        where = slice(None) if cols[k] is None else cols[k]
-        values = {name: mat[k, where] for name, mat in cumulative.items()}
+        values = {name: mat[k, cols[k]] for name, mat in cumulative.items()}
         digest = track_digest_of(values)
         if records[n].get("track_digest") != digest:
             add_track_arrays(out_dir / rel, values, compressor)

@@ -359,7 +359,7 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
 
 def test_down_parts_and_track_columns_match_numpy():
     """down_parts is numpy's accumulation down the parts bit for bit; track_columns gives
-    each part's places among the sorted Idps (None: all of them in order), shared by a
+    each part's places among the sorted Idps (the whole slice: all of them in order), shared by a
     part with the same Idps as the one before it, and track_table the same either way."""
     from dsph_post.tracks import down_parts, track_columns, track_table
 
@@ -381,8 +381,9 @@ def test_down_parts_and_track_columns_match_numpy():
     idps, cols = track_columns(sidecars)
     np.testing.assert_array_equal(idps, np.unique(np.concatenate(parts)))
     for p, c in zip(parts, cols, strict=True):
-        np.testing.assert_array_equal(idps[slice(None) if c is None else c], p)
-    assert cols[0] is None is cols[1] and cols[3] is cols[2] and cols[4] is not None
+        np.testing.assert_array_equal(idps[c], p)
+    whole = slice(None)
+    assert cols[0] == whole == cols[1] and cols[3] is cols[2] and isinstance(cols[4], np.ndarray)
     table, _, cumulative = track_table(list(range(len(parts))), sidecars)
     # the same table from columns made by a plain search, with no sharing
     plain = (idps, [np.searchsorted(idps, p) for p in parts])
@@ -392,6 +393,6 @@ def test_down_parts_and_track_columns_match_numpy():
     # a new particle in a later part: no part holds all the Idps in order
     grown = [{"idp": p, "disc": rng.random(p.size) < 0.5} for p in (base, np.append(base, 7))]
     idps, cols = track_columns(grown)
-    assert idps.size == base.size + 1 and all(c is not None for c in cols)
+    assert idps.size == base.size + 1 and all(isinstance(c, np.ndarray) for c in cols)
     for side, c in zip(grown, cols, strict=True):
         np.testing.assert_array_equal(idps[c], side["idp"])
