@@ -874,7 +874,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     try:
         # a part with nothing to reuse is fingerprinted where it is computed (a worker)
         todo: list[tuple[PartEntry, dict[str, str] | None]] = []
-        digests: dict[Path, str] = {}
+        digests: dict[Path, str] = {}  # each file hashed once a batch (by this process)
         for entry in entries:
             prev = reusable.get(entry.number)
             inputs = None if prev is None else _inputs_of(run, entry, stages, digests)
@@ -894,7 +894,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
         # each .vtp gets its track arrays as soon as the parts before it are done
         tracks = TrackOrder(out_dir, records, [e.number for e, _ in todo], settings.output.vtp)
         if jobs == 1 and not settings.run.scheduler:
-            _run_serial(todo, run, settings, stages, out_dir, done_with, tracks)
+            _run_serial(todo, run, settings, stages, out_dir, done_with, tracks, digests)
         elif todo:
             _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with, tracks)
     except KeyboardInterrupt:
@@ -933,7 +933,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     return result
 
 
-def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None:
+def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks, digests) -> None:
     """Compute ``todo`` in this process, each part's files written while the next computes.
 
     The stages run on this (the main) thread, part after part (a part whose positions
@@ -948,6 +948,7 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None
     files are written, before the next part's are begun, so each ``.vtp`` still gets its
     track arrays from the parts before it (``tracks``: :class:`~dsph_post.tracks.TrackOrder`).
     On an interrupt the part being written is finished and kept, then the error goes on.
+    ``digests``: the files already hashed in this batch (:func:`_inputs_of`), added to.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -959,7 +960,6 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks) -> None
             tracks.finished(n, add_track_arrays(path, values, compressor))
 
     writing: Future | None = None
-    digests: dict[Path, str] = {}  # each file hashed once (a part's, then as the next part)
     before: RunTimeline | None = None  # the last part's, which may have read this one
     with ThreadPoolExecutor(1, thread_name_prefix="dsph-post-write") as writer:
         try:
