@@ -641,8 +641,9 @@ def _sweep(out_dir: Path, records: dict[int, dict[str, Any]]) -> None:
                     path.unlink()
 
 
-#: In a worker: the batch's main process, and whether a part is being computed.
-_WORKER = {"parent": 0, "busy": False}
+#: In a worker: the batch's main process, whether a part is being computed, and whether
+#: the worker was told to stop (by a SIGTERM while it was).
+_WORKER = {"parent": 0, "busy": False, "stopping": False}
 
 
 class _ParentGone(BaseException):
@@ -657,6 +658,10 @@ def _worker_sigterm(signum, frame) -> None:
     the batch there: the parts running in workers finish and are kept.)
     """
     if _WORKER["busy"]:
+        # Should the exception be lost (raised in a finaliser, ``__del__``, whose
+        # exceptions Python prints and ignores), the part's end exits all the same
+        # (_in_worker), rather than the worker waiting for a task from no one.
+        _WORKER["stopping"] = True
         raise _ParentGone()
     os._exit(128 + signal.SIGTERM)
 
@@ -690,13 +695,16 @@ def _in_worker(fn: Callable, *args) -> Any:
     """``fn(*args)`` (:func:`compute_part`, ...) in a worker; it exits if the main process died."""
     if os.getppid() != _WORKER["parent"]:  # where no PR_SET_PDEATHSIG exists
         os._exit(128 + signal.SIGTERM)
-    _WORKER["busy"] = True
     try:
-        return fn(*args)
+        _WORKER["busy"] = True
+        try:
+            return fn(*args)
+        finally:
+            _WORKER["busy"] = False
+            if _WORKER["stopping"]:  # told to stop, the exception lost on the way
+                os._exit(128 + signal.SIGTERM)
     except _ParentGone:
         os._exit(128 + signal.SIGTERM)
-    finally:
-        _WORKER["busy"] = False
 
 
 def run_pipeline(

@@ -148,3 +148,32 @@ def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(run_all: Path
         if proc.poll() is None:
             proc.kill()
     assert not list(out.rglob("*.tmp"))
+
+
+def test_a_worker_whose_stop_was_lost_in_a_finaliser_still_exits():
+    """The SIGTERM of a parent's death lands in a ``__del__`` (Python prints and ignores
+    its exception): the part runs on, and the worker exits at its end instead of
+    returning the result to no one and waiting for a task for ever (seen once in CI: a
+    worker alive 15 s after its parent's ``kill -9``)."""
+    import multiprocessing
+
+    from dsph_post import pipeline
+
+    def body():
+        pipeline._WORKER.update(parent=os.getppid(), busy=False, stopping=False)
+
+        class Finaliser:
+            def __del__(self):
+                pipeline._worker_sigterm(signal.SIGTERM, None)  # raised here, then lost
+
+        def part():
+            Finaliser()  # collected at once
+            return "finished"
+
+        pipeline._in_worker(part)
+        os._exit(0)  # returned: the stop was lost
+
+    proc = multiprocessing.get_context("fork").Process(target=body)
+    proc.start()
+    proc.join(30)
+    assert proc.exitcode == 128 + signal.SIGTERM
