@@ -63,8 +63,10 @@ from .tracks import (
     TrackOrder,
     TrackPrefix,
     add_track_arrays,
+    drop_sidecar_cache,
     rebuild_tracks,
     sidecar_arrays,
+    sidecar_cache,
     track_digest_of,
     write_sidecar,
 )
@@ -688,6 +690,7 @@ def _worker_init(parent: int) -> None:
             pass
     if os.getppid() != _WORKER["parent"]:  # the parent died before prctl
         _worker_sigterm(signal.SIGTERM, None)
+    drop_sidecar_cache()  # forked with the batch's: the main process reads the sidecars
     one_thread()
 
 
@@ -772,9 +775,10 @@ def run_pipeline(
     # One batch at a time in a folder (docs/outputs.md): two at once mixed their results.
     lock = lock_folder(out_dir)
     try:
-        return _run_locked(
-            run, out_dir, settings, stages, entries, force, on_part, on_start, lock, start
-        )
+        with sidecar_cache():  # the sidecars it writes are read back from memory
+            return _run_locked(
+                run, out_dir, settings, stages, entries, force, on_part, on_start, lock, start
+            )
     finally:
         lock.release()
 

@@ -26,7 +26,12 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import os
+import threading
 import zipfile
+from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -87,16 +92,26 @@ def write_sidecar(path: Path, sidecar: dict[str, np.ndarray]) -> None:
 
     Stored, not deflated: deflating took about 80 ms of a scene-6 part's 1.5 s batch time
     (``python -m benchmarks.bench_pipeline overhead``), for a file of a few MB read once a
-    run.
+    run. Kept in the running batch's :class:`SidecarCache`, if there is one.
     """
     from .synth.rundir import write_npz
 
     with atomic_path(path) as tmp:
         write_npz(tmp, sidecar, compress=False)
+    if _BATCH_CACHE:
+        _BATCH_CACHE[-1].put(path, sidecar)
 
 
 def read_sidecar(path: Path) -> dict[str, np.ndarray]:
-    """Read a sidecar; :class:`InputError` naming the file when it is not one."""
+    """Read a sidecar; :class:`InputError` naming the file when it is not one.
+
+    From the running batch's :class:`SidecarCache` when this process wrote the file and it
+    is unchanged since (the arrays are then read-only).
+    """
+    if _BATCH_CACHE:
+        held = _BATCH_CACHE[-1].get(path)
+        if held is not None:
+            return held
     try:
         with np.load(path, allow_pickle=False) as data:
             out = {k: data[k] for k in data.files}
@@ -105,6 +120,97 @@ def read_sidecar(path: Path) -> dict[str, np.ndarray]:
     if "idp" not in out or "disc" not in out:
         raise InputError(path, "track sidecar without 'idp' or 'disc'")
     return out
+
+
+#: Bytes of sidecar arrays a batch keeps in memory (:class:`SidecarCache`).
+SIDECAR_CACHE_BYTES = 256 * 2**20
+
+
+def _file_signature(path: Path) -> tuple[int, int, int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
+class SidecarCache:
+    """The sidecars a batch wrote in this process, by path, while their files are unchanged.
+
+    A serial batch adds each part's sums from the sidecar it has just written
+    (:meth:`TrackOrder.collected`) and reads every sidecar again for ``tracks.csv``
+    (:func:`rebuild_tracks`): about 1 ms a small part each time (the v5.4 tank's 101 parts),
+    now a lookup. A file is taken from here only while its device, inode, size and
+    modification time are those it had when written (an atomic rewrite is a new inode), so
+    a file changed by anyone else is read from the disk. At most ``budget`` bytes of arrays
+    are kept, the oldest dropped first; thread-safe (the serial batch writes on a thread).
+    """
+
+    def __init__(self, budget: int = SIDECAR_CACHE_BYTES) -> None:
+        self.budget = budget
+        self.nbytes = 0
+        self._held: OrderedDict[str, tuple[Any, dict[str, np.ndarray], int]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def put(self, path: Path, sidecar: dict[str, np.ndarray]) -> None:
+        """Keep ``sidecar``, just written to ``path`` (copies, read-only)."""
+        signature = _file_signature(path)
+        arrays = {}
+        for name, values in sidecar.items():
+            arrays[name] = np.array(values, copy=True, order="C")
+            arrays[name].flags.writeable = False
+        size = sum(a.nbytes for a in arrays.values())
+        key = os.fspath(path)
+        with self._lock:
+            self._drop(key)
+            if signature is None or size > self.budget:
+                return
+            self._held[key] = (signature, arrays, size)
+            self.nbytes += size
+            while self.nbytes > self.budget:
+                self._drop(next(iter(self._held)))
+
+    def get(self, path: Path) -> dict[str, np.ndarray] | None:
+        """The arrays written to ``path``, or None (not kept, or the file changed since)."""
+        key = os.fspath(path)
+        with self._lock:
+            held = self._held.get(key)
+        if held is None:
+            return None
+        if _file_signature(path) != held[0]:
+            with self._lock:
+                self._drop(key)
+            return None
+        return dict(held[1])
+
+    def _drop(self, key: str) -> None:
+        held = self._held.pop(key, None)
+        if held is not None:
+            self.nbytes -= held[2]
+
+
+#: The running batch's cache (:func:`sidecar_cache`); empty outside a batch.
+_BATCH_CACHE: list[SidecarCache] = []
+
+
+@contextmanager
+def sidecar_cache(budget: int = SIDECAR_CACHE_BYTES) -> Iterator[SidecarCache]:
+    """Keep the sidecars this process writes for the length of the ``with`` (a batch).
+
+    Outside it (or in a ``--jobs`` worker: :func:`drop_sidecar_cache`) sidecars are read
+    from the disk.
+    """
+    cache = SidecarCache(budget)
+    _BATCH_CACHE.append(cache)
+    try:
+        yield cache
+    finally:
+        _BATCH_CACHE.remove(cache)
+
+
+def drop_sidecar_cache() -> None:
+    """No sidecar kept in this process (a forked worker: its main process reads them)."""
+    _BATCH_CACHE.clear()
 
 
 def longest_runs(flags: np.ndarray) -> np.ndarray:

@@ -206,6 +206,61 @@ def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch
     assert_tracks_match(out, list(range(PARTS)))
 
 
+def test_a_serial_batch_reads_no_sidecar_back_from_the_disk(rundir, full, tmp_path, monkeypatch):
+    """The sidecars a serial batch writes are read back from memory (SidecarCache), for
+    each part's sums and for tracks.csv, with the same results as a batch that reads them."""
+    real = np.load
+    loads = []
+
+    def counted(path, *args, **kwargs):
+        if str(path).endswith("_track.npz"):
+            loads.append(Path(path).name)
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(np, "load", counted)
+    out = tmp_path / "out"
+    run_pipeline(rundir, out)
+    assert loads == []
+    assert digests(out) == digests(full)
+    assert (out / TRACKS).read_bytes() == (full / TRACKS).read_bytes()
+    # outside a batch (and in the next batch) the files are read
+    from dsph_post.tracks import read_sidecar
+
+    read_sidecar(next((out / "parts").glob("*_track.npz")))
+    assert len(loads) == 1
+
+
+def test_sidecar_cache_keeps_only_unchanged_files_within_its_budget(tmp_path):
+    from dsph_post.tracks import SidecarCache, read_sidecar, sidecar_cache, write_sidecar
+
+    def sidecar(n: int, seed: int) -> dict[str, np.ndarray]:
+        rng = np.random.default_rng(seed)
+        return {"idp": np.arange(n, dtype=np.int64), "disc": rng.random(n) < 0.5}
+
+    a, b = tmp_path / "a_track.npz", tmp_path / "b_track.npz"
+    with sidecar_cache(budget=1500) as cache:
+        write_sidecar(a, sidecar(100, 0))  # 900 bytes
+        held = cache.get(a)
+        assert held is not None and cache.nbytes == 900
+        for name, values in read_sidecar(a).items():
+            assert not values.flags.writeable
+            np.testing.assert_array_equal(values, sidecar(100, 0)[name])
+        write_sidecar(b, sidecar(100, 1))  # over the budget: the oldest (a) is dropped
+        assert cache.get(a) is None and cache.get(b) is not None and cache.nbytes == 900
+        write_sidecar(a, sidecar(200, 2))  # more than the budget: not kept
+        assert cache.get(a) is None
+        np.testing.assert_array_equal(read_sidecar(a)["disc"], sidecar(200, 2)["disc"])
+    # changed by someone else (a new file in its place): read from the disk
+    other = SidecarCache()
+    other.put(b, sidecar(100, 1))
+    assert other.get(b) is not None
+    from dsph_post.synth.rundir import write_npz
+
+    write_npz(tmp_path / "c.npz", sidecar(100, 3), compress=False)
+    os.replace(tmp_path / "c.npz", b)
+    assert other.get(b) is None and other.nbytes == 0
+
+
 def test_track_prefix_equals_the_track_table_cumsum_as_particles_come_and_go():
     """TrackPrefix's sums, part after part, are track_table's cumulative rows bit for bit.
 
