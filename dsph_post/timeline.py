@@ -67,17 +67,18 @@ class RunTimeline:
         """The frame :meth:`RunDir.load` gives for ``entry``, if :meth:`positions` read it.
 
         So a serial batch does not read the next part twice (its positions for this
-        part's ``movement``, then the part itself). None when it was not read, when the
-        load would add extras from other files (merged secondary series), or when its
-        file changed since (size or modification time).
+        part's ``movement``, then the part itself): the frame read then gets its extras
+        from other files now (merged secondary series, :meth:`RunDir.with_extras`, in
+        place: this timeline is done with it). None when it was not read, or when its file
+        changed since (size or modification time).
         """
-        held = self._frames.get(entry.number)
-        if held is None or (self.run.merge_extra and entry.secondary):
+        held = self._frames.pop(entry.number, None)
+        if held is None:
             return None
         frame, signature = held
         if signature is None or signature != _signature(entry.path):
             return None
-        return frame
+        return self.run.with_extras(frame, entry)
 
 
 def _signature(path: Path) -> tuple[int, int] | None:

@@ -292,7 +292,8 @@ def test_a_serial_batch_reads_each_part_once(
     """The next part's positions, read for a part's movement, are that part's frame when
     its turn comes (RunTimeline.loaded): each bi4 file is read once, with the outputs of
     a batch that reads every part anew (two jobs). A file changed in between is read
-    again; a run whose parts merge another series' extras is not taken this way."""
+    again; a run whose parts merge another series' extras gets them merged into the
+    frame already read (each secondary file read once too)."""
     import os
     from collections import Counter
 
@@ -323,9 +324,10 @@ def test_a_serial_batch_reads_each_part_once(
     parts = {f"Part_{k:04d}.bi4": 1 for k in range(4)}
     if touched:
         parts["Part_0001.bi4"] = 2
-    if mode == "merged":  # the timeline's frame has no extras: each part is read again
-        parts = {name: 1 if name == "Part_0000.bi4" else 2 for name in parts}
     assert {k: v for k, v in reads.items() if k in parts} == parts
+    if mode == "merged":
+        extras = {k: v for k, v in reads.items() if k not in parts}
+        assert len(extras) == 4 and set(extras.values()) == {1}, extras
     monkeypatch.undo()
     settings = Settings()
     settings.run.jobs = 2

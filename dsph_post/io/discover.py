@@ -272,7 +272,16 @@ class RunDir:
         if raw.part is None:
             raw.part = entry.number
         frame = build_frame(raw, self.constants)
-        if merge and self.merge_extra:
+        return self.with_extras(frame, entry) if merge else frame
+
+    def with_extras(self, frame: Frame, entry: PartEntry) -> Frame:
+        """``frame`` (``load(entry, merge=False)``) with its secondary-series extras merged.
+
+        What :meth:`load` does after reading the part's own file; in place (the frame is
+        returned). A serial batch's next part, read for ``movement`` without its extras,
+        becomes that part's frame so (:meth:`~dsph_post.timeline.RunTimeline.loaded`).
+        """
+        if self.merge_extra:
             for other in entry.secondary:
                 log.debug("part %04d: merging arrays of %s", entry.number, other)
                 _merge_extras(frame, other, self.constants)
