@@ -123,16 +123,19 @@ def file_digest(path: Path) -> str:
 
 
 def _inputs_of(
-    run: RunDir, entry: PartEntry, stages: list[Stage], digests: dict[Path, str] | None = None
+    run: RunDir,
+    entry: PartEntry,
+    stages: list[Stage],
+    digests: dict[Path, tuple[str, str]] | None = None,
 ) -> dict[str, str]:
     """Fingerprints of what a part's results depend on.
 
     Its files, the constants, and its time (which may come from Run.out or TimeOut, so a
     new Run.out changes it); with a stage that reads the parts around it (``movement``),
     also those parts' files and times (the next part in any series and in the primary
-    one, and the previous part where there is no next). ``digests``: the files' digests
-    already taken in this batch, by path (added to), so a part's file read as the one
-    after the last part is not hashed again.
+    one, and the previous part where there is no next). ``digests``: the files' resolved
+    paths and digests already taken in this batch, by path (added to), so a part's file
+    read as the one after the last part is not hashed again.
     """
     files = [entry.path, *entry.secondary]
     if run.constants_source is not None:
@@ -152,8 +155,8 @@ def _inputs_of(
         digests = {}
     for p in dict.fromkeys(files):
         if p not in digests:
-            digests[p] = file_digest(p)
-    inputs = {str(p.resolve()): digests[p] for p in dict.fromkeys(files)}
+            digests[p] = (str(p.resolve()), file_digest(p))
+    inputs = dict(digests[p] for p in dict.fromkeys(files))
     for key, part in times.items():
         inputs[key] = f"{part.time!r} ({part.time_source})"
     return inputs
@@ -886,7 +889,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     try:
         # a part with nothing to reuse is fingerprinted where it is computed (a worker)
         todo: list[tuple[PartEntry, dict[str, str] | None]] = []
-        digests: dict[Path, str] = {}  # each file hashed once a batch (by this process)
+        digests: dict[Path, tuple[str, str]] = {}  # each file hashed once a batch (here)
         for entry in entries:
             prev = reusable.get(entry.number)
             inputs = None if prev is None else _inputs_of(run, entry, stages, digests)
