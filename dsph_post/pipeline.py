@@ -999,7 +999,7 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks, digests
                 before, ctx.timeline = ctx.timeline, None
                 prefix = tracks.before(entry.number)
                 args = (run, entry, inputs, settings, out_dir, ctx, prefix)
-                writing = writer.submit(write_part, *args)
+                writing = writer.submit(_write_beside, *args)
         except BaseException:
             if writing is not None:
                 wait([writing])  # the part being written is kept (done_with skips a repeat)
@@ -1008,6 +1008,21 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks, digests
             raise
         if writing is not None:
             collect(writing)
+
+
+def _write_beside(*args) -> dict[str, Any]:
+    """:func:`write_part` on the serial batch's writer thread, the kernels serial meanwhile.
+
+    While it writes, the stages' compiled kernels take their serial paths
+    (:data:`~dsph_post.sph._compiled.WRITER_BUSY`): the writer has the second core.
+    """
+    from .sph._compiled import WRITER_BUSY
+
+    WRITER_BUSY.set()
+    try:
+        return write_part(*args)
+    finally:
+        WRITER_BUSY.clear()
 
 
 def _run_in_pool(jobs, todo, run, settings, stages, out_dir, done_with, tracks) -> None:

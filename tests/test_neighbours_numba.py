@@ -245,6 +245,36 @@ def test_threads_only_on_the_main_thread(numba_threads):
     assert seen == [1]  # off the main thread: serial (workqueue is not thread-safe)
 
 
+def test_serial_kernels_while_the_batch_writer_writes(numba_threads, tmp_path, monkeypatch):
+    """While a serial batch's writer thread writes a part, the main thread's kernels take
+    their serial paths (WRITER_BUSY); before and after, numba's threads."""
+    from dsph_post import pipeline
+    from dsph_post.sph._compiled import WRITER_BUSY, threads
+    from dsph_post.synth.rundir import write_run
+    from dsph_post.synth.scenes import scene_sloshing
+
+    numba = numba_threads
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    assert not WRITER_BUSY.is_set() and threads() == numba.config.NUMBA_NUM_THREADS
+    WRITER_BUSY.set()
+    try:
+        assert threads() == 1
+    finally:
+        WRITER_BUSY.clear()
+    run = write_run(scene_sloshing(dp=0.02, parts=3), tmp_path / "run", formats=("bi4",))
+    seen = []
+    real = pipeline.write_part
+
+    def write_part(*args):
+        seen.append(WRITER_BUSY.is_set())
+        return real(*args)
+
+    monkeypatch.setattr(pipeline, "write_part", write_part)
+    assert pipeline.run_pipeline(run, tmp_path / "out").counts()["done"] == 3
+    assert seen == [True, True, True]
+    assert not WRITER_BUSY.is_set() and threads() == numba.config.NUMBA_NUM_THREADS
+
+
 def test_forked_workers_after_a_parallel_search():
     """A parallel search, then forked worker processes search (serial and parallel).
 

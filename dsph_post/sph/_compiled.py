@@ -8,7 +8,12 @@ it; the CLI would then exit 1 with a traceback instead of saving the finished pa
 
 from __future__ import annotations
 
+import threading
 from functools import cache
+
+#: Set while a serial batch's writer thread writes a part beside the stages
+#: (``pipeline._run_serial``): the kernels then take their serial paths (:func:`threads`).
+WRITER_BUSY = threading.Event()
 
 
 @cache
@@ -61,12 +66,13 @@ def threads() -> int:
     new thread sees the default, whatever ``numba.set_num_threads`` the main thread or a
     worker initialiser set), and the ``workqueue`` threading layer aborts the process
     when two threads enter parallel code at once (measured: SIGABRT, "Concurrent access
-    has been detected"). On the main thread, numba's ``get_num_threads()``, after
-    :func:`forksafe_layer` (docs/performance.md, "Threads").
+    has been detected"). 1 too while :data:`WRITER_BUSY`: the second core is the
+    writer's, and numba splits a loop into equal shares, so the share beside the writer
+    finished last (a serial batch of the v5.4 tank's 101 parts took 10-25 % longer with
+    two threads than with one; docs/performance.md, "Threads"). Else, on the main
+    thread, numba's ``get_num_threads()``, after :func:`forksafe_layer`.
     """
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or WRITER_BUSY.is_set():
         return 1
     import numba
 
