@@ -9,8 +9,9 @@ Outputs (METHOD.md section 7), all written atomically (temporary file, then rena
 - ``OUT/parts/<case>_NNNN_track.npz`` and ``OUT/tracks.csv``: particles followed across
   the folder's parts by Idp (dsph_post/tracks.py, rebuilt after every batch);
 - ``OUT/manifest.json``: tool version, settings, input fingerprints and each part's
-  summary row, rewritten after every part (in a long run, once a save takes long, at a
-  pace bounded by its cost: ``MANIFEST_PACE``) and at the end, so an interrupted batch
+  summary row, rewritten after every part (at most every ``MANIFEST_MIN_INTERVAL``; in a
+  long run, once a save takes long, at a pace bounded by its cost: ``MANIFEST_PACE``)
+  and at the end, so an interrupted batch
   resumes where it stopped
   and an unchanged part is skipped on a re-run.
 
@@ -576,6 +577,10 @@ def _differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) -
 #: (``kill -9``) loses at most the last interval's records, whose parts are then swept and
 #: computed again.
 MANIFEST_PACE = 10.0
+#: ... and no sooner than this many seconds after the last save: a run of small parts
+#: (the v5.4 tank's, about 20 ms each) saved its manifest after every part, 50 saves in
+#: its 101 parts. A ``kill -9`` loses at most about this long's parts.
+MANIFEST_MIN_INTERVAL = 0.25
 
 #: Files and folders of an output folder that a batch owns.
 _OWNED_DIRS = ("vtp", "parts")
@@ -843,9 +848,13 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     last_save = [0.0, 0.0]  # when the last save ended, and how long it took
 
     def save_manifest(when_due: bool = False) -> None:
-        """Save the manifest; ``when_due``: only if :data:`MANIFEST_PACE` allows it now."""
+        """Save the manifest; ``when_due``: only if the pace allows it now.
+
+        :data:`MANIFEST_PACE` and :data:`MANIFEST_MIN_INTERVAL`.
+        """
         start = time.perf_counter()
-        if when_due and start - last_save[0] < MANIFEST_PACE * last_save[1]:
+        wait = max(MANIFEST_MIN_INTERVAL, MANIFEST_PACE * last_save[1])
+        if when_due and start - last_save[0] < wait:
             return
         manifest["parts"] = [records[n] for n in sorted(records)]
         write_text_atomic(out_dir / MANIFEST, manifest_text(manifest, record_lines))

@@ -336,9 +336,10 @@ def test_a_serial_batch_reads_each_part_once(
 
 
 def test_manifest_saves_keep_pace_with_their_cost(small_run: Path, tmp_path: Path, monkeypatch):
-    """Every part's record is saved when each save is due (pace 0); a slow save (a long
-    run's manifest) is followed by the next no sooner than MANIFEST_PACE times its own
-    duration, and the manifest at the end lists every part."""
+    """Every part's record is saved when each save is due (pace 0, no interval); a slow
+    save (a long run's manifest) is followed by the next no sooner than MANIFEST_PACE
+    times its own duration, any save no sooner than MANIFEST_MIN_INTERVAL after the last,
+    and the manifest at the end lists every part."""
     import time
 
     from dsph_post import pipeline
@@ -355,8 +356,14 @@ def test_manifest_saves_keep_pace_with_their_cost(small_run: Path, tmp_path: Pat
 
     monkeypatch.setattr(pipeline, "write_text_atomic", write)
     monkeypatch.setattr(pipeline, "MANIFEST_PACE", 0.0)  # every save due
+    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 0.0)
     run_pipeline(small_run, tmp_path / "fast")
     assert saves == [1, 2, 3, 4, 4, 4]  # each part, then the end's two saves
+    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 1000.0)
+    saves.clear()
+    run_pipeline(small_run, tmp_path / "interval")
+    assert saves == [1, 4, 4]
+    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 0.0)
     monkeypatch.setattr(pipeline, "MANIFEST_PACE", 1000.0)
     saves.clear()
     delay[0] = 0.05  # the next save no sooner than 50 s later: after the batch
