@@ -276,3 +276,22 @@ def test_sequence_scale_equals_the_median_of_each_row_bit_for_bit():
     slow = sequence_scale_reference(values, offsets)
     np.testing.assert_array_equal(fast.view(np.int64), slow.view(np.int64))
     assert fast[0] == 0.0 and fast[1] == abs(values[offsets[1]])
+
+
+def test_quantiles_from_scipy_special_equal_scipy_stats_bit_for_bit():
+    """fdr.norm_isf / t_isf (scipy.special, cheap to import) give scipy.stats' isf exactly,
+    over the p of every FDR table (q k / 2m) and the degrees of freedom the detector uses."""
+    from scipy import stats
+
+    ps = [np.array([0.25, 0.5, 0.005, 1e-300, 0.999999])]
+    for m in (1, 2, 3, 7, 16, 33, 100, 1000):
+        for q in (0.01, 0.05, 0.1, 0.5):
+            ps.append(q * np.arange(1, m + 1) / (2 * m))
+    p = np.concatenate(ps)
+    want = stats.norm.isf(p)
+    got = fdr.norm_isf(p)
+    assert want.tobytes() == got.tobytes()
+    assert np.signbit(fdr.norm_isf(0.5)) == np.signbit(stats.norm.isf(0.5))
+    for df in (1.0, 2.0, 6.0, 99.0, 1e6, 1.0 / 0.3):
+        assert stats.t.isf(p, df).tobytes() == fdr.t_isf(p, df).tobytes()
+    assert float(fdr.t_isf(0.25, 5.0)) == float(stats.t.isf(0.25, 5.0))

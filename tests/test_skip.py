@@ -134,8 +134,10 @@ def test_boundary_particles_never_get_sequences(scene):
 def test_2d_search_and_sums_use_two_columns(scene, monkeypatch):
     frame, const = scene.frames[0], scene.constants
     assert const.dim == 2
+    import scipy.spatial  # the kdtree backend imports cKDTree from it when it runs
+
     shapes = {}
-    real_tree, real_call = neighbours_mod.cKDTree, _compiled.call
+    real_tree, real_call = scipy.spatial.cKDTree, _compiled.call
 
     def tree(data, *args, **kwargs):
         shapes["kdtree"] = np.shape(data)
@@ -148,7 +150,7 @@ def test_2d_search_and_sums_use_two_columns(scene, monkeypatch):
             shapes["cells"] = tuple(int(c) for c in out[2])
         return out
 
-    monkeypatch.setattr(neighbours_mod, "cKDTree", tree)
+    monkeypatch.setattr(scipy.spatial, "cKDTree", tree)
     monkeypatch.setattr(_compiled, "call", call)
     lists = {}
     for backend in ("kdtree", "numba"):

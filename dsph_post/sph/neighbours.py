@@ -44,7 +44,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..errors import SettingsError
 from ..frame import relative_positions
@@ -341,6 +340,8 @@ def find_neighbours_kdtree(
 
     row_of = np.full(n, -1, dtype=np.int64)
     row_of[centres] = np.arange(centres.size, dtype=np.int64)
+
+    from scipy.spatial import cKDTree  # here: 0.15 s to import, and the default is numba
 
     tree = cKDTree(allpts)
     pairs = tree.query_pairs(support * (1 + _QUERY_MARGIN), output_type="ndarray")

@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..frame import (
     FIXED,
@@ -556,6 +555,8 @@ def sequence_breaks(
         Per target: number of neighbours, the 1-based index ``b`` of the first jump (0 when
         the sequence never jumps) and the number of jumps.
     """
+    from scipy.spatial import cKDTree  # here: a batch imports this module for write_npz
+
     tree = cKDTree(pos)
     pairs = tree.query_pairs(radius * (1.0 + 1e-9), output_type="ndarray")
     i = np.concatenate([pairs[:, 0], pairs[:, 1]])
@@ -891,6 +892,8 @@ def scene_hydrostatic(
     )  # fmt: skip
     p = _hydrostatic(constants, tank.surface, xz[:, 1])
     two_h = 2.0 * constants.h
+    from scipy.spatial import cKDTree
+
     wall_dist, _ = cKDTree(_f32(tank.walls0)).query(_f32(tank.fluid0))
     inner = (wall_dist > two_h) & (tank.fluid0[:, 1] + two_h + jitter * dp <= tank.z_top)
     interior = np.concatenate([np.zeros(nw, dtype=bool), inner])

@@ -50,7 +50,7 @@ from functools import lru_cache
 
 import numpy as np
 import pywt
-from scipy import stats
+from scipy.special import ndtri, stdtrit
 
 from ..errors import InputError, SettingsError
 
@@ -218,6 +218,20 @@ def inside_range(length: np.ndarray | int, filter_len: int) -> tuple:
     return k_lo, k_hi
 
 
+def norm_isf(p):
+    """Upper standard-normal quantile, ``scipy.stats.norm.isf(p)`` bit for bit (0 < p < 1).
+
+    From :mod:`scipy.special` (what ``scipy.stats`` computes it with): importing
+    ``scipy.stats`` took 0.25 s of every ``dsph-post run``.
+    """
+    return -ndtri(p) + 0.0  # + 0.0: as scipy.stats' loc, so -0.0 is 0.0
+
+
+def t_isf(p, df):
+    """Upper Student-t quantile, ``scipy.stats.t.isf(p, df)`` bit for bit (0 < p < 1, df > 0)."""
+    return -stdtrit(df, p) + 0.0
+
+
 def fdr_quantiles(m: int, q: float, kind: str) -> np.ndarray:
     """``z(q k / (2 m))`` for ``k = 1..m``: the FDR threshold multipliers of sigma.
 
@@ -227,10 +241,10 @@ def fdr_quantiles(m: int, q: float, kind: str) -> np.ndarray:
     k = np.arange(1, m + 1, dtype=np.float64)
     p = q * k / (2 * m)
     if kind == "normal":
-        return stats.norm.isf(p)
+        return norm_isf(p)
     if m < 2:
         return np.full(m, np.nan)
-    return stats.t.isf(p, m - 1)
+    return t_isf(p, m - 1)
 
 
 @dataclass(frozen=True)
@@ -267,8 +281,8 @@ def _null_draw(inv_dof: float, shape: tuple, seed: tuple) -> np.ndarray:
 def _null_scale(inv_dof: float) -> float:
     """``median |e| / MAD_NORMAL``: the sigma the detector estimates for the null noise."""
     if inv_dof == 0.0:
-        return float(stats.norm.isf(0.25)) / MAD_NORMAL
-    return float(stats.t.isf(0.25, 1.0 / inv_dof)) / MAD_NORMAL
+        return float(norm_isf(0.25)) / MAD_NORMAL
+    return float(t_isf(0.25, 1.0 / inv_dof)) / MAD_NORMAL
 
 
 def _row_median(absd: np.ndarray) -> np.ndarray:
@@ -292,7 +306,7 @@ def _fit_table(m: int, per_particle: bool) -> np.ndarray:
             z = absd / (_row_median(absd)[:, None] / MAD_NORMAL)
             out[i] = np.quantile(z, NULL_FIT_LEVEL)
         else:
-            tail = stats.norm.isf(upper) if a == 0.0 else stats.t.isf(upper, 1.0 / a)
+            tail = norm_isf(upper) if a == 0.0 else t_isf(upper, 1.0 / a)
             out[i] = tail / _null_scale(a)
     return out
 
