@@ -64,7 +64,6 @@ from .tracks import (
     TrackOrder,
     TrackPrefix,
     add_track_arrays,
-    drop_sidecar_cache,
     rebuild_tracks,
     sidecar_arrays,
     sidecar_cache,
@@ -698,7 +697,6 @@ def _worker_init(parent: int) -> None:
             pass
     if os.getppid() != _WORKER["parent"]:  # the parent died before prctl
         _worker_sigterm(signal.SIGTERM, None)
-    drop_sidecar_cache()  # forked with the batch's: the main process reads the sidecars
     one_thread()
 
 

@@ -98,8 +98,9 @@ def write_sidecar(path: Path, sidecar: dict[str, np.ndarray]) -> None:
 
     with atomic_path(path) as tmp:
         write_npz(tmp, sidecar, compress=False)
-    if _BATCH_CACHE:
-        _BATCH_CACHE[-1].put(path, sidecar)
+    cache = _batch_cache()
+    if cache is not None:
+        cache.put(path, sidecar)
 
 
 def read_sidecar(path: Path) -> dict[str, np.ndarray]:
@@ -108,8 +109,9 @@ def read_sidecar(path: Path) -> dict[str, np.ndarray]:
     From the running batch's :class:`SidecarCache` when this process wrote the file and it
     is unchanged since (the arrays are then read-only).
     """
-    if _BATCH_CACHE:
-        held = _BATCH_CACHE[-1].get(path)
+    cache = _batch_cache()
+    if cache is not None:
+        held = cache.get(path)
         if held is not None:
             return held
     try:
@@ -189,28 +191,34 @@ class SidecarCache:
             self.nbytes -= held[2]
 
 
-#: The running batch's cache (:func:`sidecar_cache`); empty outside a batch.
-_BATCH_CACHE: list[SidecarCache] = []
+#: The running batches' caches (:func:`sidecar_cache`), with the process that made each.
+_BATCH_CACHE: list[tuple[int, SidecarCache]] = []
+
+
+def _batch_cache() -> SidecarCache | None:
+    """The running batch's cache in this process, or None.
+
+    None outside a batch, and in a process forked during one (a ``--jobs`` worker: its
+    main process reads the sidecars).
+    """
+    if _BATCH_CACHE and _BATCH_CACHE[-1][0] == os.getpid():
+        return _BATCH_CACHE[-1][1]
+    return None
 
 
 @contextmanager
 def sidecar_cache(budget: int = SIDECAR_CACHE_BYTES) -> Iterator[SidecarCache]:
     """Keep the sidecars this process writes for the length of the ``with`` (a batch).
 
-    Outside it (or in a ``--jobs`` worker: :func:`drop_sidecar_cache`) sidecars are read
-    from the disk.
+    Outside it, and in processes forked inside it, sidecars are read from the disk.
     """
     cache = SidecarCache(budget)
-    _BATCH_CACHE.append(cache)
+    entry = (os.getpid(), cache)
+    _BATCH_CACHE.append(entry)
     try:
         yield cache
     finally:
-        _BATCH_CACHE.remove(cache)
-
-
-def drop_sidecar_cache() -> None:
-    """No sidecar kept in this process (a forked worker: its main process reads them)."""
-    _BATCH_CACHE.clear()
+        _BATCH_CACHE.remove(entry)
 
 
 def longest_runs(flags: np.ndarray) -> np.ndarray:

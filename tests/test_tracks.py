@@ -261,6 +261,28 @@ def test_sidecar_cache_keeps_only_unchanged_files_within_its_budget(tmp_path):
     assert other.get(b) is None and other.nbytes == 0
 
 
+def _no_cache_here() -> bool:
+    from dsph_post.tracks import _batch_cache
+
+    return _batch_cache() is None
+
+
+def test_a_process_forked_in_a_batch_keeps_no_sidecars():
+    """A --jobs worker forked while the batch's cache is active writes and reads its
+    sidecars on the disk (its main process reads them there), not into a copy of it."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dsph_post.tracks import _batch_cache, sidecar_cache
+
+    with sidecar_cache() as cache:
+        assert _batch_cache() is cache
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(1, mp_context=context) as pool:
+            assert pool.submit(_no_cache_here).result() is True
+    assert _batch_cache() is None
+
+
 def test_track_prefix_equals_the_track_table_cumsum_as_particles_come_and_go():
     """TrackPrefix's sums, part after part, are track_table's cumulative rows bit for bit.
 
