@@ -11,9 +11,8 @@ Outputs (METHOD.md section 7), all written atomically (temporary file, then rena
 - ``OUT/manifest.json``: tool version, settings, input fingerprints and each part's
   summary row, rewritten after every part (at most every ``MANIFEST_MIN_INTERVAL``; in a
   long run, once a save takes long, at a pace bounded by its cost: ``MANIFEST_PACE``)
-  and at the end, so an interrupted batch
-  resumes where it stopped
-  and an unchanged part is skipped on a re-run.
+  and at the end, so an interrupted batch resumes where it stopped and an unchanged part
+  is skipped on a re-run.
 
 A part that cannot be read is reported (``status = failed`` with the message) and the
 batch goes on; the caller decides the exit code. Inputs are only ever opened for reading.
