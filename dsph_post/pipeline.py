@@ -987,14 +987,14 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks, digests
             for entry, inputs in todo:
                 if inputs is None:
                     inputs = _inputs_of(run, entry, stages, digests)
-                frame = before.loaded(entry) if before is not None else None
-                before = None
-                try:
+                try:  # a secondary file that cannot be merged fails this part only
+                    frame = before.loaded(entry) if before is not None else None
+                    before = None
                     ctx: PartContext | InputError = process_part(
                         run, entry, settings, stages, frame
                     )
                 except InputError as exc:
-                    ctx = exc
+                    before, ctx = None, exc
                 if writing is not None:
                     collect(writing)
                     writing = None

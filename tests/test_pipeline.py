@@ -387,6 +387,21 @@ def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
     assert "_0001.vtp" not in pvd
 
 
+def test_a_broken_secondary_file_fails_its_part_alone(small_run: Path, tmp_path: Path):
+    """A part whose extras cannot be merged (a truncated PartVTK file beside its bi4) fails
+    with the file named, also when its frame was read before for the part before's
+    movement (the serial batch's reuse), and the batch goes on."""
+    vtk = small_run / "particles" / "PartFluid_0001.vtk"
+    vtk.write_bytes(vtk.read_bytes()[:3000])
+    for jobs in (1, 2):
+        settings = Settings()
+        settings.run.jobs = jobs
+        result = run_pipeline(small_run, tmp_path / f"out{jobs}", settings)
+        status = {o.part: o.status for o in result.outcomes}
+        assert status == {0: "done", 1: "failed", 2: "done", 3: "done"}, jobs
+        assert "PartFluid_0001.vtk" in result.failed[0].message
+
+
 def test_output_folder_must_not_hold_inputs(small_run: Path):
     with pytest.raises(SettingsError, match="holds input files"):
         run_pipeline(small_run / "data", small_run / "data")
