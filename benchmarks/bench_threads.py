@@ -3,8 +3,8 @@
 1. Kernels alone: the neighbour search (``find_neighbours``, backend ``numba``) and the
    detector's compiled kernel (``detect_compiled`` over the lists) on part 0 of the
    sloshing scene at dp 0.004, 0.002, 0.001 and 0.0005 (5.9k to 340k particles), with
-   numba's threads and with one (the kernels' serial paths), median of ``REPEATS``; the
-   ratio one / threads.
+   numba's threads and with one (the kernels' serial paths), median of ``REPEATS``
+   after :data:`WARM_UP` untimed calls; the ratio one / threads.
 2. In a batch: a serial ``run_pipeline`` over the parts of a bi4 run of small parts (40
    parts at dp 0.004), of scene 6 (8 parts at dp 0.001) and, with the real data
    (``$DSPH_DATA`` or ``../shared/dualsphysics``), of the v5.4 sloshing tank's 101
@@ -14,8 +14,8 @@
    before it), and on one thread throughout. ``os.sync()`` before each batch.
 
 The kernels' first calls in a process are slower and vary (their large arrays are
-fresh pages from the system, faulted in by both threads at once), so the kernel times
-move between runs more than the batches do. ``DSPH_BENCH_QUICK=1``: the kernels up to
+fresh pages from the system, faulted in by both threads at once), so each is timed
+after :data:`WARM_UP` untimed calls. ``DSPH_BENCH_QUICK=1``: the kernels up to
 dp 0.001, the batches of 12 and 4 parts, no tank. Writes
 ``out/bench/threads.csv``.
 """
@@ -42,6 +42,19 @@ from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_sloshing
 from dsph_post.wavelets.fdr import detect_compiled
 
+#: Untimed calls before a kernel's timed ones: its first calls in a process fault in
+#: fresh pages for their arrays until the allocator keeps freed memory (about 15 calls
+#: of the 85k search), and a batch's parts are past that.
+WARM_UP = 15
+
+
+def _steady(fn) -> float:
+    """Median seconds of ``REPEATS`` calls of ``fn`` after :data:`WARM_UP` untimed ones."""
+    for _ in range(WARM_UP - 1):
+        fn()
+    seconds, _ = median_time(fn)
+    return seconds
+
 
 def kernels(quick: bool, numba, rows: list[dict]) -> None:
     threads = numba.config.NUMBA_NUM_THREADS
@@ -54,10 +67,10 @@ def kernels(quick: bool, numba, rows: list[dict]) -> None:
         got = {}
         for n in (threads, 1):
             numba.set_num_threads(n)
-            got[("search", n)], _ = median_time(
+            got[("search", n)] = _steady(
                 functools.partial(find_neighbours, pos, support, dim=2, backend="numba")
             )
-            got[("detector", n)], _ = median_time(
+            got[("detector", n)] = _steady(
                 functools.partial(detect_compiled, values, offsets, parallel=n > 1)
             )
         numba.set_num_threads(threads)
