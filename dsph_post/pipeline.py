@@ -184,7 +184,7 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def manifest_text(manifest: dict[str, Any], cache: dict[str, str] | None = None) -> str:
+def manifest_text(manifest: dict[str, Any], cache: dict[int, tuple] | None = None) -> str:
     """The manifest as JSON: indented, but each part's record on one line.
 
     It is saved after every part (:data:`MANIFEST_PACE`), so its cost grows with the parts
@@ -192,24 +192,32 @@ def manifest_text(manifest: dict[str, Any], cache: dict[str, str] | None = None)
     turns off its C one) a 101-part run spent 2.8 s of 8.4 s in it (cProfile), more than in its
     stages. The records are written by the C encoder, one line each; the values are those
     of :func:`_json_safe` (non-finite floats as null) and ``json.loads`` gives the same
-    data back. ``cache`` (kept by the caller from one save to the next) maps a record's
-    plain C-encoded text to its line, so an unchanged record is not converted again (it
-    is replaced by the records of this save).
+    data back. ``cache`` (kept by the caller from one save to the next) holds each
+    record's line by the record's identity, so a save encodes only the records that are
+    new or changed since the last: a record is encoded again when it is another object
+    or when a value at its top level was replaced or added (``track_digest``, given after
+    the part was written). Nothing changes a record's nested values in place (a record is
+    made whole by :func:`write_part` or :func:`_failed_record`, or read back from the
+    manifest).
     """
     lines = []
     for key, value in manifest.items():
         name = json.dumps(key)
         if key == "parts" and value:
             records = []
-            seen: dict[str, str] = {}
+            held: dict[int, tuple] = {}
             for record in value:
-                raw = json.dumps(record, default=_json_scalar)  # the record's exact content
-                line = seen.get(raw) or (cache or {}).get(raw) or json.dumps(_json_safe(record))
-                seen[raw] = line
+                shape = tuple((k, id(v)) for k, v in record.items())
+                known = (cache or {}).get(id(record))
+                if known is not None and known[0] is record and known[1] == shape:
+                    line = known[2]
+                else:
+                    line = json.dumps(_json_safe(record))
+                held[id(record)] = (record, shape, line)  # the record kept: its id stays its
                 records.append(line)
             if cache is not None:
                 cache.clear()
-                cache.update(seen)
+                cache.update(held)
             lines.append(f"{name}: [\n  " + ",\n  ".join(records) + "\n ]")
         else:
             lines.append(f"{name}: " + json.dumps(_json_safe(value), indent=1).replace("\n", "\n "))
@@ -566,15 +574,16 @@ def _differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) -
 
 
 #: A batch saves its manifest after a part only once the time since the last save is this
-#: many times what that save took, so the saves take at most about a tenth of the batch.
-#: The manifest grows with the parts (about 3.8 KB a record) and each save encodes every
-#: record: 63 ms at 1,000 parts, 124 ms at 2,000, where a part of the v5.4 sloshing tank
-#: (4,928 fluid particles) takes about 40 ms in a batch.
-#: Until a run is that long every part is saved (a save of 100 records: about 6 ms). The
+#: many times what that save took, so the saves take at most about a 30th of the batch.
+#: The manifest grows with the parts (about 3-4 KB a record) and each save writes every
+#: record's line, encoding only the new and changed ones (:func:`manifest_text`): 12-14 ms
+#: at 1,000 parts, 24-32 ms at 2,000 (``python -m benchmarks manifest``), where a part of
+#: the v5.4 sloshing tank (4,928 fluid particles) takes about 20 ms in a batch.
+#: Until a run is that long every part is saved (a save of 100 records: about 1 ms). The
 #: manifest is always saved at the end and on an interrupt; a batch killed outright
 #: (``kill -9``) loses at most the last interval's records, whose parts are then swept and
 #: computed again.
-MANIFEST_PACE = 10.0
+MANIFEST_PACE = 30.0
 #: ... and no sooner than this many seconds after the last save: a run of small parts
 #: (the v5.4 tank's, about 20 ms each) saved its manifest after every part, 50 saves in
 #: its 101 parts. A ``kill -9`` loses at most about this long's parts.
@@ -841,7 +850,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     if on_start is not None:
         on_start(len(entries))
 
-    record_lines: dict[str, str] = {}  # manifest_text's cache, from one save to the next
+    record_lines: dict[int, tuple] = {}  # manifest_text's cache, from one save to the next
     last_save = [0.0, 0.0]  # when the last save ended, and how long it took
 
     def save_manifest(when_due: bool = False) -> None:

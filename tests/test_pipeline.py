@@ -674,10 +674,26 @@ def test_the_manifest_text_is_the_manifest_with_a_line_per_part():
     assert json.loads(manifest_text({"parts": [], "x": 1})) == {"parts": [], "x": 1}
     # the cache of one save for the next: a record changed in place (a track digest added
     # after the batch) is written changed, the others from the cache
-    cache: dict[str, str] = {}
+    cache: dict = {}
     first = manifest_text(manifest, cache)
     assert first == text and len(cache) == 2
     manifest["parts"][1]["track_digest"] = "abc"
     again = json.loads(manifest_text(manifest, cache))
     assert again["parts"][1]["track_digest"] == "abc" and "track_digest" not in again["parts"][0]
     assert again == json.loads(json.dumps(_json_safe(manifest), indent=1))
+    manifest["parts"][0]["status"] = "failed"  # a top-level value replaced
+    manifest["parts"].append(dict(record, part=5))  # a new record
+    again = json.loads(manifest_text(manifest, cache))
+    assert again == json.loads(json.dumps(_json_safe(manifest), indent=1))
+    # an unchanged record is not encoded again
+    import dsph_post.pipeline as pipeline_module
+
+    encoded = []
+    real = pipeline_module._json_safe
+    try:
+        pipeline_module._json_safe = lambda v: encoded.append(v) or real(v)
+        manifest["parts"].append(dict(record, part=6))
+        manifest_text(manifest, cache)
+    finally:
+        pipeline_module._json_safe = real
+    assert [r["part"] for r in encoded if isinstance(r, dict) and "part" in r] == [6]
