@@ -224,13 +224,6 @@ def manifest_text(manifest: dict[str, Any], cache: dict[int, tuple] | None = Non
     return "{\n " + ",\n ".join(lines) + "\n}"
 
 
-def _json_scalar(value: Any) -> Any:
-    """A numpy scalar as its Python value (``json.dumps``'s ``default``), as _json_safe does."""
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-
-
 def _constants_dict(run: RunDir) -> dict[str, Any]:
     c = run.constants
     if c is None:
