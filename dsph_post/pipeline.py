@@ -796,6 +796,26 @@ def _run_warnings(run: RunDir, entries: list[PartEntry]) -> list[str]:
     return [w for w in run.warnings if w not in failing]
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity where the platform says)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return os.cpu_count() or 1
+
+
+def _jobs_warning(settings: Settings, todo: int) -> list[str]:
+    """A warning when ``--jobs`` asks for more worker processes than there are cores."""
+    jobs, cores = min(settings.run.jobs, todo), usable_cores()
+    if settings.run.scheduler or jobs <= cores:
+        return []
+    return [
+        f"--jobs {settings.run.jobs} on {cores} usable core(s): the {jobs} workers share "
+        f"them, so no more than {cores} parts run at once (each worker holds its own part "
+        f"in memory)"
+    ]
+
+
 def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_start, lock, start):
     """The batch of :func:`run_pipeline`, once it holds the output folder's lock."""
     remove_stale_temporaries(out_dir, *(out_dir / name for name in _OWNED_DIRS))
@@ -914,6 +934,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
             else:
                 todo.append((entry, inputs))
         jobs = max(1, min(settings.run.jobs, len(todo)))
+        manifest["warnings"].extend(_jobs_warning(settings, len(todo)))
         # each .vtp gets its track arrays as soon as the parts before it are done
         tracks = TrackOrder(out_dir, records, [e.number for e, _ in todo], settings.output.vtp)
         if jobs == 1 and not settings.run.scheduler:

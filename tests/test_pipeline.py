@@ -697,3 +697,26 @@ def test_the_manifest_text_is_the_manifest_with_a_line_per_part():
     finally:
         pipeline_module._json_safe = real
     assert [r["part"] for r in encoded if isinstance(r, dict) and "part" in r] == [6]
+
+
+def test_more_jobs_than_cores_is_named(small_run: Path, tmp_path: Path, monkeypatch):
+    """--jobs above the usable cores runs, with a warning that the workers share them;
+    none at or below, nor for the parts a batch does not compute."""
+    from dsph_post import pipeline
+
+    monkeypatch.setattr(pipeline, "usable_cores", lambda: 1)
+    settings = Settings()
+    settings.run.jobs = 3
+    result = run_pipeline(small_run, tmp_path / "out", settings, parts="0-1")
+    assert result.counts()["done"] == 2
+    named = [w for w in result.warnings if w.startswith("--jobs 3 on 1 usable core(s)")]
+    assert len(named) == 1 and "the 2 workers share them" in named[0]
+    manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert named[0] in manifest["warnings"]
+    monkeypatch.setattr(pipeline, "usable_cores", lambda: 4)
+    again = run_pipeline(small_run, tmp_path / "out", settings, parts="0-1", force=True)
+    assert not [w for w in again.warnings if w.startswith("--jobs")]
+    monkeypatch.setattr(pipeline, "usable_cores", lambda: 1)
+    skipped = run_pipeline(small_run, tmp_path / "out", settings, parts="0-1")
+    assert skipped.counts()["skipped"] == 2
+    assert not [w for w in skipped.warnings if w.startswith("--jobs")]
