@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from .frame import Frame
+from .io.atomic import file_signature
 from .io.discover import PartEntry, RunDir
 
 
@@ -31,7 +32,7 @@ class RunTimeline:
         self.run = run
         self.entry = entry
         self._numbers = {False: run.numbers(), True: run.numbers(run.primary)}
-        self._frames: dict[int, tuple[Frame, tuple[int, int] | None]] = {}
+        self._frames: dict[int, tuple[Frame, tuple | None]] = {}
 
     def adjacent(self, step: int, same_series: bool = False) -> int | None:
         """The part ``step`` places after (``step > 0``) or before this one, or None.
@@ -58,7 +59,7 @@ class RunTimeline:
         """Idp (sorted) and positions of ``part``'s particles, read once."""
         if part not in self._frames:
             entry = self.run.entry(part)
-            signature = _signature(entry.path)
+            signature = file_signature(entry.path)
             self._frames[part] = (self.run.load(entry, merge=False), signature)
         frame, _ = self._frames[part]
         return frame.idp, frame.pos
@@ -70,23 +71,15 @@ class RunTimeline:
         part's ``movement``, then the part itself): the frame read then gets its extras
         from other files now (merged secondary series, :meth:`RunDir.with_extras`, in
         place: this timeline is done with it). None when it was not read, or when its file
-        changed since (size or modification time).
+        changed since (:func:`~dsph_post.io.atomic.file_signature`).
         """
         held = self._frames.pop(entry.number, None)
         if held is None:
             return None
         frame, signature = held
-        if signature is None or signature != _signature(entry.path):
+        if signature is None or signature != file_signature(entry.path):
             return None
         return self.run.with_extras(frame, entry)
-
-
-def _signature(path: Path) -> tuple[int, int] | None:
-    try:
-        stat = path.stat()
-    except OSError:
-        return None
-    return stat.st_size, stat.st_mtime_ns
 
 
 class FramesTimeline:

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
-from .io.atomic import atomic_path, write_csv_atomic
+from .io.atomic import atomic_path, file_signature, write_csv_atomic
 
 #: The run-level table.
 TRACKS = "tracks.csv"
@@ -128,14 +128,6 @@ def read_sidecar(path: Path) -> dict[str, np.ndarray]:
 SIDECAR_CACHE_BYTES = 256 * 2**20
 
 
-def _file_signature(path: Path) -> tuple[int, int, int, int] | None:
-    try:
-        st = os.stat(path)
-    except OSError:
-        return None
-    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
-
-
 class SidecarCache:
     """The sidecars a batch wrote in this process, by path, while their files are unchanged.
 
@@ -156,7 +148,7 @@ class SidecarCache:
 
     def put(self, path: Path, sidecar: dict[str, np.ndarray]) -> None:
         """Keep ``sidecar``, just written to ``path`` (copies, read-only)."""
-        signature = _file_signature(path)
+        signature = file_signature(path)
         arrays = {}
         for name, values in sidecar.items():
             arrays[name] = np.array(values, copy=True, order="C")
@@ -179,7 +171,7 @@ class SidecarCache:
             held = self._held.get(key)
         if held is None:
             return None
-        if _file_signature(path) != held[0]:
+        if file_signature(path) != held[0]:
             with self._lock:
                 self._drop(key)
             return None

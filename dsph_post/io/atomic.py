@@ -59,6 +59,20 @@ def remove_stale_temporaries(*folders: str | Path) -> list[Path]:
     return removed
 
 
+def file_signature(path: str | Path) -> tuple[int, int, int, int] | None:
+    """``(device, inode, size, mtime_ns)`` of a file, None when it cannot be stat'ed.
+
+    Equal signatures: the same file, unchanged (an atomic rewrite is a new inode). For
+    what a batch keeps in memory of a file it read or wrote (``RunTimeline``,
+    ``tracks.SidecarCache``).
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path in ``path``'s folder; rename it to ``path`` on success.
