@@ -53,7 +53,7 @@ from .io.lock import lock_folder
 from .io.vtp import write_pvd, write_vtp
 from .outputs import MANIFEST, SUMMARY, load_manifest, series_file
 from .settings import BATCH_SECTIONS, Settings
-from .sph._compiled import one_thread
+from .sph._compiled import WRITER_BUSY, one_thread
 from .stages import PartContext, Stage, plan, run_stages
 from .timeline import RunTimeline
 from .tracks import (
@@ -804,9 +804,9 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
-def _jobs_warning(settings: Settings, todo: int) -> list[str]:
-    """A warning when ``--jobs`` asks for more worker processes than there are cores."""
-    jobs, cores = min(settings.run.jobs, todo), usable_cores()
+def _jobs_warning(settings: Settings, jobs: int) -> list[str]:
+    """A warning when the batch's ``jobs`` worker processes are more than the cores."""
+    cores = usable_cores()
     if settings.run.scheduler or jobs <= cores:
         return []
     return [
@@ -869,7 +869,8 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
     def save_manifest(when_due: bool = False) -> None:
         """Save the manifest; ``when_due``: only if the pace allows it now.
 
-        :data:`MANIFEST_PACE` and :data:`MANIFEST_MIN_INTERVAL`.
+        The pace: :data:`MANIFEST_MIN_INTERVAL` since the last save, and at least
+        :data:`MANIFEST_PACE` times that save's duration.
         """
         start = time.perf_counter()
         wait = max(MANIFEST_MIN_INTERVAL, MANIFEST_PACE * last_save[1])
@@ -934,7 +935,7 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
             else:
                 todo.append((entry, inputs))
         jobs = max(1, min(settings.run.jobs, len(todo)))
-        manifest["warnings"].extend(_jobs_warning(settings, len(todo)))
+        manifest["warnings"].extend(_jobs_warning(settings, jobs))
         # each .vtp gets its track arrays as soon as the parts before it are done
         tracks = TrackOrder(out_dir, records, [e.number for e, _ in todo], settings.output.vtp)
         if jobs == 1 and not settings.run.scheduler:
@@ -1010,14 +1011,15 @@ def _run_serial(todo, run, settings, stages, out_dir, done_with, tracks, digests
             for entry, inputs in todo:
                 if inputs is None:
                     inputs = _inputs_of(run, entry, stages, digests)
+                last, before = before, None
                 try:  # a secondary file that cannot be merged fails this part only
-                    frame = before.loaded(entry) if before is not None else None
-                    before = None
+                    frame = last.loaded(entry) if last is not None else None
                     ctx: PartContext | InputError = process_part(
                         run, entry, settings, stages, frame
                     )
                 except InputError as exc:
-                    before, ctx = None, exc
+                    ctx = exc
+                last = None  # what else it read goes (at most three parts in memory)
                 if writing is not None:
                     collect(writing)
                     writing = None
@@ -1045,8 +1047,6 @@ def _write_beside(*args) -> dict[str, Any]:
     While it writes, the stages' compiled kernels take their serial paths
     (:data:`~dsph_post.sph._compiled.WRITER_BUSY`): the writer has the second core.
     """
-    from .sph._compiled import WRITER_BUSY
-
     WRITER_BUSY.set()
     try:
         return write_part(*args)
