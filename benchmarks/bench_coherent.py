@@ -160,9 +160,9 @@ def study() -> None:
     configs = [
         ("scattered", {}),
         ("scattered variance=all", dict(variance="all")),
-        ("grid sym3", dict(transform="grid")),
+        ("grid sym3", dict(transform="grid", grid_details="all")),
         ("grid sym3 occupied", dict(transform="grid", grid_details="occupied")),
-        ("grid bior1.3", dict(transform="grid", wavelet="bior1.3")),
+        ("grid bior1.3", dict(transform="grid", wavelet="bior1.3", grid_details="all")),
     ]
     dp = 0.0025
     for sigma in (0.5, 0.25):

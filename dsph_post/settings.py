@@ -150,7 +150,11 @@ class Settings:
                 if key not in known:
                     allowed = ", ".join(known)
                     raise SettingsError(f"{origin}: unknown key {section}.{key} (known: {allowed})")
-                value = _typed(getattr(target, key), value, f"{section}.{key}", origin)
+                # a number option may also take a few words (metadata "words": coherent.cell)
+                words = known[key].metadata.get("words", ())
+                if not (isinstance(value, str) and value in words):
+                    current = known[key].default if words else getattr(target, key)
+                    value = _typed(current, value, f"{section}.{key}", origin)
                 setattr(target, key, value)
         return self
 

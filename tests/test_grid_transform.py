@@ -140,7 +140,9 @@ def noisy_vortices():
 @pytest.mark.parametrize("wavelet, c, min_corr", [("sym3", 2.0, 0.98), ("bior1.3", 2.0, 0.95)])
 def test_grid_coherent_part_matches_the_vortices(noisy_vortices, wavelet, c, min_corr):
     pos, vol, vor, true = noisy_vortices
-    res = coherent_vorticity(pos, vol, vor, 2, transform="grid", dp=0.0025, wavelet=wavelet, c=c)
+    res = coherent_vorticity(
+        pos, vol, vor, 2, transform="grid", dp=0.0025, wavelet=wavelet, c=c, grid_details="all"
+    )
     assert np.corrcoef(res.vorticity_coherent, true)[0, 1] >= min_corr
     assert res.noise_sigma == pytest.approx(0.5, rel=0.2)
     assert res.captured_fraction == 1.0  # a jittered lattice at rest
@@ -215,12 +217,12 @@ def test_empty_cells_drag_the_iteration_to_a_collapse():
     sigma = 0.05 * np.max(true)
     vor = true + np.random.default_rng(0).normal(0.0, sigma, true.size)
     vol = frame.mass[fl] / frame.rho[fl]
-    every = coherent_vorticity(frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005)
+    every = coherent_vorticity(
+        frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005, grid_details="all"
+    )
     assert every.collapsed and not every.converged and every.low_cut == 0.0
     assert every.coherent[every.captured].all()
-    occ = coherent_vorticity(
-        frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005, grid_details="occupied"
-    )
+    occ = coherent_vorticity(frame.pos[fl], vol, vor, 2, transform="grid", dp=0.005)
     assert occ.converged and not occ.collapsed and occ.iterations <= 10
     assert occ.n_details < every.n_details
     assert np.corrcoef(occ.vorticity_coherent, true)[0, 1] > 0.98
@@ -235,3 +237,36 @@ def test_block_occupancy():
     np.testing.assert_array_equal(np.argwhere(block_occupied(occ, 1)), [[2, 0]])
     np.testing.assert_array_equal(np.argwhere(block_occupied(occ, 2)), [[1, 0]])
     assert block_occupied(occ, 2).shape == (2, 1)
+
+
+def test_cell_multiple_of_dp_and_auto():
+    from dsph_post.wavelets.grid import grid_cell_size
+
+    dp = 0.01
+    pos = _lattice(100, 40, dp, 0.1, seed=2)
+    assert grid_cell_size(pos, dp, 1.3) == pytest.approx(0.013)
+    auto = grid_cell_size(pos, dp, "auto")
+    extent = float(np.max(np.ptp(pos, axis=0)))
+    # the largest power of two of cells no smaller than dp, first and last centres on the
+    # extreme particles along the longest axis
+    assert dp <= auto < 2 * dp
+    n = round(extent / auto) + 1
+    assert n & (n - 1) == 0 and extent / auto == pytest.approx(n - 1)
+    binning = bin_particles(pos, auto)
+    assert binning.shape[0] == n  # the grid fits the domain: no cell column to spare
+    for bad in (0.0, -1.0, "big", True):
+        with pytest.raises(SettingsError, match="cell"):
+            grid_cell_size(pos, dp, bad)
+
+
+def test_cells_coarser_than_dp_capture_dp_over_cell_squared():
+    # a jittered lattice keeps its order: cells of 1.3 dp capture about (1 / 1.3)^2 of it
+    dp = 0.01
+    pos = _lattice(200, 100, dp, 0.1, seed=4)
+    vor = np.random.default_rng(4).normal(size=pos.shape[0])
+    vol = np.full(pos.shape[0], dp * dp)
+    one = coherent_vorticity(pos, vol, vor, 2, transform="grid", dp=dp)
+    coarse = coherent_vorticity(pos, vol, vor, 2, transform="grid", dp=dp, cell=1.3)
+    assert one.captured_fraction == 1.0
+    assert coarse.captured_fraction == pytest.approx((1 / 1.3) ** 2, abs=0.03)
+    assert coarse.options["grid_cell_size"] == pytest.approx(0.013)

@@ -10,7 +10,8 @@ coefficients is the coherent vorticity.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -45,9 +46,15 @@ class CoherentOptions:
         sigma^2 as the mean of d^2 over the incoherent subset (paper) or their sum divided
         by N (Azzalini, Farge, Schneider 2005).
     tol : float
-        Relative change of sigma^2 that ends the iteration.
+        Relative change of sigma^2 that ends the iteration (the paper states none; in
+        summary.csv as ``coherent_tol`` beside the iterations).
     max_iter : int
         Iteration cap; reaching it is reported, not hidden.
+    cell : float or "auto"
+        The grid's cell edge in units of dp (1: the particle spacing), or ``"auto"``: a
+        power-of-two grid fitted to the domain (``dsph_post.wavelets.grid.grid_cell_size``).
+        Cells of 1.3 dp capture about 60% of the dp 0.002 tank, the paper's number
+        (docs/results.md).
     """
 
     transform: str = "scattered"
@@ -57,6 +64,7 @@ class CoherentOptions:
     variance: str = "subset"
     tol: float = 1e-3
     max_iter: int = 50
+    cell: float | str = field(default=1.0, metadata={"words": ("auto",)})
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
@@ -70,6 +78,12 @@ class CoherentOptions:
             raise SettingsError(f"coherent.tol must be in (0, 1), got {self.tol}")
         if self.max_iter < 1:
             raise SettingsError(f"coherent.max_iter must be >= 1, got {self.max_iter}")
+        if isinstance(self.cell, str):
+            choice("coherent.cell", self.cell, ("auto",))
+        elif isinstance(self.cell, bool) or not (math.isfinite(self.cell) and self.cell > 0):
+            raise SettingsError(
+                f"coherent.cell must be a positive multiple of dp or 'auto', got {self.cell}"
+            )
 
 
 def run(ctx: PartContext) -> StageOutput:
@@ -87,6 +101,7 @@ def run(ctx: PartContext) -> StageOutput:
         dp=const.dp,
         wavelet=opts.wavelet if opts.transform == "grid" else None,
         grid_details=opts.grid_details,
+        cell=opts.cell,
         c=opts.c,
         variance=opts.variance,
         tol=opts.tol,
@@ -107,6 +122,7 @@ def run(ctx: PartContext) -> StageOutput:
     captured = max(int(np.count_nonzero(res.captured)), 1)
     stats = {
         "coherent_iterations": res.iterations,
+        "coherent_tol": float(opts.tol),
         "high_cut": res.high_cut,
         "low_cut": res.low_cut,
         "coherent_converged": bool(res.converged),
@@ -115,6 +131,7 @@ def run(ctx: PartContext) -> StageOutput:
         "n_coherent_high": res.n_coherent_high,
         "pct_coherent": 100.0 * res.n_coherent / captured if res.captured.size else np.nan,
         "captured_fraction": res.captured_fraction,
+        "grid_cell_size": float(res.options.get("grid_cell_size", math.nan)),
         "coherent_noise_sigma": res.noise_sigma,
     }
     disc = ctx.results.get("discontinuities")
@@ -156,6 +173,7 @@ STAGE = Stage(
     thresholds=(("coherent", "coherent", 1.0, 1.0),),
     stats=(
         "coherent_iterations",
+        "coherent_tol",
         "high_cut",
         "low_cut",
         "coherent_converged",
@@ -164,6 +182,7 @@ STAGE = Stage(
         "n_coherent_high",
         "pct_coherent",
         "captured_fraction",
+        "grid_cell_size",
         "coherent_noise_sigma",
         "n_coherent_disc",
         "pct_disc_coherent",

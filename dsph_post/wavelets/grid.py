@@ -3,8 +3,9 @@
 The paper bins the particles onto a regular grid and applies a 2D wavelet transform there.
 This module reproduces that:
 
-1. **Binning.** Cells of size ``dp`` (the particle spacing) with the grid's origin at
-   ``min(pos) - dp/2`` on every axis, so a particle of the initial lattice sits near a cell
+1. **Binning.** Cells of size ``cell x dp`` (``cell = 1``: the particle spacing; any
+   multiple, or ``"auto"``, :func:`grid_cell_size`) with the grid's origin at ``min(pos) -
+   cell_size/2`` on every axis, so a particle of the initial lattice sits near a cell
    centre; the grid has a power of two cells along every axis (the smallest that holds
    every particle, at least 2). Each cell keeps **one** particle, the one nearest the cell
    centre (the lower index on ties); the others in that cell are ``uncaptured``. Empty
@@ -26,8 +27,8 @@ This module reproduces that:
 
 :func:`bin_particles` and :func:`coefficient_cells` are vectorised;
 :func:`bin_particles_reference` and :func:`coefficient_cells_reference` loop, for the tests.
-:func:`grid_coherent` is what :func:`dsph_post.wavelets.threshold.coherent_vorticity`
-calls for ``transform="grid"``.
+:func:`dsph_post.wavelets.threshold.coherent_vorticity` calls these for
+``transform="grid"`` (this module imports nothing of the threshold's: no import cycle).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ __all__ = [
     "grid_forward",
     "grid_inverse",
     "block_occupied",
-    "grid_coherent",
+    "grid_cell_size",
 ]
 
 #: The paper's grid wavelet.
@@ -263,91 +264,38 @@ def block_occupied(occupied: np.ndarray, j: int) -> np.ndarray:
     return occupied.reshape(split).any(axis=tuple(range(1, 2 * len(shape), 2)))
 
 
-def grid_coherent(pos, vort, dim, *, dp, wavelet, level, details="all", threshold_options, options):
-    """The ``grid`` branch of :func:`~dsph_post.wavelets.threshold.coherent_vorticity`.
+def grid_cell_size(pos: np.ndarray, dp: float, cell: float | str = 1.0) -> float:
+    """The grid's cell edge [m]: ``cell`` times ``dp``, or ``"auto"``.
 
-    Bins the particles, transforms the grid, thresholds the detail coefficients, and reads
-    back per particle: a captured particle gets its cell's coefficient and classification;
-    every particle (captured or not) gets the coherent field of the cell it lies in (inverse
-    transform of the kept coefficients). ``details="all"`` thresholds every detail of the
-    grid, the empty cells' included (METHOD.md); ``"occupied"`` only those whose dyadic block
-    holds a captured particle (the others are kept, like the approximation).
+    ``"auto"``: a power-of-two grid fitted to the domain. Along the longest axis of the
+    particles' bounding box (extent ``E``) the grid has ``N`` cells, the largest power of
+    two with cells no smaller than ``dp``, and the first and last cell centres on the
+    extreme particles: ``cell_size = E / (N - 1)``, ``N = 2^floor(log2(E / dp + 1))``
+    (so ``dp <= cell_size < 2 dp`` once ``E >= dp``). The paper's grid transform states no
+    cell size; this is what "a grid of 2^n cells over the tank" gives.
+
+    Parameters
+    ----------
+    pos : ndarray, shape (n, dim)
+        Particle positions.
+    dp : float
+        Particle spacing [m].
+    cell : float or "auto"
+        Cell edge in units of ``dp`` (positive), or ``"auto"``.
     """
-    from .threshold import _assemble_coherent, _empty_coherent, iterative_threshold
-
-    n = pos.shape[0]
-    k = 1 if vort.ndim == 1 else vort.shape[1]
-    wav = _wavelet(wavelet)
-    if n == 0:
-        return _empty_coherent(vort, "grid", options, **threshold_options)
-    binning = bin_particles(pos, dp)
-    lev = _check_level(binning.shape, wav, level)
-    ncell = int(np.prod(binning.shape))
-    field = np.zeros((ncell, k))
-    cap = np.flatnonzero(binning.captured)
-    field[binning.cell[cap]] = vort[cap].reshape(cap.size, k)
-    coeffs = grid_forward(field.reshape(binning.shape + (k,)), dim, wav, lev)
-    cells = coefficient_cells(binning.shape, lev)
-
-    # every detail coefficient, flattened in one order with its cell and level
-    occupied = np.zeros(ncell, dtype=bool)
-    occupied[binning.cell[cap]] = True
-    occupied = occupied.reshape(binning.shape)
-    blocks, where, levels, keys, tested = [], [], [], [], []
-    for depth, (cdict, cellsd) in enumerate(zip(coeffs[1:], cells[1:], strict=True), start=1):
-        occ = block_occupied(occupied, lev + 1 - depth).ravel()
-        for key in sorted(cdict):
-            blocks.append(cdict[key].reshape(-1, k))
-            where.append(cellsd[key].ravel())
-            levels.append(np.full(where[-1].size, depth, dtype=np.int64))
-            keys.append((depth, key))
-            tested.append(occ if details == "occupied" else np.ones(occ.size, dtype=bool))
-    dcoef = np.concatenate(blocks)
-    tested = np.concatenate(tested)
-    approx = coeffs[0].reshape(-1, k)
-    energy = (float(np.sum(approx * approx)) + float(np.sum(dcoef * dcoef))) / ncell
-    sub = dcoef[tested]
-    thr = iterative_threshold(sub if k > 1 else sub[:, 0], energy=energy, **threshold_options)
-    # untested details (and the approximation) are kept, unless the field is zero everywhere
-    nonzero = energy > 0.0
-    coherent = np.full(dcoef.shape[0], nonzero)
-    coherent_high = np.full(dcoef.shape[0], nonzero)
-    coherent[tested], coherent_high[tested] = thr.coherent, thr.coherent_high
-
-    # coherent field: inverse transform of the approximation and the coherent details
-    kept = np.where(coherent[:, None], dcoef, 0.0)
-    off = 0
-    for (depth, key), blk in zip(keys, blocks, strict=True):
-        coeffs[depth][key] = kept[off : off + blk.shape[0]].reshape(coeffs[depth][key].shape)
-        off += blk.shape[0]
-    coh_field = grid_inverse(coeffs, dim, wav).reshape(ncell, k)
-
-    # per-cell tables, then per particle through its cell
-    cell_coeff = np.empty((ncell, k))
-    cell_level = np.empty(ncell, dtype=np.int64)
-    cell_coh = np.full(ncell, nonzero)
-    cell_high = np.full(ncell, nonzero)
-    acells = cells[0].ravel()
-    cell_coeff[acells], cell_level[acells] = approx, 0
-    dcells = np.concatenate(where)
-    cell_coeff[dcells] = dcoef
-    cell_level[dcells] = np.concatenate(levels)  # 1 the coarsest details
-    cell_coh[dcells], cell_high[dcells] = coherent, coherent_high
-    pc = binning.cell
-    coeff = np.full((n, k), np.nan)
-    coeff[cap] = cell_coeff[pc[cap]]
-    plev = np.full(n, -1, dtype=np.int64)
-    plev[cap] = cell_level[pc[cap]]
-    scale = np.full(n, np.nan)
-    scale[cap] = dp * np.power(2.0, np.where(plev[cap] == 0, lev, lev + 1 - plev[cap]))
-    coh = np.zeros(n, dtype=bool)
-    high = np.zeros(n, dtype=bool)
-    coh[cap], high[cap] = cell_coh[pc[cap]], cell_high[pc[cap]]
-    vort_coh = coh_field[pc]
-    if vort.ndim == 1:
-        coeff, vort_coh = coeff[:, 0], vort_coh[:, 0]
-    origin = tuple(float(v) for v in binning.origin)
-    options = dict(options, grid_shape=binning.shape, grid_level=lev, grid_origin=origin)
-    return _assemble_coherent(
-        thr, coeff, plev, scale, coh, high, vort_coh, vort, binning.captured, k, "grid", options
-    )
+    if dp is None or not (np.isfinite(dp) and dp > 0):
+        raise SettingsError(f"the grid transform needs the particle spacing dp > 0, got {dp}")
+    if isinstance(cell, str):
+        if cell != "auto":
+            raise SettingsError(
+                f"grid cell must be a positive multiple of dp or 'auto', got {cell!r}"
+            )
+        pos = np.asarray(pos, dtype=np.float64)
+        extent = float(np.max(np.ptp(pos, axis=0))) if pos.size else 0.0
+        if not extent >= dp:
+            return float(dp)
+        n = 1 << int(math.floor(math.log2(extent / dp + 1.0)))
+        return extent / (n - 1)
+    if isinstance(cell, bool) or not (np.isfinite(cell) and cell > 0):
+        raise SettingsError(f"grid cell must be a positive multiple of dp or 'auto', got {cell!r}")
+    return float(cell) * float(dp)

@@ -422,7 +422,8 @@ def coherent_vorticity(
     dp: float | None = None,
     wavelet: str | None = None,
     level: int | None = None,
-    grid_details: str = "all",
+    grid_details: str = "occupied",
+    cell: float | str = 1.0,
     c: float = C_PAPER,
     variance: str = "subset",
     tol: float = 1e-3,
@@ -449,9 +450,14 @@ def coherent_vorticity(
         ``scattered``: only ``"haar"`` (the default).
     level : int, optional
         ``grid``: number of decomposition levels (default pywt's maximum for the grid).
-    grid_details : {"all", "occupied"}
-        ``grid``: threshold every detail coefficient of the grid, the empty cells' included
-        (METHOD.md, the default), or only those whose dyadic block holds a particle.
+    grid_details : {"occupied", "all"}
+        ``grid``: threshold only the detail coefficients whose dyadic block holds a
+        particle (the default, as the stage's: the exact zeros of the empty cells otherwise
+        drag sigma^2 to 0 and the iteration collapses on a partly filled tank), or every
+        detail of the grid, the empty cells' included (the paper's literal reading).
+    cell : float or "auto"
+        ``grid``: the cell edge in units of ``dp`` (1, the default), or ``"auto"``, a
+        power-of-two grid fitted to the domain (:func:`dsph_post.wavelets.grid.grid_cell_size`).
     c, variance, tol, max_iter
         The threshold's settings (:func:`iterative_threshold`).
 
@@ -472,7 +478,7 @@ def coherent_vorticity(
     coefficients are in vorticity units and i.i.d. noise of standard deviation ``sigma``
     gives coefficients of standard deviation ``sigma`` (for equal volumes); orthonormality
     and Parseval hold in ``sum V_i f_i g_i`` up to that constant factor. ``grid``: see
-    :mod:`dsph_post.wavelets.grid`. Both threshold every detail coefficient (eqn 5).
+    :mod:`dsph_post.wavelets.grid`.
     """
     if transform not in _TRANSFORMS:
         raise SettingsError(f"transform must be one of {_TRANSFORMS}, got {transform!r}")
@@ -491,13 +497,13 @@ def coherent_vorticity(
         raise SettingsError(f"grid_details must be one of {_GRID_DETAILS}, got {grid_details!r}")
     if transform == "grid":
         options["grid_details"] = grid_details
-        from .grid import grid_coherent
-
-        return grid_coherent(
+        options["cell"] = cell
+        return _grid_coherent(
             pos,
             vort,
             dim,
             dp=dp,
+            cell=cell,
             wavelet=wavelet,
             level=level,
             details=grid_details,
@@ -592,4 +598,108 @@ def _assemble_coherent(
         noise_sigma=math.sqrt(max(thr.noise_variance, 0.0) / k),
         transform=transform,
         options=options,
+    )
+
+
+def _grid_coherent(
+    pos, vort, dim, *, dp, cell, wavelet, level, details, threshold_options, options
+):
+    """The ``grid`` branch of :func:`coherent_vorticity` (:mod:`dsph_post.wavelets.grid`).
+
+    Bins the particles, transforms the grid, thresholds the detail coefficients, and reads
+    back per particle: a captured particle gets its cell's coefficient and classification;
+    every particle (captured or not) gets the coherent field of the cell it lies in (inverse
+    transform of the kept coefficients). ``details="all"`` thresholds every detail of the
+    grid, the empty cells' included (METHOD.md); ``"occupied"`` only those whose dyadic block
+    holds a captured particle (the others are kept, like the approximation).
+    """
+    from .grid import (
+        _check_level,
+        _wavelet,
+        bin_particles,
+        block_occupied,
+        coefficient_cells,
+        grid_cell_size,
+        grid_forward,
+        grid_inverse,
+    )
+
+    n = pos.shape[0]
+    k = 1 if vort.ndim == 1 else vort.shape[1]
+    wav = _wavelet(wavelet)
+    if n == 0:
+        return _empty_coherent(vort, "grid", options, **threshold_options)
+    size = grid_cell_size(pos, dp, cell)
+    binning = bin_particles(pos, size)
+    lev = _check_level(binning.shape, wav, level)
+    ncell = int(np.prod(binning.shape))
+    field = np.zeros((ncell, k))
+    cap = np.flatnonzero(binning.captured)
+    field[binning.cell[cap]] = vort[cap].reshape(cap.size, k)
+    coeffs = grid_forward(field.reshape(binning.shape + (k,)), dim, wav, lev)
+    cells = coefficient_cells(binning.shape, lev)
+
+    # every detail coefficient, flattened in one order with its cell and level
+    occupied = np.zeros(ncell, dtype=bool)
+    occupied[binning.cell[cap]] = True
+    occupied = occupied.reshape(binning.shape)
+    blocks, where, levels, keys, tested = [], [], [], [], []
+    for depth, (cdict, cellsd) in enumerate(zip(coeffs[1:], cells[1:], strict=True), start=1):
+        occ = block_occupied(occupied, lev + 1 - depth).ravel()
+        for key in sorted(cdict):
+            blocks.append(cdict[key].reshape(-1, k))
+            where.append(cellsd[key].ravel())
+            levels.append(np.full(where[-1].size, depth, dtype=np.int64))
+            keys.append((depth, key))
+            tested.append(occ if details == "occupied" else np.ones(occ.size, dtype=bool))
+    dcoef = np.concatenate(blocks)
+    tested = np.concatenate(tested)
+    approx = coeffs[0].reshape(-1, k)
+    energy = (float(np.sum(approx * approx)) + float(np.sum(dcoef * dcoef))) / ncell
+    sub = dcoef[tested]
+    thr = iterative_threshold(sub if k > 1 else sub[:, 0], energy=energy, **threshold_options)
+    # untested details (and the approximation) are kept, unless the field is zero everywhere
+    nonzero = energy > 0.0
+    coherent = np.full(dcoef.shape[0], nonzero)
+    coherent_high = np.full(dcoef.shape[0], nonzero)
+    coherent[tested], coherent_high[tested] = thr.coherent, thr.coherent_high
+
+    # coherent field: inverse transform of the approximation and the coherent details
+    kept = np.where(coherent[:, None], dcoef, 0.0)
+    off = 0
+    for (depth, key), blk in zip(keys, blocks, strict=True):
+        coeffs[depth][key] = kept[off : off + blk.shape[0]].reshape(coeffs[depth][key].shape)
+        off += blk.shape[0]
+    coh_field = grid_inverse(coeffs, dim, wav).reshape(ncell, k)
+
+    # per-cell tables, then per particle through its cell
+    cell_coeff = np.empty((ncell, k))
+    cell_level = np.empty(ncell, dtype=np.int64)
+    cell_coh = np.full(ncell, nonzero)
+    cell_high = np.full(ncell, nonzero)
+    acells = cells[0].ravel()
+    cell_coeff[acells], cell_level[acells] = approx, 0
+    dcells = np.concatenate(where)
+    cell_coeff[dcells] = dcoef
+    cell_level[dcells] = np.concatenate(levels)  # 1 the coarsest details
+    cell_coh[dcells], cell_high[dcells] = coherent, coherent_high
+    pc = binning.cell
+    coeff = np.full((n, k), np.nan)
+    coeff[cap] = cell_coeff[pc[cap]]
+    plev = np.full(n, -1, dtype=np.int64)
+    plev[cap] = cell_level[pc[cap]]
+    scale = np.full(n, np.nan)
+    scale[cap] = size * np.power(2.0, np.where(plev[cap] == 0, lev, lev + 1 - plev[cap]))
+    coh = np.zeros(n, dtype=bool)
+    high = np.zeros(n, dtype=bool)
+    coh[cap], high[cap] = cell_coh[pc[cap]], cell_high[pc[cap]]
+    vort_coh = coh_field[pc]
+    if vort.ndim == 1:
+        coeff, vort_coh = coeff[:, 0], vort_coh[:, 0]
+    origin = tuple(float(v) for v in binning.origin)
+    options = dict(
+        options, grid_shape=binning.shape, grid_level=lev, grid_origin=origin, grid_cell_size=size
+    )
+    return _assemble_coherent(
+        thr, coeff, plev, scale, coh, high, vort_coh, vort, binning.captured, k, "grid", options
     )
