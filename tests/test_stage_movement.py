@@ -41,8 +41,12 @@ def test_selection_delta_and_reference_movement(sloshing, monkeypatch):
     coherent = ctx.arrays["coherent"][centres]
     selected = (disc >= 1) & (coherent == 1)
     assert selected.any() and (~selected & (disc >= 1)).any()
-    # the segmentwise sum is computed for the selected rows and no other
-    np.testing.assert_array_equal(asked["rows"], np.flatnonzero(selected))
+    # the segmentwise sum is computed for the selected rows and their control, no other
+    control = ctx.results["movement"].control
+    assert control.size and not np.intersect1d(control, np.flatnonzero(selected)).size
+    np.testing.assert_array_equal(
+        asked["rows"], np.sort(np.concatenate([np.flatnonzero(selected), control]))
+    )
     delta = ctx.arrays["movement_delta"][centres]
     rel = ctx.arrays["movement_rel"][centres]
     # without a discontinuity: exactly zero, and acc_segment is acc
@@ -84,8 +88,24 @@ def test_regions_and_histograms(sloshing):
         rows = hist[(hist.region == name) & (hist.histogram == "all")]
         assert rows["count"].sum() == int(np.count_nonzero(region == code))
         assert ctx.stats[f"n_selected_{name}"] == int(np.count_nonzero(region == code))
+    # the default range holds the data: [0, p99] and the tail [p90, max] of the part's delta
+    delta = ctx.arrays["movement_delta"][centres][sel]
+    p90, p99, top = np.percentile(delta, [90, 99, 100])
+    every = hist[hist.histogram == "all"]
+    assert every.delta_lo.min() == 0.0 and every[np.isfinite(every.delta_hi)].delta_hi.max() == (
+        pytest.approx(p99)
+    )
     tail = hist[hist.histogram == "tail"]
+    assert tail.delta_lo.min() == pytest.approx(p90)
+    assert tail[np.isfinite(tail.delta_hi)].delta_hi.max() == pytest.approx(top)
+    assert tail.loc[~np.isfinite(tail.delta_hi), "count"].sum() == 0  # the real tail, all of it
+    assert every.loc[~np.isfinite(every.delta_hi), "count"].sum() == int(np.sum(delta > p99))
+    # the paper's range stays an option
+    fixed = _run(sloshing, settings=Settings().update({"movement": {"hist_range": "fixed"}}))
+    tail = fixed.tables["movement_hist"]
+    tail = tail[tail.histogram == "tail"]
     assert tail.delta_lo.min() == pytest.approx(1e-4)
+    assert tail[np.isfinite(tail.delta_hi)].delta_hi.max() == pytest.approx(2e-4)
 
 
 def test_every_discontinuity_option_selects_more(sloshing):
@@ -178,3 +198,68 @@ def test_particles_collapsed_onto_a_point_have_no_segment_and_no_warning():
     ref, _ = operators.segment_acceleration_reference(neigh, disc.disc_first, rows=sample, **common)
     np.testing.assert_array_equal(np.isnan(fast), np.isnan(ref))
     np.testing.assert_allclose(fast[5:], ref[5:], rtol=1e-9, atol=1e-12)
+
+
+def _bands_and_regions(ctx):
+    disc = ctx.results["discontinuities"]
+    res = ctx.results["movement"]
+    return disc, res, movement.length_band(disc.seq_len)
+
+
+def test_the_control_is_unflagged_in_the_same_region_and_band(sloshing):
+    ctx = _run(sloshing)
+    disc, res, band = _bands_and_regions(ctx)
+    assert res.selected.size and res.control.size
+    control, cut = res.control, res.control_cut
+    # the stage returns its control sorted by row; re-derive the pairing from the draw
+    drawn, drawn_cut, matched = movement.control_particles(
+        res.selected, disc.disc_count == 0, res.region, disc.seq_len, disc.disc_first, 0
+    )
+    order = np.argsort(drawn)
+    np.testing.assert_array_equal(drawn[order], control)
+    np.testing.assert_array_equal(drawn_cut[order], cut)
+    sel = res.selected[matched]
+    assert np.all(disc.disc_count[drawn] == 0)  # unflagged
+    assert np.unique(drawn).size == drawn.size  # distinct
+    np.testing.assert_array_equal(res.region[drawn], res.region[sel])  # same region
+    np.testing.assert_array_equal(band[drawn], band[sel])  # same sequence-length band
+    # cut at the same relative rank, inside the sequence
+    rel_sel = disc.disc_first[sel] / disc.seq_len[sel]
+    assert np.all(np.abs(drawn_cut / disc.seq_len[drawn] - rel_sel) <= 0.5 / disc.seq_len[drawn])
+    assert np.all((drawn_cut >= 1) & (drawn_cut <= disc.seq_len[drawn] - 1))
+    # the summary has both medians per region and their ratio
+    for name in ("lower", "upper"):
+        ratio = ctx.stats[f"delta_ratio_{name}"]
+        want = ctx.stats[f"delta_median_{name}"] / ctx.stats[f"control_delta_median_{name}"]
+        assert ratio == pytest.approx(want)
+    assert ctx.stats["n_control"] == control.size
+    # seeded: the same draw again, another with another seed
+    again = _run(sloshing)
+    np.testing.assert_array_equal(again.results["movement"].control, control)
+    other = _run(sloshing, settings=Settings().update({"movement": {"control_seed": 7}}))
+    assert not np.array_equal(other.results["movement"].control, control)
+
+
+def test_control_particles_against_the_reference():
+    rng = np.random.default_rng(3)
+    n = 400
+    seq_len = rng.integers(8, 40, n)
+    region = rng.integers(0, 2, n)
+    flagged = rng.random(n) < 0.2
+    disc_first = np.where(flagged, rng.integers(1, 7, n), 0)
+    selected = np.flatnonzero(flagged)
+    control, cut, matched = movement.control_particles(
+        selected, ~flagged, region, seq_len, disc_first, seed=1
+    )
+    ref = movement.control_particles_reference(selected, ~flagged, region, seq_len, disc_first)
+    assert np.unique(control).size == control.size
+    for c, k, m in zip(control, cut, matched, strict=True):
+        cands, cuts = ref[int(m)]
+        assert int(c) in cands and cuts[cands.index(int(c))] == k
+    # every selected particle whose group has candidates left is matched: a group matches
+    # min(selected, candidates) of its particles
+    keys = region * 1000 + movement.length_band(seq_len)
+    for key in np.unique(keys[selected]):
+        n_sel = int(np.sum(keys[selected] == key))
+        n_cand = int(np.sum((keys == key) & ~flagged))
+        assert int(np.sum(keys[selected[matched]] == key)) == min(n_sel, n_cand)

@@ -15,7 +15,17 @@ movement_rel = 0`` exactly (segment 1 is its whole neighbourhood; the segmentwis
 never computed for it); a discontinuous particle that is not selected has NaN (not
 computed); ``region`` is -1 for every particle that is not selected. The histograms
 (``<case>_NNNN_movement_hist.csv``) count the selected particles' delta per region over
-``[0, hist_max]`` and the tail ``[hist_max / 2, hist_max]``, plus an overflow row.
+``[0, p99]`` and the tail ``[p90, max]`` of the part's delta (``hist_range = "data"``, the
+default) or the paper's ``[0, hist_max]`` and ``[hist_max / 2, hist_max]``
+(``hist_range = "fixed"``), plus an overflow row.
+
+**Control** (METHOD.md section 6): cutting any sequence and rescaling the kernel changes the
+acceleration whether or not there is a discontinuity, so every part also runs the same
+segmentwise computation on a control: for each selected particle one unflagged particle
+(``disc_count = 0``) of the same region and sequence-length band (:func:`length_band`),
+drawn at random (``control_seed``), cut at the same relative rank
+(:func:`control_particles`). The summary has the control's quantiles and, per region, the
+medians of delta and of the relative change for both and their ratio (selected / control).
 """
 
 from __future__ import annotations
@@ -66,10 +76,16 @@ class MovementOptions:
     split_height : float
         Height [m] between the lower and the upper region when ``split = "height"``.
     hist_max : float
-        Upper end [m] of the delta histograms (the paper's 2e-4 m); the tail histogram
-        covers [hist_max / 2, hist_max].
+        Upper end [m] of the delta histograms when ``hist_range = "fixed"`` (the paper's
+        2e-4 m); the tail histogram then covers [hist_max / 2, hist_max].
     bins : int
         Bins of each histogram.
+    hist_range : {"data", "fixed"}
+        ``"data"`` (default): the histogram covers [0, p99] of the part's delta and the tail
+        [p90, max] (the real tail); ``"fixed"``: [0, hist_max] and [hist_max / 2, hist_max]
+        (the paper's figs 8, 9 with the default hist_max).
+    control_seed : int
+        Seed of the control's random draw (METHOD.md section 6, Control).
     """
 
     select: str = "coherent"
@@ -81,6 +97,8 @@ class MovementOptions:
     split_height: float = 0.0
     hist_max: float = 2e-4
     bins: int = 40
+    hist_range: str = "data"
+    control_seed: int = 0
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
@@ -88,6 +106,7 @@ class MovementOptions:
         choice("movement.next_part", self.next_part, ("any", "same_series"))
         choice("movement.split", self.split, ("median", "height"))
         choice("movement.segment_norm", self.segment_norm, SEGMENT_NORMS)
+        choice("movement.hist_range", self.hist_range, ("data", "fixed"))
         if not self.hist_max > 0:
             raise SettingsError(f"movement.hist_max must be positive, got {self.hist_max}")
         if self.bins < 1:
@@ -125,17 +144,167 @@ def reference_movement(ctx: PartContext, centres: np.ndarray, dt: float, nxt) ->
     return np.where(found, out, speed)
 
 
+def histogram_ranges(delta: np.ndarray, opts: MovementOptions) -> dict[str, tuple]:
+    """``{"all": (lo, hi), "tail": (lo, hi)}`` of the delta histograms.
+
+    ``hist_range = "fixed"``: [0, hist_max] and [hist_max / 2, hist_max] (the paper's);
+    ``"data"``: [0, p99] and [p90, max] of the finite ``delta`` (both ``(0, 0)`` without
+    data; a zero-width range is widened to hold its one value).
+    """
+    if opts.hist_range == "fixed":
+        return {"all": (0.0, opts.hist_max), "tail": (opts.hist_max / 2, opts.hist_max)}
+    values = delta[np.isfinite(delta)]
+    if values.size == 0:
+        return {"all": (0.0, 0.0), "tail": (0.0, 0.0)}
+    p90, p99, top = (float(v) for v in np.percentile(values, [90, 99, 100]))
+    return {"all": (0.0, p99), "tail": (p90, top)}
+
+
 def _histograms(delta, region, opts: MovementOptions) -> pd.DataFrame:
     rows = []
+    ranges = histogram_ranges(delta, opts)
     for code, name in REGION_NAMES.items():
         values = delta[(region == code) & np.isfinite(delta)]
-        for kind, lo in (("all", 0.0), ("tail", opts.hist_max / 2)):
-            counts, edges = np.histogram(values, bins=opts.bins, range=(lo, opts.hist_max))
+        for kind, (lo, hi) in ranges.items():
+            if hi <= lo:  # no data, or one value: a range that holds it
+                hi = lo + max(abs(lo), 1e-300)
+            counts, edges = np.histogram(values, bins=opts.bins, range=(lo, hi))
             for k in range(opts.bins):
                 rows.append((name, kind, edges[k], edges[k + 1], int(counts[k])))
             # the overflow bin, so every selected particle is counted once per histogram
-            rows.append((name, kind, opts.hist_max, np.inf, int(np.sum(values > opts.hist_max))))
+            rows.append((name, kind, hi, np.inf, int(np.sum(values > hi))))
     return pd.DataFrame(rows, columns=["region", "histogram", "delta_lo", "delta_hi", "count"])
+
+
+def length_band(seq_len: np.ndarray) -> np.ndarray:
+    """Sequence-length band of each particle: bands a factor 1.2 wide (``floor(log_1.2 L)``).
+
+    The control draws its particles from the selected one's band (METHOD.md section 6):
+    about 19 neighbours in 2D fall in the band 16-19 or 19-23, about 160 in 3D in a band
+    of width about 30. ``L < 1`` gets band -1.
+    """
+    seq_len = np.asarray(seq_len, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        band = np.floor(np.log(np.maximum(seq_len, 1e-300)) / math.log(BAND_FACTOR))
+    return np.where(seq_len >= 1, band, -1).astype(np.int64)
+
+
+#: Width (a factor) of a sequence-length band of the control.
+BAND_FACTOR = 1.2
+
+
+def control_particles(
+    selected: np.ndarray,
+    pool: np.ndarray,
+    region: np.ndarray,
+    seq_len: np.ndarray,
+    disc_first: np.ndarray,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The movement control of METHOD.md section 6 (vectorised, seeded).
+
+    For each selected row, a distinct row of ``pool`` (unflagged particles) of the same
+    ``region`` and sequence-length band (:func:`length_band`), drawn at random; its
+    sequence is cut at the selected one's relative rank, ``k = round(disc_first / L *
+    L_control)`` within ``1 .. L_control - 1``. A group with fewer candidates than selected
+    particles matches as many as it has (drawn at random).
+
+    Parameters
+    ----------
+    selected : ndarray of int
+        Centre rows of the selected particles.
+    pool : ndarray of bool, shape (n_rows,)
+        Rows that may be a control (unflagged, with a sequence of at least 2).
+    region, seq_len, disc_first : ndarray, shape (n_rows,)
+        Per centre row: region code, sequence length, segment-1 length.
+    seed : int
+        Seed of the draw.
+
+    Returns
+    -------
+    control : ndarray of int
+        The control rows (distinct, all in ``pool``).
+    cut : ndarray of int
+        Their segment-1 lengths.
+    matched : ndarray of int
+        For each control, the index into ``selected`` of the particle it controls.
+    """
+    selected = np.asarray(selected, dtype=np.int64)
+    seq_len = np.asarray(seq_len, dtype=np.int64)
+    band = length_band(seq_len)
+    key = np.asarray(region, dtype=np.int64) * (1 << 32) + band
+    rng = np.random.default_rng(seed)
+    cand = np.flatnonzero(pool & (seq_len >= 2))
+    cand = cand[np.lexsort((rng.random(cand.size), key[cand]))]
+    ckey = key[cand]
+    skey = key[selected]
+    sorder = np.lexsort((rng.random(selected.size), skey))
+    sk = skey[sorder]
+    # rank of each selected particle within its group (groups are contiguous in sk)
+    first = np.searchsorted(sk, sk, side="left")
+    rank = np.arange(sk.size) - first
+    lo = np.searchsorted(ckey, sk, side="left")
+    hi = np.searchsorted(ckey, sk, side="right")
+    ok = rank < hi - lo
+    matched = sorder[ok]
+    control = cand[lo[ok] + rank[ok]]
+    sel = selected[matched]
+    rel = disc_first[sel] / np.maximum(seq_len[sel], 1)
+    cut = np.clip(np.rint(rel * seq_len[control]), 1, seq_len[control] - 1).astype(np.int64)
+    return control, cut, matched
+
+
+def control_particles_reference(selected, pool, region, seq_len, disc_first) -> dict:
+    """The candidates of each selected particle, with a loop (reference for the tests).
+
+    Returns ``{index into selected: (candidate rows, cut for each candidate)}``.
+    """
+    band = length_band(seq_len)
+    out = {}
+    for s, row in enumerate(np.asarray(selected).tolist()):  # reference: loop on purpose
+        cands, cuts = [], []
+        for j in range(len(pool)):
+            if pool[j] and seq_len[j] >= 2 and region[j] == region[row] and band[j] == band[row]:
+                k = int(np.rint(disc_first[row] / seq_len[row] * seq_len[j]))
+                cands.append(j)
+                cuts.append(min(max(k, 1), int(seq_len[j]) - 1))
+        out[s] = (cands, cuts)
+    return out
+
+
+#: Relative difference of two parts' dt within which they are one dt (:func:`dt_groups`).
+DT_RTOL = 0.01
+
+
+def dt_groups(rows: dict[int, dict]) -> dict[float, list[int]]:
+    """Parts grouped by their movement dt (``movement_dt`` of the summary row), each sorted.
+
+    Parts whose dt differ are never pooled (METHOD.md section 6: delta grows with dt^2 and
+    D with dt); dts within ``DT_RTOL`` (1%) of a group's first are that group: DualSPHysics
+    writes a part at the first solver step past each output time, so the intervals of one
+    output series differ by up to a step (0.099994-0.100012 s on the dp 0.002 tank), while
+    two series differ by a factor (0.02 and 0.2 s). A part without a finite dt is left out.
+    """
+    groups: dict[float, list[int]] = {}
+    for n in sorted(rows):
+        dt = rows[n].get("movement_dt")
+        if not isinstance(dt, int | float) or not math.isfinite(dt) or dt <= 0:
+            continue
+        for key in groups:
+            if abs(dt - key) <= DT_RTOL * key:
+                groups[key].append(n)
+                break
+        else:
+            groups[float(dt)] = [n]
+    return groups
+
+
+def _median(values: np.ndarray) -> float:
+    return quantile_stats(values, "q", {"median": 50})["q_median"]
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if math.isfinite(a) and math.isfinite(b) and b > 0 else math.nan
 
 
 def _not_computed(ctx: PartContext) -> StageOutput:
@@ -244,15 +413,38 @@ def run(ctx: PartContext) -> StageOutput:
         chosen &= coherent == 1
     rows = np.flatnonzero(chosen)
 
+    z = frame.pos[centres, 2]
+    if opts.split == "median":  # relative to the local origin: the same split wherever the case is
+        z0 = float(local_origin(frame.pos)[2])
+        split_rel = float(np.median(z - z0))
+        upper, split = z - z0 >= split_rel, z0 + split_rel
+    else:
+        split = opts.split_height
+        upper = z >= split
+    region_fluid = np.where(upper, UPPER, LOWER).astype(np.int8)
+
+    # the control (METHOD.md section 6): unflagged particles of the same region and
+    # sequence-length band, cut at the same relative rank, through the same computation
+    control, cut, _ = control_particles(
+        rows, disc.disc_count == 0, region_fluid, disc.seq_len, disc.disc_first, opts.control_seed
+    )
+    first = disc.disc_first.copy()
+    first[control] = cut
+    computed = chosen.copy()
+    computed[control] = True
+
     def block(lists, part: slice):
-        """The full acceleration of a block's rows and the segmentwise one of its chosen."""
-        mine = np.flatnonzero(chosen[part])
+        """The full acceleration of a block's rows and the segmentwise one of its computed."""
+        mine = np.flatnonzero(computed[part])
         a1, _ = segment_acceleration(
-            lists, disc.disc_first[part], rows=mine, segment_norm=opts.segment_norm, **common
+            lists, first[part], rows=mine, segment_norm=opts.segment_norm, **common
         )
         return acceleration(lists, h=const.h, **common), a1
 
-    acc, a1 = concat_rows(each_block(neigh, block))
+    acc, a1_all = concat_rows(each_block(neigh, block))
+    is_sel = chosen[np.flatnonzero(computed)]
+    a1, a1_control = a1_all[is_sel], a1_all[~is_sel]  # control rows in increasing order
+    control = np.flatnonzero(computed & ~chosen)
     undefined = int(np.count_nonzero(np.isnan(a1[:, 0])))
     if undefined:
         frame.notes.append(
@@ -264,16 +456,10 @@ def run(ctx: PartContext) -> StageOutput:
     moved = reference_movement(ctx, centres[rows], dt, nxt)
     with np.errstate(divide="ignore", invalid="ignore"):
         rel_rows = np.where(moved > 0, delta_rows / moved, np.nan)
-
-    z = frame.pos[centres, 2]
-    if opts.split == "median":  # relative to the local origin: the same split wherever the case is
-        z0 = float(local_origin(frame.pos)[2])
-        split_rel = float(np.median(z - z0))
-        upper, split = z - z0 >= split_rel, z0 + split_rel
-    else:
-        split = opts.split_height
-        upper = z >= split
-    region_fluid = np.where(upper, UPPER, LOWER).astype(np.int8)
+    delta_control = 0.5 * np.sqrt(np.sum((a1_control - acc[control]) ** 2, axis=1)) * dt * dt
+    moved_control = reference_movement(ctx, centres[control], dt, nxt)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel_control = np.where(moved_control > 0, delta_control / moved_control, np.nan)
 
     # No discontinuity: segment 1 is the whole neighbourhood, nothing moves (exactly 0).
     # Discontinuous but not selected: not computed (NaN).
@@ -297,9 +483,20 @@ def run(ctx: PartContext) -> StageOutput:
     for code, name in REGION_NAMES.items():
         in_region = region_fluid[rows] == code
         stats[f"n_selected_{name}"] = int(np.count_nonzero(in_region))
-        stats[f"movement_rel_median_{name}"] = quantile_stats(
-            rel_rows[in_region], "q", {"median": 50}
-        )["q_median"]
+        stats[f"movement_rel_median_{name}"] = _median(rel_rows[in_region])
+    stats["n_control"] = int(control.size)
+    stats.update(quantile_stats(delta_control, "control_delta", QUANTILES))
+    stats.update(quantile_stats(rel_control, "control_rel", QUANTILES))
+    for code, name in REGION_NAMES.items():
+        mine, theirs = region_fluid[rows] == code, region_fluid[control] == code
+        stats[f"n_control_{name}"] = int(np.count_nonzero(theirs))
+        sel_delta, ctl_delta = _median(delta_rows[mine]), _median(delta_control[theirs])
+        sel_rel, ctl_rel = _median(rel_rows[mine]), _median(rel_control[theirs])
+        stats[f"delta_median_{name}"] = sel_delta
+        stats[f"control_delta_median_{name}"] = ctl_delta
+        stats[f"delta_ratio_{name}"] = _ratio(sel_delta, ctl_delta)
+        stats[f"control_rel_median_{name}"] = ctl_rel
+        stats[f"movement_rel_ratio_{name}"] = _ratio(sel_rel, ctl_rel)
     arrays = {
         "acc": fluid_fill(n, centres, acc, np.nan),
         "acc_segment": fluid_fill(n, centres, acc_seg, np.nan),
@@ -308,7 +505,20 @@ def run(ctx: PartContext) -> StageOutput:
         "region": fluid_fill(n, centres, region_sel.astype(np.int8), NOT_SELECTED),
     }
     tables = {"movement_hist": _histograms(delta_rows, region_fluid[rows], opts)}
-    return StageOutput(result=None, arrays=arrays, stats=stats, tables=tables)
+    result = MovementResult(
+        selected=rows, control=control, control_cut=first[control], region=region_fluid
+    )
+    return StageOutput(result=result, arrays=arrays, stats=stats, tables=tables)
+
+
+@dataclass
+class MovementResult:
+    """Centre rows of the selected particles and of their control, and every row's region."""
+
+    selected: np.ndarray
+    control: np.ndarray
+    control_cut: np.ndarray
+    region: np.ndarray
 
 
 STAGE = Stage(
@@ -329,6 +539,21 @@ STAGE = Stage(
         *(f"movement_rel_{q}" for q in QUANTILES),
         *(f"n_selected_{r}" for r in REGION_NAMES.values()),
         *(f"movement_rel_median_{r}" for r in REGION_NAMES.values()),
+        "n_control",
+        *(f"control_delta_{q}" for q in QUANTILES),
+        *(f"control_rel_{q}" for q in QUANTILES),
+        *(
+            f"{stat}_{r}"
+            for r in REGION_NAMES.values()
+            for stat in (
+                "n_control",
+                "delta_median",
+                "control_delta_median",
+                "delta_ratio",
+                "control_rel_median",
+                "movement_rel_ratio",
+            )
+        ),
     ),
     doc="full vs segmentwise acceleration of the selected particles; delta = 0.5 |a1 - a| dt^2",
 )
