@@ -274,10 +274,14 @@ def _closing_memory(peaks: dict[str, float]) -> str:
 
 
 def _closing_medians(rows: list[dict]) -> str:
-    """The per-part medians the closing line reports, for the stages that ran."""
+    """The per-part medians the closing line reports, for the stages that ran.
 
-    def median(key: str) -> float:
-        values = [r[key] for r in rows if isinstance(r.get(key), int | float)]
+    The movement change is a median per dt (parts of different dt are never pooled:
+    delta grows with dt^2, the movement with dt), with its ratio to the control's.
+    """
+
+    def median(key: str, of: list[dict]) -> float:
+        values = [r[key] for r in of if isinstance(r.get(key), int | float)]
         values = [v for v in values if math.isfinite(v)]
         return float(statistics.median(values)) if values else math.nan
 
@@ -285,11 +289,25 @@ def _closing_medians(rows: list[dict]) -> str:
     for key, text in (
         ("pct_disc", "{:.1f}% of fluid particles flagged"),
         ("pct_coherent", "{:.1f}% coherent"),
-        ("movement_rel_median", "movement change {:.0%} of the step's movement"),
     ):
-        value = median(key)
+        value = median(key, rows)
         if math.isfinite(value):
             parts.append(text.format(value))
+    if any("movement_rel_median" in r for r in rows):
+        from .stages.movement import dt_groups
+
+        numbered = dict(enumerate(rows))
+        for dt, members in dt_groups(numbered).items():
+            mine = [numbered[i] for i in members]
+            value = median("movement_rel_median", mine)
+            if not math.isfinite(value):
+                continue
+            ratios = [median(f"movement_rel_ratio_{r}", mine) for r in ("lower", "upper")]
+            ratio = "/".join("n/a" if not math.isfinite(v) else f"{v:.2f}" for v in ratios)
+            parts.append(
+                f"movement change {value:.0%} of the step's movement at dt {dt:.4g} s "
+                f"({len(mine)} parts; lower/upper {ratio} x the control's)"
+            )
     return f"; {', '.join(parts)} (medians over parts)" if parts else ""
 
 
@@ -321,6 +339,18 @@ def plot_coherent_cmd(out_dir: Path, part: int, png: Path | None) -> None:
     from .plots import plot_coherent
 
     click.echo(plot_coherent(out_dir, part, png))
+
+
+@plot.command("grid")
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option("--part", required=True, type=int, help="Part number.")
+@click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@_errors_to_messages
+def plot_grid_cmd(out_dir: Path, part: int, png: Path | None) -> None:
+    """The grid transform's cells, empty cells and captured particles (paper figs 6, 7)."""
+    from .plots import plot_grid
+
+    click.echo(plot_grid(out_dir, part, png))
 
 
 @plot.command("tracks")

@@ -239,13 +239,17 @@ def plot_tracks(out_dir: str | Path, png: str | Path | None = None) -> Path:
 def plot_movement(
     out_dir: str | Path, parts: str | None = None, png: str | Path | None = None
 ) -> Path:
-    """Density of the movement change delta per region (paper figs 8, 9).
+    """Density of the movement change delta per region (paper figs 8, 9), against its control.
 
-    Built from the per-part tables ``parts/<case>_NNNN_movement_hist.csv`` of the chosen
-    parts (all the folder holds by default), summed per region. Left: the density over
-    [0, hist_max]; right: the tail [hist_max / 2, hist_max] (the paper's [1e-4, 2e-4] m).
-    Both are normalised by the region's number of selected particles (the overflow above
-    hist_max included), so the tail panel continues the left one.
+    One row of panels per dt among the chosen parts (all the folder holds by default): parts
+    whose dt differ are never pooled. Each row pools the selected particles' delta of its
+    parts (read from their .vtp, ``movement_delta`` where ``region`` is 0 lower or 1 upper).
+    Left: the density over [0, p99] of the pooled delta (the run's ``hist_range = "data"``,
+    the default) or the paper's [0, hist_max] (``"fixed"``); middle: the tail, [p90, max]
+    (or [hist_max / 2, hist_max]), log scale; right: per part, the median delta of the
+    selected particles and of the control (METHOD.md section 6) per region, with the median
+    ratio over the parts in the legend. Densities are normalised by the region's number of
+    selected particles, so the panels continue each other.
 
     Returns
     -------
@@ -257,68 +261,111 @@ def plot_movement(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import pandas as pd
+
+    from .stages.movement import REGION_NAMES, dt_groups, histogram_ranges
 
     out_dir = Path(out_dir)
-    manifest = _run_manifest(out_dir)
-    with_hist = {
-        p["part"]: p["outputs"]["movement_hist"]
+    folder = open_output(out_dir)
+    manifest = folder.data
+    rows = {
+        p["part"]: p["summary"]
         for p in _done_parts(manifest)
-        if isinstance(p.get("outputs"), dict) and p["outputs"].get("movement_hist")
+        if isinstance(p.get("summary"), dict)
+        and isinstance(p.get("outputs"), dict)
+        and p["outputs"].get("movement_hist")
+        and p.get("vtp")
     }
-    if not with_hist:
+    if not rows:
         raise InputError(
             out_dir, "no movement outputs (parts/*_movement_hist.csv): run the movement stage"
         )
-    chosen = _chosen_parts(parts, sorted(with_hist), out_dir)
-    tables = []
-    for n in chosen:
-        path = out_dir / with_hist[n]
-        try:
-            tables.append(pd.read_csv(path))
-        except (OSError, ValueError) as exc:
-            raise InputError(path, f"unreadable movement histogram ({exc})") from exc
-    hist = (
-        pd.concat(tables)
-        .groupby(["region", "histogram", "delta_lo", "delta_hi"], as_index=False, sort=True)[
-            "count"
-        ]
-        .sum()
+    chosen = set(_chosen_parts(parts, sorted(rows), out_dir))
+    groups = dt_groups({n: r for n, r in rows.items() if n in chosen})
+    if not groups:
+        raise InputError(out_dir, "no chosen part has a movement time step (movement_dt)")
+    opts = folder.settings().movement
+    fig, axes = plt.subplots(
+        len(groups), 3, figsize=(17, 4.6 * len(groups)), constrained_layout=True, squeeze=False
     )
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), constrained_layout=True)
     colours = {"lower": "tab:blue", "upper": "tab:orange"}
-    for name, colour in colours.items():
-        mine = hist[hist.region == name]
-        total = int(mine.loc[mine.histogram == "all", "count"].sum())
-        for ax, kind in zip(axes, ("all", "tail"), strict=True):
-            rows = mine[(mine.histogram == kind) & np.isfinite(mine.delta_hi)]
-            if total == 0 or rows.empty:
+    for axrow, (dt, members) in zip(axes, groups.items(), strict=True):
+        pooled = {name: [] for name in REGION_NAMES.values()}
+        for n in members:
+            arrays = folder.arrays(n)
+            if "movement_delta" not in arrays or "region" not in arrays:
+                raise InputError(folder.vtp(n), "no movement_delta / region arrays")
+            region = np.asarray(arrays["region"])
+            delta = np.asarray(arrays["movement_delta"], dtype=np.float64)
+            for code, name in REGION_NAMES.items():
+                pooled[name].append(delta[region == code])
+        values = {k: np.concatenate(v) for k, v in pooled.items()}
+        every = np.concatenate(list(values.values()))
+        ranges = histogram_ranges(every, opts)
+        for name, colour in colours.items():
+            mine = values[name][np.isfinite(values[name])]
+            if mine.size == 0:
                 continue
-            width = (rows.delta_hi - rows.delta_lo).to_numpy()
-            density = rows["count"].to_numpy() / (total * width)
-            edges = np.append(rows.delta_lo.to_numpy(), rows.delta_hi.to_numpy()[-1])
-            over = int(
-                mine.loc[(mine.histogram == kind) & ~np.isfinite(mine.delta_hi), "count"].sum()
-            )
-            ax.stairs(
-                density,
-                edges,
-                color=colour,
-                lw=1.5,
-                label=f"{name}: {total} selected, {over} above {edges[-1]:.3g} m",
-            )
-    for ax in axes:
-        ax.set_xlabel(r"movement change $\delta = \frac{1}{2}|a_1 - a|\,\Delta t^2$ [m]")
-        ax.set_ylabel("density [1/m]")
-        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-        ax.legend(fontsize=8)
-    if (hist["count"] > 0).any():
-        axes[1].set_yscale("log")
-    label = "all parts" if not parts else f"parts {parts}"
-    axes[0].set_title(f"{label} ({len(chosen)}): density of delta per region")
-    axes[1].set_title("the tail")
+            for ax, kind in zip(axrow[:2], ("all", "tail"), strict=True):
+                lo, hi = ranges[kind]
+                if hi <= lo:
+                    continue
+                counts, edges = np.histogram(mine, bins=opts.bins, range=(lo, hi))
+                density = counts / (mine.size * np.diff(edges))
+                over = int(np.sum(mine > hi))
+                ax.stairs(
+                    density,
+                    edges,
+                    color=colour,
+                    lw=1.5,
+                    label=f"{name}: {mine.size} selected, {over} above {hi:.3g} m",
+                )
+        for ax in axrow[:2]:
+            ax.set_xlabel(r"movement change $\delta = \frac{1}{2}|a_1 - a|\,\Delta t^2$ [m]")
+            ax.set_ylabel("density [1/m]")
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+            if ax.has_data():
+                ax.legend(fontsize=8)
+        if axrow[1].has_data():
+            axrow[1].set_yscale("log")
+        axrow[0].set_title(
+            f"dt = {dt:.4g} s, {len(members)} part(s) {_part_list(members)}: density of delta"
+        )
+        axrow[1].set_title(f"the tail [{ranges['tail'][0]:.3g}, {ranges['tail'][1]:.3g}] m")
+        _draw_control(axrow[2], rows, members, colours)
     suffix = "" if not parts else "_" + "".join(c if c.isalnum() else "_" for c in parts)
     return _save_png(fig, Path(png) if png else out_dir / "plots" / f"movement{suffix}.png")
+
+
+def _part_list(parts: list[int]) -> str:
+    if len(parts) <= 4:
+        return ", ".join(str(p) for p in parts)
+    return f"{parts[0]}..{parts[-1]}"
+
+
+def _draw_control(ax, rows: dict[int, dict], members: list[int], colours: dict) -> None:
+    """Per part: the selected particles' median delta and the control's, per region."""
+
+    def col(n: int, key: str) -> float:
+        v = rows[n].get(key)
+        return float(v) if isinstance(v, int | float) else np.nan
+
+    times = np.array([col(n, "time") for n in members])
+    x = times if np.all(np.isfinite(times)) else np.asarray(members, dtype=float)
+    for name, colour in colours.items():
+        sel = np.array([col(n, f"delta_median_{name}") for n in members])
+        ctl = np.array([col(n, f"control_delta_median_{name}") for n in members])
+        ratio = np.array([col(n, f"delta_ratio_{name}") for n in members])
+        finite = ratio[np.isfinite(ratio)]
+        med = f"{np.median(finite):.2f}" if finite.size else "n/a"
+        ax.plot(x, sel, "o-", color=colour, label=f"{name} selected (median ratio {med})")
+        ax.plot(x, ctl, "s--", color=colour, mfc="none", label=f"{name} control")
+    if ax.has_data():
+        ax.set_yscale("log")
+    ax.set_xlabel("time [s]" if np.all(np.isfinite(times)) else "part")
+    ax.set_ylabel("median delta [m]")
+    ax.set_title("selected against control (unflagged, same region and length band)")
+    if ax.has_data():
+        ax.legend(fontsize=8)
 
 
 #: The arrays ``plot_coherent`` reads from a part's .vtp (``disc_count`` is optional).
@@ -536,3 +583,101 @@ def _draw_coherent(
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
     return png
+
+
+# --- the paper's grid transform: the grid, its empty cells, the captured particles ---------
+
+
+def plot_grid(out_dir: str | Path, part: int, png: str | Path | None = None) -> Path:
+    """The grid of the ``grid`` transform on one part (the paper's figs 6 and 7).
+
+    Top: the power-of-two grid over the fluid (cell edge ``grid_cell_size`` of the part's
+    summary row, origin half a cell below the lowest fluid particle on each axis, as
+    :mod:`dsph_post.wavelets.grid` bins them), its empty cells white, the cells holding a
+    particle grey, with the fluid particles on it. Bottom: the captured particles (one per
+    cell, ``coherent`` 0 or 1) and the uncaptured ones (``coherent = -1``), with the
+    captured fraction. The arrays come from the part's .vtp.
+
+    Returns
+    -------
+    Path
+        The PNG written (default ``OUT/plots/grid_<part>.png``).
+
+    Raises
+    ------
+    SettingsError
+        The run's coherent stage did not use ``transform = "grid"``, or ``part`` is not in it.
+    InputError
+        The part's .vtp lacks the ``coherent`` array.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .wavelets.grid import bin_particles
+
+    out_dir = Path(out_dir)
+    folder = open_output(out_dir)
+    if folder.settings().coherent.transform != "grid":
+        raise SettingsError(
+            f"{out_dir}: the run's coherent stage used transform = "
+            f"{folder.settings().coherent.transform!r}; 'plot grid' needs "
+            '[coherent] transform = "grid"'
+        )
+    if part not in folder.numbers:
+        have = folder.numbers
+        listed = f"{have[0]}..{have[-1]}" if have else "none"
+        raise SettingsError(f"{out_dir}: part {part} is not in this output (parts: {listed})")
+    row = folder.record(part).get("summary") or {}
+    size = row.get("grid_cell_size")
+    if not isinstance(size, int | float) or not np.isfinite(size) or size <= 0:
+        raise InputError(out_dir, f"part {part} has no grid_cell_size in its summary row")
+    path = folder.vtp(part)
+    arrays = folder.arrays(part)
+    if "coherent" not in arrays:
+        raise InputError(path, "no point array 'coherent'")
+    from .io.vtp import read_vtp
+
+    points = read_vtp(path)[0].astype(np.float64)
+    label = np.asarray(arrays["coherent"])
+    fluid = np.asarray(arrays["Type"]) == FLUID if "Type" in arrays else label != -1
+    col = 2 if np.ptp(points[:, 2]) > 0 else 1
+    xz = points[fluid][:, [0, col]]
+    if xz.shape[0] == 0:
+        raise InputError(path, "no fluid particles to draw")
+    binning = bin_particles(xz, float(size))
+    captured = label[fluid] != -1
+    occupied = np.zeros(int(np.prod(binning.shape)), dtype=bool)
+    occupied[binning.cell] = True
+    occupied = occupied.reshape(binning.shape)
+    nx, nz = binning.shape
+    xe = binning.origin[0] + size * np.arange(nx + 1)
+    ze = binning.origin[1] + size * np.arange(nz + 1)
+    width = 12.0
+    ratio = float(np.clip(np.ptp(ze) / max(np.ptp(xe), 1e-12), 0.15, 1.0))
+    fig, axes = plt.subplots(
+        2, 1, figsize=(width, 2 * width * ratio + 1.6), constrained_layout=True, sharex=True
+    )
+    ax = axes[0]
+    ax.pcolormesh(xe, ze, occupied.T.astype(float), cmap="Greys", vmin=0, vmax=2.5)
+    if nx <= 160 and nz <= 160:  # the cell edges, while they can be seen
+        ax.vlines(xe, ze[0], ze[-1], colors="0.85", lw=0.3)
+        ax.hlines(ze, xe[0], xe[-1], colors="0.85", lw=0.3)
+    ax.scatter(xz[:, 0], xz[:, 1], s=0.3, c="k")
+    empty = int(occupied.size - occupied.sum())
+    ax.set_title(
+        f"part {part:04d}: {nx} x {nz} cells of {size:.4g} m, {empty} of {occupied.size} "
+        "empty (white)"
+    )
+    ax = axes[1]
+    ax.scatter(xz[captured, 0], xz[captured, 1], s=0.5, c="tab:blue", label="captured")
+    ax.scatter(xz[~captured, 0], xz[~captured, 1], s=1.0, c="tab:red", label="uncaptured")
+    frac = float(np.mean(captured))
+    ax.set_title(f"captured {captured.sum()} of {captured.size} fluid particles ({frac:.3f})")
+    ax.legend(fontsize=8, markerscale=6, loc="upper right")
+    for ax in axes:
+        ax.set_aspect("equal")
+        ax.set_ylabel("z [m]" if col == 2 else "y [m]")
+    axes[1].set_xlabel("x [m]")
+    return _save_png(fig, Path(png) if png else out_dir / "plots" / f"grid_{part:04d}.png")

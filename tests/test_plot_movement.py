@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 from click.testing import CliRunner
 
@@ -60,9 +59,11 @@ def test_plot_movement_over_all_parts_and_a_selection(out):
     assert_non_trivial_png(sub)
 
 
-def test_plot_movement_sums_the_histograms_of_the_chosen_parts(out, monkeypatch):
-    """What is drawn is the sum of the per-part tables (checked by catching the stairs)."""
+def test_plot_movement_pools_the_delta_of_the_chosen_parts(out, monkeypatch):
+    """What is drawn is the density of the chosen parts' pooled delta (caught at the stairs)."""
     import matplotlib.axes
+
+    from dsph_post.outputs import open_output
 
     drawn = []
     real = matplotlib.axes.Axes.stairs
@@ -75,16 +76,20 @@ def test_plot_movement_sums_the_histograms_of_the_chosen_parts(out, monkeypatch)
     from dsph_post.plots import plot_movement
 
     plot_movement(out, parts="0,3", png=out / "plots" / "check.png")
-    tables = pd.concat(
-        pd.read_csv(out / "parts" / f"CaseSloshing_{k:04d}_movement_hist.csv") for k in (0, 3)
-    )
-    lower = tables[(tables.region == "lower") & (tables.histogram == "all")]
-    total = lower["count"].sum()
-    finite = lower[np.isfinite(lower.delta_hi)].groupby("delta_lo")["count"].sum()
+    folder = open_output(out)
+    deltas = [folder.arrays(k) for k in (0, 3)]
+    every = np.concatenate([a["movement_delta"][a["region"] != -1] for a in deltas])
+    lower = np.concatenate([a["movement_delta"][a["region"] == 0] for a in deltas])
     got = [d for d in drawn if d[0].startswith("lower")][0]
-    width = got[2][1] - got[2][0]
-    np.testing.assert_allclose(got[1] * total * width, finite.to_numpy(), rtol=1e-9)
-    assert got[0].startswith(f"lower: {total} selected")
+    # the default range holds the data: [0, p99] of the pooled delta
+    assert got[2][0] == 0.0 and got[2][-1] == pytest.approx(np.percentile(every, 99))
+    counts, _ = np.histogram(lower, bins=got[2])
+    np.testing.assert_allclose(got[1] * lower.size * np.diff(got[2]), counts, atol=1e-9)
+    over = int(np.sum(lower > got[2][-1]))
+    assert got[0].startswith(f"lower: {lower.size} selected, {over} above")
+    tail = [d for d in drawn if d[0].startswith("lower")][1]  # the real tail: p90 to max
+    assert tail[2][0] == pytest.approx(np.percentile(every, 90))
+    assert tail[2][-1] == pytest.approx(every.max())
 
 
 @pytest.mark.parametrize("what", ["tracks", "movement"])
