@@ -1,6 +1,7 @@
 """Run every ``benchmarks/bench_*.py`` module's ``main()``, or the ones named on argv.
 
-Usage: ``python -m benchmarks`` or ``python -m benchmarks read_vtk bench_other``.
+Usage: ``python -m benchmarks`` or ``python -m benchmarks read_vtk bench_other``. The reports
+named in ``REPORTS`` run only when named (``python -m benchmarks paper_table``).
 """
 
 from __future__ import annotations
@@ -9,6 +10,9 @@ import importlib
 import sys
 import time
 from pathlib import Path
+
+#: Long reports on the real runs: run only when named.
+REPORTS = ("paper_table",)
 
 
 def available() -> list[str]:
@@ -19,10 +23,12 @@ def available() -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     names = available()
-    wanted = [a if a.startswith("bench_") else f"bench_{a}" for a in argv] or names
-    unknown = [w for w in wanted if w not in names]
+    wanted = [a if a.startswith("bench_") or a in REPORTS else f"bench_{a}" for a in argv]
+    wanted = wanted or names
+    unknown = [w for w in wanted if w not in names and w not in REPORTS]
     if unknown:
-        print(f"unknown benchmark(s): {', '.join(unknown)}; have: {', '.join(names)}")
+        have = ", ".join(names + list(REPORTS))
+        print(f"unknown benchmark(s): {', '.join(unknown)}; have: {have}")
         return 2
     for name in wanted:
         print(f"== {name}")

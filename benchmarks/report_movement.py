@@ -11,10 +11,14 @@ Runs the pipeline on the real v5.4 sloshing tank (``$DSPH_DATA``, default
 - ``bi4 same_series``: the 11 bi4 parts, ``movement.next_part = "same_series"`` (the next
   bi4 part, dt = 0.2 s).
 
-For each, the selected particles' ``movement_rel`` pooled over the parts, per region
-(lower / upper, split at the median z of each part's fluid): median, p90, p99, the shares
-above 50% and above 100%; then the cost of the tracks pass (rebuilding tracks.csv and
-rewriting every .vtp with its two track arrays) per part.
+For each, the selected particles' ``movement_rel`` pooled over the parts (each variant has
+one dt), per region (lower / upper, split at the median z of each part's fluid): median,
+p90, p99, the shares above 50% and above 100%; the control's median relative change
+(METHOD.md section 6: unflagged particles of the same region and sequence-length band cut at
+the same relative rank; the median over the parts of ``control_rel_median_<region>``) and
+the median over the parts of the ratio ``movement_rel_ratio_<region>``; then the cost of
+the tracks pass (rebuilding tracks.csv and rewriting every .vtp with its two track arrays)
+per part.
 
 Usage: ``python -m benchmarks.report_movement [OUT_DIR]``.
 """
@@ -79,9 +83,9 @@ def main(argv: list[str] | None = None) -> None:
     out_root = Path(argv[0]) if argv else Path(tempfile.mkdtemp(prefix="dsph_movement_"))
     print(
         "| input | parts | dt [s] | region | selected | % of fluid | median | p90 | p99 "
-        "| > 50% | > 100% | median delta [m] |"
+        "| > 50% | > 100% | median delta [m] | control median | ratio to control |"
     )
-    print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     notes = []
     for name, (values, parts) in VARIANTS.items():
         out = out_root / name.replace(" ", "_")
@@ -95,11 +99,14 @@ def main(argv: list[str] | None = None) -> None:
             rel = rel[np.isfinite(rel)]
             q = np.percentile(rel, [50, 90, 99]) if rel.size else [np.nan] * 3
             delta = np.median(table.loc[table.region == region, "delta"])
+            control = summary[f"control_rel_median_{region}"].median()
+            ratio = summary[f"movement_rel_ratio_{region}"].median()
             print(
                 f"| {name} | {len(summary)} | {', '.join(f'{d:g}' for d in dts)} | {region} "
                 f"| {rel.size} | {100 * rel.size / fluid:.2f} | {100 * q[0]:.1f}% "
                 f"| {100 * q[1]:.1f}% | {100 * q[2]:.0f}% | {100 * np.mean(rel > 0.5):.1f}% "
-                f"| {100 * np.mean(rel > 1.0):.1f}% | {delta:.3g} |"
+                f"| {100 * np.mean(rel > 1.0):.1f}% | {delta:.3g} | {100 * control:.1f}% "
+                f"| {ratio:.2f} |"
             )
         seconds, n = tracks_cost(out)
         tracks = pd.read_csv(out / "tracks.csv")
