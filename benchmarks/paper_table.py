@@ -139,6 +139,7 @@ def measure(tank: Path, disc: dict) -> list[dict]:
     for entry in run.parts:
         ctx = process_part(run, entry, settings, stages)
         row = {"part": entry.number, "time": ctx.frame.time, **ctx.stats}
+        row["h_over_dp"] = ctx.constants.h / ctx.constants.dp
         row["coherent"] = _coherent_rows(ctx)
         if literal is not None:
             lit = _again(ctx, _settings(literal), ["discontinuities"])
@@ -258,6 +259,9 @@ def _rows_coherent(parts: list[dict]) -> list[tuple]:
         ours += "; " + ", ".join(f"tol {t:g}: {_span(it[t])}" for t in TOLS[1:])
         ours += "; coherent " + ", ".join(f"{np.median(coh[t]):.1f}%" for t in TOLS)
         ours += " at these tols"
+        k = max(len(live) // 3, 1)
+        first, last = (float(np.median(it[0.1][sl])) for sl in (slice(0, k), slice(-k, None)))
+        ours += f"; at tol 0.1 the first / last third {first:.0f} / {last:.0f}"
         in_paper = [t for t in TOLS if 4 <= np.median(it[t]) <= 7]
         if 4 <= np.median(it[1e-3]) <= 7:
             why = "matches at the default tolerance"
@@ -280,8 +284,9 @@ def _rows_coherent(parts: list[dict]) -> list[tuple]:
         if 0.55 <= med <= 0.65 and spread <= 0.05:
             why = (
                 f"explained by the cell size: {label} captures {med:.3f} at every moving part "
-                f"(spread {spread:.3f}); (dp / cell)^2 = {(1 / 1.3) ** 2:.3f} for 1.3 dp, this "
-                "tank's h; a disordered cloud (1 - 1/e = 0.632 at cells of dp) would fall in time"
+                f"(spread {spread:.3f}); (dp / cell)^2 = {(1 / 1.3) ** 2:.3f} for 1.3 dp (this "
+                f"tank's h / dp = {parts[0]['h_over_dp']:.3f}); disorder gives 1 - 1/e = 0.632 "
+                "with cells of dp only once the lattice order is lost, not at every step"
             )
         elif label.endswith("dp") and "1.3" not in label:
             drop = f"{moving[0]:.3f} -> {moving[-1]:.3f}"

@@ -363,7 +363,7 @@ def _draw_control(ax, rows: dict[int, dict], members: list[int], colours: dict) 
         ax.set_yscale("log")
     ax.set_xlabel("time [s]" if np.all(np.isfinite(times)) else "part")
     ax.set_ylabel("median delta [m]")
-    ax.set_title("selected against control (unflagged, same region and length band)")
+    ax.set_title("selected against the control (unflagged, same region, length band)", fontsize=9)
     if ax.has_data():
         ax.legend(fontsize=8)
 
@@ -613,6 +613,7 @@ def plot_grid(out_dir: str | Path, part: int, png: str | Path | None = None) -> 
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.patches
     import matplotlib.pyplot as plt
 
     from .wavelets.grid import bin_particles
@@ -654,30 +655,42 @@ def plot_grid(out_dir: str | Path, part: int, png: str | Path | None = None) -> 
     nx, nz = binning.shape
     xe = binning.origin[0] + size * np.arange(nx + 1)
     ze = binning.origin[1] + size * np.arange(nz + 1)
-    width = 12.0
-    ratio = float(np.clip(np.ptp(ze) / max(np.ptp(xe), 1e-12), 0.15, 1.0))
-    fig, axes = plt.subplots(
-        2, 1, figsize=(width, 2 * width * ratio + 1.6), constrained_layout=True, sharex=True
-    )
-    ax = axes[0]
-    ax.pcolormesh(xe, ze, occupied.T.astype(float), cmap="Greys", vmin=0, vmax=2.5)
-    if nx <= 160 and nz <= 160:  # the cell edges, while they can be seen
-        ax.vlines(xe, ze[0], ze[-1], colors="0.85", lw=0.3)
-        ax.hlines(ze, xe[0], xe[-1], colors="0.85", lw=0.3)
-    ax.scatter(xz[:, 0], xz[:, 1], s=0.3, c="k")
     empty = int(occupied.size - occupied.sum())
+    frac = float(np.mean(captured))
+    # a window of about 40 x 16 cells around the fluid's centre, where cells can be seen
+    centre = np.median(xz, axis=0)
+    half = size * np.array([20.0, 8.0])
+    lo, hi = centre - half, centre + half
+    fig = plt.figure(figsize=(13, 10), constrained_layout=True)
+    grid = fig.add_gridspec(3, 1, height_ratios=[1.0, 1.6, 1.0])
+    ax = fig.add_subplot(grid[0])
+    ax.pcolormesh(xe, ze, occupied.T.astype(float), cmap="Greys", vmin=0, vmax=1.6)
+    ax.add_patch(matplotlib.patches.Rectangle(lo, *(hi - lo), fill=False, ec="tab:red", lw=1.2))
     ax.set_title(
         f"part {part:04d}: {nx} x {nz} cells of {size:.4g} m, {empty} of {occupied.size} "
-        "empty (white)"
+        "empty (white), occupied grey; red: the window below"
     )
-    ax = axes[1]
-    ax.scatter(xz[captured, 0], xz[captured, 1], s=0.5, c="tab:blue", label="captured")
-    ax.scatter(xz[~captured, 0], xz[~captured, 1], s=1.0, c="tab:red", label="uncaptured")
-    frac = float(np.mean(captured))
+    ax = fig.add_subplot(grid[1])
+    ix = (xe >= lo[0] - size) & (xe <= hi[0] + size)
+    iz = (ze >= lo[1] - size) & (ze <= hi[1] + size)
+    sub = occupied[np.flatnonzero(ix)[:-1]][:, np.flatnonzero(iz)[:-1]]
+    ax.pcolormesh(xe[ix], ze[iz], sub.T.astype(float), cmap="Greys", vmin=0, vmax=4)
+    ax.vlines(xe[ix], ze[iz][0], ze[iz][-1], colors="0.6", lw=0.4)
+    ax.hlines(ze[iz], xe[ix][0], xe[ix][-1], colors="0.6", lw=0.4)
+    inside = np.all((xz >= lo - size) & (xz <= hi + size), axis=1)
+    ax.scatter(*xz[inside & captured].T, s=9, c="tab:blue", label="captured (its cell's one)")
+    ax.scatter(*xz[inside & ~captured].T, s=9, c="tab:red", label="uncaptured")
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title("the window: cell edges, empty cells white, the particles")
+    ax = fig.add_subplot(grid[2])
+    ax.scatter(*xz[captured].T, s=0.3, c="tab:blue", label="captured")
+    ax.scatter(*xz[~captured].T, s=0.3, c="tab:red", label="uncaptured")
     ax.set_title(f"captured {captured.sum()} of {captured.size} fluid particles ({frac:.3f})")
-    ax.legend(fontsize=8, markerscale=6, loc="upper right")
-    for ax in axes:
+    ax.legend(fontsize=8, markerscale=8, loc="upper right")
+    for ax in fig.axes:
         ax.set_aspect("equal")
         ax.set_ylabel("z [m]" if col == 2 else "y [m]")
-    axes[1].set_xlabel("x [m]")
+        ax.set_xlabel("x [m]")
     return _save_png(fig, Path(png) if png else out_dir / "plots" / f"grid_{part:04d}.png")
