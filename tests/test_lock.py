@@ -173,3 +173,35 @@ def test_a_sigterm_run_releases_the_lock(run12: Path, tmp_path: Path):
             proc.kill()
     assert not (out / LOCK_NAME).exists()
     assert 1 <= len(manifest_done(out)) < N_SLOW
+
+
+def test_a_lock_file_that_is_a_symlink_is_refused_and_its_target_kept(tmp_path: Path):
+    """Issue 27, defect 11: a symlinked lock file was followed and its target overwritten."""
+    out = tmp_path / "out"
+    out.mkdir()
+    target = tmp_path / "precious.txt"
+    target.write_text("a user's notes\n")
+    (out / LOCK_NAME).symlink_to(target)
+    with pytest.raises(SettingsError) as err:
+        lock_folder(out)
+    message = str(err.value)
+    assert str(out / LOCK_NAME) in message and "symbolic link" in message
+    assert target.read_text() == "a user's notes\n"
+    assert (out / LOCK_NAME).is_symlink()  # not the tool's file: left as it was
+
+
+def test_a_dangling_symlink_lock_creates_nothing(tmp_path: Path):
+    out = tmp_path / "out"
+    out.mkdir()
+    target = tmp_path / "elsewhere.json"
+    (out / LOCK_NAME).symlink_to(target)
+    with pytest.raises(SettingsError, match="symbolic link"):
+        lock_folder(out)
+    assert not target.exists()
+
+
+def test_a_lock_path_that_is_a_folder_is_refused_with_a_message(tmp_path: Path):
+    out = tmp_path / "out"
+    (out / LOCK_NAME).mkdir(parents=True)
+    with pytest.raises(SettingsError, match="not a regular file"):
+        lock_folder(out)

@@ -12,6 +12,11 @@ PID decides: a lock of a process still alive on this host is held, any other is 
 
 The owner removes the file when it releases the lock (while still holding it; a batch
 that opened the old file meanwhile sees it was removed and tries again).
+
+The lock file is opened without following a symbolic link (``O_NOFOLLOW``): a lock path
+that is a link, a folder or any other non-regular file is refused with a message, and
+nothing it points to is opened, written or created (a followed link once had its target
+overwritten).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import errno
 import json
 import os
 import socket
+import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +94,7 @@ def owner_text(owner: dict) -> str:
 
 def _same_file(path: Path, fd: int) -> bool:
     try:
-        return os.stat(path).st_ino == os.fstat(fd).st_ino
+        return os.lstat(path).st_ino == os.fstat(fd).st_ino
     except FileNotFoundError:
         return False
 
@@ -127,6 +133,33 @@ def _try_flock(fd: int) -> bool | None:
     return True
 
 
+def _not_ours(folder: Path, path: Path, what: str) -> SettingsError:
+    return SettingsError(
+        f"output folder {folder}: its lock file {path} is {what}, which dsph-post does not "
+        "follow or replace: remove it (or choose another -o folder)"
+    )
+
+
+def _open_lock_file(folder: Path, path: Path) -> int:
+    """Open (or create) the lock file itself, never what a symbolic link names."""
+    nofollow = getattr(os, "O_NOFOLLOW", 0)
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | nofollow | os.O_NONBLOCK, 0o666)
+    except OSError as exc:
+        if os.path.islink(path):
+            raise _not_ours(folder, path, f"a symbolic link (to {os.readlink(path)})") from exc
+        if os.path.lexists(path) and not os.path.isfile(path):
+            raise _not_ours(folder, path, "not a regular file") from exc
+        raise SettingsError(
+            f"output folder {folder}: cannot open its lock file {path}: {exc.strerror or exc}"
+        ) from exc
+    if not stat.S_ISREG(os.fstat(fd).st_mode):  # a FIFO or a device: opened, never written
+        os.close(fd)
+        raise _not_ours(folder, path, "not a regular file")
+    os.set_blocking(fd, True)
+    return fd
+
+
 def lock_folder(folder: str | Path) -> FolderLock:
     """Take the output folder's lock, or refuse: one batch writes into a folder at a time.
 
@@ -149,7 +182,7 @@ def lock_folder(folder: str | Path) -> FolderLock:
     folder = Path(folder)
     path = folder / LOCK_NAME
     for _ in range(100):  # a retry only when the owner removed the file meanwhile
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        fd = _open_lock_file(folder, path)
         locked = _try_flock(fd)
         owner = _read_owner(fd)
         if locked is False or (locked is None and _held_by_other(fd, owner)):
