@@ -134,18 +134,15 @@ def csv_bytes(table) -> bytes:
     (:func:`_column_texts`) and joined by a compiled kernel (:mod:`._numba_csv`): about
     6 times faster than pandas' writer with a ``float_format`` on a scene-6 ``tracks.csv``
     (21 against 137 ms for 85,524 rows). Any other table (nullable floats or booleans,
-    mixed columns, a string that needs quoting, odd column names, one column, no numba)
-    is written by pandas itself, the reference.
+    mixed columns, a string that needs quoting, odd column names, one column) is written
+    by pandas itself, the reference. numba is a required dependency (pyproject.toml).
     """
     import numpy as np
-
-    from ..sph._compiled import has_numba
 
     names = [str(n) for n in table.columns]
     columns = None
     if (
-        has_numba()
-        and table.columns.is_unique  # else table[name] is a DataFrame
+        table.columns.is_unique  # else table[name] is a DataFrame
         and len(names) >= 2  # one column: the csv module quotes an empty field ('""')
         and not any(not n or any(c in n for c in ',"\r\n') for n in names)  # quoting
     ):
