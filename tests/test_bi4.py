@@ -16,7 +16,7 @@ from vtkref import vtk_module_arrays
 
 from dsph_post.errors import InputError
 from dsph_post.frame import FIXED, FLOATING, FLUID, MOVING, CaseConstants, MkBlock, build_frame
-from dsph_post.io import bi4
+from dsph_post.io import bi4, jbinary
 
 # ------------------------------------------------------------------------------------------
 # A tiny independent JBinaryData builder (straight from the layout, not from bi4's writer)
@@ -165,7 +165,7 @@ def test_array_count_disagrees_with_data(tmp_path):
         [array("Idp", 8, 5, IDP.tobytes())],  # 5 declared, 4 given
     )
     with pytest.raises(InputError, match="declares 5 uint values but 16 bytes"):
-        bi4.read_jbd(write(tmp_path, bad))
+        jbinary.read_jbd(write(tmp_path, bad))
 
 
 def test_arrays_disagree_with_each_other(tmp_path):
@@ -181,7 +181,7 @@ def test_npok_disagrees(tmp_path):
 def test_unknown_value_type(tmp_path):
     bad = header() + item("JPartDataBi4", [value("Odd", 13, b"\x00" * 4)])
     with pytest.raises(InputError, match="unknown type code 13"):
-        bi4.read_jbd(write(tmp_path, bad))
+        jbinary.read_jbd(write(tmp_path, bad))
 
 
 def test_wrongly_typed_idp_and_time(tmp_path):
@@ -258,7 +258,7 @@ def test_generic_writer_reproduces_real_files_byte_for_byte(dsph_data, tmp_path)
     assert len(files) >= 25
     for f in files[::4] + [f for f in files if not f.name.startswith("Part_0")]:
         out = tmp_path / f.name
-        bi4.write_jbd(out, bi4.read_jbd(f))
+        jbinary.write_jbd(out, jbinary.read_jbd(f))
         assert out.read_bytes() == f.read_bytes(), f
 
 
@@ -281,7 +281,7 @@ def test_motion_reference_list_file(dsph_data, tmp_path):
     record that are not records.
     """
     path = dsph_data / "v5.4-CaseSloshingMotion_dp0.004_out" / "data" / "PartMotionRef.ibi4"
-    root = bi4.read_jbd(path)
+    root = jbinary.read_jbd(path)
     assert root.appended and root.name == "JPartMotRefBi4"
     first, parts = root.items[0], root.items[1:]
     assert first.name == "JPartMotRefBi4" and first.values["TimeOut"] == 0.02
@@ -291,7 +291,7 @@ def test_motion_reference_list_file(dsph_data, tmp_path):
     bad = tmp_path / "PartMotionRef.ibi4"
     bad.write_bytes(path.read_bytes() + b"\x05\x00\x00\x00junk!")
     with pytest.raises(InputError, match="stray bytes after the data"):
-        bi4.read_jbd(bad)
+        jbinary.read_jbd(bad)
 
 
 # ------------------------------------------------------------------------------------------
@@ -393,10 +393,10 @@ def test_written_layout_matches_dualsphysics(allvars, run2d):
     with tempfile.TemporaryDirectory() as d:
         ours = Path(d) / "Part_0050.bi4"
         bi4.write_part_bi4(ours, frame, head, part=50, time=frame.time)
-        a, b = bi4.read_jbd(real_part), bi4.read_jbd(ours)
+        a, b = jbinary.read_jbd(real_part), jbinary.read_jbd(ours)
         oursh = Path(d) / "Part_Head.ibi4"
         bi4.write_head_bi4(oursh, head)
-        ha, hb = bi4.read_jbd(run2d / "data" / "Part_Head.ibi4"), bi4.read_jbd(oursh)
+        ha, hb = jbinary.read_jbd(run2d / "data" / "Part_Head.ibi4"), jbinary.read_jbd(oursh)
     # Same value names, types and order as DualSPHysics in the root and the head.
     assert list(a.value_types.items()) == list(b.value_types.items())
     assert [(k, v) for k, v in ha.value_types.items()] == list(hb.value_types.items())

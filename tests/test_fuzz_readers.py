@@ -42,7 +42,7 @@ import pytest
 
 from dsph_post.errors import InputError, SettingsError
 from dsph_post.frame import CaseConstants, Frame
-from dsph_post.io import bi4, casexml, read_frame, runlog
+from dsph_post.io import bi4, casexml, jbinary, read_frame, runlog
 from dsph_post.io.partcsv import write_partcsv
 from dsph_post.io.partvtk import write_partvtk
 
@@ -843,7 +843,7 @@ def test_negative_bi4_time(small_run, tmp_path: Path):
     root, scene = small_run
     data = bytearray((root / "data/Part_0000.bi4").read_bytes())
     at = _after_name(bytes(data), b"TimeStep")
-    assert int.from_bytes(data[at : at + 4], "little") == bi4.T_DOUBLE
+    assert int.from_bytes(data[at : at + 4], "little") == jbinary.T_DOUBLE
     data[at + 4 : at + 12] = np.array([-0.5], "<f8").tobytes()
     _expect_error(
         tmp_path / "Part_0000.bi4", bytes(data), _frame_reader(scene.constants), "TimeStep"

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 
 from dsph_post.cli import main
 from dsph_post.errors import InputError
-from dsph_post.io import bi4, casexml
+from dsph_post.io import bi4, casexml, jbinary
 from dsph_post.io.discover import discover
 from dsph_post.io.vtp import read_vtp
 from dsph_post.pipeline import process_part
@@ -60,7 +60,7 @@ def lone_copy(src: Path, folder: Path) -> Path:
 def test_what_a_part_holds(dsph_data, name):
     """The part's root values: the case constants, but no kernel, viscosity, gravity, mk."""
     path = dsph_data / (V52_PART if name == "v5.2" else "/".join(REAL[name][:2]))
-    root = bi4.read_jbd(path)
+    root = jbinary.read_jbd(path)
     step = root.items[0]
     assert set(HELD) <= set(root.values)
     for absent in NOT_HELD:
@@ -68,7 +68,7 @@ def test_what_a_part_holds(dsph_data, name):
     assert [it.name for it in root.items] == [step.name]  # no MkBlocks item
     assert not any("visco" in k.lower() or "kernel" in k.lower() for k in root.values)
     # peek_jbd reads the same values without the particles.
-    assert bi4.peek_jbd(path, "JPartDataBi4").values == root.values
+    assert jbinary.peek_jbd(path, "JPartDataBi4").values == root.values
 
 
 @pytest.mark.parametrize("name", list(REAL))
@@ -196,16 +196,16 @@ def test_run_on_the_lone_v52_part(dsph_data, v52_alone, tmp_path):
 def test_extra_arrays_reach_the_vtp_by_idp(dsph_data, tmp_path):
     """Extra arrays of a bi4 part (any numeric type) land in the .vtp, sorted by Idp."""
     run, part, _ = REAL["v5.4"]
-    root = bi4.read_jbd(dsph_data / run / part)
+    root = jbinary.read_jbd(dsph_data / run / part)
     item = root.items[0]
     idp = item.arrays["Idp"]
     ids = idp.astype(np.float64)
     grad = np.stack([ids * 1.5, -ids * 0.25, ids + 0.5], axis=1).astype(np.float32)
-    item.set_array("GradPres", bi4.T_FLOAT3, grad)
-    item.set_array("Flag", bi4.T_USHORT, (idp % 7).astype(np.uint16))
+    item.set_array("GradPres", jbinary.T_FLOAT3, grad)
+    item.set_array("Flag", jbinary.T_USHORT, (idp % 7).astype(np.uint16))
     folder = tmp_path / "extra"
     folder.mkdir()
-    bi4.write_jbd(folder / "Part_0010.bi4", root)
+    jbinary.write_jbd(folder / "Part_0010.bi4", root)
     out = tmp_path / "out"
     result = invoke("run", folder, "-o", out, "--stages", "neighbours")
     assert result.exit_code == 0, result.output
@@ -253,7 +253,7 @@ def test_a_part_that_cannot_give_constants(run2d, tmp_path):
     folder.mkdir()
     (folder / "Part_0005.bi4").write_bytes(blob[:300])
     with pytest.raises(InputError, match="more content than the file holds"):
-        bi4.peek_jbd(folder / "Part_0005.bi4")
+        jbinary.peek_jbd(folder / "Part_0005.bi4")
     run = discover(folder)
     assert run.constants is None
     assert any(w.startswith("no constants from the bi4 parts:") for w in run.warnings)

@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from dsph_post.cli import EXIT_BAD_INPUT, EXIT_PARTS_FAILED, main
 from dsph_post.errors import InputError
-from dsph_post.io import bi4, runlog
+from dsph_post.io import jbinary, runlog
 from dsph_post.io.discover import discover
 
 SLOSH = "v5.4-CaseSloshingMotion_dp0.004_out"
@@ -105,7 +105,7 @@ def test_a_bare_number_line_outside_the_part_table_is_not_a_part(tmp_path: Path)
 
 def test_part_motion_ref_is_read_and_written_back(slosh: Path, tmp_path: Path):
     path = slosh / "data" / "PartMotionRef.ibi4"
-    root = bi4.read_jbd(path)
+    root = jbinary.read_jbd(path)
     assert root.appended and root.name == "JPartMotRefBi4"
     head, records = root.items[0], root.items[1:]
     assert head.name == "JPartMotRefBi4" and head.values["MkMovingCount"] == 1
@@ -113,7 +113,7 @@ def test_part_motion_ref_is_read_and_written_back(slosh: Path, tmp_path: Path):
     exact = runparts_times(slosh)
     assert all(r.values["TimeStep"] == exact[r.values["Cpart"]] for r in records[:3])
     out = tmp_path / "PartMotionRef.ibi4"
-    bi4.write_jbd(out, root)
+    jbinary.write_jbd(out, root)
     assert out.read_bytes() == path.read_bytes()
     # not a part: the registry says what it is, discovery never makes it a series
     with pytest.raises(InputError, match="JPartMotRefBi4"):

@@ -48,12 +48,12 @@ import numpy as np
 
 from ..errors import InputError
 from ..frame import FLUID, CaseConstants, Frame, build_frame
-from . import read_raw, reader_for
+from . import format_for_suffix, format_named, part_formats, read_raw, reader_for
+from .formats import PartFormat
 
 log = logging.getLogger(__name__)
 
 PART_NAME = re.compile(r"^(?P<prefix>.*?)_?(?P<num>\d{4,})$")
-PART_SUFFIXES = {".bi4": "bi4", ".vtk": "partvtk", ".csv": "partcsv"}
 #: Files that look like parts by name but are not.
 NOT_PARTS = re.compile(r"^(Part_Head|PartInfo|PartOut_\d+|Run|RunPARTs|CfgInit_.*)$", re.I)
 #: Series prefixes of DualSPHysics outputs that are numbered like parts but hold no
@@ -77,6 +77,11 @@ class Series:
     fmt: str
     files: dict[int, Path]
     note: str = ""  # why the files are not particle parts ("" for a particle series)
+
+    @property
+    def format(self) -> PartFormat:
+        """The format object of :attr:`fmt` (:func:`dsph_post.io.part_formats`)."""
+        return format_named(self.fmt)
 
     @property
     def label(self) -> str:
@@ -337,34 +342,6 @@ def _merge_extras(frame: Frame, path: Path, constants: CaseConstants | None) -> 
         frame.extra[name] = fill
 
 
-def _has_point_data(path: Path) -> bool:
-    """True when a legacy VTK file has a ``POINT_DATA`` section (particle arrays)."""
-    import mmap
-
-    with path.open("rb") as fh:
-        size = path.stat().st_size
-        if size == 0:
-            return False
-        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-            return mm.find(b"\nPOINT_DATA") >= 0
-
-
-def _is_particle_file(path: Path, fmt: str) -> bool:
-    """Tell from its content whether one file holds particles (False when unreadable)."""
-    from . import bi4, partcsv
-
-    try:
-        if fmt == "bi4":
-            with path.open("rb") as fh:
-                return bi4.sniff(fh.read(64))
-        if fmt == "partvtk":
-            return _has_point_data(path)
-        header = partcsv.read_header(path)
-        return any(c.lower().startswith("pos") for c in header.columns)
-    except (OSError, ValueError, InputError):
-        return False
-
-
 def _not_particle_note(series: Series) -> str:
     """Why a series holds no particle parts, or "" when it does."""
     for pattern, what in NOT_PARTICLE_NAMES:
@@ -372,13 +349,10 @@ def _not_particle_note(series: Series) -> str:
             return what
     numbers = sorted(series.files)
     probe = {numbers[0], numbers[len(numbers) // 2], numbers[-1]}
-    if any(_is_particle_file(series.files[n], series.fmt) for n in sorted(probe)):
+    fmt = series.format
+    if any(fmt.holds_particles(series.files[n]) for n in sorted(probe)):
         return ""
-    return {
-        "bi4": "JBinaryData files that are not particle parts",
-        "partvtk": "VTK files with no particle arrays (no POINT_DATA)",
-        "partcsv": "CSV files with no particle columns",
-    }[series.fmt]
+    return fmt.no_particles
 
 
 def _file_kind(path: Path) -> str:
@@ -400,9 +374,10 @@ def _file_kind(path: Path) -> str:
 def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     groups: dict[tuple[str, str], dict[int, Path]] = {}
     for path in sorted(folder.iterdir()):
-        fmt = PART_SUFFIXES.get(path.suffix.lower())
-        if fmt is None:
+        part_format = format_for_suffix(path.suffix)
+        if part_format is None:
             continue
+        fmt = part_format.name
         if path.is_symlink() and not path.exists():
             warnings.append(f"{path}: a broken symbolic link, left out")
             continue
@@ -439,12 +414,13 @@ def _load_constants(
     folders: list[Path],
     warnings: list[str],
     case: Path | None = None,
-    parts: list[Path] | tuple[Path, ...] = (),
+    parts: list[tuple[PartFormat, Path]] | tuple = (),
 ):
     """Find the case constants and their file.
 
-    The sources in order: ``--case``, the case XML, ``Part_Head.ibi4``, a bi4 part itself.
-    What the source lacks (:attr:`CaseConstants.assumed`) is named in ``warnings``.
+    The sources in order: ``--case``, the case XML, ``Part_Head.ibi4``, a part itself
+    (``parts``: the parts whose format stores the constants, with that format). What the
+    source lacks (:attr:`CaseConstants.assumed`) is named in ``warnings``.
     """
     from . import bi4, casexml
 
@@ -483,13 +459,11 @@ def _load_constants(
 
 
 def _constants_from_parts(parts, warnings: list[str]):
-    """Constants from the first bi4 part that gives them (every part holds the same)."""
-    from . import bi4
-
+    """Constants from the first part that gives them (every part holds the same)."""
     problems = []
-    for path in parts:
+    for fmt, path in parts:
         try:
-            return bi4.read_part_constants(path), path
+            return fmt.constants(path), path
         except InputError as exc:
             problems.append(exc)
     if problems:
@@ -582,32 +556,14 @@ def _part_times(folders: list[Path]) -> tuple[dict[int, float], Path | None]:
     return {}, None
 
 
-def _particle_count(series: Series) -> int:
-    """Particles in the series' first file, from its header (0 when it cannot tell)."""
-    from . import partcsv
-
-    path = series.files[min(series.files)]
-    try:
-        if series.fmt == "partvtk":
-            with path.open("rb") as fh:
-                m = re.search(rb"\nPOINTS\s+(\d+)", fh.read(4096))
-            return int(m.group(1)) if m else 0
-        if series.fmt == "partcsv":
-            summary = partcsv.read_header(path).summary or {}
-            if "Np" in summary:
-                return int(summary["Np"])
-            with path.open("rb") as fh:
-                return sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
-    except (OSError, ValueError, InputError):
-        return 0
-    return 0
-
-
 def _rank(series: Series) -> tuple:
-    """bi4 first, then PartVTK, then CSV; within a format the most particles (PartAll)."""
-    order = {"bi4": 0, "partvtk": 1, "partcsv": 2}[series.fmt]
-    count = 0 if series.fmt == "bi4" else _particle_count(series)
-    return (order, -count, series.prefix)
+    """bi4 first, then PartVTK, then CSV (:attr:`PartFormat.rank`).
+
+    Within a format the most particles first (PartAll before PartFluid), counted in the
+    series' first file.
+    """
+    fmt = series.format
+    return (fmt.rank, -fmt.count(series.files[min(series.files)]), series.prefix)
 
 
 def discover(
@@ -641,7 +597,7 @@ def discover(
         root = path.parent
         m = PART_NAME.match(path.stem)
         num = int(m.group("num")) if m else 0
-        fmt = PART_SUFFIXES.get(path.suffix.lower(), reader_for(path).FORMAT)
+        fmt = (format_for_suffix(path.suffix) or reader_for(path)).name
         series = [Series(root, m.group("prefix") if m else path.stem, fmt, {num: path})]
         folders = [root, root.parent]
     else:
@@ -659,12 +615,16 @@ def discover(
         found = ""
         if not_parts:
             found = "; found only " + ", ".join(f"{s.label} ({s.note})" for s in not_parts)
-        raise InputError(
-            path, f"no DualSPHysics part files (Part_XXXX.bi4, *_XXXX.vtk, *_XXXX.csv){found}"
-        )
+        examples = ", ".join(fmt.example for fmt in part_formats())
+        raise InputError(path, f"no DualSPHysics part files ({examples}){found}")
 
-    bi4_parts = [p for s in series if s.fmt == "bi4" for _, p in sorted(s.files.items())]
-    constants, constants_source = _load_constants(folders, warnings, case, bi4_parts)
+    with_constants = [
+        (s.format, p)
+        for s in series
+        if s.format.stores_constants
+        for _, p in sorted(s.files.items())
+    ]
+    constants, constants_source = _load_constants(folders, warnings, case, with_constants)
     if source:
         chosen = [s for s in series if source in (s.fmt, s.prefix)]
         if not chosen:
@@ -751,26 +711,20 @@ def _set_time(
 ) -> None:
     """Physical time of a part: the file's own, else Run.out, else TimeOut x part, else N.
 
-    A bi4 part is asked through :func:`~dsph_post.io.bi4.peek` (its values, not its
-    particles), so discovery never parses a whole part: each is read once, when processed.
+    The file is asked through its format's :meth:`~dsph_post.io.formats.PartFormat.peek`
+    (a bi4 part's values, a CSV's summary line, not the particles), so discovery never
+    parses a whole part: each is read once, when processed.
     """
-    from . import bi4, partcsv
-
     try:
-        if fmt == "bi4":
-            head = bi4.peek(entry.path)
-            if head.part is not None and head.part != entry.number:
-                entry.problem = (
-                    f"the file name says part {entry.number} but the file holds part "
-                    f"{head.part} (t = {head.time:g} s): a misnamed copy?"
-                )
+        head = format_named(fmt).peek(entry.path)
+        if head.part is not None and head.part != entry.number:
+            entry.problem = (
+                f"the file name says part {entry.number} but the file holds part "
+                f"{head.part} (t = {head.time:g} s): a misnamed copy?"
+            )
+        if head.time is not None:
             entry.time, entry.time_source = float(head.time), "file"
             return
-        if fmt == "partcsv":
-            time = partcsv.read_header(entry.path).time
-            if time is not None:
-                entry.time, entry.time_source = float(time), "file"
-                return
     except InputError as exc:
         # Reported when the part is processed; one broken part does not stop the rest.
         entry.problem = exc.problem

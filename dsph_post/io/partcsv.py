@@ -29,6 +29,7 @@ import pandas as pd
 from ..errors import InputError
 from ..frame import FIXED, FLOATING, FLUID, MOVING, Frame, RawPart
 from .atomic import write_atomic
+from .formats import PartFormat, PartPeek
 from .partvtk import CANONICAL_NAMES, check_order, default_arrays, part_number
 
 __all__ = [
@@ -598,3 +599,52 @@ def write_partcsv(
         # One C-level formatting call for the whole table: no Python loop over particles.
         chunks.append(((row * n_out) % tuple(table.ravel().tolist())).encode("ascii"))
     write_atomic(path, chunks)
+
+
+# ---------------------------------------------------------------------------------------
+# The format, for discovery and the reader registry
+# ---------------------------------------------------------------------------------------
+
+
+class PartCsvFormat(PartFormat):
+    """PartVTK's CSV parts (``-savecsv``) and the solver's particle CSV."""
+
+    name = FORMAT
+    suffixes = SUFFIXES
+    rank = 2
+    example = "*_XXXX.csv"
+    no_particles = "CSV files with no particle columns"
+
+    def sniff(self, head: bytes) -> bool:
+        return sniff(head)
+
+    def holds_particles(self, path: Path) -> bool:
+        try:
+            header = read_header(path)
+        except (OSError, ValueError, InputError):
+            return False
+        return any(c.lower().startswith("pos") for c in header.columns)
+
+    def peek(self, path: Path) -> PartPeek:
+        """The summary line's time and ``Np`` (None without a summary line)."""
+        header = read_header(path)
+        summary = header.summary or {}
+        n = int(summary["Np"]) if summary.get("Np", "").strip().isdigit() else None
+        return PartPeek(time=header.time, part=None, n=n)
+
+    def count(self, path: Path) -> int:
+        """The summary's ``Np``, else the number of lines (0 when unreadable)."""
+        try:
+            summary = read_header(path).summary or {}
+            if "Np" in summary:
+                return int(summary["Np"])
+            with path.open("rb") as fh:
+                return sum(block.count(b"\n") for block in iter(lambda: fh.read(1 << 20), b""))
+        except (OSError, ValueError, InputError):
+            return 0
+
+    def read(self, path: Path) -> RawPart:
+        return read(path)
+
+
+PART_FORMAT = PartCsvFormat()

@@ -43,6 +43,7 @@ import numpy as np
 from ..errors import InputError
 from ..frame import Frame, RawPart
 from .atomic import write_atomic
+from .formats import PartFormat, PartPeek
 
 __all__ = [
     "CANONICAL_NAMES",
@@ -656,3 +657,58 @@ def write_partvtk(
             chunks.append(f"{name} {ncomp} {n_out} {vtk_type}\n".encode("ascii"))
             chunks.append(_block(values, vtk_type, binary))
     write_atomic(path, chunks)
+
+
+# ---------------------------------------------------------------------------------------
+# The format, for discovery and the reader registry
+# ---------------------------------------------------------------------------------------
+
+
+def _has_point_data(path: Path) -> bool:
+    """True when a legacy VTK file has a ``POINT_DATA`` section (particle arrays)."""
+    import mmap
+
+    with path.open("rb") as fh:
+        size = path.stat().st_size
+        if size == 0:
+            return False
+        with mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            return mm.find(b"\nPOINT_DATA") >= 0
+
+
+class PartVtkFormat(PartFormat):
+    """PartVTK's legacy VTK files (``PartFluid_XXXX.vtk``, ``PartAll_XXXX.vtk``...)."""
+
+    name = FORMAT
+    suffixes = SUFFIXES
+    rank = 1
+    example = "*_XXXX.vtk"
+    no_particles = "VTK files with no particle arrays (no POINT_DATA)"
+
+    def sniff(self, head: bytes) -> bool:
+        return sniff(head)
+
+    def holds_particles(self, path: Path) -> bool:
+        try:
+            return _has_point_data(path)
+        except (OSError, ValueError):
+            return False
+
+    def peek(self, path: Path) -> PartPeek:
+        """Nothing: a legacy VTK file holds no time or part number (the file is not opened)."""
+        return PartPeek(time=None, part=None, n=None)
+
+    def count(self, path: Path) -> int:
+        """``POINTS`` of the header's first 4 kB (0 when absent or unreadable)."""
+        try:
+            with path.open("rb") as fh:
+                m = re.search(rb"\nPOINTS\s+(\d+)", fh.read(4096))
+        except OSError:
+            return 0
+        return int(m.group(1)) if m else 0
+
+    def read(self, path: Path) -> RawPart:
+        return read(path)
+
+
+PART_FORMAT = PartVtkFormat()
