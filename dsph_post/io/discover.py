@@ -41,6 +41,7 @@ import bisect
 import logging
 import re
 import stat
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,6 +140,57 @@ def in_parts(number: int, intervals: list[tuple[int, int]]) -> bool:
     return any(lo <= number <= hi for lo, hi in intervals)
 
 
+class NumberRanges(Sequence):
+    """Sorted integers held as closed intervals: a sequence whose cost is not its length.
+
+    The gaps in a run's numbering (:attr:`RunDir.gaps`): ``Part_0000`` beside
+    ``Part_123456789`` leaves 123,456,788 of them, which as a list took minutes and
+    gigabytes. Compares equal to a list of the same numbers; ``str`` gives ``2-7, 9``.
+    """
+
+    def __init__(self, intervals: list[tuple[int, int]]):
+        self.intervals = [(int(lo), int(hi)) for lo, hi in intervals]
+        self._starts = [0]  # index of each interval's first number
+        for lo, hi in self.intervals:
+            self._starts.append(self._starts[-1] + hi - lo + 1)
+
+    def __len__(self) -> int:
+        return self._starts[-1]
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        if index < 0:
+            index += len(self)
+        if not 0 <= index < len(self):
+            raise IndexError("NumberRanges index out of range")
+        k = bisect.bisect_right(self._starts, index) - 1
+        return self.intervals[k][0] + index - self._starts[k]
+
+    def __iter__(self):
+        for lo, hi in self.intervals:
+            yield from range(lo, hi + 1)
+
+    def __contains__(self, number) -> bool:
+        k = bisect.bisect_right(self.intervals, (number, float("inf"))) - 1
+        return k >= 0 and self.intervals[k][0] <= number <= self.intervals[k][1]
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, NumberRanges):
+            return self.intervals == other.intervals
+        if isinstance(other, (list, tuple, range)):
+            return len(other) == len(self) and all(a == b for a, b in zip(self, other, strict=True))
+        return NotImplemented
+
+    __hash__ = None
+
+    def __str__(self) -> str:
+        return ", ".join(str(lo) if lo == hi else f"{lo}-{hi}" for lo, hi in self.intervals)
+
+    def __repr__(self) -> str:
+        return f"NumberRanges({self.intervals!r})"
+
+
 @dataclass
 class RunDir:
     """What discovery found in a run directory."""
@@ -150,7 +202,7 @@ class RunDir:
     primary: Series | None
     series: list[Series]
     parts: list[PartEntry]
-    gaps: list[int]
+    gaps: NumberRanges  # part numbers the primary series lacks between its first and last
     warnings: list[str]
     merge_extra: bool = True
     not_parts: list[Series] = field(default_factory=list)
@@ -667,11 +719,11 @@ def discover(
         )
 
     numbers = sorted(primary.files)
-    gaps = sorted(set(range(numbers[0], numbers[-1] + 1)) - set(numbers))
-    elsewhere = {n for s in secondary for n in s.files}
-    missing = [n for n in gaps if n not in elsewhere]  # in no series at all
+    gaps = NumberRanges(_absent([(numbers[0], numbers[-1])], numbers))
+    elsewhere = sorted({n for s in secondary for n in s.files})
+    missing = NumberRanges(_absent(gaps.intervals, elsewhere))  # in no series at all
     if missing:
-        warnings.append(f"{len(missing)} part(s) missing from the numbering: {_ranges(missing)}")
+        warnings.append(f"{len(missing)} part(s) missing from the numbering: {missing}")
     if constants is not None and constants.casenfluid == 0:
         warnings.append(
             "the case has no fluid particles (CaseNfluid = 0): the stages have nothing to analyse"
