@@ -472,7 +472,8 @@ def _load_constants(
 
     The sources in order: ``--case``, the case XML, ``Part_Head.ibi4``, a part itself
     (``parts``: the parts whose format stores the constants, with that format). What the
-    source lacks (:attr:`CaseConstants.assumed`) is named in ``warnings``.
+    source lacks (:attr:`CaseConstants.assumed`) is named in ``warnings``; constants that
+    disagree with those the run's own files store are refused (:func:`_check_against_run`).
     """
     from . import bi4, casexml
 
@@ -505,9 +506,40 @@ def _load_constants(
             "no case XML, Part_Head.ibi4 or bi4 part found: constants unknown (give --case FILE)"
         )
         return None, None
+    _check_against_run(constants, source, folders, parts)
     if constants.assumed:
         warnings.append(assumed_warning(constants))
     return constants, source
+
+
+def _check_against_run(constants: CaseConstants, source: Path, folders: list[Path], parts) -> None:
+    """Refuse constants that disagree with those the run's files store (:mod:`.crosscheck`).
+
+    The reference is the run's first part that gives its constants (what is analysed), else
+    its ``Part_Head.ibi4``; nothing is checked when the constants come from that file or
+    the run has neither (a PartVTK folder away from its run).
+    """
+    from . import bi4, crosscheck
+
+    stored = None
+    for fmt, path in parts:
+        if Path(path) == Path(source):
+            return
+        try:
+            stored, stored_path = fmt.constants(path), Path(path)
+            break
+        except InputError:
+            continue  # a damaged part fails alone, when it is read
+    if stored is None:
+        heads = [f / n for f in folders for n in ("Part_Head.ibi4", "data/Part_Head.ibi4")]
+        head = next((h for h in heads if h.is_file()), None)
+        if head is None or head == Path(source):
+            return
+        try:
+            stored, stored_path = bi4.read_head(head), head
+        except InputError:
+            return
+    crosscheck.check_constants(constants, Path(source), stored, stored_path)
 
 
 def _constants_from_parts(parts, warnings: list[str]):
