@@ -30,9 +30,10 @@ still fails its part alone.
 **Constants** come from ``--case`` when given, else the case XML (it has everything, the mk
 blocks too), else ``Part_Head.ibi4`` (no kernel, no floating masses), else a bi4 part itself
 (no kernel, viscosity, gravity or mk blocks); what the source lacks keeps DualSPHysics's
-default and is named in one warning (:func:`assumed_warning`). **Times** come from the part
-file (bi4), else ``Run.out`` / ``RunPARTs.csv``, else ``TimeOut`` times the part number (with
-a warning), else NaN.
+default and is named in one warning (:func:`assumed_warning`); constants that disagree with
+those the run's own bi4 part or head stores are refused (:mod:`.crosscheck`). **Times**
+come from the part file (bi4), else ``Run.out`` / ``RunPARTs.csv``, else ``TimeOut`` times
+the part number (with a warning), else NaN.
 """
 
 from __future__ import annotations
