@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from dsph_post.errors import InputError
 from dsph_post.io.discover import discover
 
 #: Enough for a folder of three tiny parts, far too little for a set of 1e8 part numbers.
@@ -107,3 +108,74 @@ def test_number_ranges_against_a_list():
     start = time.perf_counter()
     assert len(huge) == 10**15 + 1 and huge[-1] == 10**15 and 10**14 in huge
     assert time.perf_counter() - start < 0.1
+
+
+class ToyFormat:
+    """A part format discovery has never heard of: ``Toy_NNNN.toy``, one particle per line."""
+
+    name = "toy"
+    suffixes = (".toy",)
+    rank = 3
+    example = "Toy_XXXX.toy"
+    no_particles = "toy files without particles"
+    stores_constants = False
+
+    def sniff(self, head: bytes) -> bool:
+        return head.startswith(b"TOY")
+
+    def holds_particles(self, path: Path) -> bool:
+        return path.read_bytes().count(b"\n") > 1
+
+    def peek(self, path: Path):
+        from dsph_post.io.formats import PartPeek
+
+        return PartPeek(time=float(path.read_text().split()[1]), part=None, n=None)
+
+    def count(self, path: Path) -> int:
+        return path.read_bytes().count(b"\n") - 1
+
+    def read(self, path: Path):
+        import numpy as np
+
+        from dsph_post.frame import RawPart
+
+        rows = np.loadtxt(path, skiprows=1, ndmin=2)
+        arrays = {
+            "idp": rows[:, 0].astype(np.uint32),
+            "pos": rows[:, 1:4],
+            "vel": np.zeros((len(rows), 3)),
+            "rho": np.full(len(rows), 1000.0),
+            "press": np.zeros(len(rows)),
+            "mass": np.full(len(rows), 0.01),
+            "type": np.full(len(rows), 3, dtype=np.uint8),  # fluid
+        }
+        return RawPart(path, arrays, time=self.peek(path).time, fmt=self.name)
+
+
+def test_discovery_reads_a_format_it_has_no_code_for(tmp_path: Path, monkeypatch):
+    """Issue 25, item 5: discovery iterates the format objects; a new one needs no branch."""
+    import dsph_post.io as io
+    import dsph_post.io.discover as discovering
+
+    formats = io.part_formats() + (ToyFormat(),)
+    monkeypatch.setattr(io, "part_formats", lambda: formats)
+    monkeypatch.setattr(discovering, "part_formats", lambda: formats)
+    run = tmp_path / "toys"
+    run.mkdir()
+    for n, t in ((0, 0.0), (1, 0.5), (3, 1.5)):
+        (run / f"Toy_{n:04d}.toy").write_text(f"TOY {t}\n0 0 0 0\n1 0.1 0 0\n")
+    (run / "Empty_0000.toy").write_text("TOY 0\n")
+    rd = discover(run)
+    assert rd.fmt == "toy" and [p.number for p in rd.parts] == [0, 1, 3]
+    assert [p.time for p in rd.parts] == [0.0, 0.5, 1.5]
+    assert rd.time_sources() == "file (3)"
+    assert [(s.label, s.note) for s in rd.not_parts] == [
+        ("toys/Empty*.toy", "toy files without particles")
+    ]
+    assert "1 part(s) missing from the numbering: 2" in rd.warnings
+    frame = rd.load(rd.parts[2])
+    assert frame.n == 2 and frame.time == 1.5 and frame.pos[1, 0] == 0.1
+    empty = tmp_path / "nothing"
+    empty.mkdir()
+    with pytest.raises(InputError, match=r"\(Part_XXXX\.bi4, \*_XXXX\.vtk, \*_XXXX\.csv, Toy_XXXX"):
+        discover(empty)
