@@ -483,11 +483,11 @@ def _load_constants(
         case = Path(case)
         if not case.is_file():
             raise InputError(case, "case file not found")
-        suffix = case.suffix.lower()
-        if suffix == ".ibi4":
+        part_format = format_for_suffix(case.suffix)
+        if case.suffix.lower() == ".ibi4":
             constants = bi4.read_head(case)
-        elif suffix == ".bi4":
-            constants = bi4.read_part_constants(case)
+        elif part_format is not None and part_format.stores_constants:
+            constants = part_format.constants(case)
         else:
             constants = casexml.read_case_xml(case)
         source = case
