@@ -1,11 +1,17 @@
-"""Stage ``discontinuities`` (METHOD.md section 3; paper 2.1, 3.1): coiflet DWT + FDR flags.
+"""Stage ``discontinuities`` (METHOD.md section 3; paper 2.1, 3.1): where sequences break.
+
+Two methods (``[discontinuities] method``): ``"step"`` (the default, METHOD.md 3.1,
+:mod:`dsph_post.detector.step`): a rank test for a change of level per sequence with an
+exact permutation null, spikes set apart; ``"paper"`` (METHOD.md 3.2,
+:mod:`dsph_post.wavelets.fdr`): the paper's coiflet DWT + FDR, unchanged bit for bit.
 
 Besides the frame's flag rate, the summary row has it per region and per band of neighbour
 count, so runs of different dimension and resolution can be compared (docs/detector.md):
 
-- region ``wall``: fluid particles with at least one non-fluid neighbour within 2h (a wall,
-  a moving boundary or a floating body); ``interior``: the other fluid particles. With
-  fluid-only input every particle is ``interior``.
+- regions of METHOD.md 3.0: ``wall``: fluid particles with at least one non-fluid neighbour
+  within 2h (a wall, a moving boundary or a floating body); ``surface``: not wall and
+  ``L < 0.75 x`` the frame's median ``L`` over the fluid; ``interior``: the others. With
+  fluid-only input no particle is ``wall``.
 - bands of the sequence length ``L`` by padded length: 8-15, 16-31 (2D, about 20
   neighbours), 32-63, 64-127, 128-255 (3D, about 150), 256 and more.
 """
@@ -17,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from ..detector.step import StepResult, physical_floor
+from ..detector.step import detect as detect_step
 from ..errors import SettingsError
 from ..frame import FLUID
 from ..settings import choice
@@ -27,14 +35,32 @@ from .sequences import sequence_values
 
 #: ``disc_status`` of particles that are not tested (boundary particles).
 NOT_FLUID = -1
+#: The detectors of ``[discontinuities] method``.
+METHODS = ("step", "paper")
+#: Region ``surface``: not wall and ``L < SURFACE_FRACTION x`` the frame's median ``L``.
+SURFACE_FRACTION = 0.75
 
 
 @dataclass
 class DiscontinuityOptions:
-    """Section ``[discontinuities]``: the coiflet-DWT + FDR detector (METHOD.md section 3).
+    """Section ``[discontinuities]``: the break detector (METHOD.md section 3).
 
     Attributes
     ----------
+    method : {"step", "paper"}
+        The rank test for a step (METHOD.md 3.1, the default) or the paper's coiflet DWT
+        + FDR (METHOD.md 3.2; the options ``q`` to ``backend`` are its own).
+    level : float
+        ``step``: the per-particle test level (the false-alarm rate of one sequence
+        without a break, before the floor).
+    fit : {"linear", "quadratic"}
+        ``step``: the residuals' fit ``s ~ a + b.r`` (``+ c |r|^2``).
+    floor_factor : float
+        ``step``: flag only steps of at least this times ``rho0 |g| dp`` (in the units of
+        ``s``: ``massfluid |g| dp / rho0``); 0 turns the floor off.
+    spike_k, max_spikes : float, int
+        ``step``: at most ``max_spikes`` residuals farther than ``spike_k`` robust scales
+        from the median are spikes (not breaks, never a cut).
     q : float
         FDR rate.
     sigma : {"particle", "pooled"}
@@ -50,6 +76,12 @@ class DiscontinuityOptions:
         The vectorised detector or the per-particle loop the tests compare with.
     """
 
+    method: str = "step"
+    level: float = 0.01
+    fit: str = "linear"
+    floor_factor: float = 1.0
+    spike_k: float = 6.0
+    max_spikes: int = 2
     q: float = 0.025
     sigma: str = "particle"
     fdr_quantile: str = "normal"
@@ -58,6 +90,20 @@ class DiscontinuityOptions:
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
+        choice("discontinuities.method", self.method, METHODS)
+        if not 0 < self.level < 1:
+            raise SettingsError(f"discontinuities.level must be in (0, 1), got {self.level}")
+        choice("discontinuities.fit", self.fit, ("linear", "quadratic"))
+        if not self.floor_factor >= 0:
+            raise SettingsError(
+                f"discontinuities.floor_factor must be >= 0, got {self.floor_factor}"
+            )
+        if not self.spike_k > 0:
+            raise SettingsError(f"discontinuities.spike_k must be > 0, got {self.spike_k}")
+        if not (isinstance(self.max_spikes, int) and self.max_spikes >= 0):
+            raise SettingsError(
+                f"discontinuities.max_spikes must be an integer >= 0, got {self.max_spikes}"
+            )
         if not 0 < self.q < 1:
             raise SettingsError(f"discontinuities.q must be in (0, 1), got {self.q}")
         choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
@@ -76,8 +122,8 @@ QUANTILES = {"median": 50, "p90": 90}
 #: Bands of the sequence length L (lower edges; each band ends below the next edge): the
 #: padded lengths 16, 32, ..., 256 and beyond.
 BAND_EDGES = (8, 16, 32, 64, 128, 256)
-#: Regions of the per-region flag rates.
-REGIONS = ("wall", "interior")
+#: Regions of the per-region flag rates (METHOD.md 3.0).
+REGIONS = ("wall", "surface", "interior")
 
 
 def _band_names() -> list[str]:
@@ -116,6 +162,14 @@ def near_boundary_reference(neigh, ptype: np.ndarray) -> np.ndarray:
     return wall
 
 
+def surface_mask(lengths: np.ndarray, wall: np.ndarray) -> np.ndarray:
+    """Region ``surface`` (METHOD.md 3.0): not wall and ``L < 0.75 x`` the median ``L``."""
+    lengths = np.asarray(lengths)
+    if lengths.size == 0:
+        return np.zeros(0, dtype=bool)
+    return ~wall & (lengths < SURFACE_FRACTION * np.median(lengths))
+
+
 def region_band_stats(flagged: np.ndarray, lengths: np.ndarray, wall: np.ndarray) -> dict:
     """``n_<group>`` and ``pct_disc_<group>`` for every region and length band.
 
@@ -126,7 +180,8 @@ def region_band_stats(flagged: np.ndarray, lengths: np.ndarray, wall: np.ndarray
     lengths : ndarray of int
         Their sequence lengths ``L``.
     wall : ndarray of bool
-        Region ``wall`` (:func:`near_boundary`); the others are ``interior``.
+        Region ``wall`` (:func:`near_boundary`); the others are ``surface``
+        (:func:`surface_mask`) or ``interior``.
 
     Returns
     -------
@@ -134,7 +189,8 @@ def region_band_stats(flagged: np.ndarray, lengths: np.ndarray, wall: np.ndarray
         Counts and percentages (NaN for an empty group).
     """
     band = np.searchsorted(BAND_EDGES, lengths, side="right") - 1  # -1: L < 8
-    groups = {"wall": wall, "interior": ~wall}
+    surface = surface_mask(lengths, wall)
+    groups = {"wall": wall, "surface": surface, "interior": ~wall & ~surface}
     groups.update({name: band == i for i, name in enumerate(BANDS)})
     out: dict[str, float | int] = {}
     for name, mask in groups.items():
@@ -203,9 +259,54 @@ def join_results(parts: list[DiscontinuityResult]) -> DiscontinuityResult:
     )
 
 
-def run(ctx: PartContext) -> StageOutput:
-    """Flag every fluid particle's sequence; per-particle arrays, stats and the flagged table."""
-    opts = ctx.settings.discontinuities
+def join_step(parts: list[StepResult]) -> StepResult:
+    """The step detector's results of consecutive blocks as one (each row is its own)."""
+    if len(parts) == 1:
+        return parts[0]
+    names = (
+        "seq_len",
+        "disc_count",
+        "disc_first",
+        "disc_sigma",
+        "disc_threshold",
+        "disc_status",
+        "disc_stat",
+        "disc_pvalue",
+        "disc_step",
+        "disc_spikes",
+        "spike",
+        "gradient",
+    )
+    joined = {n: np.concatenate([getattr(p, n) for p in parts]) for n in names}
+    return StepResult(**joined, floor=parts[0].floor, options=parts[0].options)
+
+
+def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
+    """``method = "step"`` over the blocks of lists: (result, wall mask)."""
+    neigh = ctx.results["neighbours"]
+    frame = ctx.frame
+    floor = opts.floor_factor * physical_floor(ctx.constants)
+
+    def block(lists, _rows):
+        res = detect_step(
+            sequence_values(ctx, lists),
+            lists.offsets,
+            lists.displacements,
+            frame.ptype[lists.indices] == FLUID,
+            level=opts.level,
+            fit=opts.fit,
+            floor=floor,
+            spike_k=opts.spike_k,
+            max_spikes=opts.max_spikes,
+        )
+        return res, near_boundary(lists, frame.ptype)
+
+    parts = each_block(neigh, block)
+    return join_step([p[0] for p in parts]), concat_rows([p[1] for p in parts])
+
+
+def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
+    """``method = "paper"`` (METHOD.md 3.2, unchanged): (result, wall mask)."""
     neigh = ctx.results["neighbours"]
     if isinstance(neigh, NeighbourBlocks):
         # one noise level, or one fitted null, over every sequence of the part
@@ -228,10 +329,24 @@ def run(ctx: PartContext) -> StageOutput:
         return res, near_boundary(lists, frame.ptype)
 
     parts = each_block(neigh, block)
-    res = join_results([p[0] for p in parts])
-    wall = concat_rows([p[1] for p in parts])
+    return join_results([p[0] for p in parts]), concat_rows([p[1] for p in parts])
+
+
+def run(ctx: PartContext) -> StageOutput:
+    """Flag every fluid particle's sequence; per-particle arrays, stats and the flagged table."""
+    opts = ctx.settings.discontinuities
+    neigh = ctx.results["neighbours"]
+    step = opts.method == "step"
+    res, wall = (_detect_step if step else _detect_paper)(ctx, opts)
+    frame = ctx.frame
     centres = neigh.centres
     n = frame.n
+    n_fluid = res.n
+    if step:
+        pvalue, size, spikes = res.disc_pvalue, res.disc_step, res.disc_spikes
+    else:
+        pvalue = size = np.full(n_fluid, np.nan)
+        spikes = np.zeros(n_fluid, dtype=np.int64)
     arrays = {
         "seq_len": fluid_fill(n, centres, res.seq_len.astype(np.int32), -1),
         "disc_count": fluid_fill(n, centres, res.disc_count.astype(np.int32), -1),
@@ -239,13 +354,19 @@ def run(ctx: PartContext) -> StageOutput:
         "disc_sigma": fluid_fill(n, centres, res.disc_sigma.astype(np.float64), np.nan),
         "disc_threshold": fluid_fill(n, centres, res.disc_threshold.astype(np.float64), np.nan),
         "disc_status": fluid_fill(n, centres, res.disc_status.astype(np.int8), NOT_FLUID),
+        "disc_pvalue": fluid_fill(n, centres, pvalue.astype(np.float64), np.nan),
+        "disc_step": fluid_fill(n, centres, size.astype(np.float64), np.nan),
+        "disc_spikes": fluid_fill(n, centres, spikes.astype(np.int32), -1),
     }
-    n_fluid = res.n
     flagged = res.flagged
-    stats: dict[str, float | int] = {
+    stats: dict[str, float | int | str] = {
+        "disc_method": opts.method,
         "n_disc": int(np.count_nonzero(flagged)),
         "pct_disc": 100.0 * float(np.mean(flagged)) if n_fluid else float("nan"),
         "disc_breaks_total": int(res.breaks.size),
+        "n_spikes": int(spikes.sum()),
+        "n_disc_spiked": int(np.count_nonzero(spikes)),
+        "disc_floor": float(res.floor) if step else float("nan"),
     }
     for name, count in res.status_counts().items():
         stats[f"n_{name}"] = count
@@ -253,7 +374,11 @@ def run(ctx: PartContext) -> StageOutput:
     stats.update(quantile_stats(res.disc_threshold, "disc_threshold", QUANTILES))
     stats.update(quantile_stats(res.seq_len[res.seq_len > 0].astype(float), "seq_len", QUANTILES))
     stats.update(region_band_stats(flagged, res.seq_len, wall))
-    stats.update(_null_stats(res))
+    stats.update(
+        _null_stats(res)
+        if not step
+        else dict.fromkeys(("disc_null_dof", "disc_null_factor"), float("nan"))
+    )
 
     rows = np.flatnonzero(flagged)
     idx = centres[rows]
@@ -270,6 +395,10 @@ def run(ctx: PartContext) -> StageOutput:
             "disc_threshold": res.disc_threshold[rows],
         }
     )
+    if step:
+        table["disc_pvalue"] = res.disc_pvalue[rows]
+        table["disc_step"] = res.disc_step[rows]
+        table["disc_spikes"] = res.disc_spikes[rows]
     for k, column in enumerate(_break_columns(res, rows), start=1):
         table[f"break_{k}"] = column
     return StageOutput(result=res, arrays=arrays, stats=stats, tables={"flagged": table})
@@ -278,21 +407,36 @@ def run(ctx: PartContext) -> StageOutput:
 STAGE = Stage(
     name="discontinuities",
     needs=("sequences",),
-    arrays=("seq_len", "disc_count", "disc_first", "disc_sigma", "disc_threshold", "disc_status"),
+    arrays=(
+        "seq_len",
+        "disc_count",
+        "disc_first",
+        "disc_sigma",
+        "disc_threshold",
+        "disc_status",
+        "disc_pvalue",
+        "disc_step",
+        "disc_spikes",
+    ),
     run=run,
     options=DiscontinuityOptions,
     thresholds=(("flagged", "disc_count", 1.0, None),),
     stats=(
+        "disc_method",
         "n_disc",
         "pct_disc",
         "disc_breaks_total",
+        "n_spikes",
+        "n_disc_spiked",
+        "disc_floor",
         *(f"n_{name}" for name in STATUS_NAMES.values()),
         *(f"{v}_{p}" for v in ("disc_sigma", "disc_threshold", "seq_len") for p in QUANTILES),
         *(f"{k}_{g}" for g in REGIONS + BANDS for k in ("n", "pct_disc")),
         "disc_null_dof",
         "disc_null_factor",
     ),
-    doc="coif1 DWT + FDR threshold per sequence; status codes "
+    doc="a step along each sequence: rank test with an exact permutation null (method step) "
+    "or coif1 DWT + FDR (method paper); status codes "
     + ", ".join(f"{c} {n}" for c, n in STATUS_NAMES.items())
     + f", {NOT_FLUID} not fluid",
 )

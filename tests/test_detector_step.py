@@ -1,0 +1,161 @@
+"""The ``step`` detector (METHOD.md 3.1) and the ``method`` switch of the discontinuities stage.
+
+- ``method = "paper"`` gives the arrays of the code before the switch, bit for bit (digests
+  computed with the old code on the real v5.0 run, parts 0, 10 and 20);
+- the compiled kernel agrees with the plain per-particle reference;
+- a spike is not a break; a step is found where it is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+
+import numpy as np
+import pytest
+
+from dsph_post.detector import step
+from dsph_post.errors import SettingsError
+from dsph_post.frame import FLUID
+from dsph_post.io.discover import discover
+from dsph_post.pipeline import process_part
+from dsph_post.settings import Settings
+from dsph_post.stages import plan
+
+#: sha256 of the paper detector's arrays and breaks on the v5.0 run, computed with the code
+#: of main at 5f82060 (before ``method`` existed) by the same function as below.
+PAPER_DIGESTS = {
+    0: "4a3864b4fc8e83a601bc10a8d582f67e1fbaadfd653b6b1b3516835aaa27c06a",
+    10: "77a4f9198921b643ed91ec9c90f7c50890ade897fe899b2233fb7ba08a794812",
+    20: "6c7def5f6230c3da33e8fe515b17379c108ffe03beaf0e5196134892918710ee",
+}
+NAMES = ("seq_len", "disc_count", "disc_first", "disc_status", "disc_sigma", "disc_threshold")
+
+
+def digest(ctx) -> str:
+    h = hashlib.sha256()
+    for name in NAMES:
+        a = np.ascontiguousarray(ctx.arrays[name])
+        h.update(name.encode())
+        h.update(str(a.dtype).encode())
+        h.update(a.tobytes())
+    res = ctx.results["discontinuities"]
+    h.update(res.break_offsets.astype(np.int64).tobytes())
+    h.update(res.breaks.astype(np.int64).tobytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def part10(run2d):
+    logging.disable(logging.WARNING)
+    run = discover(run2d)
+    entry = run.select("10")[0]
+    try:
+        yield run, entry
+    finally:
+        logging.disable(logging.NOTSET)
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_paper_method_is_bit_identical_to_before(part10):
+    run, entry = part10
+    settings = Settings()
+    settings.discontinuities.method = "paper"
+    ctx = process_part(run, entry, settings, plan(["discontinuities"]))
+    assert digest(ctx) == PAPER_DIGESTS[10]
+    assert ctx.stats["disc_method"] == "paper"
+    assert np.all(np.isnan(ctx.arrays["disc_pvalue"]))
+
+
+@pytest.mark.realdata
+def test_step_is_the_default_and_differs(part10):
+    run, entry = part10
+    ctx = process_part(run, entry, Settings(), plan(["discontinuities"]))
+    assert ctx.stats["disc_method"] == "step"
+    assert digest(ctx) != PAPER_DIGESTS[10]
+    fluid = ctx.frame.ptype == FLUID
+    p = ctx.arrays["disc_pvalue"][fluid]
+    tested = ctx.arrays["disc_status"][fluid] == 0
+    assert np.all((p[tested] > 0) & (p[tested] <= 1))
+    flagged = ctx.arrays["disc_count"][fluid] >= 1
+    assert np.all(p[flagged] <= Settings().discontinuities.level)
+    for region in ("wall", "surface", "interior"):
+        assert f"pct_disc_{region}" in ctx.stats
+    assert ctx.stats["n_wall"] + ctx.stats["n_surface"] + ctx.stats["n_interior"] == fluid.sum()
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_compiled_equals_reference_on_a_real_part(part10):
+    run, entry = part10
+    ctx = process_part(run, entry, Settings(), plan(["sequences"]))
+    nb = ctx.results["neighbours"]
+    s = ctx.results["sequences"]
+    fl = ctx.frame.ptype[nb.indices] == FLUID
+    rows = 700
+    end = nb.offsets[rows]
+    args = (s[:end], nb.offsets[: rows + 1], nb.displacements[:end], fl[:end])
+    for fit in ("linear", "quadratic"):
+        a = step.detect(*args, fit=fit, floor=0.0)
+        b = step.detect_reference(*args, fit=fit, floor=0.0)
+        for name in ("disc_count", "disc_first", "disc_status", "disc_spikes", "spike"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for name in ("disc_stat", "disc_pvalue"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        for name in ("disc_step", "disc_sigma", "gradient"):
+            np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9)
+        assert (a.disc_status == 0).sum() > 600 and a.disc_spikes.any()
+
+
+def _scene(n_rows, length, rng, step_at=None, size=0.0, spike_at=None, spike=0.0):
+    """Rows of noise on a linear trend in r (the fit removes it), a step or a spike added."""
+    r = rng.normal(size=(n_rows, length, 3))
+    dist = np.sort(np.linalg.norm(r, axis=2), axis=1)
+    r *= (dist / np.linalg.norm(r, axis=2))[..., None]
+    s = 5.0 + r @ np.array([0.3, -0.2, 0.1]) + rng.normal(size=(n_rows, length))
+    if step_at is not None:
+        s[:, step_at:] += size
+    if spike_at is not None:
+        s[:, spike_at] += spike
+    offsets = np.arange(n_rows + 1) * length
+    return s.ravel(), offsets, r.reshape(-1, 3)
+
+
+def test_a_step_is_found_where_it_is():
+    rng = np.random.default_rng(5)
+    s, off, r = _scene(200, 60, rng, step_at=25, size=4.0)
+    res = step.detect(s, off, r, floor=0.0)
+    assert res.fraction_flagged() > 0.95
+    assert np.mean(np.abs(res.disc_first[res.flagged] - 25) <= 2) > 0.9
+    assert np.median(res.disc_step[res.flagged]) == pytest.approx(4.0, rel=0.15)
+
+
+def test_a_spike_is_not_a_break():
+    """One neighbour 50 noise sds off the others: a spike, counted, never a break or a cut."""
+    rng = np.random.default_rng(6)
+    s, off, r = _scene(400, 40, rng, spike_at=12, spike=50.0)
+    res = step.detect(s, off, r, floor=0.0)
+    assert np.all(res.disc_spikes == 1)
+    assert np.all(res.spike.reshape(400, 40)[:, 12])
+    assert res.spike.sum() == 400
+    # the rest is noise: flags at about the test level, never at the spike
+    assert res.fraction_flagged() < 0.03
+    assert not np.any(res.disc_first[res.flagged] == 12)
+    # without the spike rule the same rows have their spike in the test (still not a step
+    # for a rank test, but the fit is bent): the rule is what sets it apart
+    none = step.detect(s, off, r, floor=0.0, max_spikes=0)
+    assert np.all(none.disc_spikes == 0)
+
+
+def test_floor_and_options():
+    rng = np.random.default_rng(7)
+    s, off, r = _scene(100, 60, rng, step_at=30, size=4.0)
+    assert step.detect(s, off, r, floor=0.0).fraction_flagged() > 0.9
+    assert step.detect(s, off, r, floor=10.0).fraction_flagged() == 0.0
+    with pytest.raises(SettingsError, match="level"):
+        step.detect(s, off, r, level=1.5)
+    with pytest.raises(SettingsError, match="displacements"):
+        step.detect(s, off, r[:-1])
+    with pytest.raises(SettingsError, match="method"):
+        Settings().update({"discontinuities": {"method": "wavelet"}}).validate()
