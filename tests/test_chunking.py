@@ -50,15 +50,17 @@ def _same_bits(a, b) -> bool:
     return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
-def test_chunked_run_is_bit_identical_to_the_whole_lists(periodic_tank):
-    whole = _run(periodic_tank)
+@pytest.mark.parametrize("method", ["step", "paper"])
+def test_chunked_run_is_bit_identical_to_the_whole_lists(periodic_tank, method):
+    disc = {"method": method}
+    whole = _run(periodic_tank, discontinuities=disc)
     assert not isinstance(whole.results["neighbours"], NeighbourBlocks)
     # the period takes part: some wall particle sees one across it
     nb = whole.results["neighbours"]
     pos = periodic_tank.frames[0].pos
     rows = nb.rows()
     assert np.any(np.abs(pos[nb.centres[rows], 0] - pos[nb.indices, 0]) > 0.5)
-    chunked = _run(periodic_tank, neighbours={"chunk_entries": 900})
+    chunked = _run(periodic_tank, neighbours={"chunk_entries": 900}, discontinuities=disc)
     blocks = chunked.results["neighbours"]
     assert isinstance(blocks, NeighbourBlocks) and blocks.n_blocks > 20
     assert np.array_equal(blocks.counts, nb.counts)
@@ -72,9 +74,13 @@ def test_chunked_run_is_bit_identical_to_the_whole_lists(periodic_tank):
     assert chunked.tables.keys() == whole.tables.keys()
     for name, table in whole.tables.items():
         assert table.equals(chunked.tables[name]), name
-    assert whole.stats["n_disc"] > 10 and whole.stats["n_selected"] > 0
     # the detector's per-particle result too (breaks and their offsets)
     a, b = whole.results["discontinuities"], chunked.results["discontinuities"]
+    if method == "step":  # a smooth synthetic flow: spikes, about no steps
+        assert whole.stats["n_spikes"] > 0
+        assert _same_bits(a.spike, b.spike)
+        return
+    assert whole.stats["n_disc"] > 10 and whole.stats["n_selected"] > 0
     for field in ("breaks", "break_offsets", "n_coeffs", "disc_status"):
         assert _same_bits(getattr(a, field), getattr(b, field)), field
 
@@ -99,6 +105,7 @@ def test_split_blocks():
 
 def test_options_that_need_every_sequence_are_refused_in_blocks(periodic_tank):
     for disc in ({"sigma": "pooled"}, {"fdr_quantile": "calibrated"}):
+        disc["method"] = "paper"
         with pytest.raises(SettingsError, match="needs every sequence of the part at once"):
             _run(periodic_tank, {"chunk_entries": 900}, disc, ["discontinuities"])
         # held whole, the same options run

@@ -167,18 +167,19 @@ def test_real_2d_part_region_stats_and_calibrated(run2d):
     try:
         run = discover(run2d)
         entry = run.select("10")[0]
-        base = process_part(run, entry, Settings(), plan())
+        paper = {"method": "paper"}
+        base = process_part(run, entry, Settings().update({"discontinuities": paper}), plan())
         cal = process_part(
             run,
             entry,
-            Settings().update({"discontinuities": {"fdr_quantile": "calibrated"}}),
+            Settings().update({"discontinuities": {**paper, "fdr_quantile": "calibrated"}}),
             plan(),
         )
     finally:
         logging.disable(logging.NOTSET)
     for ctx in (base, cal):
         s = ctx.stats
-        assert s["n_wall"] + s["n_interior"] == s["n_fluid"]
+        assert s["n_wall"] + s["n_surface"] + s["n_interior"] == s["n_fluid"]
         assert s["n_wall"] > 0
         # the 2D run's flags sit at walls and bodies (docs/results.md)
         assert s["pct_disc_wall"] > 10 * s["pct_disc_interior"]
