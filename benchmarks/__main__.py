@@ -1,7 +1,9 @@
 """Run every ``benchmarks/bench_*.py`` module's ``main()``, or the ones named on argv.
 
 Usage: ``python -m benchmarks`` or ``python -m benchmarks read_vtk bench_other``. The reports
-named in ``REPORTS`` run only when named (``python -m benchmarks paper_table``).
+named in ``REPORTS`` run only when named (``python -m benchmarks paper_table``);
+``python -m benchmarks validate_detector RUN [--parts ...]`` runs the detector's validation
+harness (``benchmarks/validate_detector.py``) with its own arguments.
 """
 
 from __future__ import annotations
@@ -22,6 +24,11 @@ def available() -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["validate_detector"]:
+        from .validate_detector import main as validate
+
+        validate(argv[1:])
+        return 0
     names = available()
     wanted = [a if a.startswith("bench_") or a in REPORTS else f"bench_{a}" for a in argv]
     wanted = wanted or names

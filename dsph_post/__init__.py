@@ -41,6 +41,7 @@ _LAZY = {
     "open_run": "api",
     "read": "api",
     "analyse": "api",
+    "detect_breaks": "api",
     "run": "api",
     "open_output": "api",
     "OutputFolder": "outputs",
@@ -62,6 +63,7 @@ __all__ = [
     "__version__",
     "analyse",
     "build_frame",
+    "detect_breaks",
     "load_settings",
     "open_output",
     "open_run",
@@ -70,7 +72,17 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and editors only
-    from .api import Analysis, Part, Run, analyse, open_output, open_run, read, run
+    from .api import (
+        Analysis,
+        Part,
+        Run,
+        analyse,
+        detect_breaks,
+        open_output,
+        open_run,
+        read,
+        run,
+    )
     from .frame import CaseConstants, Frame, MkBlock, RawPart, build_frame
     from .outputs import OutputFolder
     from .settings import Settings, load_settings

@@ -36,7 +36,17 @@ if TYPE_CHECKING:  # pragma: no cover
     from .outputs import OutputFolder
     from .pipeline import RunResult
 
-__all__ = ["Analysis", "Part", "Run", "analyse", "open_output", "open_run", "read", "run"]
+__all__ = [
+    "Analysis",
+    "Part",
+    "Run",
+    "analyse",
+    "detect_breaks",
+    "open_output",
+    "open_run",
+    "read",
+    "run",
+]
 
 #: Where a keyword of :func:`analyse` or :func:`run` is reported from in messages.
 ORIGIN = "dsph_post"
@@ -642,3 +652,69 @@ def open_output(out: str | Path) -> OutputFolder:
     from .outputs import open_output as _open
 
     return _open(out)
+
+
+def detect_breaks(
+    values,
+    offsets,
+    displacements,
+    *,
+    fluid=None,
+    constants: CaseConstants | None = None,
+    method: str = "step",
+    **options: Any,
+):
+    """The discontinuity detector on any sequences in CSR form (METHOD.md section 3).
+
+    Parameters
+    ----------
+    values : array, shape (nnz,)
+        The sequences, each in rank order (closest neighbour first).
+    offsets : array of int, shape (n + 1,)
+        Sequence c is ``values[offsets[c]:offsets[c + 1]]``.
+    displacements : array, shape (nnz, 3)
+        ``r_j - r_i`` of every entry (either sign; ``method="paper"`` does not use them).
+    fluid : array of bool, shape (nnz,), optional
+        The entries that are fluid neighbours (the step method's fit uses them); None: all.
+    constants : CaseConstants, optional
+        The case constants (``dp.read(...).constants``): the step method's floor is then
+        ``floor_factor x massfluid |g| dp / rho0``, the pressure ``rho0 |g| dp`` in the units
+        of ``s_ij``. Without them the floor is derived from the data
+        (:func:`dsph_post.detector.step.data_floor`: the median of the fitted gradient
+        times the nearest-neighbour distance, the same number in a hydrostatic column),
+        unless ``floor=`` gives it.
+    method : {"step", "paper"}
+        As ``[discontinuities] method``.
+    **options
+        ``step``: ``level``, ``fit``, ``floor``, ``floor_factor``, ``spike_k``,
+        ``max_spikes``; ``paper``: ``q``, ``sigma``, ``fdr_quantile``, ``coefficients``.
+
+    Returns
+    -------
+    StepResult or DiscontinuityResult
+        ``disc_count`` and ``disc_first`` (length n) as in the ``.vtp``: breaks, and the
+        neighbours before the first one (0: none); the step method adds ``disc_pvalue``,
+        ``disc_step``, ``disc_spikes`` and ``spike`` (bool per entry).
+    """
+    if method == "paper":
+        from .wavelets.fdr import detect
+
+        allowed = {"q", "sigma", "fdr_quantile", "coefficients"}
+    elif method == "step":
+        from .detector.step import detect, physical_floor
+
+        allowed = {"level", "fit", "floor", "floor_factor", "spike_k", "max_spikes"}
+    else:
+        raise SettingsError(f"detect_breaks: method must be 'step' or 'paper', got {method!r}")
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise SettingsError(
+            f"detect_breaks: unknown option(s) {', '.join(unknown)} for method {method!r} "
+            f"(known: {', '.join(sorted(allowed))})"
+        )
+    if method == "paper":
+        return detect(np.asarray(values, dtype=np.float64), np.asarray(offsets), **options)
+    factor = float(options.pop("floor_factor", 1.0))
+    if options.get("floor") is None:
+        options["floor"] = factor * physical_floor(constants) if constants is not None else None
+    return detect(values, offsets, displacements, fluid, **options)

@@ -288,7 +288,8 @@ def _check(values, offsets, displacements, fluid):
         )
     if not np.all(np.isfinite(values)):
         raise InputError(
-            f"{int(np.count_nonzero(~np.isfinite(values)))} sequence values are NaN or infinite"
+            None,
+            f"{int(np.count_nonzero(~np.isfinite(values)))} sequence values are NaN or infinite",
         )
     if fluid is None:
         fluid = np.ones(values.size, dtype=bool)
