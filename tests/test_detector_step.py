@@ -159,3 +159,38 @@ def test_floor_and_options():
         step.detect(s, off, r[:-1])
     with pytest.raises(SettingsError, match="method"):
         Settings().update({"discontinuities": {"method": "wavelet"}}).validate()
+
+
+def test_segment_lists_drop_spikes_and_recount_the_cut():
+    """The movement stage's segment 1 without spikes: entries gone, disc_first recounted."""
+    from dsph_post.sph.neighbours import Neighbours
+
+    rng = np.random.default_rng(8)
+    s, off, r = _scene(3, 40, rng, step_at=25, size=8.0, spike_at=12, spike=80.0)
+    res = step.detect(s, off, r, floor=0.0)
+    assert np.all(res.disc_spikes == 1) and np.all(np.abs(res.disc_first - 25) <= 2)
+    lists = Neighbours(
+        offsets=off,
+        indices=np.arange(s.size),
+        distances=np.linalg.norm(r, axis=1),
+        centres=np.arange(3),
+        displacements=r,
+    )
+    seg, first = step.segment_lists(lists, res, slice(0, 3))
+    assert seg.offsets.tolist() == [0, 39, 78, 117]
+    assert np.array_equal(first, res.disc_first - 1)  # the spike (rank 13) precedes the cut
+    assert not np.isin(12 + off[:-1], seg.indices).any()
+    # the second block only: its entries start after the first row's
+    seg2, first2 = step.segment_lists(
+        Neighbours(
+            offsets=off[1:] - off[1],
+            indices=lists.indices[off[1] :],
+            distances=lists.distances[off[1] :],
+            centres=np.arange(2),
+            displacements=r[off[1] :],
+        ),
+        res,
+        slice(1, 3),
+    )
+    assert seg2.offsets.tolist() == [0, 39, 78]
+    assert np.array_equal(first2, res.disc_first[1:] - 1)

@@ -18,9 +18,14 @@ def sloshing():
     return SCENES["sloshing"](dp=0.008, parts=3, seed=1)
 
 
+#: The scenes' flags are the paper detector's (the step method finds few steps in them).
+PAPER = {"discontinuities": {"method": "paper"}}
+
+
 def _run(scene, part=0, settings=None, timeline=True):
     tl = FramesTimeline(scene.frames, part) if timeline else None
-    ctx = PartContext(scene.frames[part], scene.constants, settings or Settings(), timeline=tl)
+    settings = settings or Settings().update(PAPER)
+    ctx = PartContext(scene.frames[part], scene.constants, settings, timeline=tl)
     return run_stages(ctx, plan(["movement"]))
 
 
@@ -110,7 +115,10 @@ def test_regions_and_histograms(sloshing):
 
 def test_every_discontinuity_option_selects_more(sloshing):
     paper = _run(sloshing).stats["n_selected"]
-    every = _run(sloshing, settings=Settings().update({"movement": {"select": "discontinuous"}}))
+    every = _run(
+        sloshing,
+        settings=Settings().update({**PAPER, "movement": {"select": "discontinuous"}}),
+    )
     assert every.stats["n_selected"] == every.stats["n_disc"] > paper
 
 

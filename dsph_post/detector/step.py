@@ -510,3 +510,35 @@ def detect_reference(
         spikes,
     )
     return _finish(raw, values, offsets, disp, opts, floor)
+
+
+def segment_lists(lists, disc, rows: slice, first=None):
+    """A block's lists without its spike entries, and the cuts counted without them.
+
+    For the movement stage's segment 1 (METHOD.md 3.0, 6: a spike is excluded from the
+    sums and never the cut): ``lists`` are the neighbour lists of the centre rows ``rows``
+    (a slice of the part's rows), ``disc`` the part's detector result, ``first`` the
+    block's cuts (neighbours in segment 1; default ``disc.disc_first[rows]``). A result
+    without spikes (the paper method's) gives the lists and the cuts unchanged.
+    """
+    first = np.asarray(disc.disc_first[rows] if first is None else first)
+    spike = getattr(disc, "spike", None)
+    if spike is None:
+        return lists, first
+    start = int(np.sum(disc.seq_len[: rows.start]))
+    mine = spike[start : start + int(lists.offsets[-1])]
+    if not mine.any():
+        return lists, first
+    keep = ~mine
+    kept = np.concatenate([[0], np.cumsum(keep)])
+    offsets = kept[lists.offsets]
+    cut = np.where(first > 0, kept[lists.offsets[:-1] + first] - offsets[:-1], 0)
+    out = type(lists)(
+        offsets=offsets.astype(np.int64),
+        indices=lists.indices[keep],
+        distances=lists.distances[keep],
+        centres=lists.centres,
+        support=lists.support,
+        displacements=None if lists.displacements is None else lists.displacements[keep],
+    )
+    return out, cut.astype(first.dtype)

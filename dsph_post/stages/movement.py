@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..detector.step import segment_lists
 from ..errors import InputError, SettingsError
 from ..frame import FLUID, local_origin
 from ..settings import choice
@@ -436,9 +437,8 @@ def run(ctx: PartContext) -> StageOutput:
     def block(lists, part: slice):
         """The full acceleration of a block's rows and the segmentwise one of its computed."""
         mine = np.flatnonzero(computed[part])
-        a1, _ = segment_acceleration(
-            lists, first[part], rows=mine, segment_norm=opts.segment_norm, **common
-        )
+        seg, cut1 = segment_lists(lists, disc, part, first[part])  # spikes leave segment 1
+        a1, _ = segment_acceleration(seg, cut1, rows=mine, segment_norm=opts.segment_norm, **common)
         return acceleration(lists, h=const.h, **common), a1
 
     acc, a1_all = concat_rows(each_block(neigh, block))
