@@ -292,6 +292,9 @@ def _closing_medians(rows: list[dict]) -> str:
     ):
         value = median(key, rows)
         if math.isfinite(value):
+            if key == "pct_disc":  # the detector that flagged them (METHOD.md 3.1 / 3.2)
+                methods = sorted({str(r["disc_method"]) for r in rows if r.get("disc_method")})
+                text += f" (method {'/'.join(methods)})" if methods else ""
             parts.append(text.format(value))
     if any("movement_rel_median" in r for r in rows):
         from .stages.movement import dt_groups

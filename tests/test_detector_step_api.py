@@ -67,3 +67,12 @@ def test_detect_breaks_bad_input_is_named():
     with pytest.raises(dp.InputError, match="NaN"):
         dp.detect_breaks(bad, off, r)
     assert step.LEVEL == 0.01
+
+
+def test_closing_line_names_the_method():
+    from dsph_post.cli import _closing_medians
+
+    rows = [{"pct_disc": 1.0, "disc_method": "step"}, {"pct_disc": 3.0, "disc_method": "step"}]
+    assert "2.0% of fluid particles flagged (method step)" in _closing_medians(rows)
+    rows[1]["disc_method"] = "paper"
+    assert "(method paper/step)" in _closing_medians(rows)
