@@ -257,7 +257,7 @@ def plot(name, frames, table, out: Path):
     fig.tight_layout()
     fig.savefig(out / f"validate_{name}_recall.png", dpi=110)
     plt.close(fig)
-    show = frames[:: max(1, len(frames) // 3)][:3]
+    show = [frames[0], *frames[-2:]] if len(frames) > 3 else frames  # at rest, the last two
     fig, axes = plt.subplots(
         len(METHODS), len(show), figsize=(4 * len(show), 3 * len(METHODS)), squeeze=False
     )
