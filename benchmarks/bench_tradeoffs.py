@@ -98,9 +98,12 @@ class Variant:
 VARIANTS = (
     Variant("default"),
     Variant("neighbours kdtree", {"neighbours": {"backend": "kdtree"}}),
-    Variant("sigma pooled", {"discontinuities": {"sigma": "pooled"}}),
-    Variant("fdr_quantile t", {"discontinuities": {"fdr_quantile": "t"}}),
-    Variant("fdr_quantile calibrated", {"discontinuities": {"fdr_quantile": "calibrated"}}),
+    Variant("sigma pooled", {"discontinuities": {"method": "paper", "sigma": "pooled"}}),
+    Variant("fdr_quantile t", {"discontinuities": {"method": "paper", "fdr_quantile": "t"}}),
+    Variant(
+        "fdr_quantile calibrated",
+        {"discontinuities": {"method": "paper", "fdr_quantile": "calibrated"}},
+    ),
     Variant("coherent grid sym3", {"coherent": {"transform": "grid"}}),
     Variant("coherent grid bior1.3", {"coherent": {"transform": "grid", "wavelet": "bior1.3"}}),
     Variant("vorticity corrected", {"vorticity": {"corrected": True}}),

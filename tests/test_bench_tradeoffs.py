@@ -23,7 +23,10 @@ from dsph_post.synth.scenes import SCENES
 
 
 def test_rows_have_every_column_and_plausible_errors(tmp_path):
-    chosen = (VARIANTS[0], Variant("sigma pooled", {"discontinuities": {"sigma": "pooled"}}))
+    chosen = (
+        VARIANTS[0],
+        Variant("sigma pooled", {"discontinuities": {"method": "paper", "sigma": "pooled"}}),
+    )
     rows = tradeoffs(chosen, dp_time=0.01, dp_error=0.02, repeats=1)
     assert all(tuple(r)[: len(COLUMNS)] == COLUMNS for r in rows)
     assert {"seconds_neighbours", "seconds_discontinuities", "seconds_coherent"} <= set(rows[0])
@@ -43,7 +46,7 @@ def test_rows_have_every_column_and_plausible_errors(tmp_path):
 
 def test_detector_error_sees_the_step():
     """Pooled sigma finds most of the noisy step (docs/detector.md: 0.95 at L = 22)."""
-    pooled = Variant("p", {"discontinuities": {"sigma": "pooled"}})
+    pooled = Variant("p", {"discontinuities": {"method": "paper", "sigma": "pooled"}})
     err = detector_error(pooled, dp=0.01)
     assert err["recall"] > 0.8 and err["false_alarm"] < 0.05
 

@@ -154,6 +154,10 @@ class StepResult:
         """The break of each flagged particle (``b``: b neighbours precede it)."""
         return self.disc_first[self.flagged].astype(np.int64)
 
+    def breaks_of(self, c: int) -> np.ndarray:
+        """Return the breaks of particle (row) ``c`` (none or one)."""
+        return self.disc_first[c : c + 1] if self.disc_count[c] else self.disc_first[:0]
+
     def status_counts(self) -> dict[str, int]:
         """Count the particles per status name."""
         from ..wavelets.fdr import STATUS_NAMES
