@@ -51,7 +51,9 @@ FLOATS = ("disc_sigma", "disc_threshold")
 
 def disc_arrays(frame: Frame, constants: CaseConstants) -> dict[str, np.ndarray]:
     """The per-particle outputs of the ``discontinuities`` stage (and the stages it needs)."""
-    ctx = run_stages(PartContext(frame, constants, Settings()), plan(["discontinuities"]))
+    # the scenes' flags are the paper detector's (the step method finds about none in them)
+    settings = Settings().update({"discontinuities": {"method": "paper"}})
+    ctx = run_stages(PartContext(frame, constants, settings), plan(["discontinuities"]))
     return ctx.arrays
 
 
@@ -191,7 +193,7 @@ def exact_pair(scene, precision: str, periodic: bool):
 
 
 def all_stages(frames, constants, transform):
-    settings = Settings()
+    settings = Settings().update({"discontinuities": {"method": "paper"}})
     settings.coherent.transform = transform
     ctx = PartContext(frames[0], constants, settings, timeline=FramesTimeline(frames))
     return run_stages(ctx, plan(None))
