@@ -20,7 +20,17 @@ from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings, load_settings
 from dsph_post.stages import plan
 
-DISC_ARRAYS = ["seq_len", "disc_count", "disc_first", "disc_sigma", "disc_threshold", "disc_status"]
+DISC_ARRAYS = [
+    "seq_len",
+    "disc_count",
+    "disc_first",
+    "disc_sigma",
+    "disc_threshold",
+    "disc_status",
+    "disc_pvalue",
+    "disc_step",
+    "disc_spikes",
+]
 
 
 @pytest.fixture()
@@ -457,8 +467,9 @@ def _scene_ctx(name: str, settings: Settings | None = None, **params):
 
 
 def test_fast_equals_reference_on_the_sloshing_scene():
-    _, ctx = _scene_ctx("sloshing", dp=0.004, parts=1, seed=3)
-    settings = Settings()
+    paper = {"discontinuities": {"method": "paper"}}  # backend is the paper method's option
+    _, ctx = _scene_ctx("sloshing", Settings().update(paper), dp=0.004, parts=1, seed=3)
+    settings = Settings().update(paper)
     settings.discontinuities.backend = "reference"
     from dsph_post.stages import run_stages
 
