@@ -72,14 +72,15 @@ def test_a_particle_at_1e26_pa_leaves_its_neighbours_tested():
     """The issue's reproduction: one fluid particle's pressure set to 1e26 Pa."""
     scene = scene_pressure_step(dp=0.005, parts=1, seed=3, jitter=0.05)
     frame, constants = scene.frames[0], scene.constants
-    base = run_stages(PartContext(frame, constants, Settings()), plan(["discontinuities"]))
+    paper = Settings().update({"discontinuities": {"method": "paper"}})
+    base = run_stages(PartContext(frame, constants, paper), plan(["discontinuities"]))
     fluid = np.nonzero(frame.fluid)[0]
     ok = fluid[base.arrays["disc_status"][fluid] == fdr.OK]
     victim = ok[ok.size // 2]
     press = frame.press.copy()
     press[victim] = 1e26
     hot = dataclasses.replace(frame, press=press)
-    ctx = run_stages(PartContext(hot, constants, Settings()), plan(["discontinuities"]))
+    ctx = run_stages(PartContext(hot, constants, paper), plan(["discontinuities"]))
     status = ctx.arrays["disc_status"]
     neigh = ctx.results["neighbours"]
     row = int(np.nonzero(neigh.centres == victim)[0][0])
@@ -92,3 +93,8 @@ def test_a_particle_at_1e26_pa_leaves_its_neighbours_tested():
     assert (status[was_ok] == fdr.OK).all(), np.bincount(status[was_ok])
     assert (ctx.arrays["disc_count"][was_ok] >= 1).all()
     assert status[victim] == fdr.OK
+    # the step method (METHOD.md 3.0): one neighbour far off the others is a spike, not a
+    # break; the neighbours stay tested
+    step = run_stages(PartContext(hot, constants, Settings()), plan(["discontinuities"]))
+    assert (step.arrays["disc_status"][was_ok] == fdr.OK).all()
+    assert (step.arrays["disc_spikes"][was_ok] >= 1).all()
