@@ -125,8 +125,9 @@ def test_run_on_a_lone_part_gives_the_case_xml_results(dsph_data, tmp_path, name
     assert with_xml.constants_source == dsph_data / run / xml
     assert not any("--case FILE" in w for w in with_xml.warnings)
     stages = plan(None)
-    a = process_part(alone, alone.parts[0], Settings(), stages)
-    b = process_part(with_xml, with_xml.parts[0], Settings(), stages)
+    paper = Settings().update({"discontinuities": {"method": "paper"}})  # sigma scales exactly
+    a = process_part(alone, alone.parts[0], paper, stages)
+    b = process_part(with_xml, with_xml.parts[0], paper, stages)
     assert np.array_equal(a.frame.ptype, b.frame.ptype)
     assert np.array_equal(a.frame.press, b.frame.press)  # B, gamma, rho0 equal
     ratio = alone.constants.massfluid / with_xml.constants.massfluid

@@ -403,7 +403,8 @@ def test_stages_on_a_mixed_frame():
         case_name="t", h=h, dp=dp, b=1e5, gamma=7.0, rho0=1000.0, massfluid=0.1,
         massbound=0.1, data2d=True, casenfixed=int(wall.sum()), casenfluid=int((~wall).sum()),
     )  # fmt: skip
-    ctx = run_stages(PartContext(frame, const, Settings()), plan(["discontinuities"]))
+    paper = Settings().update({"discontinuities": {"method": "paper"}})  # compared with fdr
+    ctx = run_stages(PartContext(frame, const, paper), plan(["discontinuities"]))
     neigh = ctx.results["neighbours"]
     fluid = np.flatnonzero(ptype == 3)
     np.testing.assert_array_equal(neigh.centres, fluid)
