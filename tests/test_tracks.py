@@ -31,8 +31,15 @@ def rundir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def full(rundir, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("tracks_full") / "out"
-    run_pipeline(rundir, out)
+    run_pipeline(rundir, out, settings=paper())
     return out
+
+
+def paper():
+    """The scene's flags are the paper detector's (the step method finds about none)."""
+    from dsph_post.settings import Settings
+
+    return Settings().update({"discontinuities": {"method": "paper"}})
 
 
 def vtp_of(out: Path, part: int) -> dict[str, np.ndarray]:
@@ -115,11 +122,11 @@ def test_longest_run_scan_equals_the_loop():
 
 def test_a_parts_subset_then_the_rest_gives_the_full_result(rundir, full, tmp_path):
     out = tmp_path / "out"
-    run_pipeline(rundir, out, parts="0,2")
+    run_pipeline(rundir, out, parts="0,2", settings=paper())
     assert_tracks_match(out, [0, 2])
     # runs over the folder's parts: 0 and 2 are adjacent here
     assert pd.read_csv(out / TRACKS)["n_parts"].max() == 2
-    run_pipeline(rundir, out, parts="1,3")
+    run_pipeline(rundir, out, parts="1,3", settings=paper())
     pd.testing.assert_frame_equal(pd.read_csv(out / TRACKS), pd.read_csv(full / TRACKS))
     assert_tracks_match(out, list(range(PARTS)))
 
@@ -131,7 +138,7 @@ def test_a_forced_rerun_keeps_the_result_and_rewrites_only_what_changed(rundir, 
     shutil.copytree(full, out)
     # the manifest names the input only, so the copied folder is the same result
     before = digests(out)
-    result = run_pipeline(rundir, out, parts="2", force=True)
+    result = run_pipeline(rundir, out, parts="2", force=True, settings=paper())
     assert result.counts() == {"done": 1, "skipped": 0, "failed": 0}
     after = digests(out)
     pd.testing.assert_frame_equal(pd.read_csv(out / TRACKS), pd.read_csv(full / TRACKS))
@@ -141,13 +148,13 @@ def test_a_forced_rerun_keeps_the_result_and_rewrites_only_what_changed(rundir, 
         name = f"{CASE}_{k:04d}.vtp"
         assert after[name] == before[name]
     # an unchanged re-run rewrites nothing
-    run_pipeline(rundir, out)
+    run_pipeline(rundir, out, settings=paper())
     assert digests(out) == after
 
 
 def test_only_discontinuities_gives_disc_columns_only(rundir, tmp_path):
     out = tmp_path / "out"
-    run_pipeline(rundir, out, requests=["discontinuities"])
+    run_pipeline(rundir, out, requests=["discontinuities"], settings=paper())
     table = pd.read_csv(out / TRACKS)
     assert table["disc_parts"].max() >= 1
     for col in ("coherent_parts", "selected_parts", "movement_cumulative"):
@@ -156,12 +163,12 @@ def test_only_discontinuities_gives_disc_columns_only(rundir, tmp_path):
     assert "disc_parts" in a and "movement_cumulative" not in a
     # without discontinuities there is no track and no tracks.csv
     out2 = tmp_path / "out2"
-    run_pipeline(rundir, out2, requests=["neighbours"])
+    run_pipeline(rundir, out2, requests=["neighbours"], settings=paper())
     assert not (out2 / TRACKS).exists()
     assert not list(out2.rglob("*_track.npz"))
     assert "disc_parts" not in vtp_of(out2, 0)
     # --force into the folder with other stages removes the old tracks.csv
-    run_pipeline(rundir, out, requests=["neighbours"], force=True)
+    run_pipeline(rundir, out, requests=["neighbours"], force=True, settings=paper())
     assert not (out / TRACKS).exists()
 
 
@@ -172,7 +179,7 @@ def test_a_removed_part_leaves_the_tracks(rundir, full, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(full, out)
     (out / "vtp" / f"{CASE}_0001.vtp").unlink()
-    run_pipeline(rundir, out, parts="0")
+    run_pipeline(rundir, out, parts="0", settings=paper())
     table = assert_tracks_match(out, [0, 2, 3])
     assert table["n_parts"].max() == 3
     assert not math.isnan(table["movement_cumulative"].iloc[0])
@@ -194,7 +201,7 @@ def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch
     real = tracks.add_track_arrays
     monkeypatch.setattr(tracks, "add_track_arrays", lambda *a: calls.append(a[0]) or real(*a))
     out = tmp_path / "out"
-    run_pipeline(rundir, out)
+    run_pipeline(rundir, out, settings=paper())
     assert calls == []
     assert_tracks_match(out, list(range(PARTS)))
     # bit for bit the arrays of a batch that adds them afterwards (rebuild_tracks)
@@ -202,7 +209,7 @@ def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch
         for name in tracks.TRACK_ARRAYS:
             np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
     # a part recomputed before the parts after it: those are rewritten, as before
-    run_pipeline(rundir, out, parts="1", force=True)
+    run_pipeline(rundir, out, parts="1", force=True, settings=paper())
     assert_tracks_match(out, list(range(PARTS)))
 
 
@@ -219,7 +226,7 @@ def test_a_serial_batch_reads_no_sidecar_back_from_the_disk(rundir, full, tmp_pa
 
     monkeypatch.setattr(np, "load", counted)
     out = tmp_path / "out"
-    run_pipeline(rundir, out)
+    run_pipeline(rundir, out, settings=paper())
     assert loads == []
     assert digests(out) == digests(full)
     assert (out / TRACKS).read_bytes() == (full / TRACKS).read_bytes()
@@ -420,7 +427,7 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
     monkeypatch.setattr(
         pipeline, "ProcessPoolExecutor", functools.partial(ProcessPoolExecutor, mp_context=fork)
     )
-    settings = Settings()
+    settings = paper()
     settings.run.jobs = 2
     result = run_pipeline(rundir, out, settings=settings)
     assert result.counts()["done"] == PARTS
