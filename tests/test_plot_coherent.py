@@ -31,8 +31,16 @@ def one_line_error(result, *needles: str) -> str:
 @pytest.fixture(scope="module")
 def coherent_out(run2d: Path, tmp_path_factory) -> Path:
     """Part 5 of the real 2D run with the coherent and discontinuities stages."""
-    out = tmp_path_factory.mktemp("coh") / "out"
-    result = invoke("run", run2d, "-o", out, "--parts", "5", "--stages", "coherent,disc_count")
+    root = tmp_path_factory.mktemp("coh")
+    out = root / "out"
+    # the figure's red is coherent and discontinuous: the paper detector's flags (many more
+    # in this 2D run than the step method's)
+    paper = root / "paper.toml"
+    paper.write_text('[discontinuities]\nmethod = "paper"\n')
+    result = invoke(
+        "run", run2d, "-o", out, "--parts", "5", "--stages", "coherent,disc_count",
+        "--settings", paper,
+    )  # fmt: skip
     assert result.exit_code == 0, result.output
     return out
 

@@ -19,7 +19,11 @@ def out(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("plotmove")
     scene = SCENES["sloshing"](dp=0.008, parts=4)
     run = write_run(scene, root / "run", formats=("bi4",))
-    run_pipeline(run, root / "out")
+    from dsph_post.settings import Settings
+
+    # the scene's flags are the paper detector's (the step method finds about none in it)
+    paper = Settings().update({"discontinuities": {"method": "paper"}})
+    run_pipeline(run, root / "out", settings=paper)
     return root / "out"
 
 

@@ -410,7 +410,6 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
     from concurrent.futures import ProcessPoolExecutor
 
     from dsph_post import pipeline, tracks
-    from dsph_post.settings import Settings
 
     out = tmp_path / "out"
     _LOG.update(
