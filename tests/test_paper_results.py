@@ -56,7 +56,10 @@ def two_dt(tmp_path_factory) -> Path:
         frame.time = t
     run = write_run(scene, root / "run", formats=("bi4",))
     settings = root / "s.toml"
-    settings.write_text('[coherent]\ntransform = "grid"\ncell = 1.3\n')
+    # the movement figures need flags: the scene's are the paper detector's
+    settings.write_text(
+        '[coherent]\ntransform = "grid"\ncell = 1.3\n[discontinuities]\nmethod = "paper"\n'
+    )
     result = CliRunner().invoke(
         main, ["run", str(run), "-o", str(root / "out"), "--settings", str(settings)]
     )
