@@ -329,16 +329,49 @@ def plot_sequence_cmd(out_dir: Path, part: int, idp: int, png: Path | None) -> N
     click.echo(plot_sequence(out_dir, part, idp, png))
 
 
+_PLANE_OPTION = click.option(
+    "--plane",
+    type=click.Choice(["xz", "xy", "yz"]),
+    default="xz",
+    show_default=True,
+    help="3D outputs: the plane drawn (a 2D run is always x-z).",
+)
+_SLICE_OPTION = click.option(
+    "--slice",
+    "slice_at",
+    default=None,
+    type=float,
+    help="3D outputs: only the particles within dp of this position (m) along the plane's "
+    "normal, instead of a projection of all.",
+)
+
+
 @plot.command("coherent")
 @click.argument("out_dir", type=click.Path(path_type=Path))
 @click.option("--part", required=True, type=int, help="Part number.")
 @click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@click.option(
+    "--component",
+    type=click.Choice(["magnitude", "x", "y", "z"]),
+    default="magnitude",
+    show_default=True,
+    help="3D outputs: the vorticity and coefficient component drawn.",
+)
+@_PLANE_OPTION
+@_SLICE_OPTION
 @_errors_to_messages
-def plot_coherent_cmd(out_dir: Path, part: int, png: Path | None) -> None:
+def plot_coherent_cmd(
+    out_dir: Path,
+    part: int,
+    png: Path | None,
+    component: str,
+    plane: str,
+    slice_at: float | None,
+) -> None:
     """A part's vorticity, significant coefficients and coherent particles (paper figs 4, 5)."""
     from .plots import plot_coherent
 
-    click.echo(plot_coherent(out_dir, part, png))
+    click.echo(plot_coherent(out_dir, part, png, component, plane, slice_at))
 
 
 @plot.command("grid")
@@ -356,12 +389,14 @@ def plot_grid_cmd(out_dir: Path, part: int, png: Path | None) -> None:
 @plot.command("tracks")
 @click.argument("out_dir", type=click.Path(path_type=Path))
 @click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
+@_PLANE_OPTION
+@_SLICE_OPTION
 @_errors_to_messages
-def plot_tracks_cmd(out_dir: Path, png: Path | None) -> None:
+def plot_tracks_cmd(out_dir: Path, png: Path | None, plane: str, slice_at: float | None) -> None:
     """How long particles stay discontinuous across parts (OUT/tracks.csv)."""
     from .plots import plot_tracks
 
-    click.echo(plot_tracks(out_dir, png))
+    click.echo(plot_tracks(out_dir, png, plane, slice_at))
 
 
 @plot.command("movement")
@@ -394,7 +429,7 @@ class _ThresholdChoice(click.Choice):
 
 
 @main.command()
-@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.argument("out_dir", type=click.Path(path_type=Path), required=False)
 @click.option(
     "--array",
     default="disc_count",
@@ -415,11 +450,29 @@ class _ThresholdChoice(click.Choice):
     type=click.Path(path_type=Path),
     help="Also render every part to PNGs in this folder (runs pvbatch).",
 )
+@click.option(
+    "--plugin-path",
+    is_flag=True,
+    help="Print the path of the ParaView reader plugin (Tools > Manage Plugins, LoadPlugin) "
+    "and exit: it opens a run's bi4 parts or an output folder directly (docs/paraview.md).",
+)
 @_errors_to_messages
 def paraview(
-    out_dir: Path, array: str, colormap: str | None, threshold: str | None, png_dir: Path | None
+    out_dir: Path | None,
+    array: str,
+    colormap: str | None,
+    threshold: str | None,
+    png_dir: Path | None,
+    plugin_path: bool,
 ) -> None:
     """Write a ParaView script that opens OUT's series (paraview --script=... or pvbatch)."""
+    if plugin_path:
+        from .paraview import plugin_file
+
+        click.echo(plugin_file())
+        return
+    if out_dir is None:
+        raise click.UsageError("missing argument OUT_DIR (or give --plugin-path)")
     from .paraview import run_view_script, write_view_script
 
     script = write_view_script(out_dir, array=array, colormap=colormap, threshold=threshold)
@@ -427,6 +480,33 @@ def paraview(
     if png_dir is not None:
         pngs = run_view_script(script, png_dir=png_dir)
         click.echo(f"dsph-post: rendered {len(pngs)} PNG(s) to {png_dir}")
+
+
+@main.command()
+@click.argument("out_dir", type=click.Path(path_type=Path))
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["xdmf", "vtu"]),
+    default="xdmf",
+    show_default=True,
+    help="xdmf: one XDMF + HDF5 time series (ParaView, VisIt); vtu: a .vtu per part + .pvd.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "dest",
+    default=None,
+    type=click.Path(path_type=Path),
+    help="Folder to write into (default OUT/export).",
+)
+@_errors_to_messages
+def export(out_dir: Path, fmt: str, dest: Path | None) -> None:
+    """Export OUT's parts (every point array, physical times) as XDMF or .vtu, with meshio."""
+    from .export import export as export_run
+
+    files = export_run(out_dir, fmt, dest)
+    click.echo(f"dsph-post: wrote {files[0]} ({len(files)} file(s))")
 
 
 class _SceneChoice(click.Choice):

@@ -74,6 +74,89 @@ _SIGNED_NAMES = ("vor", "vort", "omega")
 #: What a ``dsph-post run`` output folder holds: the one model of it (dsph_post/outputs.py).
 RunOutput = OutputFolder
 
+#: The unit of every per-particle array a run writes ("-": a count, code or ratio), as
+#: docs/outputs.md's table gives them (tests/test_outputs_doc.py checks the two agree); the
+#: view's colour bar is titled ``NAME [unit]``.
+ARRAY_UNITS = {
+    "Idp": "-",
+    "Vel": "m/s",
+    "Rhop": "kg/m^3",
+    "Press": "Pa",
+    "Mass": "kg",
+    "Type": "-",
+    "Mk": "-",
+    "seq_len": "-",
+    "disc_count": "-",
+    "disc_first": "-",
+    "disc_sigma": "m p / rho^2",
+    "disc_threshold": "m p / rho^2",
+    "disc_status": "-",
+    "Vor": "1/s",
+    "vorticity": "1/s",
+    "wavelet_coeff": "1/s",
+    "coherent": "-",
+    "coherent_high": "-",
+    "vorticity_coherent": "1/s",
+    "vorticity_incoherent": "1/s",
+    "acc": "m/s^2",
+    "acc_segment": "m/s^2",
+    "movement_delta": "m",
+    "movement_rel": "-",
+    "region": "-",
+    "disc_parts": "-",
+    "movement_cumulative": "m",
+}
+#: The input arrays (``Frame.arrays()``), which have a value on every particle.
+_INPUT_ARRAYS = ("Idp", "Vel", "Rhop", "Press", "Mass", "Type", "Mk")
+#: Units of the PartVTK arrays an input may hold besides those above (kept unchanged).
+INPUT_UNITS = {"Ace": "m/s^2", "Vor": "1/s", "Press": "Pa"}
+
+
+def array_unit(name: str) -> str | None:
+    """The unit of a point array (``Vor_input``: as ``Vor``), None when unknown."""
+    if name in ARRAY_UNITS:
+        return ARRAY_UNITS[name]
+    base = name[: -len("_input")] if name.endswith("_input") else name
+    return ARRAY_UNITS.get(base, INPUT_UNITS.get(base))
+
+
+def bar_title(name: str, component: str | None) -> str:
+    """The colour bar's title: ``NAME [COMPONENT] [unit]`` (no unit for codes and counts)."""
+    title = name if component is None else f"{name} {component}"
+    unit = array_unit(name)
+    return title if unit in (None, "-") else f"{title} [{unit}]"
+
+
+#: At most this many values per part go into the series' pooled percentiles (a fixed-seed
+#: sample of a larger part), so the colour range costs the same whatever the part size.
+POOL_PER_PART = 200_000
+#: The pooled percentiles of the colour range: [LOW, HIGH] for a sequential map, |value|'s
+#: HIGH for a diverging one (spikes saturate instead of washing the field out).
+RANGE_PERCENTILES = (1.0, 99.0)
+
+
+def pooled_range(samples: list[np.ndarray]) -> tuple[float, float, float]:
+    """Robust range of a series: (LOW, HIGH percentile, HIGH percentile of |v|) over all parts.
+
+    The percentiles are taken over every part's values together (a per-part sample of at most
+    :data:`POOL_PER_PART`), not per part: a few parts with spikes no longer set the range of
+    the whole series.
+    """
+    values = np.concatenate([np.asarray(v, dtype=np.float64).ravel() for v in samples])
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return 0.0, 1.0, 1.0
+    lo, hi = np.percentile(values, RANGE_PERCENTILES)
+    amax = float(np.percentile(np.abs(values), RANGE_PERCENTILES[1]))
+    return float(lo), float(hi), amax
+
+
+def _pool_sample(values: np.ndarray, seed: int) -> np.ndarray:
+    if values.size <= POOL_PER_PART:
+        return values
+    rng = np.random.default_rng(seed)
+    return values[rng.choice(values.size, POOL_PER_PART, replace=False)]
+
 
 def read_output(out_dir: str | Path) -> OutputFolder:
     """Open a ``dsph-post run`` output folder and check its series is complete.
@@ -258,7 +341,8 @@ def color_spec(
     is_int = np.issubdtype(np.dtype(dtype), np.integer) and (ncomp == 1 or component is not None)
     is_stage = name in run.all_stage_arrays()
     lo, hi, plo, phi, amax = math.inf, -math.inf, math.inf, -math.inf, 0.0
-    for part in run.parts:
+    pool = []
+    for i, part in enumerate(run.parts):
         v = _values(run, part, name, component)
         v = v[np.isfinite(v)]
         if is_int and is_stage and name != "disc_status":
@@ -267,9 +351,9 @@ def color_spec(
             continue
         lo, hi = min(lo, float(v.min())), max(hi, float(v.max()))
         if not is_int:
-            p = np.percentile(v, [0.5, 99.5])
-            plo, phi = min(plo, float(p[0])), max(phi, float(p[1]))
-            amax = max(amax, float(np.percentile(np.abs(v), 99.5)))
+            pool.append(_pool_sample(v, i))
+    if pool:
+        plo, phi, amax = pooled_range(pool)
     if not math.isfinite(lo):  # no valid value anywhere: any range will do
         lo, hi, plo, phi, amax = 0.0, 1.0, 0.0, 1.0, 1.0
     if name == "disc_status":
@@ -439,7 +523,7 @@ def write_view_script(
     width = 1600
     height = int(min(1600, max(500, round(width / (aspect * 1.15) + 120))))
     height += height % 2  # even sizes suit video encoders
-    title = name if comp_label is None else f"{name} {comp_label}"
+    title = bar_title(name, comp_label)
     settings = {
         "CASE": run.case,
         "PVD_NAME": run.pvd.name,
@@ -454,6 +538,9 @@ def write_view_script(
         "ANNOTATIONS": [[v, label, list(rgb)] for v, label, rgb in spec.annotations],
         "BELOW_RANGE_GREY": spec.below_range_grey,
         "THRESHOLD": list(thr) if thr else None,
+        "THRESHOLD_LABEL": _threshold_label(thr),
+        "NAN_LABEL": _nan_label(name, spec),
+        "FLUID_FIRST": run.dim == 3 and "Type" in arrays,
         "DIM": run.dim,
         "POINT_RADIUS": 0.5 * spacing,
         "PARTS": [int(p["part"]) for p in run.parts],
@@ -474,6 +561,29 @@ def write_view_script(
     path = run.out_dir / f"view_{settings['PNG_PREFIX']}.py"
     path.write_text(text, encoding="utf-8")
     return path
+
+
+def _threshold_label(thr: tuple | None) -> str | None:
+    """How the caption of an empty frame names the threshold: ``coherent == 1``."""
+    if not thr:
+        return None
+    name, lower, upper = thr
+    if upper is None:
+        return f"{name} >= {lower:g}"
+    return f"{name} == {lower:g}" if lower == upper else f"{lower:g} <= {name} <= {upper:g}"
+
+
+def _nan_label(name: str, spec: ColorSpec) -> str | None:
+    """The label of the colour bar's grey swatch (NaN, or the -1 fill below the range).
+
+    Stage arrays are NaN / -1 on the particles the stage does not compute, which are the
+    boundary particles (and fluid particles a stage leaves out); input arrays have no NaN.
+    """
+    if spec.kind == "categorical":
+        return None  # its -1 category carries its own label
+    if name not in ARRAY_UNITS or name in _INPUT_ARRAYS:
+        return None  # an input array: no NaN, no fill
+    return "not fluid / not computed"
 
 
 def _output_stem(case: str, name: str, component: str | None, threshold: str | None) -> str:
@@ -590,3 +700,15 @@ def run_view_script(
     if not written:
         raise DsphPostError(f"pvbatch ran but wrote no PNG to {png_dir}")
     return written
+
+
+def plugin_file() -> Path:
+    """The ParaView reader plugin shipped in the package (``dsph-post paraview --plugin-path``).
+
+    Load it with Tools > Manage Plugins > Load New in the GUI, or ``LoadPlugin(path,
+    ns=globals())`` in pvpython / pvbatch (docs/paraview.md).
+    """
+    path = Path(__file__).with_name("paraview_plugin") / "DsphPostReader.py"
+    if not path.is_file():
+        raise InputError(path, "the ParaView plugin is missing from the installed package")
+    return path
