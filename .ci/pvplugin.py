@@ -1,13 +1,16 @@
 """Open a run with the dsph-post reader plugin in the real ParaView (run with pvbatch).
 
-    xvfb-run -a pvbatch .ci/pvplugin.py PLUGIN FILE [--json OUT] [--steps all|first-last]
+    xvfb-run -a pvbatch .ci/pvplugin.py FILE --plugin PLUGIN [--json OUT] [--steps all|first-last]
+    xvfb-run -a pvbatch .ci/pvplugin.py FILE --reader xdmf|pvd [--json OUT]
 
-Loads ``PLUGIN`` (``dsph-post paraview --plugin-path``) with ``LoadPlugin``, opens ``FILE``
+Loads ``PLUGIN`` (``dsph-post paraview --plugin-path``) with ``LoadPlugin`` and opens ``FILE``
 (a ``Part_XXXX.bi4``, a case XML or a dsph-post ``manifest.json``) with its reader
-``DualSPHysicsRunReader`` and writes what ParaView delivers as JSON: the time steps and, per
-step read, the data's time, class, point and vertex counts, and every point array's number
-of components, tuple count and sum (float64, NaN ignored), so a test compares them with
-``dp.read``. Runs under pvbatch's Python: paraview.simple, numpy, the standard library.
+``DualSPHysicsRunReader``; or opens an exported ``.xdmf`` (ParaView's XDMF 3 reader) or
+``.pvd`` of ``.vtu`` files (``dsph-post export``) with ParaView's own reader. Writes what
+ParaView delivers as JSON: the time steps and, per step read, the data's time, class, point
+and vertex counts, and every point array's number of components, tuple count and sum
+(float64, NaN ignored), so a test compares them with ``dp.read`` or the ``.vtp`` files. Runs
+under pvbatch's Python: paraview.simple, numpy, the standard library.
 """
 
 import argparse
@@ -22,23 +25,30 @@ if not hasattr(inspect, "getargspec"):
     inspect.getargspec = inspect.getfullargspec
 
 import numpy as np  # noqa: E402
-from paraview.simple import LoadPlugin  # noqa: E402
+from paraview.simple import LoadPlugin, PVDReader, Xdmf3ReaderS  # noqa: E402
 from vtkmodules.util.numpy_support import vtk_to_numpy  # noqa: E402
-from vtkmodules.vtkCommonDataModel import vtkDataObject  # noqa: E402
+from vtkmodules.vtkCommonDataModel import vtkCompositeDataSet, vtkDataObject  # noqa: E402
 
 
 def main():
+    """Open FILE, dump what ParaView delivers."""
     ap = argparse.ArgumentParser()
-    ap.add_argument("plugin")
     ap.add_argument("file")
+    ap.add_argument("--plugin", default=None)
+    ap.add_argument("--reader", default="plugin", choices=["plugin", "xdmf", "pvd"])
     ap.add_argument("--json", default=None)
     ap.add_argument("--steps", default="all", choices=["all", "first-last"])
     args = ap.parse_args()
-    ns = globals()
-    LoadPlugin(args.plugin, ns=ns)
-    if "DualSPHysicsRunReader" not in ns:
-        sys.exit(f"pvplugin: FAIL: {args.plugin} defines no DualSPHysicsRunReader")
-    reader = ns["DualSPHysicsRunReader"](FileName=args.file)
+    if args.reader == "xdmf":
+        reader = Xdmf3ReaderS(FileName=[args.file])
+    elif args.reader == "pvd":
+        reader = PVDReader(FileName=args.file)
+    else:
+        ns = globals()
+        LoadPlugin(args.plugin, ns=ns)
+        if "DualSPHysicsRunReader" not in ns:
+            sys.exit(f"pvplugin: FAIL: {args.plugin} defines no DualSPHysicsRunReader")
+        reader = ns["DualSPHysicsRunReader"](FileName=args.file)
     reader.UpdatePipelineInformation()
     times = [float(t) for t in (reader.TimestepValues or [])]
     if not times:
@@ -48,6 +58,16 @@ def main():
     for t in chosen:
         reader.UpdatePipeline(t)
         data = reader.GetClientSideObject().GetOutputDataObject(0)
+        if isinstance(data, vtkCompositeDataSet):  # the XDMF reader's grids: the one leaf
+            it = data.NewIterator()
+            it.InitTraversal()
+            leaves = []
+            while not it.IsDoneWithTraversal():
+                leaves.append(it.GetCurrentDataObject())
+                it.GoToNextItem()
+            if len(leaves) != 1:
+                sys.exit(f"pvplugin: FAIL: {args.file} at t={t}: {len(leaves)} blocks, not one")
+            data = leaves[0]
         pd = data.GetPointData()
         arrays = {}
         for i in range(pd.GetNumberOfArrays()):
@@ -65,7 +85,7 @@ def main():
                 "data_time": data.GetInformation().Get(vtkDataObject.DATA_TIME_STEP()),
                 "class": data.GetClassName(),
                 "points": data.GetNumberOfPoints(),
-                "verts": data.GetNumberOfVerts(),
+                "verts": data.GetNumberOfCells(),  # one vertex cell per particle
                 "points_sum": float(pts.sum()),
                 "arrays": arrays,
             }

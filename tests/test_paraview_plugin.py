@@ -31,7 +31,15 @@ INPUTS = ["Idp", "Vel", "Rhop", "Press", "Mass", "Type", "Mk"]
 
 def _pvplugin(command, target: Path, tmp_path: Path, steps: str = "all") -> dict:
     out = tmp_path / "plugin.json"
-    cmd = [*command, str(PVPLUGIN), str(pv.plugin_file()), str(target), "--json", str(out)]
+    cmd = [
+        *command,
+        str(PVPLUGIN),
+        str(target),
+        "--plugin",
+        str(pv.plugin_file()),
+        "--json",
+        str(out),
+    ]
     cmd += ["--steps", steps]
     proc = pv.run_pvbatch(cmd, timeout=600)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
@@ -163,7 +171,7 @@ def test_pvbatch_plugin_opens_an_output_folder_with_its_stage_arrays(tmp_path: P
 def test_pvbatch_plugin_reports_a_bad_file_in_the_output_window(tmp_path: Path, pvbatch):
     bad = tmp_path / "Part_0000.bi4"
     bad.write_bytes(b"not a part at all")
-    cmd = [*pvbatch, str(PVPLUGIN), str(pv.plugin_file()), str(bad)]
+    cmd = [*pvbatch, str(PVPLUGIN), str(bad), "--plugin", str(pv.plugin_file())]
     proc = pv.run_pvbatch(cmd, timeout=600)
     text = proc.stdout + proc.stderr
     assert proc.returncode != 0
