@@ -158,13 +158,22 @@ def _save_png(fig, png: Path) -> Path:
     return png
 
 
-def plot_tracks(out_dir: str | Path, png: str | Path | None = None) -> Path:
+def plot_tracks(
+    out_dir: str | Path,
+    png: str | Path | None = None,
+    plane: str = "xz",
+    slice_at: float | None = None,
+) -> Path:
     """How long particles stay discontinuous: ``OUT/tracks.csv`` and the last part's ``.vtp``.
 
     Three panels: the histogram of ``disc_parts`` (in how many parts a particle was
     discontinuous), of ``longest_disc_run`` (its longest run of consecutive discontinuous
     parts), and the particles of the folder's last part at their positions, coloured by
     ``disc_parts`` (the count up to that part; walls and bodies grey).
+
+    A 3D output is projected on ``plane`` (``"xz"``, ``"xy"``, ``"yz"``), or, with
+    ``slice_at``, only the particles within one particle spacing of that position along the
+    plane's normal are drawn (:func:`plane_view`).
 
     Returns
     -------
@@ -210,26 +219,33 @@ def plot_tracks(out_dir: str | Path, png: str | Path | None = None) -> Path:
     if done:
         last = max(done, key=lambda p: p["part"])
         points, arrays, _ = read_vtp(out_dir / last["vtp"])
-        col = 2 if points.shape[1] > 2 and np.ptp(points[:, 2]) > 0 else 1
+        if manifest.get("dim") != 3:
+            plane, slice_at = "xz", None
+        dp = (manifest.get("constants") or {}).get("dp")
+        spacing = float(dp) if isinstance(dp, int | float) and dp > 0 else _spacing(points)
+        u, w, keep, view = plane_view(points, plane, slice_at, spacing)
         fluid = arrays["Type"] == FLUID if "Type" in arrays else np.ones(points.shape[0], bool)
-        ax.scatter(points[~fluid, 0], points[~fluid, col], s=1, c="0.7")
+        ax.scatter(u[~fluid & keep], w[~fluid & keep], s=1, c="0.7")
         count = arrays.get("disc_parts", np.zeros(points.shape[0]))
-        order = np.argsort(count[fluid], kind="stable")  # the most persistent on top
+        shown = fluid & keep
+        order = np.argsort(count[shown], kind="stable")  # the most persistent on top
         sc = ax.scatter(
-            points[fluid, 0][order],
-            points[fluid, col][order],
+            u[shown][order],
+            w[shown][order],
             s=2,
-            c=count[fluid][order],
+            c=count[shown][order],
             cmap="viridis",
         )
         fig.colorbar(sc, ax=ax, label="disc_parts up to this part")
         ax.set_aspect("equal")
-        if fluid.any():  # the fluid, not the whole tank
-            lo, hi = points[fluid, col].min(), points[fluid, col].max()
+        if shown.any():  # the fluid, not the whole tank
+            lo, hi = w[shown].min(), w[shown].max()
             pad = 0.15 * max(hi - lo, 1e-9)
             ax.set_ylim(lo - pad, hi + pad)
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("z [m]" if col == 2 else "y [m]")
+        i, j, _ = PLANES[plane]
+        caption = f" ({view})" if manifest.get("dim") == 3 else ""
+        ax.set_xlabel(f"{_AXIS[i]} [m]{caption}")
+        ax.set_ylabel(f"{_AXIS[j]} [m]")
         ax.set_title(f"part {last['part']:04d}")
     else:
         ax.text(0.5, 0.5, "no .vtp in the folder", ha="center")
@@ -371,8 +387,58 @@ def _draw_control(ax, rows: dict[int, dict], members: list[int], colours: dict) 
 #: The arrays ``plot_coherent`` reads from a part's .vtp (``disc_count`` is optional).
 COHERENT_PLOT_ARRAYS = ("vorticity", "wavelet_coeff", "coherent")
 
+#: The planes a 3D output is drawn on: (horizontal axis, vertical axis, normal axis).
+PLANES = {"xz": (0, 2, 1), "xy": (0, 1, 2), "yz": (1, 2, 0)}
+COMPONENTS = ("magnitude", "x", "y", "z")
+_AXIS = "xyz"
 
-def plot_coherent(out_dir: str | Path, part: int, png: str | Path | None = None) -> Path:
+
+def plane_view(
+    points: np.ndarray, plane: str = "xz", slice_at: float | None = None, spacing: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Where a 3D output's particles go on a figure: a projection on ``plane``, or a slice.
+
+    Returns the horizontal and vertical coordinates, the mask of the particles drawn
+    (every particle for a projection; for a slice, those within one particle ``spacing``
+    of ``slice_at`` along the normal axis: a layer of about two particles) and a caption.
+    """
+    if plane not in PLANES:
+        raise SettingsError(f"plane {plane!r}: one of {', '.join(PLANES)}")
+    i, j, k = PLANES[plane]
+    u, w = points[:, i].astype(np.float64), points[:, j].astype(np.float64)
+    if slice_at is None:
+        return u, w, np.ones(points.shape[0], dtype=bool), f"{plane} projection"
+    normal = points[:, k].astype(np.float64)
+    keep = np.abs(normal - float(slice_at)) <= spacing
+    lo, hi = float(normal.min()), float(normal.max())
+    if not keep.any():
+        raise SettingsError(
+            f"slice {_AXIS[k]} = {slice_at:g} m holds no particle (the particles span "
+            f"{_AXIS[k]} {lo:.4g}..{hi:.4g} m)"
+        )
+    return u, w, keep, f"slice {_AXIS[k]} = {slice_at:g} +- {spacing:.3g} m"
+
+
+def _component(values: np.ndarray, component: str | None) -> np.ndarray:
+    """A vector array's magnitude (None, ``"magnitude"``) or one component; scalars as they are."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 1:
+        return values
+    if component in (None, "magnitude"):
+        return np.linalg.norm(values, axis=1)
+    if component not in COMPONENTS:
+        raise SettingsError(f"component {component!r}: one of {', '.join(COMPONENTS)}")
+    return values[:, _AXIS.index(component)]
+
+
+def plot_coherent(
+    out_dir: str | Path,
+    part: int,
+    png: str | Path | None = None,
+    component: str | None = None,
+    plane: str = "xz",
+    slice_at: float | None = None,
+) -> Path:
     """Draw one part's coherent vorticity like the paper's figs 4 and 5.
 
     Three panels of the fluid in the x-z plane (a 3D run is projected on it): the flow
@@ -392,6 +458,16 @@ def plot_coherent(out_dir: str | Path, part: int, png: str | Path | None = None)
         Part number.
     png : str or Path, optional
         Where to write; default ``OUT/plots/coherent_<part>.png``.
+    component : {None, "magnitude", "x", "y", "z"}
+        For a 3D output: the vorticity panel shows ``vorticity`` (the magnitude, None) or
+        that component of ``Vor`` (signed), the coefficient panel the magnitude of the
+        3-component ``wavelet_coeff`` or that component's absolute value. Which particles
+        are significant is decided on the magnitude, as the threshold does.
+    plane : {"xz", "xy", "yz"}
+        The plane a 3D output is drawn on (a 2D run is always x-z).
+    slice_at : float, optional
+        Draw only the particles within one particle spacing (``dp``) of this position (m)
+        along the plane's normal, instead of projecting all of them.
 
     Returns
     -------
@@ -435,23 +511,94 @@ def plot_coherent(out_dir: str | Path, part: int, png: str | Path | None = None)
         return float(value) if isinstance(value, int | float) else float("nan")
 
     low, high = stat("low_cut"), stat("high_cut")
+    three_d = manifest.get("dim") == 3
+    if not three_d:
+        plane, slice_at = "xz", None
+    dp = (manifest.get("constants") or {}).get("dp")
+    spacing = float(dp) if isinstance(dp, int | float) and dp > 0 else _spacing(points)
+    u, w, keep, view = plane_view(points, plane, slice_at, spacing)
     label = np.asarray(values["coherent"])
     fluid = np.asarray(values["Type"]) == FLUID if "Type" in values else label != -1
-    coeff = np.abs(np.asarray(values["wavelet_coeff"], dtype=np.float64))
-    vort = np.asarray(values["vorticity"], dtype=np.float64)
+    raw_coeff = np.asarray(values["wavelet_coeff"], dtype=np.float64)
+    coeff_mag = np.abs(_component(raw_coeff, None))
+    coeff = np.abs(_component(raw_coeff, component))
+    if component in ("x", "y", "z") and "Vor" in values and three_d:
+        vort = _component(values["Vor"], component)
+        vort_title = f"vorticity, {component} component of Vor [1/s]"
+    else:
+        vort = np.asarray(values["vorticity"], dtype=np.float64)
+        vort_title = "vorticity magnitude |omega| [1/s]" if three_d else "vorticity [1/s]"
+    if raw_coeff.ndim == 2 and component in ("x", "y", "z"):
+        coeff_name = f"|wavelet_coeff:{component}|"
+    else:
+        coeff_name = "|wavelet_coeff|"
     disc = np.asarray(values["disc_count"]) if "disc_count" in values else None
-    x, z = points[:, 0].astype(np.float64), points[:, 2].astype(np.float64)
     if not np.any(fluid):
         raise InputError(out_dir / entry["vtp"], "no fluid particles to draw")
+    if not np.any(fluid & keep):
+        raise SettingsError(f"{out_dir / entry['vtp']}: the {view} holds no fluid particle")
+    i, j, _ = PLANES[plane]
+    labels = {
+        "x": f"{_AXIS[i]} [m]",
+        "z": f"{_AXIS[j]} [m]",
+        "view": view if three_d else "",
+        "vort": vort_title,
+        "coeff": coeff_name,
+        "spacing": spacing,
+    }
+    k = keep
     return _draw_coherent(
-        out_dir, part, png, manifest, entry, x, z, fluid, vort, coeff, label, disc, low, high, stat
+        out_dir,
+        part,
+        png,
+        manifest,
+        entry,
+        u[k],
+        w[k],
+        fluid[k],
+        vort[k],
+        coeff[k],
+        label[k],
+        None if disc is None else disc[k],
+        low,
+        high,
+        stat,
+        labels,
+        coeff_mag[k],
     )
 
 
+def _spacing(points: np.ndarray) -> float:
+    """A particle spacing estimate when the manifest has no dp: the volume per particle."""
+    span = np.ptp(points, axis=0)
+    span = span[span > 0]
+    if not span.size:
+        return 1.0
+    return float(np.prod(span) / points.shape[0]) ** (1.0 / span.size)
+
+
 def _draw_coherent(
-    out_dir, part, png, manifest, entry, x, z, fluid, vort, coeff, label, disc, low, high, stat
+    out_dir,
+    part,
+    png,
+    manifest,
+    entry,
+    x,
+    z,
+    fluid,
+    vort,
+    coeff,
+    label,
+    disc,
+    low,
+    high,
+    stat,
+    labels=None,
+    coeff_mag=None,
 ) -> Path:
     """The figure of :func:`plot_coherent` (arrays already read and checked)."""
+    labels = labels or {}
+    coeff_mag = coeff if coeff_mag is None else coeff_mag
     import matplotlib
 
     matplotlib.use("Agg")
@@ -467,6 +614,7 @@ def _draw_coherent(
     )
     dp = (manifest.get("constants") or {}).get("dp")
     spacing = float(dp) if isinstance(dp, int | float) and dp > 0 else xr / np.sqrt(x.size)
+    spacing = labels.get("spacing", spacing)
     # marker area in points^2: a disc about one particle spacing wide on the page
     size = float(np.clip((0.85 * width * 72.0 * spacing / xr) ** 2, 0.05, 40.0))
     other = ~fluid
@@ -476,22 +624,26 @@ def _draw_coherent(
             ax.scatter(x[other], z[other], s=size, c="0.55", lw=0, rasterized=True)
         ax.set_title(title, fontsize=10)
         ax.set_aspect("equal")
-        ax.set_ylabel("z [m]")
+        ax.set_ylabel(labels.get("z", "z [m]"))
 
     ax = axes[0]
-    base(ax, "vorticity [1/s]")
+    base(ax, labels.get("vort", "vorticity [1/s]"))
     v = vort[fluid]
     finite = np.isfinite(v)
     vmax = float(np.percentile(np.abs(v[finite]), 99.5)) if finite.any() else 1.0
     vmax = vmax if vmax > 0 else 1.0
+    signed = bool(np.any(v[finite] < 0))  # a 3D magnitude is >= 0: sequential from 0
+    cmap, vmin = ("RdBu_r", -vmax) if signed else ("viridis", 0.0)
     sc = ax.scatter(
-        x[fluid], z[fluid], s=size, c=v, cmap="RdBu_r", vmin=-vmax, vmax=vmax, lw=0, rasterized=True
+        x[fluid], z[fluid], s=size, c=v, cmap=cmap, vmin=vmin, vmax=vmax, lw=0, rasterized=True
     )
     fig.colorbar(sc, ax=ax, shrink=0.9, label="1/s")
 
     ax = axes[1]
-    significant = fluid & np.isfinite(coeff) & (coeff > (low if np.isfinite(low) else np.inf))
+    cut = low if np.isfinite(low) else np.inf
+    significant = fluid & np.isfinite(coeff_mag) & (coeff_mag > cut) & np.isfinite(coeff)
     n_sig = int(np.count_nonzero(significant))
+    name = labels.get("coeff", "|wavelet_coeff|")
     base(ax, f"significant coefficients: |wavelet_coeff| > low cut {low:.3g} ({n_sig} particles)")
     rest = fluid & ~significant
     ax.scatter(x[rest], z[rest], s=size, c="0.88", lw=0, rasterized=True)
@@ -510,7 +662,7 @@ def _draw_coherent(
             lw=0,
             rasterized=True,
         )
-        cb = fig.colorbar(sc, ax=ax, shrink=0.9, label="|wavelet_coeff| [1/s] (cyan: high cut)")
+        cb = fig.colorbar(sc, ax=ax, shrink=0.9, label=f"{name} [1/s] (cyan: high cut)")
         if np.isfinite(high) and lo_c < high < hi_c:
             cb.ax.axhline(high, color="cyan", lw=2.0)
 
@@ -562,7 +714,8 @@ def _draw_coherent(
     ax.legend(
         loc="upper right", fontsize=7, markerscale=max(1.0, 3.0 / np.sqrt(size)), framealpha=0.85
     )
-    ax.set_xlabel("x [m]" + ("" if manifest.get("dim") == 2 else " (x-z projection)"))
+    view = labels.get("view", "" if manifest.get("dim") == 2 else "x-z projection")
+    ax.set_xlabel(labels.get("x", "x [m]") + (f" ({view})" if view else ""))
 
     iterations = stat("coherent_iterations")
     it = "?" if not np.isfinite(iterations) else f"{iterations:.0f}"
