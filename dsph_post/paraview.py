@@ -37,6 +37,7 @@ import numpy as np
 
 from . import __version__
 from .errors import DsphPostError, InputError, SettingsError
+from .frame import FLUID
 from .outputs import OutputFolder, open_output
 from .wavelets.fdr import STATUS_NAMES
 
@@ -130,13 +131,16 @@ def bar_title(name: str, component: str | None) -> str:
 #: At most this many values per part go into the series' pooled percentiles (a fixed-seed
 #: sample of a larger part), so the colour range costs the same whatever the part size.
 POOL_PER_PART = 200_000
-#: The pooled percentiles of the colour range: [LOW, HIGH] for a sequential map, |value|'s
-#: HIGH for a diverging one (spikes saturate instead of washing the field out).
+#: The pooled percentiles of the colour range: [LOW, HIGH] for a sequential map; for a
+#: diverging one, ABS of |value| (signed fields such as vorticity are heavy-tailed: on the
+#: v5.4 sloshing tank |vorticity| has median 0.73, 95th percentile 6.4, 99th 21.6 1/s over
+#: its 11 parts; +-21.6 left nearly every particle the map's pale middle).
 RANGE_PERCENTILES = (1.0, 99.0)
+ABS_PERCENTILE = 95.0
 
 
 def pooled_range(samples: list[np.ndarray]) -> tuple[float, float, float]:
-    """Robust range of a series: (LOW, HIGH percentile, HIGH percentile of |v|) over all parts.
+    """Robust range of a series: (LOW, HIGH percentile, ABS percentile of |v|) over all parts.
 
     The percentiles are taken over every part's values together (a per-part sample of at most
     :data:`POOL_PER_PART`), not per part: a few parts with spikes no longer set the range of
@@ -147,7 +151,7 @@ def pooled_range(samples: list[np.ndarray]) -> tuple[float, float, float]:
     if values.size == 0:
         return 0.0, 1.0, 1.0
     lo, hi = np.percentile(values, RANGE_PERCENTILES)
-    amax = float(np.percentile(np.abs(values), RANGE_PERCENTILES[1]))
+    amax = float(np.percentile(np.abs(values), ABS_PERCENTILE))
     return float(lo), float(hi), amax
 
 
@@ -280,6 +284,24 @@ def _bounds(run: RunOutput) -> list[float]:
     return [float(b) for b in out.GetBounds()]
 
 
+def _fluid_bounds(run: RunOutput) -> list[float] | None:
+    """Bounds of the fluid particles over every part (a 3D view frames them, not the tank)."""
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for part in run.parts:
+        out = _vtp_reader(run.vtp(part), ["Type"]).GetOutput()
+        kind = out.GetPointData().GetArray("Type")
+        if kind is None or out.GetNumberOfPoints() == 0:
+            continue
+        pts = vtk_to_numpy(out.GetPoints().GetData())[vtk_to_numpy(kind) == FLUID]
+        if len(pts):
+            lo, hi = np.minimum(lo, pts.min(axis=0)), np.maximum(hi, pts.max(axis=0))
+    if not np.all(np.isfinite(lo)):
+        return None
+    return [float(v) for pair in zip(lo, hi, strict=True) for v in pair]
+
+
 @dataclass(frozen=True)
 class ColorSpec:
     """How the script colours the particles.
@@ -318,7 +340,9 @@ def color_spec(
     particles are drawn grey). ``disc_status`` is categorical with its code labels; other
     integer arrays spanning at most :data:`MAX_DISCRETE_VALUES` values are discrete; arrays
     with values of both signs (or named like vorticity) get a diverging map symmetric about
-    zero; everything else a sequential map from the 0.5th to the 99.5th percentile.
+    zero to the 95th percentile of |value|; everything else a sequential map from the 1st to
+    the 99th percentile; the percentiles are over the values of every part together
+    (:func:`pooled_range`), so the range suits the whole series.
     ``coherent`` and ``coherent_high`` (1 coherent, 0 incoherent, -1 not classified) are
     categorical with those labels; ``vorticity`` of a 3D run is a magnitude, so sequential.
 
@@ -541,6 +565,7 @@ def write_view_script(
         "THRESHOLD_LABEL": _threshold_label(thr),
         "NAN_LABEL": _nan_label(name, spec),
         "FLUID_FIRST": run.dim == 3 and "Type" in arrays,
+        "FOCUS_BOUNDS": _fluid_bounds(run) if run.dim == 3 and "Type" in arrays else None,
         "DIM": run.dim,
         "POINT_RADIUS": 0.5 * spacing,
         "PARTS": [int(p["part"]) for p in run.parts],

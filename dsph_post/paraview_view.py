@@ -26,6 +26,10 @@ N_VALUES = None
 ANNOTATIONS = []
 BELOW_RANGE_GREY = False
 THRESHOLD = None
+THRESHOLD_LABEL = None
+NAN_LABEL = None
+FLUID_FIRST = False
+FOCUS_BOUNDS = None
 DIM = 2
 POINT_RADIUS = 0.005
 PARTS = []
@@ -109,16 +113,54 @@ def _threshold(name, invert):
     return out
 
 
-if THRESHOLD:
-    # The other particles stay visible, small and paler than the middle of any colour map
-    # (Cool to Warm is 0.87 grey at 0), as context (not drawn under the kept).
-    context = _particles(_threshold("others", True), POINT_RADIUS * 0.6)
+def _type_threshold(name, invert):
+    # Type 3 is fluid; the others are walls, moving boundaries and floating bodies.
+    out = Threshold(registrationName=name, Input=reader)
+    out.Scalars = ["POINTS", "Type"]
+    out.ThresholdMethod = "Between"
+    out.LowerThreshold = out.UpperThreshold = 3
+    out.Invert = 1 if invert else 0
+    return out
+
+
+def _context(source, radius):
+    # Particles shown for context only: small, pale, uncoloured; in 3D nearly transparent,
+    # so the walls in front of the fluid do not hide it.
+    context = _particles(source, radius)
     context.ColorArrayName = ["POINTS", ""]
     context.AmbientColor = context.DiffuseColor = [0.93, 0.93, 0.93]
+    if DIM == 3:
+        context.AmbientColor = context.DiffuseColor = [0.55, 0.55, 0.55]
+        context.Opacity = 0.08
+    return context
+
+
+if THRESHOLD:
+    # The other particles stay visible, small and paler than the middle of any colour map
+    # (Cool to Warm is 0.87 grey at 0), as context (not drawn under the kept); the kept
+    # particles get a dark edge, so a kept one of value near 0 never looks like the others.
+    context = _context(_threshold("others", True), POINT_RADIUS * 0.6)
     shown = _threshold(f"{THRESHOLD[0]} kept", False)
+elif FLUID_FIRST:
+    # 3D: the fluid coloured, the boundary particles as a faint context around it
+    context = _context(_type_threshold("boundary", True), POINT_RADIUS * 0.6)
+    shown = _type_threshold("fluid", False)
 else:
     shown = reader
 display = _particles(shown, POINT_RADIUS)
+if THRESHOLD:
+    display.ShaderPreset = "Black-edged circle"
+    # A caption on a frame where the threshold keeps nothing (instead of a silent blank).
+    empty = PythonAnnotation(registrationName="empty frame", Input=shown)
+    empty.ArrayAssociation = "Point Data"
+    empty.Expression = (
+        f"'no particle with {THRESHOLD_LABEL} in this part' "
+        "if input.GetNumberOfPoints() == 0 else ''"
+    )
+    empty_display = Show(empty, view)
+    empty_display.Color = [0.75, 0.1, 0.1]
+    empty_display.FontSize = 20
+    empty_display.WindowLocation = "Upper Center"
 if COMPONENT is None:
     ColorBy(display, ("POINTS", ARRAY))
 else:
@@ -143,6 +185,10 @@ display.SetScalarBarVisibility(view, True)
 bar = GetScalarBar(lut, view)
 bar.Title = TITLE
 bar.ComponentTitle = ""
+if NAN_LABEL:
+    # the grey swatch labelled: NaN and the -1 fill below the range are the same grey
+    bar.DrawNanAnnotation = 1
+    bar.NanAnnotation = NAN_LABEL
 bar.TitleColor = bar.LabelColor = [0.1, 0.1, 0.1]
 bar.TitleFontSize = 18
 bar.LabelFontSize = 16
@@ -195,6 +241,8 @@ if DIM == 2:
     shift = 0.075 * 2.0 * scale * aspect
     view.CameraFocalPoint = [center[0] + shift, center[1], center[2]]
     view.CameraPosition = [center[0] + shift, center[1] - 5.0 * size, center[2]]
+elif FOCUS_BOUNDS:
+    view.ResetCamera(*FOCUS_BOUNDS)  # frame the fluid of every part, not the whole tank
 else:
     view.ResetCamera(False)
 Render(view)
