@@ -22,6 +22,7 @@ install_paraview() {
   command -v pvbatch >/dev/null 2>&1 || need+=(paraview)
   [ -d /usr/lib/python3/dist-packages/paraview ] || need+=(python3-paraview)
   command -v xvfb-run >/dev/null 2>&1 || need+=(xvfb)
+  command -v xwd >/dev/null 2>&1 || need+=(x11-apps)  # the GUI screenshot (xwd)
   if [ "${#need[@]}" -eq 0 ]; then
     echo "ParaView already installed: $(pvbatch --version 2>/dev/null | tail -n 1)"
     return
@@ -32,7 +33,7 @@ install_paraview() {
   echo "installing ${need[*]} (apt, no recommends)..."
   "${sudo[@]}" env DEBIAN_FRONTEND=noninteractive apt-get update -qq
   "${sudo[@]}" env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-    --no-install-recommends paraview python3-paraview xvfb >/dev/null
+    --no-install-recommends paraview python3-paraview xvfb x11-apps >/dev/null
   echo "installed in $((SECONDS - start)) s: $(pvbatch --version 2>/dev/null | tail -n 1)"
 }
 
@@ -101,3 +102,42 @@ echo "dsph-post run $REAL -o $REAL_OUT --parts 4-5"
 pvbatch_retry .ci/pvcheck.py "$REAL_OUT" --png "$REAL_OUT/pvcheck_disc_count.png"
 "$DSPH_POST" paraview "$REAL_OUT" --array vorticity --threshold coherent --png "$REAL_OUT/png"
 echo "real-run check took $((SECONDS - start)) s"
+
+# The reader plugin (dsph_post/paraview_plugin) on the v5.4 runs (bi4): the 2D sloshing tank
+# through its case XML, the 3D dam break through a part, and an output folder through its
+# manifest; then `dsph-post export` read back by ParaView's XDMF and PVD readers. The values
+# are compared with dp.read (and the .vtp files) by the tests named below.
+start=$SECONDS
+PLUGIN="$("$DSPH_POST" paraview --plugin-path)"
+TANK="$DATA/v5.4-CaseSloshingMotion_dp0.004_out"
+DAM="$DATA/v5.4-CaseDambreak3D_dp0.02_out"
+pvbatch_retry .ci/pvplugin.py "$TANK/CaseSloshingMotion.xml" --plugin "$PLUGIN"
+pvbatch_retry .ci/pvplugin.py "$DAM/data/Part_0010.bi4" --plugin "$PLUGIN"
+pvbatch_retry .ci/pvplugin.py "$REAL_OUT/manifest.json" --plugin "$PLUGIN"
+"$DSPH_POST" export "$REAL_OUT" --format xdmf
+pvbatch_retry .ci/pvplugin.py "$REAL_OUT/export/CaseOpenFtMove.xdmf" --reader xdmf
+"$DSPH_POST" export "$REAL_OUT" --format vtu
+pvbatch_retry .ci/pvplugin.py "$REAL_OUT/export/CaseOpenFtMove.pvd" --reader pvd
+PYTHON="$(dirname "$DSPH_POST")/python"
+if [ -x "$PYTHON" ]; then
+  "$PYTHON" -m pytest -q -p no:cacheprovider tests/test_paraview_plugin.py tests/test_export.py
+fi
+echo "plugin and export check took $((SECONDS - start)) s"
+
+# The GUI with the plugin loaded, under Xvfb: the dam break's last part coloured by Press
+# (.ci/pvgui.py), a screenshot of the screen (xwd), kept as PVCHECK_GUI_PNG.
+GUI_PNG="${PVCHECK_GUI_PNG:-$OUT/paraview_plugin_gui.png}"
+READY="$OUT/pvgui.ready"
+rm -f "$READY"
+xvfb-run -a -s "-screen 0 1600x1000x24" bash -c '
+  HOME="$1" DSPH_PLUGIN="$2" DSPH_OPEN="$3" DSPH_READY="$4" paraview --script=.ci/pvgui.py \
+    >"$1/pvgui.log" 2>&1 &
+  pid=$!
+  for _ in $(seq 1 240); do [ -s "$4" ] && break; sleep 0.5; done
+  sleep 3
+  xwd -root -silent -display "$DISPLAY" -out "$1/gui.xwd"
+  kill "$pid"
+  [ -s "$4" ] || { echo "paraview_check: FAIL: the GUI did not show the plugin'"'"'s reader" >&2; exit 1; }
+' _ "$OUT" "$PLUGIN" "$DAM/CaseDambreak.xml" "$READY"
+pvpython .ci/xwd2png.py "$OUT/gui.xwd" "$GUI_PNG"
+echo "GUI screenshot with the plugin: $GUI_PNG"
