@@ -864,7 +864,9 @@ def _run_locked(run, out_dir, settings, stages, entries, force, on_part, on_star
         on_start(len(entries))
 
     record_lines: dict[int, tuple] = {}  # manifest_text's cache, from one save to the next
-    last_save = [0.0, 0.0]  # when the last save ended, and how long it took
+    # when the last save ended, and how long it took: none yet, so the first is due at
+    # once (perf_counter counts from an arbitrary point: the machine's boot, on Linux)
+    last_save = [-math.inf, 0.0]
 
     def save_manifest(when_due: bool = False) -> None:
         """Save the manifest; ``when_due``: only if the pace allows it now.

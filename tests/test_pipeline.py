@@ -374,6 +374,34 @@ def test_manifest_saves_keep_pace_with_their_cost(small_run: Path, tmp_path: Pat
     assert [p["part"] for p in manifest["parts"]] == [0, 1, 2, 3]
 
 
+def test_the_first_manifest_save_is_due_on_a_clock_near_zero(
+    small_run: Path, tmp_path: Path, monkeypatch
+):
+    """perf_counter counts from the machine's boot on Linux: on a machine up for less than
+    the minimum interval the first part's save is still made (it was skipped: the last-save
+    clock started at 0)."""
+    import time
+    import types
+
+    from dsph_post import pipeline
+
+    saves: list[int] = []
+    real = pipeline.write_text_atomic
+
+    def write(path, text):
+        if Path(path).name == "manifest.json":
+            saves.append(len(json.loads(text)["parts"]))
+        real(path, text)
+
+    zero = time.perf_counter() - 0.001  # a clock that reads about 1 ms now
+    clock = types.SimpleNamespace(perf_counter=lambda: time.perf_counter() - zero)
+    monkeypatch.setattr(pipeline, "time", clock)
+    monkeypatch.setattr(pipeline, "write_text_atomic", write)
+    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 1000.0)
+    run_pipeline(small_run, tmp_path / "out")
+    assert saves == [1, 4, 4]
+
+
 def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
     part = small_run / "data" / "Part_0001.bi4"
     part.write_bytes(part.read_bytes()[:5000])
