@@ -1,42 +1,34 @@
-"""A long run's manifest saves: each save encodes only what is new (``manifest_text``).
+"""A long run's manifest: the one save of a batch's end, at 100, 1,000 and 2,000 parts.
 
-A batch saves ``manifest.json`` after its parts (``pipeline.MANIFEST_PACE`` and
-``MANIFEST_MIN_INTERVAL`` space the saves), one JSON line a part's record. Here a real
+A batch writes ``manifest.json`` when it starts and when it ends (each part's record goes
+to a file of its own when the part is done: ``dsph_post.batch.records``). Here a real
 record (a part of the sloshing scene at dp 0.02, every stage, from a batch in a temporary
-folder) is copied into manifests of 100, 1,000 and 2,000 parts, and one save after a new
-part is timed (``manifest_text`` with the batch's cache from the save before, then
-``write_text_atomic``) against the same save encoding every record (no cache), medians of
-``REPEATS``.
+folder) is copied into manifests of 100, 1,000 and 2,000 parts, and a save is timed
+(``save_manifest``), with one part's record file for comparison; medians of ``REPEATS``.
 """
 
 from __future__ import annotations
 
-import copy
 import json
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
-from dsph_post.io.atomic import write_text_atomic
-from dsph_post.pipeline import manifest_text, run_pipeline
+from dsph_post.batch import PartRecord, run_pipeline
+from dsph_post.batch.records import RecordLog, save_manifest
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_sloshing
 
 REPEATS = 5
 
 
-def _save_seconds(manifest: dict, records: list, cache: dict | None, path: Path) -> float:
+def _median_seconds(fn) -> float:
     times = []
     for _ in range(REPEATS):
-        manifest["parts"] = records[:-1]
-        if cache is not None:
-            manifest_text(manifest, cache)  # the save before this part
-        manifest["parts"] = records
         start = time.perf_counter()
-        write_text_atomic(path, manifest_text(manifest, cache))
+        fn()
         times.append(time.perf_counter() - start)
-        records[-1] = copy.deepcopy(records[-1])  # the new part: a record not seen before
     return statistics.median(times)
 
 
@@ -46,16 +38,17 @@ def main() -> None:
         run = write_run(scene_sloshing(dp=0.02, parts=2, seed=0), tmp / "run", formats=("bi4",))
         run_pipeline(run, tmp / "out")
         manifest = json.loads((tmp / "out" / "manifest.json").read_text())
-        record = manifest["parts"][0]
-        print(f"a record: {len(json.dumps(record))} bytes of JSON")
+        record = PartRecord.from_dict(manifest["parts"][0])
+        print(f"a record: {len(json.dumps(manifest['parts'][0]))} bytes of JSON")
+        log = RecordLog(tmp / "saves")
+        one = _median_seconds(lambda: log.write(record))
+        print(f"one part's record file: {one * 1e3:6.2f} ms")
         for n in (100, 1000, 2000):
-            records = [dict(copy.deepcopy(record), part=k) for k in range(n)]
-            cached = _save_seconds(manifest, records, {}, tmp / "manifest.json")
-            whole = _save_seconds(manifest, records, None, tmp / "manifest.json")
-            print(
-                f"{n:5d} parts: a save {cached * 1e3:6.1f} ms, encoding every record "
-                f"{whole * 1e3:6.1f} ms ({whole / cached:.1f} x)"
-            )
+            manifest["parts"] = [
+                PartRecord.from_dict(dict(manifest["parts"][0], part=k)) for k in range(n)
+            ]
+            save = _median_seconds(lambda m=manifest: save_manifest(tmp, m))
+            print(f"{n:5d} parts: the manifest's save {save * 1e3:6.1f} ms")
 
 
 if __name__ == "__main__":

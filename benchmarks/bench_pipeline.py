@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from dsph_post import pipeline
+from dsph_post.batch import part as batch_part
+from dsph_post.batch import run_pipeline
 from dsph_post.io.discover import discover
-from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.synth.rundir import write_run
@@ -126,13 +126,13 @@ def stages_against_bare() -> None:
 #: (``file:function``) whose cumulative times are summed.
 OUTPUT_STEPS = {
     "read (part + next part's positions)": ("discover.py:load", "timeline.py:positions"),
-    "part outputs (_write_part_outputs)": ("pipeline.py:_write_part_outputs",),
-    "  of which the .vtp (write_vtp)": ("pipeline.py:_write_part_outputs/vtp.py:write_vtp",),
+    "part outputs (_write_part_outputs)": ("part.py:_write_part_outputs",),
+    "  of which the .vtp (write_vtp)": ("part.py:_write_part_outputs/vtp.py:write_vtp",),
     "  of which the track sidecar": ("tracks.py:write_sidecar",),
     "tracks (tracks.csv + .vtp arrays)": ("tracks.py:rebuild_tracks",),
-    "series + summary.csv": ("pipeline.py:_write_series",),
-    "manifest saves": ("pipeline.py:save_manifest",),
-    "input hashes": ("pipeline.py:file_digest",),
+    "series + summary.csv": ("folder.py:write_series",),
+    "manifest saves and part records": ("records.py:save_manifest", "records.py:write"),
+    "input hashes": ("part.py:file_digest",),
     "discover the run": ("discover.py:discover",),
 }
 
@@ -210,10 +210,10 @@ def pipeline_overhead(repeats: int = 5) -> None:
             f"(aim <= 50%); of which reading {100 * read / work:.0f}%"
         )
 
-        # each part's files are written on a second thread (pipeline._run_serial), which
+        # each part's files are written on a second thread (executors.run_serial), which
         # a profiler enabled in this thread does not see: it gets its own
         prof, writer = cProfile.Profile(), cProfile.Profile()
-        write_part = pipeline.write_part
+        write_part = batch_part.write_part
 
         def profiled(*args):
             writer.enable()
@@ -222,15 +222,15 @@ def pipeline_overhead(repeats: int = 5) -> None:
             finally:
                 writer.disable()
 
-        pipeline.write_part = profiled
+        batch_part.write_part = profiled
         prof.enable()
         try:
             whole(repeats)
         finally:
             prof.disable()
-            pipeline.write_part = write_part
+            batch_part.write_part = write_part
         stats = pstats.Stats(prof)
-        total = _cumulative(stats, "pipeline.py:run_pipeline")
+        total = _cumulative(stats, "run.py:run_pipeline")
         in_stages = _cumulative(stats, "__init__.py:run_stages")
         stats.add(writer)
         print(f"one profiled run: {total:.2f} s, stages {in_stages:.2f} s (profiling inflates)")

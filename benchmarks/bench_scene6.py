@@ -30,8 +30,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from benchmarks.timing import median_time
+from dsph_post.batch import process_part
 from dsph_post.io.discover import discover
-from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.sph.neighbours import reference_neighbours
 from dsph_post.sph.operators import (

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dsph_post.pipeline import run_pipeline
+from dsph_post.batch import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.stages import PartContext, plan, run_stages
 from dsph_post.synth.rundir import write_run

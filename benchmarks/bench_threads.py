@@ -34,7 +34,8 @@ import numpy as np
 
 from benchmarks.bench_coherent import _data_dir
 from benchmarks.timing import REPEATS, median_time
-from dsph_post import pipeline
+from dsph_post.batch import executors, run_pipeline
+from dsph_post.batch import part as batch_part
 from dsph_post.settings import Settings
 from dsph_post.sph import _compiled
 from dsph_post.sph.neighbours import find_neighbours
@@ -94,12 +95,12 @@ def kernels(quick: bool, numba, rows: list[dict]) -> None:
 
 def _always(*args):
     """write_part on the writer thread without WRITER_BUSY (the rule before it)."""
-    return pipeline.write_part(*args)
+    return batch_part.write_part(*args)
 
 
 def batches(quick: bool, numba, rows: list[dict], tmp: Path) -> None:
     threads = numba.config.NUMBA_NUM_THREADS
-    shipped = pipeline._write_beside
+    shipped = executors.write_beside
     runs = []
     for dp, parts in ((0.004, 12 if quick else 40), (0.001, 4 if quick else 8)):
         scene = scene_sloshing(dp=dp, parts=parts, seed=0)
@@ -120,21 +121,21 @@ def batches(quick: bool, numba, rows: list[dict], tmp: Path) -> None:
     }
     for label, run, settings in runs:
         times: dict[str, list[float]] = {v: [] for v in variants}
-        pipeline.run_pipeline(run, tmp / "warm", settings, force=True)  # kernels loaded
+        run_pipeline(run, tmp / "warm", settings, force=True)  # kernels loaded
         for repeat in range(3):
             order = list(variants)
             order = order[repeat % len(order) :] + order[: repeat % len(order)]
             for name in order:
                 write, n = variants[name]
-                pipeline._write_beside = write
+                executors.write_beside = write
                 numba.set_num_threads(n)
                 try:
                     os.sync()
                     start = time.perf_counter()
-                    pipeline.run_pipeline(run, tmp / "out", settings, force=True)
+                    run_pipeline(run, tmp / "out", settings, force=True)
                     times[name].append(time.perf_counter() - start)
                 finally:
-                    pipeline._write_beside = shipped
+                    executors.write_beside = shipped
                     numba.set_num_threads(threads)
         base = statistics.median(times["writer-aware (shipped)"])
         for name, ts in times.items():

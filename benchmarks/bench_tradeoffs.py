@@ -212,7 +212,7 @@ def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> 
     "seconds_<stage>": the stage's median}}``.
     """
     from dsph_post.api import open_run
-    from dsph_post.pipeline import process_part
+    from dsph_post.batch import process_part
 
     run = open_run(run_path)
     entry, frame = run.entry(part), run.frame(part).frame
@@ -309,7 +309,7 @@ def compare_on_real_run(run_path: Path, variants=VARIANTS, parts=None, repeats: 
     uncaptured).
     """
     from dsph_post.api import open_run
-    from dsph_post.pipeline import process_part
+    from dsph_post.batch import process_part
 
     run = open_run(run_path, source="bi4")
     stages = plan(None)

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import pywt
 
+from dsph_post.batch import process_part
 from dsph_post.frame import FLUID
 from dsph_post.io.discover import discover
-from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.stages import plan
 from dsph_post.stages.discontinuities import BANDS, near_boundary, region_band_stats

@@ -35,8 +35,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from dsph_post.batch import run_pipeline
 from dsph_post.io.vtp import read_vtp
-from dsph_post.pipeline import MANIFEST, run_pipeline
+from dsph_post.outputs import MANIFEST
 from dsph_post.settings import Settings
 from dsph_post.tracks import rebuild_tracks
 
@@ -69,10 +70,14 @@ def pooled(out: Path) -> pd.DataFrame:
 def tracks_cost(out: Path) -> tuple[float, int]:
     """Seconds of a tracks pass that rewrites every .vtp, and the number of parts."""
     manifest = json.loads((out / MANIFEST).read_text())
-    records = {p["part"]: {**p, "track_digest": None} for p in manifest["parts"]}
+    parts = {
+        p["part"]: (p["outputs"]["track"], p.get("vtp"), None)  # no digest: all rewritten
+        for p in manifest["parts"]
+        if p.get("status") == "done" and "track" in p.get("outputs", {})
+    }
     start = time.perf_counter()
-    rebuild_tracks(out, records, manifest["settings"]["output"]["compressor"])
-    return time.perf_counter() - start, len(records)
+    rebuild_tracks(out, parts, manifest["settings"]["output"]["compressor"])
+    return time.perf_counter() - start, len(parts)
 
 
 def main(argv: list[str] | None = None) -> None:

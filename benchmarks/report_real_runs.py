@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from dsph_post.pipeline import run_pipeline
+from dsph_post.batch import run_pipeline
 from dsph_post.settings import Settings
 
 VARIANTS = {

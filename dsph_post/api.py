@@ -33,8 +33,8 @@ from .settings import BATCH_SECTIONS, Settings, load_settings
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
+    from .batch import RunResult
     from .outputs import OutputFolder
-    from .pipeline import RunResult
 
 __all__ = ["Analysis", "Part", "Run", "analyse", "open_output", "open_run", "read", "run"]
 
@@ -561,7 +561,7 @@ def analyse(
     positions (reading that part once more) exactly as the batch; a lone part file has none
     and ``movement`` is left uncomputed with a note in :attr:`Analysis.notes`.
     """
-    from .pipeline import _summary_row, process_part
+    from .batch import process_part, summary_row
     from .stages import plan
 
     if isinstance(target, Run):
@@ -587,7 +587,7 @@ def analyse(
         results=dict(ctx.results),
         seconds=dict(ctx.seconds),
         notes=list(ctx.frame.notes),
-        row=_summary_row(ctx, target.entry),
+        row=summary_row(ctx, target.entry),
     )
 
 
@@ -627,7 +627,7 @@ def run(
         Its ``out_dir``, the outcome of each part and the warnings;
         ``dp.open_output(result.out_dir)`` opens what it wrote.
     """
-    from .pipeline import run_pipeline
+    from .batch import run_pipeline
 
     chosen = _settings(settings, sections, batch=True)
     return run_pipeline(path, out, chosen, parts=parts, requests=_requests(stages), force=force)

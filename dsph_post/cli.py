@@ -183,7 +183,7 @@ def run(
 
     from tqdm import tqdm
 
-    from .pipeline import BatchInterrupted, Terminated, run_pipeline
+    from .batch import BatchInterrupted, Terminated, run_pipeline
     from .settings import load_settings
 
     settings = load_settings(settings_file)
@@ -276,9 +276,11 @@ def _closing_memory(peaks: dict[str, float]) -> str:
 def _closing_medians(rows: list[dict]) -> str:
     """The per-part medians the closing line reports, for the stages that ran.
 
+    Which statistics, and how each reads: the stages' declarations (``Stage.closing``).
     The movement change is a median per dt (parts of different dt are never pooled:
     delta grows with dt^2, the movement with dt), with its ratio to the control's.
     """
+    from .stages import closing_stats
 
     def median(key: str, of: list[dict]) -> float:
         values = [r[key] for r in of if isinstance(r.get(key), int | float)]
@@ -286,10 +288,7 @@ def _closing_medians(rows: list[dict]) -> str:
         return float(statistics.median(values)) if values else math.nan
 
     parts = []
-    for key, text in (
-        ("pct_disc", "{:.1f}% of fluid particles flagged"),
-        ("pct_coherent", "{:.1f}% coherent"),
-    ):
+    for key, text in closing_stats():
         value = median(key, rows)
         if math.isfinite(value):
             parts.append(text.format(value))

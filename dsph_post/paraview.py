@@ -38,24 +38,10 @@ import numpy as np
 from . import __version__
 from .errors import DsphPostError, InputError, SettingsError
 from .outputs import OutputFolder, open_output
-from .wavelets.fdr import STATUS_NAMES
+from .stages import labels as stage_labels
 
-#: Codes of the ``disc_status`` array and their labels (shown on the colour bar): the
-#: detector's own (dsph_post/wavelets/fdr.py), and the ``-1`` fill of non-fluid particles.
-DISC_STATUS_LABELS = {-1: "not fluid", **STATUS_NAMES}
-_DISC_STATUS_RGB = {
-    -1: (0.6, 0.6, 0.6),
-    0: (0.30, 0.69, 0.29),
-    1: (1.0, 0.50, 0.0),
-    2: (0.60, 0.31, 0.64),
-    3: (0.89, 0.10, 0.11),
-}
-#: Codes of the ``coherent`` and ``coherent_high`` arrays (stage ``coherent``) and their labels.
-COHERENT_LABELS = {
-    "coherent": {-1: "not classified", 0: "incoherent", 1: "coherent"},
-    "coherent_high": {-1: "not classified", 0: "below high cut", 1: "above high cut"},
-}
-_COHERENT_RGB = {-1: (0.6, 0.6, 0.6), 0: (0.62, 0.76, 0.87), 1: (0.89, 0.10, 0.11)}
+# The coded arrays' categories (``disc_status``, ``coherent``, ...) are their stages'
+# (``Stage.labels``): :func:`color_spec` shows those labels and colours.
 #: Arrays that hold a magnitude (never negative) in a 3D run though named like vorticity.
 _MAGNITUDE_3D = ("vorticity",)
 #: Integer arrays with at most this many distinct values in their range get a discrete map.
@@ -257,11 +243,12 @@ def color_spec(
     ncomp, dtype = arrays[name]
     is_int = np.issubdtype(np.dtype(dtype), np.integer) and (ncomp == 1 or component is not None)
     is_stage = name in run.all_stage_arrays()
+    coded = stage_labels().get(name) if is_int else None
     lo, hi, plo, phi, amax = math.inf, -math.inf, math.inf, -math.inf, 0.0
     for part in run.parts:
         v = _values(run, part, name, component)
         v = v[np.isfinite(v)]
-        if is_int and is_stage and name != "disc_status":
+        if is_int and is_stage and coded is None:
             v = v[v != INT_FILL]
         if v.size == 0:
             continue
@@ -272,12 +259,11 @@ def color_spec(
             amax = max(amax, float(np.percentile(np.abs(v), 99.5)))
     if not math.isfinite(lo):  # no valid value anywhere: any range will do
         lo, hi, plo, phi, amax = 0.0, 1.0, 0.0, 1.0, 1.0
-    if name == "disc_status":
-        labels = tuple((float(k), v, _DISC_STATUS_RGB[k]) for k, v in DISC_STATUS_LABELS.items())
-        spec = ColorSpec("categorical", _CATEGORICAL, -1.0, 3.0, None, labels)
-    elif name in COHERENT_LABELS and is_int:
-        labels = tuple((float(k), v, _COHERENT_RGB[k]) for k, v in COHERENT_LABELS[name].items())
-        spec = ColorSpec("categorical", _CATEGORICAL, -1.0, 1.0, None, labels)
+    if coded:
+        labels = tuple((float(k), text, rgb) for k, (text, rgb) in coded.items())
+        spec = ColorSpec(
+            "categorical", _CATEGORICAL, float(min(coded)), float(max(coded)), None, labels
+        )
     elif is_int and hi - lo + 1 <= MAX_DISCRETE_VALUES:
         n = int(hi - lo) + 1
         spec = ColorSpec("discrete", _DISCRETE, lo - 0.5, hi + 0.5, n, (), is_stage)

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pywt
 
+from .batch import process_part
 from .errors import InputError, SettingsError
 from .frame import FLUID
 from .io.atomic import atomic_path
 from .io.discover import discover, in_parts, parse_parts
 from .outputs import open_output
-from .pipeline import process_part
 from .stages import plan
 from .wavelets.fdr import STATUS_NAMES, WAVELET, inside_range, support_start
 

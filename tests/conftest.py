@@ -52,3 +52,24 @@ def allvars(dsph_data: Path) -> Path:
 def run3d(dsph_data: Path) -> Path:
     """The 3D case (floating bodies, no fluid)."""
     return dsph_data / "v5.0-CasePendulum_out-3d"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def warm_kernels(tmp_path_factory) -> None:
+    """Load the compiled kernels once, before the first test (a session's set-up).
+
+    numba compiles a kernel on its first call (minutes in a fresh checkout), then loads it
+    from its cache (seconds): run here, over every stage of a small synthetic part, that
+    cost is this fixture's, not the first test's that happens to call the kernel (so
+    ``--durations`` and the ``slow`` marks measure the tests themselves).
+    """
+    from dsph_post.batch import process_part
+    from dsph_post.io.discover import discover
+    from dsph_post.settings import Settings
+    from dsph_post.stages import plan
+    from dsph_post.synth.rundir import write_run
+    from dsph_post.synth.scenes import SCENES
+
+    scene = SCENES["sloshing"](dp=0.02, parts=2)
+    run = discover(write_run(scene, tmp_path_factory.mktemp("warm") / "run", formats=("bi4",)))
+    process_part(run, run.parts[0], Settings(), plan(None))

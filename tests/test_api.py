@@ -19,9 +19,9 @@ import pytest
 from click.testing import CliRunner
 
 import dsph_post as dp
+from dsph_post.batch.records import json_safe as _json_safe
 from dsph_post.cli import main
 from dsph_post.io import bi4
-from dsph_post.pipeline import _json_safe
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "sample_data" / "CaseSloshing_out"

@@ -16,9 +16,9 @@ import pytest
 import pywt
 from test_detector import FIELDS, csr
 
+from dsph_post.batch import process_part
 from dsph_post.errors import SettingsError
 from dsph_post.io.discover import discover
-from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.stages import plan
 from dsph_post.wavelets import _numba_fdr, fdr

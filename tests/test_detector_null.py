@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import pywt
 
+from dsph_post.batch import process_part
 from dsph_post.errors import SettingsError
 from dsph_post.frame import FLUID
 from dsph_post.io.discover import discover
-from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.sph.neighbours import Neighbours
 from dsph_post.stages import plan

@@ -18,9 +18,9 @@ from click.testing import CliRunner
 from test_pipeline import assert_same_outputs
 from test_pipeline import small_run as small_run  # the fixture: 4 parts of the real 2D run
 
+from dsph_post.batch import DISTRIBUTED_MISSING, run_pipeline
 from dsph_post.cli import main
 from dsph_post.errors import SettingsError
-from dsph_post.pipeline import DISTRIBUTED_MISSING, run_pipeline
 from dsph_post.settings import Settings
 
 try:  # the optional extra `distributed`, which `make venv` installs
@@ -106,10 +106,10 @@ def test_local_cluster_workers_run_numba_on_one_thread():
     """--scheduler local: like a --jobs worker, each runs its kernels on one thread."""
     import numba
 
-    from dsph_post.pipeline import _part_executor
+    from dsph_post.batch.executors import part_executor
 
     environ = dict(os.environ)
-    with _part_executor("local", 2) as (executor, task, _):
+    with part_executor("local", 2) as (executor, task, _):
         threads = [executor.submit(task, numba.get_num_threads) for _ in range(4)]
         assert [f.result() for f in threads] == [1, 1, 1, 1]
     assert dict(os.environ) == environ

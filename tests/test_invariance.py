@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dsph_post.batch import run_pipeline
 from dsph_post.frame import CaseConstants, Frame
 from dsph_post.io import read_frame
 from dsph_post.io.partvtk import write_partvtk
-from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.sph.neighbours import float32_roundoff, pairs_near_support
 from dsph_post.stages import PartContext, plan, run_stages

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from dsph_post.batch import process_part
 from dsph_post.cli import main
 from dsph_post.errors import InputError
 from dsph_post.io import bi4, casexml, jbinary
 from dsph_post.io.discover import discover
 from dsph_post.io.vtp import read_vtp
-from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.stages import plan
 

@@ -106,7 +106,7 @@ def test_real_2d_part_bit_identical(allvars):
 
 def test_a_signal_inside_compiled_code_stays_a_signal():
     """numba wraps a KeyboardInterrupt raised in its call-backs in SystemError."""
-    from dsph_post.pipeline import Terminated
+    from dsph_post.batch import Terminated
     from dsph_post.sph._compiled import call
 
     def wrapped(exc):
@@ -248,7 +248,8 @@ def test_threads_only_on_the_main_thread(numba_threads):
 def test_serial_kernels_while_the_batch_writer_writes(numba_threads, tmp_path, monkeypatch):
     """While a serial batch's writer thread writes a part, the main thread's kernels take
     their serial paths (WRITER_BUSY); before and after, numba's threads."""
-    from dsph_post import pipeline
+    from dsph_post.batch import part as batch_part
+    from dsph_post.batch import run_pipeline
     from dsph_post.sph._compiled import WRITER_BUSY, threads
     from dsph_post.synth.rundir import write_run
     from dsph_post.synth.scenes import scene_sloshing
@@ -263,14 +264,14 @@ def test_serial_kernels_while_the_batch_writer_writes(numba_threads, tmp_path, m
         WRITER_BUSY.clear()
     run = write_run(scene_sloshing(dp=0.02, parts=3), tmp_path / "run", formats=("bi4",))
     seen = []
-    real = pipeline.write_part
+    real = batch_part.write_part
 
     def write_part(*args):
         seen.append(WRITER_BUSY.is_set())
         return real(*args)
 
-    monkeypatch.setattr(pipeline, "write_part", write_part)
-    assert pipeline.run_pipeline(run, tmp_path / "out").counts()["done"] == 3
+    monkeypatch.setattr(batch_part, "write_part", write_part)
+    assert run_pipeline(run, tmp_path / "out").counts()["done"] == 3
     assert seen == [True, True, True]
     assert not WRITER_BUSY.is_set() and threads() == numba.config.NUMBA_NUM_THREADS
 

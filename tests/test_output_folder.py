@@ -17,8 +17,9 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from dsph_post.batch import summary_columns
 from dsph_post.cli import EXIT_BAD_INPUT, EXIT_SIGINT, EXIT_SIGTERM, main
-from dsph_post.pipeline import summary_columns
+from dsph_post.errors import InputError
 from dsph_post.stages import plan
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +49,13 @@ def vtp_files(out: Path) -> list[str]:
 def manifest_done(out: Path) -> list[int]:
     parts = json.loads((out / "manifest.json").read_text())["parts"]
     return [p["part"] for p in parts if p["status"] == "done"]
+
+
+def saved_so_far(out: Path) -> list[int]:
+    """The parts a running batch has saved: the manifest's, and the records since."""
+    from dsph_post.batch.records import parts_saved
+
+    return parts_saved(out)
 
 
 def assert_consistent(out: Path, parts: list[int]) -> None:
@@ -182,9 +190,9 @@ def wait_for_a_done_part(proc: subprocess.Popen, out: Path, timeout: float = 120
     while time.monotonic() < end:
         assert proc.poll() is None, "the batch ended before it could be interrupted"
         try:
-            if manifest_done(out):
+            if saved_so_far(out):
                 return
-        except (OSError, ValueError, KeyError):
+        except (OSError, ValueError, KeyError, InputError):
             pass  # not written yet
         time.sleep(0.05)
     proc.kill()

@@ -451,7 +451,7 @@ def test_pvcheck_rejects_a_code_array_with_other_values(tmp_path: Path, pvbatch)
 @pytest.mark.realdata
 def test_coherent_threshold_on_a_real_run(run2d: Path, tmp_path: Path, pvbatch):
     """The real 2D run through every stage: the view script and pvcheck in ParaView."""
-    from dsph_post.pipeline import run_pipeline
+    from dsph_post.batch import run_pipeline
     from dsph_post.settings import Settings
 
     out = tmp_path / "out"

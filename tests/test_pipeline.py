@@ -13,10 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from dsph_post.batch import run_pipeline
 from dsph_post.errors import InputError, SettingsError
 from dsph_post.io.discover import discover
 from dsph_post.io.vtp import read_vtp
-from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings, load_settings
 from dsph_post.stages import plan
 
@@ -200,31 +200,31 @@ def test_an_interrupt_while_a_part_is_collected_keeps_it_once(
     recorded, not yet reported (it must be counted once). Either way the part is saved
     and the message, the manifest, the summary and the series agree.
     """
-    from dsph_post import pipeline
+    from dsph_post.batch import BatchInterrupted, executors, records
 
     seen: list[int] = []
-    real_collect, real_write = pipeline._collect, pipeline.write_text_atomic
+    real_collect, real_write = executors.collect, records.write_text_atomic
 
     def collect(future, done_with):
         if not seen:
-            seen.append(future.result()["part"])
+            seen.append(future.result().part)
             raise KeyboardInterrupt
         real_collect(future, done_with)
 
-    def write(path, text):
-        if not seen and Path(path).name == "manifest.json" and '"status": "done"' in text:
-            seen.append(json.loads(text)["parts"][0]["part"])
+    def write(path, text):  # a part's record file, as it is written
+        if not seen and Path(path).parent.name == records.RECORDS and '"status": "done"' in text:
+            seen.append(json.loads(text)["part"])
             raise KeyboardInterrupt
         real_write(path, text)
 
     if where == "before the record":
-        monkeypatch.setattr(pipeline, "_collect", collect)
+        monkeypatch.setattr(executors, "collect", collect)
     else:
-        monkeypatch.setattr(pipeline, "write_text_atomic", write)
+        monkeypatch.setattr(records, "write_text_atomic", write)
     settings = Settings()
     settings.run.jobs = 2
     out = tmp_path / "out"
-    with pytest.raises(pipeline.BatchInterrupted) as stop:
+    with pytest.raises(BatchInterrupted) as stop:
         run_pipeline(small_run, out, settings)
     saved = sorted(o.part for o in stop.value.result.outcomes)
     assert seen and seen[0] in saved
@@ -241,15 +241,16 @@ def test_a_serial_batch_writes_a_part_beside_the_next_and_keeps_it_on_an_interru
     small_run: Path, tmp_path: Path, monkeypatch
 ):
     """One job: part k's files are written on a second thread while part k+1 computes
-    (pipeline._run_serial). An interrupt in part 2's stages, while part 1 is still being
+    (executors.run_serial). An interrupt in part 2's stages, while part 1 is still being
     written, keeps part 1 whole: in the manifest, the summary, the series and vtp/."""
     import threading
     import time
 
-    from dsph_post import pipeline
+    from dsph_post.batch import BatchInterrupted
+    from dsph_post.batch import part as batch_part
 
     threads: dict[int, str] = {}
-    real_write, real_process = pipeline.write_part, pipeline.process_part
+    real_write, real_process = batch_part.write_part, batch_part.process_part
     started = threading.Event()
 
     def slow_write(run, entry, *args):
@@ -265,10 +266,10 @@ def test_a_serial_batch_writes_a_part_beside_the_next_and_keeps_it_on_an_interru
             raise KeyboardInterrupt
         return real_process(run, entry, *args, **kwargs)
 
-    monkeypatch.setattr(pipeline, "write_part", slow_write)
-    monkeypatch.setattr(pipeline, "process_part", process)
+    monkeypatch.setattr(batch_part, "write_part", slow_write)
+    monkeypatch.setattr(batch_part, "process_part", process)
     out = tmp_path / "out"
-    with pytest.raises(pipeline.BatchInterrupted) as stop:
+    with pytest.raises(BatchInterrupted) as stop:
         run_pipeline(small_run, out)
     assert threads.keys() == {0, 1}
     assert all(name.startswith("dsph-post-write") for name in threads.values())
@@ -297,14 +298,14 @@ def test_a_serial_batch_reads_each_part_once(
     import os
     from collections import Counter
 
-    from dsph_post import pipeline
+    from dsph_post.batch import part as batch_part
     from dsph_post.io import discover as discovering
 
     touched = mode == "touched"
     if mode != "merged":
         shutil.rmtree(small_run / "particles")  # bi4 only: nothing to merge into a frame
     reads: Counter[str] = Counter()
-    real_read, real_process = discovering.read_raw, pipeline.process_part
+    real_read, real_process = discovering.read_raw, batch_part.process_part
 
     def counted(path, *args, **kwargs):
         reads[Path(path).name] += 1
@@ -318,7 +319,7 @@ def test_a_serial_batch_reads_each_part_once(
         return ctx
 
     monkeypatch.setattr(discovering, "read_raw", counted)
-    monkeypatch.setattr(pipeline, "process_part", process)
+    monkeypatch.setattr(batch_part, "process_part", process)
     serial = run_pipeline(small_run, tmp_path / "one")
     assert serial.counts()["done"] == 4
     parts = {f"Part_{k:04d}.bi4": 1 for k in range(4)}
@@ -335,71 +336,37 @@ def test_a_serial_batch_reads_each_part_once(
     assert_same_outputs(tmp_path / "one", tmp_path / "two")
 
 
-def test_manifest_saves_keep_pace_with_their_cost(small_run: Path, tmp_path: Path, monkeypatch):
-    """Every part's record is saved when each save is due (pace 0, no interval); a slow
-    save (a long run's manifest) is followed by the next no sooner than MANIFEST_PACE
-    times its own duration, any save no sooner than MANIFEST_MIN_INTERVAL after the last,
-    and the manifest at the end lists every part."""
-    import time
-
-    from dsph_post import pipeline
-
-    saves: list[int] = []
-    delay = [0.0]
-    real = pipeline.write_text_atomic
-
-    def write(path, text):
-        if Path(path).name == "manifest.json":
-            time.sleep(delay[0])
-            saves.append(len(json.loads(text)["parts"]))
-        real(path, text)
-
-    monkeypatch.setattr(pipeline, "write_text_atomic", write)
-    monkeypatch.setattr(pipeline, "MANIFEST_PACE", 0.0)  # every save due
-    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 0.0)
-    run_pipeline(small_run, tmp_path / "fast")
-    assert saves == [1, 2, 3, 4, 4, 4]  # each part, then the end's two saves
-    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 1000.0)
-    saves.clear()
-    run_pipeline(small_run, tmp_path / "interval")
-    assert saves == [1, 4, 4]
-    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 0.0)
-    monkeypatch.setattr(pipeline, "MANIFEST_PACE", 1000.0)
-    saves.clear()
-    delay[0] = 0.05  # the next save no sooner than 50 s later: after the batch
-    result = run_pipeline(small_run, tmp_path / "slow")
-    assert result.seconds < pipeline.MANIFEST_PACE * delay[0]
-    assert saves == [1, 4, 4]
-    manifest = json.loads((tmp_path / "slow" / "manifest.json").read_text())
-    assert [p["part"] for p in manifest["parts"]] == [0, 1, 2, 3]
-
-
-def test_the_first_manifest_save_is_due_on_a_clock_near_zero(
+def test_each_part_record_is_written_once_and_the_manifest_at_start_and_end(
     small_run: Path, tmp_path: Path, monkeypatch
 ):
-    """perf_counter counts from the machine's boot on Linux: on a machine up for less than
-    the minimum interval the first part's save is still made (it was skipped: the last-save
-    clock started at 0)."""
-    import time
-    import types
-
-    from dsph_post import pipeline
+    """A part's record goes to a file of its own once, when the part is done; the manifest
+    is saved when the batch starts (no part yet) and at its end (every part), whatever
+    the clock says (no pacing); the record files are gone once the manifest has them."""
+    from dsph_post.batch import records
 
     saves: list[int] = []
-    real = pipeline.write_text_atomic
+    written: list[int] = []
+    real = records.write_text_atomic
 
     def write(path, text):
         if Path(path).name == "manifest.json":
             saves.append(len(json.loads(text)["parts"]))
+        elif Path(path).parent.name == records.RECORDS:
+            written.append(json.loads(text)["part"])
         real(path, text)
 
-    zero = time.perf_counter() - 0.001  # a clock that reads about 1 ms now
-    clock = types.SimpleNamespace(perf_counter=lambda: time.perf_counter() - zero)
-    monkeypatch.setattr(pipeline, "time", clock)
-    monkeypatch.setattr(pipeline, "write_text_atomic", write)
-    monkeypatch.setattr(pipeline, "MANIFEST_MIN_INTERVAL", 1000.0)
-    run_pipeline(small_run, tmp_path / "out")
-    assert saves == [1, 4, 4]
+    monkeypatch.setattr(records, "write_text_atomic", write)
+    out = tmp_path / "out"
+    run_pipeline(small_run, out)
+    assert written == [0, 1, 2, 3]
+    assert saves == [0, 4, 4]  # the start, then the end's two saves
+    assert not (out / records.RECORDS).exists()
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [p["part"] for p in manifest["parts"]] == [0, 1, 2, 3]
+    written.clear()
+    saves.clear()
+    run_pipeline(small_run, out, parts="1-2", force=True)
+    assert written == [1, 2] and saves == [2, 4, 4]  # parts 0 and 3 kept from the start
 
 
 def test_a_broken_part_fails_alone(small_run: Path, tmp_path: Path):
@@ -615,9 +582,9 @@ def test_workers_run_numba_on_one_thread():
     """
     import numba
 
-    from dsph_post.pipeline import _part_executor
+    from dsph_post.batch.executors import part_executor
 
-    with _part_executor("", 2) as (executor, task, _):
+    with part_executor("", 2) as (executor, task, _):
         threads = [executor.submit(task, numba.get_num_threads) for _ in range(4)]
         assert [f.result() for f in threads] == [1, 1, 1, 1]
     assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS
@@ -675,11 +642,13 @@ def test_a_3d_run_end_to_end(tmp_path: Path):
 
 
 def test_the_manifest_text_is_the_manifest_with_a_line_per_part():
-    """manifest_text gives json.loads the data json.dumps(_json_safe(...)) would, NaN as
-    null and numpy scalars as numbers, with one line per part record."""
+    """manifest_text gives json.loads the data json.dumps(json_safe(...)) would, NaN as
+    null and numpy scalars as numbers, with one line per part record (a PartRecord or
+    its dict)."""
+    import dataclasses
     import json
 
-    from dsph_post.pipeline import _json_safe, manifest_text
+    from dsph_post.batch.records import PartRecord, json_safe, manifest_text
 
     record = {
         "part": np.int64(3),
@@ -696,43 +665,29 @@ def test_the_manifest_text_is_the_manifest_with_a_line_per_part():
         "after": [],
     }
     text = manifest_text(manifest)
-    assert json.loads(text) == json.loads(json.dumps(_json_safe(manifest), indent=1))
+    assert json.loads(text) == json.loads(json.dumps(json_safe(manifest), indent=1))
     lines = text.splitlines()
     assert sum(line.lstrip().startswith('{"part":') for line in lines) == 2
     assert json.loads(manifest_text({"parts": [], "x": 1})) == {"parts": [], "x": 1}
-    # the cache of one save for the next: a record changed in place (a track digest added
-    # after the batch) is written changed, the others from the cache
-    cache: dict = {}
-    first = manifest_text(manifest, cache)
-    assert first == text and len(cache) == 2
-    manifest["parts"][1]["track_digest"] = "abc"
-    again = json.loads(manifest_text(manifest, cache))
-    assert again["parts"][1]["track_digest"] == "abc" and "track_digest" not in again["parts"][0]
-    assert again == json.loads(json.dumps(_json_safe(manifest), indent=1))
-    manifest["parts"][0]["status"] = "failed"  # a top-level value replaced
-    manifest["parts"].append(dict(record, part=5))  # a new record
-    again = json.loads(manifest_text(manifest, cache))
-    assert again == json.loads(json.dumps(_json_safe(manifest), indent=1))
-    # an unchanged record is not encoded again
-    import dsph_post.pipeline as pipeline_module
-
-    encoded = []
-    real = pipeline_module._json_safe
-    try:
-        pipeline_module._json_safe = lambda v: encoded.append(v) or real(v)
-        manifest["parts"].append(dict(record, part=6))
-        manifest_text(manifest, cache)
-    finally:
-        pipeline_module._json_safe = real
-    assert [r["part"] for r in encoded if isinstance(r, dict) and "part" in r] == [6]
+    typed = PartRecord(
+        part=5, time=np.float64(0.5), status="done", inputs={"a": "b"}, worker={"pid": 1},
+        summary={"pct_disc": 1.5}, outputs={"vtp": "vtp/y.vtp"}, vtp="vtp/y.vtp",
+    )  # fmt: skip
+    again = json.loads(manifest_text({"parts": [typed]}))
+    assert again["parts"][0] == json_safe(typed.as_dict())
+    assert PartRecord.from_dict(again["parts"][0]) == dataclasses.replace(typed, time=0.5)
+    assert list(again["parts"][0]) == [
+        "part", "time", "status", "n_particles", "vtp", "inputs", "outputs", "summary",
+        "notes", "worker",
+    ]  # fmt: skip
 
 
 def test_more_jobs_than_cores_is_named(small_run: Path, tmp_path: Path, monkeypatch):
     """--jobs above the usable cores runs, with a warning that the workers share them;
     none at or below, nor for the parts a batch does not compute."""
-    from dsph_post import pipeline
+    from dsph_post.batch import run as batch_run
 
-    monkeypatch.setattr(pipeline, "usable_cores", lambda: 1)
+    monkeypatch.setattr(batch_run, "usable_cores", lambda: 1)
     settings = Settings()
     settings.run.jobs = 3
     result = run_pipeline(small_run, tmp_path / "out", settings, parts="0-1")
@@ -741,10 +696,10 @@ def test_more_jobs_than_cores_is_named(small_run: Path, tmp_path: Path, monkeypa
     assert len(named) == 1 and "the 2 workers share them" in named[0]
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())
     assert named[0] in manifest["warnings"]
-    monkeypatch.setattr(pipeline, "usable_cores", lambda: 4)
+    monkeypatch.setattr(batch_run, "usable_cores", lambda: 4)
     again = run_pipeline(small_run, tmp_path / "out", settings, parts="0-1", force=True)
     assert not [w for w in again.warnings if w.startswith("--jobs")]
-    monkeypatch.setattr(pipeline, "usable_cores", lambda: 1)
+    monkeypatch.setattr(batch_run, "usable_cores", lambda: 1)
     skipped = run_pipeline(small_run, tmp_path / "out", settings, parts="0-1")
     assert skipped.counts()["skipped"] == 2
     assert not [w for w in skipped.warnings if w.startswith("--jobs")]

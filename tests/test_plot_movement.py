@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from dsph_post.batch import run_pipeline
 from dsph_post.cli import EXIT_BAD_INPUT, main
-from dsph_post.pipeline import run_pipeline
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import SCENES
 

@@ -23,9 +23,9 @@ import pytest
 from click.testing import CliRunner
 
 import dsph_post.io.discover as discover_mod
+from dsph_post.batch import run_pipeline
 from dsph_post.cli import main
 from dsph_post.io.vtp import read_vtp
-from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.sph import _compiled, _numba, operators
 from dsph_post.sph import neighbours as neighbours_mod

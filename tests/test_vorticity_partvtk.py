@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dsph_post.batch import process_part, run_pipeline
 from dsph_post.io.discover import discover
 from dsph_post.io.vtp import read_vtp
-from dsph_post.pipeline import process_part, run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.stages import plan
 

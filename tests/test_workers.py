@@ -17,8 +17,9 @@ import time
 from pathlib import Path
 
 import pytest
-from test_output_folder import CASE, ROOT, manifest_done, slow_settings
+from test_output_folder import CASE, ROOT, saved_so_far, slow_settings
 
+from dsph_post.errors import InputError
 from dsph_post.io.atomic import remove_stale_temporaries
 
 #: How long the workers may outlive their parent.
@@ -65,7 +66,7 @@ def start_batch(args: list, cwd: Path, handler: bool = True) -> subprocess.Popen
     if not handler:  # the library used from a script that installs no SIGTERM handler
         code = (
             "import signal, sys\n"
-            "from dsph_post.pipeline import run_pipeline\n"
+            "from dsph_post.batch import run_pipeline\n"
             "from dsph_post.settings import Settings\n"
             "s = Settings(); s.run.jobs = 2\n"
             's.discontinuities.backend = "reference"\n'  # as slow_settings: a long batch
@@ -88,8 +89,8 @@ def wait_for_workers_and_a_part(proc: subprocess.Popen, out: Path) -> list[int]:
         assert proc.poll() is None, proc.stderr.read()
         workers = children(proc.pid)
         try:
-            done = manifest_done(out)
-        except (OSError, ValueError, KeyError):
+            done = saved_so_far(out)
+        except (OSError, ValueError, KeyError, InputError):
             done = []
         if len(workers) >= 2 and done:
             return workers
@@ -157,20 +158,20 @@ def test_a_worker_whose_stop_was_lost_in_a_finaliser_still_exits():
     worker alive 15 s after its parent's ``kill -9``)."""
     import multiprocessing
 
-    from dsph_post import pipeline
+    from dsph_post.batch import executors
 
     def body():
-        pipeline._WORKER.update(parent=os.getppid(), busy=False, stopping=False)
+        executors._WORKER.update(parent=os.getppid(), busy=False, stopping=False)
 
         class Finaliser:
             def __del__(self):
-                pipeline._worker_sigterm(signal.SIGTERM, None)  # raised here, then lost
+                executors._worker_sigterm(signal.SIGTERM, None)  # raised here, then lost
 
         def part():
             Finaliser()  # collected at once
             return "finished"
 
-        pipeline._in_worker(part)
+        executors._in_worker(part)
         os._exit(0)  # returned: the stop was lost
 
     proc = multiprocessing.get_context("fork").Process(target=body)

@@ -3,9 +3,13 @@
 Each stage module defines one :class:`Stage`: its name, the stages it needs, the
 per-particle arrays and per-part statistics it produces, its own options (a dataclass whose
 fields are the keys of the stage's section in the settings file) and a function
-``run(ctx) -> StageOutput``. A request names stages or output arrays; :func:`plan` resolves
-it to the stages to run, each once, ordered by their dependencies. A new stage plugs in by
-adding its module to :data:`STAGE_MODULES`; nothing else needs to know about it.
+``run(ctx) -> StageOutput``; and what the rest of the tool shows of it: the labels of its
+coded arrays (``paraview``), the statistics of the batch's closing line (``cli``) and the
+quantities it adds to the particles followed across parts (:class:`TrackField`,
+``tracks``). A request names stages or output arrays; :func:`plan` resolves it to the
+stages to run, each once, ordered by their dependencies. A new stage plugs in by adding
+its module to :data:`STAGE_MODULES` (or by :func:`register`); nothing else needs to know
+about it (docs/extending.md).
 """
 
 from __future__ import annotations
@@ -14,13 +18,15 @@ import importlib
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from ..errors import SettingsError
-from ..frame import CaseConstants, Frame
-from ..settings import Settings
+
+if TYPE_CHECKING:  # pragma: no cover - the settings module reads the registry
+    from ..frame import CaseConstants, Frame
+    from ..settings import Settings
 
 #: Stage modules in this package (the registry's order; :func:`plan` orders by dependencies).
 STAGE_MODULES = (
@@ -53,7 +59,7 @@ class Timeline(Protocol):
     """The parts around the one being processed (stages that see the run, not only a part).
 
     Part numbers are those of the run, in every series it has (a PartVTK part between two
-    bi4 parts counts); :func:`~dsph_post.pipeline.process_part` provides one per part.
+    bi4 parts counts); :func:`~dsph_post.batch.process_part` provides one per part.
     """
 
     def adjacent(self, step: int, same_series: bool = False) -> int | None:
@@ -89,6 +95,48 @@ class PartContext:
 
 
 @dataclass(frozen=True)
+class TrackField:
+    """A per-particle quantity of a part that the particles followed across parts get.
+
+    Each part's track sidecar holds it under ``key`` (dsph_post/tracks.py), and
+    ``tracks.csv`` gets ``column``: for a ``"count"`` field (a flag), the number of parts
+    in which the particle had it; for a ``"sum"`` field, its sum over the parts. The
+    column is empty when a part of the folder lacks the field (its stage did not run).
+
+    Attributes
+    ----------
+    key : str
+        Its name in the sidecar.
+    needs : tuple of str
+        The stage arrays it is made from; without them the part has no such field.
+    of : callable
+        ``of(arrays) -> ndarray``: the field per particle (bool for a count, float for a
+        sum) from the part's stage arrays.
+    kind : {"count", "sum"}
+    column : str
+        Its column of ``tracks.csv``.
+    vtp : bool
+        Each ``.vtp`` also gets the column's value up to and including its part, as a
+        per-particle array named ``column``.
+    longest_run : str
+        A count's second column: the longest run of consecutive parts with the flag ("":
+        none).
+    required : bool
+        A part without the field has no sidecar (the particles are followed only when its
+        stage ran).
+    """
+
+    key: str
+    needs: tuple[str, ...]
+    of: Callable[[dict[str, np.ndarray]], np.ndarray]
+    kind: str
+    column: str
+    vtp: bool = False
+    longest_run: str = ""
+    required: bool = False
+
+
+@dataclass(frozen=True)
 class Stage:
     """One pipeline stage.
 
@@ -115,6 +163,14 @@ class Stage:
     thresholds : tuple of (name, array, lower, upper)
         Named selections of its particles for viewers (``dsph-post paraview --threshold
         NAME`` keeps ``lower <= array <= upper``; ``upper`` None: no upper bound).
+    labels : tuple of (array, code, label, (r, g, b))
+        The codes of its categorical integer arrays: ``paraview`` colours the array by
+        these categories, in this order, with these names and colours (0-1 each).
+    closing : tuple of (stat, format)
+        Statistics the batch's closing line gives the median over parts of
+        (``format.format(median)``, e.g. ``"{:.1f}% coherent"``), in this order.
+    track : tuple of TrackField
+        What it adds to the particles followed across parts (dsph_post/tracks.py).
     """
 
     name: str
@@ -126,24 +182,73 @@ class Stage:
     stats: tuple[str, ...] = ()
     reads_adjacent: bool = False
     thresholds: tuple[tuple[str, str, float, float | None], ...] = ()
+    labels: tuple[tuple[str, int, str, tuple[float, float, float]], ...] = ()
+    closing: tuple[tuple[str, str], ...] = ()
+    track: tuple[TrackField, ...] = ()
 
 
 _REGISTRY: dict[str, Stage] = {}
+#: Stages added by :func:`register`, after those of :data:`STAGE_MODULES`.
+_ADDED: dict[str, Stage] = {}
 
 
 def registry() -> dict[str, Stage]:
-    """Every stage by name, in the order of :data:`STAGE_MODULES`."""
+    """Every stage by name: those of :data:`STAGE_MODULES` in order, then any registered."""
     if not _REGISTRY:
         for name in STAGE_MODULES:
             module = importlib.import_module(f"{__name__}.{name}")
             stage: Stage = module.STAGE
             _REGISTRY[stage.name] = stage
-    return dict(_REGISTRY)
+    return {**_REGISTRY, **_ADDED}
+
+
+def register(stage: Stage) -> Stage:
+    """Add a stage from outside this package (a plug-in; docs/extending.md); returns it.
+
+    It then runs, is planned and shown like the tool's own (in a ``--jobs`` worker too,
+    when the worker is forked after this call). :class:`SettingsError` when a stage of
+    that name exists, or when one of its arrays or statistics is another stage's.
+    """
+    stages = registry()
+    if stage.name in stages:
+        raise SettingsError(f"a stage named '{stage.name}' exists already")
+    for other in stages.values():
+        taken = (set(stage.arrays) & set(other.arrays)) | (set(stage.stats) & set(other.stats))
+        if taken:
+            raise SettingsError(
+                f"stage {stage.name}: {', '.join(sorted(taken))} belong(s) to stage {other.name}"
+            )
+    _ADDED[stage.name] = stage
+    return stage
+
+
+def unregister(name: str) -> None:
+    """Remove a stage :func:`register` added (tests)."""
+    _ADDED.pop(name, None)
 
 
 def thresholds() -> dict[str, tuple[str, float, float | None]]:
     """Every stage's named particle selections: ``{name: (array, lower, upper)}``."""
     return {t[0]: t[1:] for stage in registry().values() for t in stage.thresholds}
+
+
+def labels() -> dict[str, dict[int, tuple[str, tuple[float, float, float]]]]:
+    """Every stage's coded arrays: ``{array: {code: (label, rgb)}}`` (:attr:`Stage.labels`)."""
+    out: dict[str, dict[int, tuple[str, tuple[float, float, float]]]] = {}
+    for stage in registry().values():
+        for array, code, text, rgb in stage.labels:
+            out.setdefault(array, {})[code] = (text, rgb)
+    return out
+
+
+def closing_stats() -> list[tuple[str, str]]:
+    """Every stage's closing-line statistics, in registry order (:attr:`Stage.closing`)."""
+    return [c for stage in registry().values() for c in stage.closing]
+
+
+def track_fields() -> list[TrackField]:
+    """Every stage's track fields, in registry order (:attr:`Stage.track`)."""
+    return [f for stage in registry().values() for f in stage.track]
 
 
 def plan(requests: Iterable[str] | None = None) -> list[Stage]:

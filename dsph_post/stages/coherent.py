@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import SettingsError
 from ..settings import choice
 from ..wavelets.threshold import coherent_vorticity
-from . import PartContext, Stage, StageOutput, fluid_fill
+from . import PartContext, Stage, StageOutput, TrackField, fluid_fill
 
 #: ``coherent`` of particles that are not classified (boundary, or uncaptured by the grid).
 NOT_CLASSIFIED = -1
@@ -158,6 +158,11 @@ class CoherentStageResult:
         return self.label
 
 
+def _coherent(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """A part's flag for the particles followed across parts: ``coherent == 1``."""
+    return np.asarray(arrays["coherent"]) == 1
+
+
 STAGE = Stage(
     name="coherent",
     needs=("neighbours", "vorticity"),
@@ -171,6 +176,29 @@ STAGE = Stage(
     run=run,
     options=CoherentOptions,
     thresholds=(("coherent", "coherent", 1.0, 1.0),),
+    labels=tuple(
+        (array, code, text, rgb)
+        for array, texts in (
+            ("coherent", ("not classified", "incoherent", "coherent")),
+            ("coherent_high", ("not classified", "below high cut", "above high cut")),
+        )
+        for code, text, rgb in zip(
+            (-1, 0, 1),
+            texts,
+            ((0.6, 0.6, 0.6), (0.62, 0.76, 0.87), (0.89, 0.10, 0.11)),
+            strict=True,
+        )
+    ),
+    closing=(("pct_coherent", "{:.1f}% coherent"),),
+    track=(
+        TrackField(
+            "coherent",
+            ("coherent",),
+            _coherent,
+            "count",
+            "coherent_parts",
+        ),
+    ),
     stats=(
         "coherent_iterations",
         "coherent_tol",

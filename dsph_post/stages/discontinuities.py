@@ -21,7 +21,7 @@ from ..errors import SettingsError
 from ..frame import FLUID
 from ..settings import choice
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES, DiscontinuityResult
-from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
+from . import PartContext, Stage, StageOutput, TrackField, fluid_fill, quantile_stats
 from .neighbours import NeighbourBlocks, concat_rows, each_block
 from .sequences import sequence_values
 
@@ -275,6 +275,14 @@ def run(ctx: PartContext) -> StageOutput:
     return StageOutput(result=res, arrays=arrays, stats=stats, tables={"flagged": table})
 
 
+def _flagged(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """A part's flag for the particles followed across parts: ``disc_count >= 1``."""
+    return np.asarray(arrays["disc_count"]) >= 1
+
+
+#: Colours of the detector's status codes 0-3 in viewers (``paraview``).
+_STATUS_RGB = ((0.30, 0.69, 0.29), (1.0, 0.50, 0.0), (0.60, 0.31, 0.64), (0.89, 0.10, 0.11))
+
 STAGE = Stage(
     name="discontinuities",
     needs=("sequences",),
@@ -282,6 +290,26 @@ STAGE = Stage(
     run=run,
     options=DiscontinuityOptions,
     thresholds=(("flagged", "disc_count", 1.0, None),),
+    labels=tuple(
+        ("disc_status", code, text, rgb)
+        for code, text, rgb in (
+            (-1, "not fluid", (0.6, 0.6, 0.6)),
+            *((c, STATUS_NAMES[c], rgb) for c, rgb in zip(STATUS_NAMES, _STATUS_RGB, strict=True)),
+        )
+    ),
+    closing=(("pct_disc", "{:.1f}% of fluid particles flagged"),),
+    track=(
+        TrackField(
+            "disc",
+            ("disc_count",),
+            _flagged,
+            "count",
+            "disc_parts",
+            vtp=True,
+            longest_run="longest_disc_run",
+            required=True,
+        ),
+    ),
     stats=(
         "n_disc",
         "pct_disc",

@@ -41,7 +41,7 @@ from ..errors import InputError, SettingsError
 from ..frame import FLUID, local_origin
 from ..settings import choice
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
-from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
+from . import PartContext, Stage, StageOutput, TrackField, fluid_fill, quantile_stats
 from .neighbours import concat_rows, each_block
 
 #: ``region`` codes.
@@ -521,6 +521,18 @@ class MovementResult:
     region: np.ndarray
 
 
+def _selected(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """A part's flag for the particles followed across parts: selected (``region != -1``)."""
+    return np.asarray(arrays["region"]) != -1
+
+
+def _moved(arrays: dict[str, np.ndarray]) -> np.ndarray:
+    """A part's movement for the particles followed across parts: 0 where not selected."""
+    selected = _selected(arrays)
+    delta = np.asarray(arrays["movement_delta"], dtype=np.float64)
+    return np.where(selected & np.isfinite(delta), delta, 0.0)
+
+
 STAGE = Stage(
     name="movement",
     needs=("neighbours", "kernel", "discontinuities", "coherent"),
@@ -528,6 +540,18 @@ STAGE = Stage(
     run=run,
     options=MovementOptions,
     reads_adjacent=True,
+    track=(
+        TrackField(
+            "selected",
+            ("region",),
+            _selected,
+            "count",
+            "selected_parts",
+        ),
+        TrackField(
+            "delta", ("region", "movement_delta"), _moved, "sum", "movement_cumulative", vtp=True
+        ),
+    ),
     stats=(
         "n_selected",
         "movement_dt",

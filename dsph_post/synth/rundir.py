@@ -20,12 +20,10 @@ interrupted write leaves no half-written run directory.
 
 from __future__ import annotations
 
-import io
 import json
 import math
 import shutil
 import uuid
-import zipfile
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -35,6 +33,7 @@ import numpy as np
 from .. import __version__
 from ..errors import SettingsError
 from ..frame import FLUID, Frame
+from ..io.npz import write_npz
 from .scenes import CFL_NUMBER, Scene
 
 __all__ = ["FIXED_DATE", "FORMATS", "write_run", "write_npz", "run_out_text", "step_counts"]
@@ -45,34 +44,12 @@ FIXED_DATE = "01-01-2020 00:00:00"
 #: Part formats :func:`write_run` knows.
 FORMATS = ("vtk", "bi4", "csv")
 
-_ZIP_DATE = (1980, 1, 1, 0, 0, 0)
-
 
 def step_counts(scene: Scene) -> np.ndarray:
     """Total solver steps at each part, for a time step ``CFL h / cs0`` (0 at part 0)."""
     c = scene.constants
     dt = CFL_NUMBER * c.h / c.cs0
     return np.rint(scene.times / dt).astype(np.int64)
-
-
-def write_npz(path: str | Path, arrays: dict[str, np.ndarray], compress: bool = True) -> None:
-    """Write ``arrays`` as an ``.npz`` whose bytes depend only on the arrays.
-
-    ``numpy.savez`` stamps every zip entry with the current time; this writer uses a fixed
-    timestamp and sorted names. ``numpy.load`` reads the result. ``compress``: deflate
-    the entries (the default), or store them (several times faster to write).
-    """
-    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=method) as zf:
-        for name in sorted(arrays):
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_DATE)
-            info.compress_type = method
-            info.external_attr = 0o644 << 16
-            data = io.BytesIO()
-            np.lib.format.write_array(data, np.asarray(arrays[name]), allow_pickle=False)
-            zf.writestr(info, data.getvalue())
-    Path(path).write_bytes(buf.getvalue())
 
 
 def _subset(frame: Frame, index: np.ndarray) -> Frame:

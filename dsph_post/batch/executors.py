@@ -1,0 +1,377 @@
+"""Where a batch's parts are computed: this process, worker processes, or a dask cluster.
+
+Each executor takes the parts to compute and hands every finished part's
+:class:`~.records.PartRecord` to ``done_with`` in the main process, as soon as it has it.
+On an interrupt (or a worker's error) no new part starts, the parts already running finish
+and are handed over, then the error goes on.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..errors import InputError, SettingsError
+from ..io.discover import PartEntry, RunDir
+from ..settings import Settings
+from ..sph._compiled import WRITER_BUSY, one_thread
+from ..stages import PartContext, Stage
+from ..timeline import RunTimeline
+from . import part as _part
+from .records import PartRecord
+
+#: A part to compute, with its input fingerprints (None: taken where it is computed).
+Todo = tuple[PartEntry, dict[str, str] | None]
+DoneWith = Callable[[PartRecord], None]
+
+
+@dataclass
+class Work:
+    """What every part of a batch is computed with."""
+
+    run: RunDir
+    settings: Settings
+    stages: list[Stage]
+    out_dir: Path
+    #: The files hashed in this batch (:func:`~.part.inputs_of`), in the main process.
+    digests: dict[Path, tuple[str, str]] = field(default_factory=dict)
+
+
+def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
+    """Compute ``todo`` in this process, each part's files written while the next computes.
+
+    The stages run on this (the main) thread, part after part (a part whose positions
+    the part before it read for its ``movement`` is not read again:
+    :meth:`RunTimeline.loaded`); a part's files (:func:`~.part.write_part`: the ``.vtp``,
+    its tables and sidecar) are written on a second thread while the next part's stages
+    run, which leaves the GIL to it most of the time (the compiled kernels release it,
+    numpy's loops too). So at most three parts are in memory at once: the one computing,
+    the one being written (its neighbour lists and other stage results already dropped)
+    and the next part's frame, which the computing part's ``movement`` read. On an
+    interrupt the part being written is finished and kept, then the error goes on.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    run, settings, stages = work.run, work.settings, work.stages
+    writing: Future | None = None
+    before: RunTimeline | None = None  # the last part's, which may have read this one
+    with ThreadPoolExecutor(1, thread_name_prefix="dsph-post-write") as writer:
+        try:
+            for entry, inputs in todo:
+                if inputs is None:
+                    inputs = _part.inputs_of(run, entry, stages, work.digests)
+                last, before = before, None
+                try:  # a secondary file that cannot be merged fails this part only
+                    frame = last.loaded(entry) if last is not None else None
+                    ctx: PartContext | InputError = _part.process_part(
+                        run, entry, settings, stages, frame
+                    )
+                except InputError as exc:
+                    ctx = exc
+                last = None  # what else it read goes (at most three parts in memory)
+                if writing is not None:
+                    done_with(writing.result())
+                    writing = None
+                if isinstance(ctx, InputError):
+                    done_with(_part.failed_record(entry, inputs, ctx))
+                    continue
+                ctx.results.clear()  # neighbour lists and the like: not written
+                before, ctx.timeline = ctx.timeline, None
+                args = (run, entry, inputs, settings, work.out_dir, ctx)
+                writing = writer.submit(write_beside, *args)
+        except BaseException:
+            if writing is not None:
+                wait([writing])  # the part being written is kept (done_with skips a repeat)
+                if writing.exception() is None:
+                    done_with(writing.result())
+            raise
+        if writing is not None:
+            done_with(writing.result())
+
+
+def write_beside(*args) -> PartRecord:
+    """:func:`~.part.write_part` on the serial batch's writer thread, the kernels serial.
+
+    While it writes, the stages' compiled kernels take their serial paths
+    (:data:`~dsph_post.sph._compiled.WRITER_BUSY`): the writer has the second core, and a
+    parallel loop cut into equal shares finished with the share beside the writer
+    (docs/performance.md, "Issue 25").
+    """
+    WRITER_BUSY.set()
+    try:
+        return _part.write_part(*args)
+    finally:
+        WRITER_BUSY.clear()
+
+
+def run_in_pool(work: Work, jobs: int, todo: list[Todo], done_with: DoneWith) -> None:
+    """Compute ``todo`` on ``jobs`` worker processes, or on the dask cluster of the settings.
+
+    The executor is :func:`part_executor`; the workers write each part's own files and
+    return its record. Parts are submitted in part order, ``jobs`` at a time, so an
+    interrupt leaves few parts begun.
+    """
+    with part_executor(work.settings.run.scheduler, jobs) as (executor, task, stop):
+        queue = list(reversed(todo))
+        parts: dict[Future, int] = {}
+
+        def submit_parts() -> None:
+            while queue and len(parts) < jobs:
+                entry, inputs = queue.pop()
+                args = (work.run, entry, inputs, work.settings, work.stages, work.out_dir)
+                parts[executor.submit(task, _part.compute_part, *args)] = entry.number
+
+        try:
+            submit_parts()
+            while parts:
+                ready, _ = wait(list(parts), return_when=FIRST_COMPLETED)
+                for future in sorted(ready, key=parts.get):
+                    collect(future, done_with)
+                    del parts[future]
+                submit_parts()
+        except BaseException:
+            futures = list(parts)
+            stop(futures)
+            wait(futures)  # parts already running finish and are kept
+            for future in futures:
+                if future.done() and not future.cancelled() and future.exception() is None:
+                    collect(future, done_with)  # done_with skips one collected already
+            raise
+
+
+def collect(future: Future, done_with: DoneWith) -> None:
+    """Hand a finished task's record to ``done_with`` (None: a part the batch stopped)."""
+    record = future.result()
+    if record is not None:  # None: a part the batch stopped before it began (dask)
+        done_with(record)
+
+
+#: The message when ``--scheduler`` is given without dask installed.
+DISTRIBUTED_MISSING = (
+    "--scheduler needs dask.distributed, an optional dependency: "
+    "pip install 'dsph-post[distributed]'"
+)
+
+
+def require_distributed() -> None:
+    """Raise :class:`SettingsError` unless ``distributed`` can be imported (not importing it)."""
+    from importlib.util import find_spec
+
+    if find_spec("distributed") is None:
+        raise SettingsError(DISTRIBUTED_MISSING)
+
+
+@contextmanager
+def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callable, Callable]]:
+    """The executor the parts of a batch run on: ``(executor, task, stop)``.
+
+    ``executor`` is a :class:`concurrent.futures.Executor`; each part is
+    ``executor.submit(task, compute_part, run, entry, inputs, settings, stages, out_dir)``,
+    whose result is the part's record or None for a part not begun; ``stop(futures)`` on
+    an interrupt lets no further task begin (running ones finish). The tasks run numba's
+    kernels on one thread each (:func:`~dsph_post.sph._compiled.one_thread`; on any dask
+    cluster too): the parts are the parallelism, and N workers of a thread per core each
+    would oversubscribe the cores. Leaving the context shuts the executor down: the pool's
+    processes end, a dask client is closed, and a ``local`` cluster with it.
+
+    Parameters
+    ----------
+    scheduler : str
+        ``""``: ``jobs`` worker processes of this machine (``ProcessPoolExecutor``).
+        ``"local"``: a dask ``LocalCluster`` on loopback (``jobs`` worker processes, one
+        thread each). Else a dask scheduler's address (``tcp://host:8786``); its workers
+        must see the run directory and the output folder at the same paths.
+    jobs : int
+        Worker processes (ignored for a scheduler's address: its workers decide).
+    """
+    if scheduler:
+        with _dask_executor(scheduler, jobs) as on_cluster:
+            yield on_cluster
+        return
+    import multiprocessing
+
+    # A forked worker's parent is this process; a spawned or forkserver one's is its own
+    # parent, which it records at start (0).
+    parent = os.getpid() if multiprocessing.get_start_method() == "fork" else 0
+    pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init, initargs=(parent,))
+
+    def stop(futures: list[Future]) -> None:
+        for future in futures:
+            future.cancel()  # only those not yet running are cancelled
+
+    try:
+        yield pool, _in_worker, stop
+    finally:
+        pool.shutdown(wait=True)
+
+
+# -- the process pool's workers ------------------------------------------------------------
+
+#: In a worker: the batch's main process, whether a part is being computed, and whether
+#: the worker was told to stop (by a SIGTERM while it was).
+_WORKER = {"parent": 0, "busy": False, "stopping": False}
+
+
+class _ParentGone(BaseException):
+    """Raised in a worker told to stop (its main process died): the part is abandoned."""
+
+
+def _worker_sigterm(signum, frame) -> None:
+    """Worker SIGTERM (sent by the kernel when the parent dies, or by anyone): exit.
+
+    A part being computed is abandoned by an exception, so its temporary files are
+    removed; an idle worker exits at once. (A SIGTERM to the main process alone stops
+    the batch there: the parts running in workers finish and are kept.)
+    """
+    if _WORKER["busy"]:
+        # Should the exception be lost (raised in a finaliser, ``__del__``, whose
+        # exceptions Python prints and ignores), the part's end exits all the same
+        # (_in_worker), rather than the worker waiting for a task from no one.
+        _WORKER["stopping"] = True
+        raise _ParentGone()
+    os._exit(128 + signal.SIGTERM)
+
+
+def _worker_init(parent: int) -> None:
+    """Worker initialiser: Ctrl-C is the main process's; die with it; one numba thread.
+
+    ``parent`` is the main process's PID (0: the parent this worker has at start).
+
+    Ctrl-C reaches the whole process group, so workers ignore SIGINT. On Linux the kernel
+    sends SIGTERM to the worker when its parent dies (``prctl(PR_SET_PDEATHSIG)``): after a
+    ``kill -9`` of the batch its workers stopped writing and blocked, but lived on.
+    """
+    _WORKER["parent"] = parent or os.getppid()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _worker_sigterm)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the check below
+            pass
+    if os.getppid() != _WORKER["parent"]:  # the parent died before prctl
+        _worker_sigterm(signal.SIGTERM, None)
+    one_thread()
+
+
+def _in_worker(fn: Callable, *args) -> Any:
+    """``fn(*args)`` (:func:`~.part.compute_part`) in a worker; exits if the main process died."""
+    if os.getppid() != _WORKER["parent"]:  # where no PR_SET_PDEATHSIG exists
+        os._exit(128 + signal.SIGTERM)
+    try:
+        _WORKER["busy"] = True
+        try:
+            return fn(*args)
+        finally:
+            _WORKER["busy"] = False
+            if _WORKER["stopping"]:  # told to stop, the exception lost on the way
+                os._exit(128 + signal.SIGTERM)
+    except _ParentGone:
+        os._exit(128 + signal.SIGTERM)
+
+
+# -- dask ------------------------------------------------------------------------------------
+
+
+@contextmanager
+def _dask_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callable, Callable]]:
+    """:func:`part_executor` on a dask.distributed cluster (imported here: optional)."""
+    import functools
+    import uuid
+
+    try:
+        import distributed
+    except ImportError as exc:
+        raise SettingsError(DISTRIBUTED_MISSING) from exc
+    cluster = None
+    try:
+        if scheduler == "local":
+            cluster = _local_cluster(distributed, jobs)
+            client = distributed.Client(cluster)
+            client.run(_local_worker_init)
+        else:
+            # connect timeout: dask's distributed.comm.timeouts.connect (30 s by default)
+            client = distributed.Client(scheduler)
+    except BaseException as exc:
+        if cluster is not None:
+            cluster.close()
+        if not isinstance(exc, OSError | TimeoutError | ValueError):
+            raise  # Ctrl-C while the cluster starts
+        if scheduler == "local":
+            where = "could not start a local dask cluster"
+        else:
+            where = f"cannot reach the dask scheduler at {scheduler}"
+        raise SettingsError(
+            f"--scheduler {scheduler}: {where}: {exc}. Start one with `dask scheduler` and "
+            "`dask worker tcp://HOST:8786` (docs/performance.md), or use --scheduler local"
+        ) from exc
+    # Set on an interrupt: a part that has not begun returns None at once, a running one
+    # finishes (a running dask task cannot be cancelled: it would write on unseen).
+    stopped = distributed.Event(f"dsph-post-stop-{uuid.uuid4().hex}", client=client)
+    task = functools.partial(_on_cluster, stopped.name)
+    try:
+        yield client.get_executor(pure=False), task, lambda futures: stopped.set()
+    except distributed.KilledWorker as exc:  # a part whose workers died (memory?) 3 times
+        raise SettingsError(
+            f"--scheduler {scheduler}: {exc} (a worker's memory limit, dask worker "
+            "--memory-limit, may be below what a part needs: docs/performance.md)"
+        ) from exc
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _local_cluster(distributed, jobs: int):
+    """A dask ``LocalCluster`` of ``jobs`` worker processes, one thread each, on loopback.
+
+    Its workers get no ``MALLOC_TRIM_THRESHOLD_`` (dask's default 65536 for the processes
+    its nannies spawn): with it glibc's allocator no longer raises its mmap threshold, and
+    every large temporary array is fresh pages (docs/performance.md, "dask"). The nannies
+    set their workers' variables in this process's environment too; it is put back once
+    the workers have started.
+    """
+    import dask
+
+    environ = dict(os.environ)
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            return distributed.LocalCluster(
+                n_workers=jobs,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address="127.0.0.1:0",  # HTTP server on a free loopback port
+                memory_limit=0,  # the neighbour budget bounds a part (docs/performance.md)
+                silence_logs=logging.ERROR,  # not "worker still alive, killing" at the end
+            )
+    finally:
+        for key in set(os.environ) - set(environ):
+            del os.environ[key]
+        os.environ.update(environ)
+
+
+def _local_worker_init() -> None:
+    """On each worker of a ``local`` cluster: Ctrl-C is the main process's (as for --jobs)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _on_cluster(stopped: str, fn: Callable, *args) -> Any:
+    """``fn(*args)`` (:func:`~.part.compute_part`) on a dask worker; None: the batch had stopped."""
+    from distributed import Event
+
+    if Event(stopped).is_set():
+        return None
+    one_thread()  # here, not in _local_worker_init: numba's count is per thread
+    return fn(*args)
