@@ -1,7 +1,7 @@
 """A whole batch at the paper's size: ``dsph-post run`` with one job against two (issue 12 item 4).
 
 Writes scene 6 (sloshing, dp = 0.001, ~85,500 particles) as a bi4 run directory with 8
-parts, then times :func:`dsph_post.pipeline.run_pipeline` over all of them (reading, every
+parts, then times :func:`dsph_post.batch.run_pipeline` over all of them (reading, every
 stage, the .vtp / CSV / manifest / tracks outputs) with ``jobs = 1`` and ``jobs = 2``, in
 the same process, alternating (1, 2, 1, 2, ...) so both see the same machine load;
 ``force`` so every part is recomputed. Printed per job count: the median wall time, the
@@ -10,8 +10,8 @@ start-up of each process (its first part's seconds minus the median part, mostly
 the compiled kernels from numba's cache), the main process's tail after the last part
 (series, summary, tracks: serial whatever the job count), the peak RSS of each process
 that computed parts (``RunResult.peak_rss_mib``, from the workers' own ``ru_maxrss``) and
-how many ``.vtp`` files were written a second time for their track arrays (by the main
-process, ``tracks.rebuild_tracks``).
+how many ``.vtp`` files were written a second time for their track arrays (by a pool task,
+``batch.track_order.TrackOrder``; by the main process, ``tracks.rebuild_tracks``).
 Then the ratio of the medians and the load average, and, with dask installed, one batch on
 ``--scheduler local`` (two worker processes).
 
@@ -34,6 +34,7 @@ from pathlib import Path
 
 import dsph_post
 from dsph_post.batch import run_pipeline
+from dsph_post.batch.track_order import TrackOrder
 from dsph_post.io import vtp
 from dsph_post.settings import Settings
 from dsph_post.synth.rundir import write_run
@@ -65,9 +66,18 @@ def batch(run: Path, out: Path, jobs: int, scheduler: str = "") -> dict:
     settings.run.jobs = jobs
     settings.run.scheduler = scheduler
     last = [0.0]
-    # the .vtp files that got their track arrays in a second write (rebuild_tracks)
+    # the .vtp files that got their track arrays in a second write: by a pool task once
+    # the parts before them were done, or by rebuild_tracks in this process at the end
+    later: list[int] = []
     rebuilt: list[Path] = []
-    read = vtp.read_vtp
+    collected, read = TrackOrder.collected, vtp.read_vtp
+
+    def counted(order: TrackOrder) -> list:
+        jobs = collected(order)
+        later.extend(n for n, _, _ in jobs)
+        return jobs
+
+    TrackOrder.collected = counted
     # (a .vtp is read back only to be rewritten; a forked worker's reads go to its own copy)
     vtp.read_vtp = lambda path: rebuilt.append(path) or read(path)
     os.sync()  # the last batch's files written back first, not during this one
@@ -82,7 +92,7 @@ def batch(run: Path, out: Path, jobs: int, scheduler: str = "") -> dict:
             on_part=lambda o: last.__setitem__(0, time.perf_counter()),
         )
     finally:
-        vtp.read_vtp = read
+        TrackOrder.collected, vtp.read_vtp = collected, read
     end = time.perf_counter()
     main_cpu, workers_cpu = (b - a for a, b in zip(cpu, cpu_seconds(), strict=True))
     assert result.counts()["done"] == PARTS, result.counts()
@@ -105,6 +115,7 @@ def batch(run: Path, out: Path, jobs: int, scheduler: str = "") -> dict:
         "main_cpu": main_cpu,
         "workers_cpu": workers_cpu,
         "n": rows[0]["n_particles"],
+        "later": len(later),
         "rebuilt": len(rebuilt),
     }
 
@@ -117,6 +128,7 @@ def report(jobs: int, runs: list[dict]) -> float:
     cpu = statistics.median(r["main_cpu"] + r["workers_cpu"] for r in runs)
     main_cpu = statistics.median(r["main_cpu"] for r in runs)
     rss = ", ".join(f"{m:.0f}" for m in runs[-1]["rss"])
+    later = "/".join(str(r["later"]) for r in runs)
     rebuilt = "/".join(str(r["rebuilt"]) for r in runs)
     walls = ", ".join(f"{r['wall']:.1f}" for r in runs)
     print(
@@ -124,7 +136,8 @@ def report(jobs: int, runs: list[dict]) -> float:
         f"(of {walls}); a part {part:.2f} s in the "
         f"stages; start-up per process {startup:.2f} s; main-process tail {tail:.2f} s; "
         f"peak RSS per process {rss} MiB; CPU {cpu:.2f} s (main process {main_cpu:.2f} s); "
-        f".vtp rewritten for its track arrays by the main process {rebuilt} (of {PARTS})"
+        f".vtp given its track arrays by a pool task {later}, rewritten by the main "
+        f"process {rebuilt} (of {PARTS})"
     )
     return wall
 

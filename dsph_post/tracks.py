@@ -11,8 +11,10 @@ sidecars of every part the folder holds:
 - the per-particle arrays ``disc_parts`` and ``movement_cumulative`` of every ``.vtp``: the
   counts and sums over the folder's parts up to and including that part, so the ParaView
   time series shows them growing. A ``.vtp`` is rewritten (atomically) only when these two
-  arrays change; the digest of what it holds is kept in its manifest record, so a re-run
-  that changes no part rewrites nothing.
+  arrays change; the digest of what it holds is kept in its manifest record. During the
+  batch each part's ``.vtp`` gets them as soon as the parts before it are done
+  (:mod:`dsph_post.batch.track_order`: at its first write, or by a small task on the
+  workers), so this check after it normally rewrites nothing.
 
 Everything is vectorised over particles: a parts-by-particles matrix indexed with
 ``np.searchsorted`` on the run's sorted Idps; the longest run of consecutive discontinuous
@@ -23,13 +25,19 @@ parts is a cumulative-sum scan down that matrix (:func:`longest_runs`, with the 
 from __future__ import annotations
 
 import hashlib
+import os
+import threading
 import zipfile
+from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .errors import InputError
-from .io.atomic import atomic_path, write_csv_atomic
+from .io.atomic import atomic_path, file_signature, write_csv_atomic
 from .io.npz import write_npz
 
 #: The run-level table.
@@ -92,10 +100,22 @@ def write_sidecar(path: Path, sidecar: dict[str, np.ndarray]) -> None:
     """
     with atomic_path(path) as tmp:
         write_npz(tmp, sidecar, compress=False)
+    cache = _batch_cache()
+    if cache is not None:
+        cache.put(path, sidecar)
 
 
 def read_sidecar(path: Path) -> dict[str, np.ndarray]:
-    """Read a sidecar; :class:`InputError` naming the file when it is not one."""
+    """Read a sidecar; :class:`InputError` naming the file when it is not one.
+
+    From the running batch's :class:`SidecarCache` when this process wrote the file and it
+    is unchanged since (the arrays are then read-only).
+    """
+    cache = _batch_cache()
+    if cache is not None:
+        held = cache.get(path)
+        if held is not None:
+            return held
     try:
         with np.load(path, allow_pickle=False) as data:
             out = {k: data[k] for k in data.files}
@@ -104,6 +124,96 @@ def read_sidecar(path: Path) -> dict[str, np.ndarray]:
     if "idp" not in out or "disc" not in out:
         raise InputError(path, "track sidecar without 'idp' or 'disc'")
     return out
+
+
+#: Bytes of sidecar arrays a batch keeps in memory (:class:`SidecarCache`).
+SIDECAR_CACHE_BYTES = 256 * 2**20
+
+
+class SidecarCache:
+    """The sidecars a batch wrote in this process, by path, while their files are unchanged.
+
+    A serial batch adds each part's sums from the sidecar it has just written
+    (:meth:`~dsph_post.batch.track_order.TrackOrder.collected`) and reads every sidecar
+    again for ``tracks.csv`` (:func:`rebuild_tracks`): a lookup instead of a read
+    (docs/performance.md, "Issue 25"). A file is taken from here only while its device,
+    inode, size and modification time are those it had when written (an atomic rewrite is
+    a new inode), so a file changed by anyone else is read from the disk. At most
+    ``budget`` bytes of arrays are kept, the oldest dropped first; thread-safe (the serial
+    batch writes on a thread).
+    """
+
+    def __init__(self, budget: int = SIDECAR_CACHE_BYTES) -> None:
+        self.budget = budget
+        self.nbytes = 0
+        self._held: OrderedDict[str, tuple[Any, dict[str, np.ndarray], int]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def put(self, path: Path, sidecar: dict[str, np.ndarray]) -> None:
+        """Keep ``sidecar``, just written to ``path`` (copies, read-only)."""
+        signature = file_signature(path)
+        arrays = {}
+        for name, values in sidecar.items():
+            arrays[name] = np.array(values, copy=True, order="C")
+            arrays[name].flags.writeable = False
+        size = sum(a.nbytes for a in arrays.values())
+        key = os.fspath(path)
+        with self._lock:
+            self._drop(key)
+            if signature is None or size > self.budget:
+                return
+            self._held[key] = (signature, arrays, size)
+            self.nbytes += size
+            while self.nbytes > self.budget:
+                self._drop(next(iter(self._held)))
+
+    def get(self, path: Path) -> dict[str, np.ndarray] | None:
+        """The arrays written to ``path``, or None (not kept, or the file changed since)."""
+        key = os.fspath(path)
+        with self._lock:
+            held = self._held.get(key)
+        if held is None:
+            return None
+        if file_signature(path) != held[0]:
+            with self._lock:
+                self._drop(key)
+            return None
+        return dict(held[1])
+
+    def _drop(self, key: str) -> None:
+        held = self._held.pop(key, None)
+        if held is not None:
+            self.nbytes -= held[2]
+
+
+#: The running batches' caches (:func:`sidecar_cache`), with the process that made each.
+_BATCH_CACHE: list[tuple[int, SidecarCache]] = []
+
+
+def _batch_cache() -> SidecarCache | None:
+    """The running batch's cache in this process, or None.
+
+    None outside a batch, and in a process forked during one (a ``--jobs`` worker: its
+    main process reads the sidecars).
+    """
+    if _BATCH_CACHE and _BATCH_CACHE[-1][0] == os.getpid():
+        return _BATCH_CACHE[-1][1]
+    return None
+
+
+@contextmanager
+def sidecar_cache(budget: int = SIDECAR_CACHE_BYTES) -> Iterator[SidecarCache]:
+    """Keep the sidecars this process writes for the length of the ``with`` (a batch).
+
+    Outside it, and in processes forked inside it, sidecars are read from the disk.
+    """
+    cache = SidecarCache(budget)
+    entry = (os.getpid(), cache)
+    _BATCH_CACHE.append(entry)
+    try:
+        yield cache
+    finally:
+        _BATCH_CACHE.remove(entry)
 
 
 def longest_runs(flags: np.ndarray) -> np.ndarray:
@@ -270,7 +380,8 @@ def add_track_arrays(path: Path, values: dict[str, np.ndarray], compressor: str)
     """Rewrite one ``.vtp`` with ``values`` added or replaced (the rest as it was).
 
     Returns the digest of ``values`` (:func:`track_digest_of`), what the file now holds.
-    Runs in the main process (:func:`rebuild_tracks`).
+    Runs in the main process (:func:`rebuild_tracks`) or as a pool task
+    (:meth:`~dsph_post.batch.track_order.TrackOrder.collected`).
     """
     from .io.vtp import read_vtp, write_vtp
 

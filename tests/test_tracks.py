@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -184,27 +186,259 @@ def test_every_tracks_column_is_documented(full):
         assert f"`{array}`" in doc
 
 
-def test_each_vtp_gets_its_track_arrays_once_after_the_batch(rundir, full, tmp_path, monkeypatch):
-    """The batch adds the track arrays to each .vtp once, after its parts; a re-run that
-    changes nothing rewrites none; a part recomputed has its own and the later parts'
-    rewritten (their sums changed), with the folder's tracks as a whole batch's."""
+def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch):
+    """In part order the track arrays are known at the first write: none is rewritten."""
     from dsph_post import tracks
 
     calls = []
     real = tracks.add_track_arrays
-    monkeypatch.setattr(tracks, "add_track_arrays", lambda *a: calls.append(a[0].name) or real(*a))
+    monkeypatch.setattr(tracks, "add_track_arrays", lambda *a: calls.append(a[0]) or real(*a))
     out = tmp_path / "out"
     run_pipeline(rundir, out)
-    assert calls == [f"{CASE}_{k:04d}.vtp" for k in range(PARTS)]
+    assert calls == []
+    assert_tracks_match(out, list(range(PARTS)))
+    # bit for bit the arrays of a batch that adds them afterwards (rebuild_tracks)
+    for part in range(PARTS):
+        for name in tracks.track_arrays():
+            np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
+    # a part recomputed before the parts after it: those are rewritten, as before
+    run_pipeline(rundir, out, parts="1", force=True)
+    assert_tracks_match(out, list(range(PARTS)))
+
+
+def test_a_serial_batch_reads_no_sidecar_back_from_the_disk(rundir, full, tmp_path, monkeypatch):
+    """The sidecars a serial batch writes are read back from memory (SidecarCache), for
+    each part's sums and for tracks.csv, with the same results as a batch that reads them."""
+    real = np.load
+    loads = []
+
+    def counted(path, *args, **kwargs):
+        if str(path).endswith("_track.npz"):
+            loads.append(Path(path).name)
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(np, "load", counted)
+    out = tmp_path / "out"
+    run_pipeline(rundir, out)
+    assert loads == []
+    assert digests(out) == digests(full)
+    assert (out / TRACKS).read_bytes() == (full / TRACKS).read_bytes()
+    # outside a batch (and in the next batch) the files are read
+    from dsph_post.tracks import read_sidecar
+
+    read_sidecar(next((out / "parts").glob("*_track.npz")))
+    assert len(loads) == 1
+
+
+def test_sidecar_cache_keeps_only_unchanged_files_within_its_budget(tmp_path):
+    from dsph_post.tracks import SidecarCache, read_sidecar, sidecar_cache, write_sidecar
+
+    def sidecar(n: int, seed: int) -> dict[str, np.ndarray]:
+        rng = np.random.default_rng(seed)
+        return {"idp": np.arange(n, dtype=np.int64), "disc": rng.random(n) < 0.5}
+
+    a, b = tmp_path / "a_track.npz", tmp_path / "b_track.npz"
+    with sidecar_cache(budget=1500) as cache:
+        write_sidecar(a, sidecar(100, 0))  # 900 bytes
+        held = cache.get(a)
+        assert held is not None and cache.nbytes == 900
+        for name, values in read_sidecar(a).items():
+            assert not values.flags.writeable
+            np.testing.assert_array_equal(values, sidecar(100, 0)[name])
+        write_sidecar(b, sidecar(100, 1))  # over the budget: the oldest (a) is dropped
+        assert cache.get(a) is None and cache.get(b) is not None and cache.nbytes == 900
+        write_sidecar(a, sidecar(200, 2))  # more than the budget: not kept
+        assert cache.get(a) is None
+        np.testing.assert_array_equal(read_sidecar(a)["disc"], sidecar(200, 2)["disc"])
+    # changed by someone else (a new file in its place): read from the disk
+    other = SidecarCache()
+    other.put(b, sidecar(100, 1))
+    assert other.get(b) is not None
+    from dsph_post.synth.rundir import write_npz
+
+    write_npz(tmp_path / "c.npz", sidecar(100, 3), compress=False)
+    os.replace(tmp_path / "c.npz", b)
+    assert other.get(b) is None and other.nbytes == 0
+
+
+def _no_cache_here() -> bool:
+    from dsph_post.tracks import _batch_cache
+
+    return _batch_cache() is None
+
+
+def test_a_process_forked_in_a_batch_keeps_no_sidecars():
+    """A --jobs worker forked while the batch's cache is active writes and reads its
+    sidecars on the disk (its main process reads them there), not into a copy of it."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dsph_post.tracks import _batch_cache, sidecar_cache
+
+    with sidecar_cache() as cache:
+        assert _batch_cache() is cache
+        context = multiprocessing.get_context("fork")
+        with ProcessPoolExecutor(1, mp_context=context) as pool:
+            assert pool.submit(_no_cache_here).result() is True
+    assert _batch_cache() is None
+
+
+def test_track_prefix_equals_the_track_table_cumsum_as_particles_come_and_go():
+    """TrackPrefix's sums, part after part, are track_table's cumulative rows bit for bit.
+
+    Parts with particles that leave, come back and are new (the union path of add), in a
+    shuffled point order, with and without movement.
+    """
+    from dsph_post.batch.track_order import TrackPrefix
+    from dsph_post.tracks import track_table
+
+    rng = np.random.default_rng(5)
+    for movement in (True, False):
+        sidecars = []
+        for _ in range(6):
+            idp = rng.permutation(np.flatnonzero(rng.random(400) < 0.7)).astype(np.int64)
+            side = {"idp": idp, "disc": rng.random(idp.size) < 0.4}
+            if movement:
+                side["selected"] = rng.random(idp.size) < 0.5
+                side["delta"] = np.where(side["selected"], rng.normal(size=idp.size), 0.0)
+            sidecars.append(side)
+        _, idps, cumulative = track_table(list(range(len(sidecars))), sidecars)
+        prefix = TrackPrefix()
+        for k, side in enumerate(sidecars):
+            before = prefix.idps
+            values = prefix.values(side)
+            cols = np.searchsorted(idps, side["idp"])
+            assert sorted(values) == sorted(cumulative)
+            for name, mat in cumulative.items():
+                assert values[name].dtype == mat.dtype
+                np.testing.assert_array_equal(
+                    values[name].view(np.uint8), mat[k, cols].view(np.uint8)
+                )
+            prefix.add(side)
+            assert np.all(np.diff(prefix.idps) > 0)
+            assert before is not prefix.idps or np.isin(side["idp"], before).all()
+
+
+def test_track_order_gives_each_part_the_sums_of_the_parts_before_it(full, tmp_path):
+    """Parts collected out of order: published sums, add-later jobs, bit for bit the cumsum."""
+    import dataclasses
+    import json
+    import shutil
+
+    from dsph_post.batch import PartRecord
+    from dsph_post.batch.track_order import PublishedPrefix, TrackOrder, TrackPrefix
+    from dsph_post.tracks import read_sidecar, track_table
+
+    out = tmp_path / "out"
+    shutil.copytree(full, out)
+    parts = json.loads((out / "manifest.json").read_text())["parts"]
+    done = {p["part"]: PartRecord.from_dict(p) for p in parts}
+    for record in done.values():
+        record.track_digest = None  # as a worker that had no sums returns it
+    sidecars = [read_sidecar(out / done[n].outputs["track"]) for n in range(PARTS)]
+    _, idps, cumulative = track_table(list(range(PARTS)), sidecars)
+
+    def want(n):
+        cols = np.searchsorted(idps, sidecars[n]["idp"])
+        return {name: mat[n, cols] for name, mat in cumulative.items()}
+
+    def check(values, n):
+        assert sorted(values) == sorted(want(n))
+        for name, array in values.items():  # the same bytes (zeros' signs included)
+            assert array.dtype == want(n)[name].dtype
+            np.testing.assert_array_equal(array.view(np.uint8), want(n)[name].view(np.uint8))
+
+    # part 0 is kept from an earlier batch; this one computes 1, 2 and 3
+    records = {0: done[0]}
+    order = TrackOrder(out, records, [1, 2, 3])
+    first = order.before(1)
+    assert isinstance(first, TrackPrefix)  # the parts before it are all done
+    check(first.values(sidecars[1]), 1)
+    later = {n: order.before(n) for n in (2, 3)}
+    assert all(isinstance(p, PublishedPrefix) for p in later.values())
+    assert later[2].values(sidecars[2]) is None  # nothing published yet
+    # part 3 finishes first, written without track arrays: nothing known yet
+    records[3] = done[3]
+    assert order.collected() == []
+    # part 1 comes back with its arrays: part 2, still running, gets its sums
+    records[1] = dataclasses.replace(done[1], track_digest="from the worker")
+    assert order.collected() == []
+    check(later[2].values(sidecars[2]), 2)
+    assert later[3].values(sidecars[3]) is None
+    # part 2 finished before it saw them: it and part 3 get their arrays added
+    records[2] = done[2]
+    jobs = order.collected()
+    assert [n for n, _, _ in jobs] == [2, 3]
+    for n, path, values in jobs:
+        assert path == out / done[n].vtp
+        check(values, n)
+        order.finished(n, "digest")
+    assert records[2].track_digest == records[3].track_digest == "digest"
+    assert not list((out / "parts").glob(".prefix-*")), "published sums are removed"
+    assert order.collected() == []
+
+
+def _logged_add(path, values, compressor):
+    """tracks.add_track_arrays, logged with the calling process (run in pool workers)."""
+    with open(_LOG["path"], "a") as fh:
+        fh.write(f"{os.getpid()} {Path(path).name}\n")
+    return _LOG["real"](path, values, compressor)
+
+
+def _part_1_last(run, entry, *args, **kwargs):
+    """batch.part.process_part, but part 1 waits until part 3's .vtp is written."""
+    if entry.number == 1:
+        other = _LOG["out"] / "vtp" / f"{CASE}_0003.vtp"
+        for _ in range(1200):
+            if other.is_file():
+                break
+            time.sleep(0.05)
+    return _LOG["process"](run, entry, *args, **kwargs)
+
+
+_LOG: dict = {}
+
+
+def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, monkeypatch):
+    """--jobs 2 with part 1 last: it reads the sums published while it ran, parts 2 and 3
+    (written before part 1 was done) get theirs in a pool task; the main process rewrites
+    no .vtp, and the arrays are bit for bit the serial batch's."""
+    import functools
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dsph_post import tracks
+    from dsph_post.batch import executors
+    from dsph_post.batch import part as batch_part
+    from dsph_post.settings import Settings
+
+    out = tmp_path / "out"
+    _LOG.update(
+        path=tmp_path / "calls.txt",
+        out=out,
+        real=tracks.add_track_arrays,
+        process=batch_part.process_part,
+    )
+    monkeypatch.setattr(tracks, "add_track_arrays", _logged_add)  # rebuild_tracks'
+    monkeypatch.setattr(executors, "add_track_arrays", _logged_add)  # the pool task
+    monkeypatch.setattr(batch_part, "process_part", _part_1_last)
+    # the workers inherit the patches (fork, the default on Linux up to Python 3.13)
+    fork = multiprocessing.get_context("fork")
+    monkeypatch.setattr(
+        executors, "ProcessPoolExecutor", functools.partial(ProcessPoolExecutor, mp_context=fork)
+    )
+    settings = Settings()
+    settings.run.jobs = 2
+    result = run_pipeline(rundir, out, settings=settings)
+    assert result.counts()["done"] == PARTS
+    calls = [line.split() for line in _LOG["path"].read_text().splitlines()]
+    assert sorted(name for _, name in calls) == [f"{CASE}_0002.vtp", f"{CASE}_0003.vtp"]
+    assert str(os.getpid()) not in {pid for pid, _ in calls}, "no rewrite in the main process"
     assert_tracks_match(out, list(range(PARTS)))
     for part in range(PARTS):
         for name in tracks.track_arrays():
             np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
-    calls.clear()
-    assert run_pipeline(rundir, out).counts()["skipped"] == PARTS
-    assert calls == []
-    run_pipeline(rundir, out, parts="1", force=True)
-    assert_tracks_match(out, list(range(PARTS)))
+    assert not list((out / "parts").glob(".prefix-*"))
 
 
 def test_two_jobs_give_the_serial_batch_track_arrays(rundir, full, tmp_path):

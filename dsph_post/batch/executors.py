@@ -25,8 +25,10 @@ from ..settings import Settings
 from ..sph._compiled import WRITER_BUSY, one_thread
 from ..stages import PartContext, Stage
 from ..timeline import RunTimeline
+from ..tracks import add_track_arrays
 from . import part as _part
 from .records import PartRecord
+from .track_order import TrackOrder
 
 #: A part to compute, with its input fingerprints (None: taken where it is computed).
 Todo = tuple[PartEntry, dict[str, str] | None]
@@ -43,6 +45,8 @@ class Work:
     out_dir: Path
     #: The files hashed in this batch (:func:`~.part.inputs_of`), in the main process.
     digests: dict[Path, tuple[str, str]] = field(default_factory=dict)
+    #: Each part's ``.vtp`` track arrays as early as part order allows (set by the batch).
+    tracks: TrackOrder | None = None
 
 
 def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
@@ -55,12 +59,22 @@ def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
     run, which leaves the GIL to it most of the time (the compiled kernels release it,
     numpy's loops too). So at most three parts are in memory at once: the one computing,
     the one being written (its neighbour lists and other stage results already dropped)
-    and the next part's frame, which the computing part's ``movement`` read. On an
-    interrupt the part being written is finished and kept, then the error goes on.
+    and the next part's frame, which the computing part's ``movement`` read. A part's
+    record goes to ``done_with`` once its files are written, before the next part's are
+    begun, so each ``.vtp`` gets its track arrays from the parts before it
+    (``work.tracks``). On an interrupt the part being written is finished and kept, then
+    the error goes on.
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    run, settings, stages = work.run, work.settings, work.stages
+    run, settings, stages, tracks = work.run, work.settings, work.stages, work.tracks
+    compressor = settings.output.compressor
+
+    def collect(future: Future) -> None:
+        done_with(future.result())
+        for n, path, values in tracks.collected():  # none: known before each part
+            tracks.finished(n, add_track_arrays(path, values, compressor))
+
     writing: Future | None = None
     before: RunTimeline | None = None  # the last part's, which may have read this one
     with ThreadPoolExecutor(1, thread_name_prefix="dsph-post-write") as writer:
@@ -78,23 +92,24 @@ def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
                     ctx = exc
                 last = None  # what else it read goes (at most three parts in memory)
                 if writing is not None:
-                    done_with(writing.result())
+                    collect(writing)
                     writing = None
                 if isinstance(ctx, InputError):
                     done_with(_part.failed_record(entry, inputs, ctx))
                     continue
                 ctx.results.clear()  # neighbour lists and the like: not written
                 before, ctx.timeline = ctx.timeline, None
-                args = (run, entry, inputs, settings, work.out_dir, ctx)
+                prefix = tracks.before(entry.number)
+                args = (run, entry, inputs, settings, work.out_dir, ctx, prefix)
                 writing = writer.submit(write_beside, *args)
         except BaseException:
             if writing is not None:
                 wait([writing])  # the part being written is kept (done_with skips a repeat)
                 if writing.exception() is None:
-                    done_with(writing.result())
+                    collect(writing)
             raise
         if writing is not None:
-            done_with(writing.result())
+            collect(writing)
 
 
 def write_beside(*args) -> PartRecord:
@@ -116,34 +131,47 @@ def run_in_pool(work: Work, jobs: int, todo: list[Todo], done_with: DoneWith) ->
     """Compute ``todo`` on ``jobs`` worker processes, or on the dask cluster of the settings.
 
     The executor is :func:`part_executor`; the workers write each part's own files and
-    return its record. Parts are submitted in part order, ``jobs`` at a time, so an
-    interrupt leaves few parts begun.
+    return its record. Parts are submitted in part order, ``jobs`` at a time, so a task
+    that adds a finished part's track arrays (``work.tracks``; the part finished before
+    the parts ahead of it) runs next, beside the other parts, not after them all.
     """
+    tracks, compressor = work.tracks, work.settings.output.compressor
     with part_executor(work.settings.run.scheduler, jobs) as (executor, task, stop):
         queue = list(reversed(todo))
         parts: dict[Future, int] = {}
+        finishing: dict[Future, int] = {}
 
         def submit_parts() -> None:
             while queue and len(parts) < jobs:
                 entry, inputs = queue.pop()
-                args = (work.run, entry, inputs, work.settings, work.stages, work.out_dir)
+                prefix = tracks.before(entry.number)
+                args = (work.run, entry, inputs, work.settings, work.stages, work.out_dir, prefix)
                 parts[executor.submit(task, _part.compute_part, *args)] = entry.number
 
         try:
             submit_parts()
-            while parts:
-                ready, _ = wait(list(parts), return_when=FIRST_COMPLETED)
-                for future in sorted(ready, key=parts.get):
+            while parts or finishing:
+                ready, _ = wait([*parts, *finishing], return_when=FIRST_COMPLETED)
+                for future in ready:
+                    if future in finishing:
+                        tracks.finished(finishing.pop(future), future.result())
+                for future in sorted((f for f in ready if f in parts), key=parts.get):
                     collect(future, done_with)
                     del parts[future]
+                for n, path, values in tracks.collected():
+                    future = executor.submit(task, add_track_arrays, path, values, compressor)
+                    finishing[future] = n
                 submit_parts()
         except BaseException:
-            futures = list(parts)
+            futures = [*parts, *finishing]
             stop(futures)
             wait(futures)  # parts already running finish and are kept
             for future in futures:
                 if future.done() and not future.cancelled() and future.exception() is None:
-                    collect(future, done_with)  # done_with skips one collected already
+                    if future in finishing:
+                        tracks.finished(finishing[future], future.result())
+                    else:
+                        collect(future, done_with)  # done_with skips one collected already
             raise
 
 

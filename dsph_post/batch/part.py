@@ -13,7 +13,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,8 +25,13 @@ from ..io.vtp import write_vtp
 from ..settings import Settings
 from ..stages import PartContext, Stage, run_stages
 from ..timeline import RunTimeline
-from ..tracks import SIDECAR_KEY, sidecar_arrays, write_sidecar
+from ..tracks import SIDECAR_KEY, sidecar_arrays, track_digest_of, write_sidecar
 from .records import PartRecord
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .track_order import PublishedPrefix, TrackPrefix
+
+    Prefix = TrackPrefix | PublishedPrefix | None
 
 
 def file_digest(path: Path) -> str:
@@ -137,12 +142,20 @@ def summary_row(ctx: PartContext, entry: PartEntry) -> dict[str, Any]:
 
 
 def _write_part_outputs(
-    out_dir: Path, case: str, ctx: PartContext, entry: PartEntry, settings: Settings
-) -> dict[str, str]:
-    """Write one part's files; their paths relative to ``out_dir``, by output name.
+    out_dir: Path,
+    case: str,
+    ctx: PartContext,
+    entry: PartEntry,
+    settings: Settings,
+    track_prefix: Prefix = None,
+) -> tuple[dict[str, str], str | None]:
+    """Write one part's files; ``(outputs, digest of the track arrays its .vtp holds)``.
 
-    The ``.vtp`` gets the part's track arrays after the batch
-    (:func:`~dsph_post.tracks.rebuild_tracks`).
+    ``track_prefix``: the sums over the folder's parts before this one
+    (:class:`~.track_order.TrackOrder`), so the ``.vtp`` gets its track arrays now; a
+    :class:`~.track_order.PublishedPrefix` may have none yet (the ``.vtp`` is then written
+    without them). The ``.vtp`` is written last, to give the parts before this one the most
+    time to finish.
     """
     frame = ctx.frame
     written: dict[str, str] = {}
@@ -158,6 +171,7 @@ def _write_part_outputs(
             rel = f"parts/{stem}_{name}.csv"
             write_csv_atomic(out_dir / rel, table)
             written[name] = rel
+    track_digest = None
     if settings.output.vtp:
         rel = f"vtp/{stem}.vtp"
         arrays = frame.arrays()
@@ -166,13 +180,19 @@ def _write_part_outputs(
                 # a stage recomputes an input array (Vor from PartVTK): keep both
                 arrays[f"{name}_input"] = arrays.pop(name)
             arrays[name] = values
+        track = None
+        if track_prefix is not None and sidecar is not None:
+            track = track_prefix.values(sidecar)
+        if track is not None:
+            arrays.update(track)
+            track_digest = track_digest_of(track)
         fields = {
             "TimeValue": np.array([frame.time], dtype=np.float64),
             "PartNumber": np.array([entry.number], dtype=np.int32),
         }
         write_vtp(out_dir / rel, frame.pos, arrays, fields, compressor=settings.output.compressor)
         written["vtp"] = rel
-    return written
+    return written, track_digest
 
 
 def failed_record(entry: PartEntry, inputs: dict[str, str], exc: InputError) -> PartRecord:
@@ -194,6 +214,7 @@ def write_part(
     settings: Settings,
     out_dir: Path,
     ctx: PartContext,
+    track_prefix: Prefix = None,
 ) -> PartRecord:
     """Write the files of a part :func:`process_part` computed; returns its record.
 
@@ -201,7 +222,9 @@ def write_part(
     stages (:class:`~.executors.Serial`).
     """
     try:
-        written = _write_part_outputs(out_dir, run.case_name, ctx, entry, settings)
+        written, track_digest = _write_part_outputs(
+            out_dir, run.case_name, ctx, entry, settings, track_prefix
+        )
     except InputError as exc:
         return failed_record(entry, inputs, exc)
     return PartRecord(
@@ -215,6 +238,7 @@ def write_part(
         summary=summary_row(ctx, entry),
         notes=list(ctx.frame.notes),
         worker=worker_memory(),
+        track_digest=track_digest,  # rebuild_tracks rewrites the .vtp only if it differs
     )
 
 
@@ -225,8 +249,11 @@ def compute_part(
     settings: Settings,
     stages: list[Stage],
     out_dir: Path,
+    track_prefix: Prefix = None,
 ) -> PartRecord:
     """Process one part and write its outputs; returns its record.
+
+    ``track_prefix``: see :func:`_write_part_outputs` (from :meth:`TrackOrder.before`).
 
     A part that cannot be read gives a ``failed`` record with the message. Runs in a worker
     process (``run.jobs > 1``) or on a dask worker (``run.scheduler``), so it touches only
@@ -239,7 +266,7 @@ def compute_part(
         ctx = process_part(run, entry, settings, stages)
     except InputError as exc:
         return failed_record(entry, inputs, exc)
-    return write_part(run, entry, inputs, settings, out_dir, ctx)
+    return write_part(run, entry, inputs, settings, out_dir, ctx, track_prefix)
 
 
 def worker_memory() -> dict[str, Any]:

@@ -24,11 +24,12 @@ from ..io.discover import PartEntry, RunDir, discover
 from ..io.lock import lock_folder
 from ..settings import Settings
 from ..stages import Stage, plan
-from ..tracks import SIDECAR_KEY, rebuild_tracks
+from ..tracks import SIDECAR_KEY, rebuild_tracks, sidecar_cache
 from . import executors
 from .folder import OWNED_DIRS, check_out_dir, claim_out_dir, identity, sweep, write_series
 from .part import inputs_of, require_constants
 from .records import RECORDS, PartRecord, RecordLog, load_state, save_manifest
+from .track_order import TrackOrder
 
 log = logging.getLogger(__name__)
 
@@ -201,6 +202,11 @@ class Batch:
             jobs = max(1, min(self.work.settings.run.jobs, len(todo)))
             self.manifest["warnings"].extend(jobs_warning(self.work.settings, jobs))
             self._save()  # what the folder holds as the computing starts
+            # each .vtp gets its track arrays as soon as the parts before it are done
+            numbers = [e.number for e, _ in todo]
+            self.work.tracks = TrackOrder(
+                self.out_dir, self.records, numbers, self.work.settings.output.vtp
+            )
             if jobs == 1 and not self.work.settings.run.scheduler:
                 executors.run_serial(self.work, todo, self._done_with)
             elif todo:
@@ -418,6 +424,7 @@ def run_pipeline(
             on_start=on_start,
             lock_note=lock.note or "",
         )
-        return batch.run(start)
+        with sidecar_cache():  # the sidecars it writes are read back from memory
+            return batch.run(start)
     finally:
         lock.release()
