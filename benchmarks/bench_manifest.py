@@ -38,15 +38,14 @@ def main() -> None:
         run = write_run(scene_sloshing(dp=0.02, parts=2, seed=0), tmp / "run", formats=("bi4",))
         run_pipeline(run, tmp / "out")
         manifest = json.loads((tmp / "out" / "manifest.json").read_text())
-        record = PartRecord.from_dict(manifest["parts"][0])
-        print(f"a record: {len(json.dumps(manifest['parts'][0]))} bytes of JSON")
+        first = manifest["parts"][0]
+        record = PartRecord.from_dict(first)
+        print(f"a record: {len(json.dumps(first))} bytes of JSON")
         log = RecordLog(tmp / "saves")
         one = _median_seconds(lambda: log.write(record))
         print(f"one part's record file: {one * 1e3:6.2f} ms")
         for n in (100, 1000, 2000):
-            manifest["parts"] = [
-                PartRecord.from_dict(dict(manifest["parts"][0], part=k)) for k in range(n)
-            ]
+            manifest["parts"] = [PartRecord.from_dict(dict(first, part=k)) for k in range(n)]
             save = _median_seconds(lambda m=manifest: save_manifest(tmp, m))
             print(f"{n:5d} parts: the manifest's save {save * 1e3:6.1f} ms")
 
