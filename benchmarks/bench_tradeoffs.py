@@ -4,7 +4,7 @@ For every variant of the settings (:data:`VARIANTS`), measured in one run:
 
 * **time**: the whole all-stage pipeline on one part of scene 6 (``synth sloshing``, written
   as a bi4 run directory so ``movement`` has its next part), as
-  :func:`dsph_post.pipeline.process_part` runs it (the part already read, outputs not
+  :func:`dsph_post.batch.process_part` runs it (the part already read, outputs not
   written); the variants take turns, repeat after repeat, and each one's median is divided
   by the default's median of the same run;
 * **error** on the scenes with known answers, each through the pipeline's stages with the

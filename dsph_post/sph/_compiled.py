@@ -12,7 +12,7 @@ import threading
 from functools import cache
 
 #: Set while a serial batch's writer thread writes a part beside the stages
-#: (``pipeline._run_serial``): the kernels then take their serial paths (:func:`threads`).
+#: (``batch.executors.write_beside``): the kernels then take their serial paths (:func:`threads`).
 WRITER_BUSY = threading.Event()
 
 
