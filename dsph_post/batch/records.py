@@ -49,6 +49,11 @@ class PartRecord:
     summary: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     track_digest: str | None = None
+    #: The record's JSON line once encoded, with the digest it was encoded with (a record
+    #: is made whole at once; only ``track_digest`` is given later).
+    _line: tuple[str | None, str] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
 
     @property
     def done(self) -> bool:
@@ -128,8 +133,10 @@ def json_safe(value: Any) -> Any:
 
 
 def record_line(record: PartRecord) -> str:
-    """One record as the manifest's line (and a record file's content)."""
-    return json.dumps(json_safe(record.as_dict()))
+    """One record as the manifest's line (and a record file's content), encoded once."""
+    if record._line is None or record._line[0] != record.track_digest:
+        record._line = (record.track_digest, json.dumps(json_safe(record.as_dict())))
+    return record._line[1]
 
 
 def manifest_text(manifest: dict[str, Any]) -> str:
