@@ -131,9 +131,9 @@ def csv_bytes(table) -> bytes:
 
     Integer columns (pandas' nullable ones too, a missing value empty), booleans, floats
     (``CSV_FLOAT_FORMAT``, NaN empty) and plain strings are turned into texts and codes
-    (:func:`_column_texts`) and joined by a compiled kernel (:mod:`._numba_csv`): about
-    6 times faster than pandas' writer with a ``float_format`` on a scene-6 ``tracks.csv``
-    (21 against 137 ms for 85,524 rows). Any other table (nullable floats or booleans,
+    (:func:`_column_texts`) and joined by a compiled kernel (:mod:`._numba_csv`), much
+    faster than pandas' writer with a ``float_format`` on the large tables
+    (docs/performance.md, "Issue 25"). Any other table (nullable floats or booleans,
     mixed columns, a string that needs quoting, odd column names, one column) is written
     by pandas itself, the reference. numba is a required dependency (pyproject.toml).
     """
