@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dsph_post.batch import process_part
 from dsph_post.io.discover import discover
-from dsph_post.pipeline import process_part
 from dsph_post.settings import Settings
 from dsph_post.stages import PartContext, plan, registry, run_stages
 from dsph_post.stages.movement import dt_groups

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from dsph_post.batch import run_pipeline
 from dsph_post.cli import EXIT_BAD_INPUT, _closing_medians, main
 from dsph_post.errors import SettingsError
-from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.stages.movement import dt_groups
 from dsph_post.synth.rundir import write_run
