@@ -1,7 +1,7 @@
 """A whole batch at the paper's size: ``dsph-post run`` with one job against two (issue 12 item 4).
 
 Writes scene 6 (sloshing, dp = 0.001, ~85,500 particles) as a bi4 run directory with 8
-parts, then times :func:`dsph_post.pipeline.run_pipeline` over all of them (reading, every
+parts, then times :func:`dsph_post.batch.run_pipeline` over all of them (reading, every
 stage, the .vtp / CSV / manifest / tracks outputs) with ``jobs = 1`` and ``jobs = 2``, in
 the same process, alternating (1, 2, 1, 2, ...) so both see the same machine load;
 ``force`` so every part is recomputed. Printed per job count: the median wall time, the
@@ -11,7 +11,7 @@ the compiled kernels from numba's cache), the main process's tail after the last
 (series, summary, tracks: serial whatever the job count), the peak RSS of each process
 that computed parts (``RunResult.peak_rss_mib``, from the workers' own ``ru_maxrss``) and
 how many ``.vtp`` files were written a second time for their track arrays (by a pool task,
-``tracks.TrackOrder``; by the main process, ``tracks.rebuild_tracks``).
+``batch.track_order.TrackOrder``; by the main process, ``tracks.rebuild_tracks``).
 Then the ratio of the medians and the load average, and, with dask installed, one batch on
 ``--scheduler local`` (two worker processes).
 
@@ -33,12 +33,12 @@ import time
 from pathlib import Path
 
 import dsph_post
+from dsph_post.batch import run_pipeline
+from dsph_post.batch.track_order import TrackOrder
 from dsph_post.io import vtp
-from dsph_post.pipeline import run_pipeline
 from dsph_post.settings import Settings
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import scene_sloshing
-from dsph_post.tracks import TrackOrder
 
 PARTS = 8
 REPEATS = 3

@@ -4,7 +4,7 @@ For every variant of the settings (:data:`VARIANTS`), measured in one run:
 
 * **time**: the whole all-stage pipeline on one part of scene 6 (``synth sloshing``, written
   as a bi4 run directory so ``movement`` has its next part), as
-  :func:`dsph_post.pipeline.process_part` runs it (the part already read, outputs not
+  :func:`dsph_post.batch.process_part` runs it (the part already read, outputs not
   written); the variants take turns, repeat after repeat, and each one's median is divided
   by the default's median of the same run;
 * **error** on the scenes with known answers, each through the pipeline's stages with the
@@ -215,7 +215,7 @@ def time_variants(variants, run_path: Path, part: int = 0, repeats: int = 5) -> 
     "seconds_<stage>": the stage's median}}``.
     """
     from dsph_post.api import open_run
-    from dsph_post.pipeline import process_part
+    from dsph_post.batch import process_part
 
     run = open_run(run_path)
     entry, frame = run.entry(part), run.frame(part).frame
@@ -312,7 +312,7 @@ def compare_on_real_run(run_path: Path, variants=VARIANTS, parts=None, repeats: 
     uncaptured).
     """
     from dsph_post.api import open_run
-    from dsph_post.pipeline import process_part
+    from dsph_post.batch import process_part
 
     run = open_run(run_path, source="bi4")
     stages = plan(None)

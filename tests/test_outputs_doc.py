@@ -48,10 +48,10 @@ def test_the_view_units_are_the_doc_units():
 
 def test_every_stage_array_is_documented():
     from dsph_post.stages import registry
-    from dsph_post.tracks import TRACK_ARRAYS
+    from dsph_post.tracks import track_arrays
 
     table = doc_table()
-    declared = [a for stage in registry().values() for a in stage.arrays] + list(TRACK_ARRAYS)
+    declared = [a for stage in registry().values() for a in stage.arrays] + list(track_arrays())
     missing = [a for a in declared if a not in table]
     assert not missing, f"stage arrays without a row in {DOC.name}: {missing}"
 
@@ -69,7 +69,7 @@ def test_bar_titles_carry_units():
 def test_a_run_writes_only_documented_arrays(tmp_path: Path):
     from dsph_post.io.vtp import read_vtp
     from dsph_post.outputs import open_output
-    from dsph_post.pipeline import run_pipeline
+    from dsph_post.batch import run_pipeline
     from dsph_post.settings import Settings
     from dsph_post.synth.rundir import write_run
     from dsph_post.synth.scenes import scene_sloshing

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from dsph_post.batch import run_pipeline
 from dsph_post.io.vtp import read_vtp
-from dsph_post.pipeline import run_pipeline
 from dsph_post.synth.rundir import write_run
 from dsph_post.synth.scenes import SCENES
 from dsph_post.tracks import TRACKS, longest_runs, longest_runs_reference
@@ -206,7 +206,7 @@ def test_a_serial_batch_writes_each_vtp_once(rundir, full, tmp_path, monkeypatch
     assert_tracks_match(out, list(range(PARTS)))
     # bit for bit the arrays of a batch that adds them afterwards (rebuild_tracks)
     for part in range(PARTS):
-        for name in tracks.TRACK_ARRAYS:
+        for name in tracks.track_arrays():
             np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
     # a part recomputed before the parts after it: those are rewritten, as before
     run_pipeline(rundir, out, parts="1", force=True, settings=paper())
@@ -296,7 +296,8 @@ def test_track_prefix_equals_the_track_table_cumsum_as_particles_come_and_go():
     Parts with particles that leave, come back and are new (the union path of add), in a
     shuffled point order, with and without movement.
     """
-    from dsph_post.tracks import TrackPrefix, track_table
+    from dsph_post.batch.track_order import TrackPrefix
+    from dsph_post.tracks import track_table
 
     rng = np.random.default_rng(5)
     for movement in (True, False):
@@ -327,17 +328,21 @@ def test_track_prefix_equals_the_track_table_cumsum_as_particles_come_and_go():
 
 def test_track_order_gives_each_part_the_sums_of_the_parts_before_it(full, tmp_path):
     """Parts collected out of order: published sums, add-later jobs, bit for bit the cumsum."""
+    import dataclasses
     import json
     import shutil
 
-    from dsph_post.tracks import PublishedPrefix, TrackOrder, TrackPrefix, read_sidecar, track_table
+    from dsph_post.batch import PartRecord
+    from dsph_post.batch.track_order import PublishedPrefix, TrackOrder, TrackPrefix
+    from dsph_post.tracks import read_sidecar, track_table
 
     out = tmp_path / "out"
     shutil.copytree(full, out)
-    done = {p["part"]: p for p in json.loads((out / "manifest.json").read_text())["parts"]}
+    parts = json.loads((out / "manifest.json").read_text())["parts"]
+    done = {p["part"]: PartRecord.from_dict(p) for p in parts}
     for record in done.values():
-        del record["track_digest"]  # as a worker that had no sums returns it
-    sidecars = [read_sidecar(out / done[n]["outputs"]["track"]) for n in range(PARTS)]
+        record.track_digest = None  # as a worker that had no sums returns it
+    sidecars = [read_sidecar(out / done[n].outputs["track"]) for n in range(PARTS)]
     _, idps, cumulative = track_table(list(range(PARTS)), sidecars)
 
     def want(n):
@@ -363,7 +368,7 @@ def test_track_order_gives_each_part_the_sums_of_the_parts_before_it(full, tmp_p
     records[3] = done[3]
     assert order.collected() == []
     # part 1 comes back with its arrays: part 2, still running, gets its sums
-    records[1] = {**done[1], "track_digest": "from the worker"}
+    records[1] = dataclasses.replace(done[1], track_digest="from the worker")
     assert order.collected() == []
     check(later[2].values(sidecars[2]), 2)
     assert later[3].values(sidecars[3]) is None
@@ -372,10 +377,10 @@ def test_track_order_gives_each_part_the_sums_of_the_parts_before_it(full, tmp_p
     jobs = order.collected()
     assert [n for n, _, _ in jobs] == [2, 3]
     for n, path, values in jobs:
-        assert path == out / done[n]["vtp"]
+        assert path == out / done[n].vtp
         check(values, n)
         order.finished(n, "digest")
-    assert records[2]["track_digest"] == records[3]["track_digest"] == "digest"
+    assert records[2].track_digest == records[3].track_digest == "digest"
     assert not list((out / "parts").glob(".prefix-*")), "published sums are removed"
     assert order.collected() == []
 
@@ -388,7 +393,7 @@ def _logged_add(path, values, compressor):
 
 
 def _part_1_last(run, entry, *args, **kwargs):
-    """pipeline.process_part, but part 1 waits until part 3's .vtp is written."""
+    """batch.part.process_part, but part 1 waits until part 3's .vtp is written."""
     if entry.number == 1:
         other = _LOG["out"] / "vtp" / f"{CASE}_0003.vtp"
         for _ in range(1200):
@@ -409,22 +414,24 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    from dsph_post import pipeline, tracks
+    from dsph_post import tracks
+    from dsph_post.batch import executors
+    from dsph_post.batch import part as batch_part
 
     out = tmp_path / "out"
     _LOG.update(
         path=tmp_path / "calls.txt",
         out=out,
         real=tracks.add_track_arrays,
-        process=pipeline.process_part,
+        process=batch_part.process_part,
     )
     monkeypatch.setattr(tracks, "add_track_arrays", _logged_add)  # rebuild_tracks'
-    monkeypatch.setattr(pipeline, "add_track_arrays", _logged_add)  # the pool task
-    monkeypatch.setattr(pipeline, "process_part", _part_1_last)
+    monkeypatch.setattr(executors, "add_track_arrays", _logged_add)  # the pool task
+    monkeypatch.setattr(batch_part, "process_part", _part_1_last)
     # the workers inherit the patches (fork, the default on Linux up to Python 3.13)
     fork = multiprocessing.get_context("fork")
     monkeypatch.setattr(
-        pipeline, "ProcessPoolExecutor", functools.partial(ProcessPoolExecutor, mp_context=fork)
+        executors, "ProcessPoolExecutor", functools.partial(ProcessPoolExecutor, mp_context=fork)
     )
     settings = paper()
     settings.run.jobs = 2
@@ -435,9 +442,26 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
     assert str(os.getpid()) not in {pid for pid, _ in calls}, "no rewrite in the main process"
     assert_tracks_match(out, list(range(PARTS)))
     for part in range(PARTS):
-        for name in tracks.TRACK_ARRAYS:
+        for name in tracks.track_arrays():
             np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
     assert not list((out / "parts").glob(".prefix-*"))
+
+
+def test_two_jobs_give_the_serial_batch_track_arrays(rundir, full, tmp_path):
+    """--jobs 2: the track arrays of every .vtp are bit for bit the serial batch's."""
+    from dsph_post import tracks
+    from dsph_post.settings import Settings
+
+    out = tmp_path / "out"
+    settings = Settings()
+    settings.run.jobs = 2
+    result = run_pipeline(rundir, out, settings=settings)
+    assert result.counts()["done"] == PARTS
+    assert_tracks_match(out, list(range(PARTS)))
+    for part in range(PARTS):
+        for name in tracks.track_arrays():
+            np.testing.assert_array_equal(vtp_of(out, part)[name], vtp_of(full, part)[name])
+    assert (out / TRACKS).read_bytes() == (full / TRACKS).read_bytes()
 
 
 def test_down_parts_and_track_columns_match_numpy():
