@@ -30,10 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dsph_post.batch import process_part
 from dsph_post.detector import step
 from dsph_post.frame import FLUID
 from dsph_post.io.discover import discover
-from dsph_post.batch import process_part
 from dsph_post.settings import Settings
 from dsph_post.stages import plan
 from dsph_post.stages.discontinuities import near_boundary, surface_mask

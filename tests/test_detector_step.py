@@ -14,11 +14,11 @@ import logging
 import numpy as np
 import pytest
 
+from dsph_post.batch import process_part
 from dsph_post.detector import step
 from dsph_post.errors import SettingsError
 from dsph_post.frame import FLUID
 from dsph_post.io.discover import discover
-from dsph_post.batch import process_part
 from dsph_post.settings import Settings
 from dsph_post.stages import plan
 

@@ -67,9 +67,9 @@ def test_bar_titles_carry_units():
 
 @pytest.mark.slow
 def test_a_run_writes_only_documented_arrays(tmp_path: Path):
+    from dsph_post.batch import run_pipeline
     from dsph_post.io.vtp import read_vtp
     from dsph_post.outputs import open_output
-    from dsph_post.batch import run_pipeline
     from dsph_post.settings import Settings
     from dsph_post.synth.rundir import write_run
     from dsph_post.synth.scenes import scene_sloshing
