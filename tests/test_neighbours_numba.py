@@ -65,6 +65,26 @@ def test_lattice_ties_at_exactly_the_support():
     assert np.median(nb.counts) == 12
 
 
+@pytest.mark.parametrize("periodic", [(), ((3.5, 0, 0), (0, 0, 3.5))])
+def test_3d_rows_of_150_with_ties_bit_identical(periodic):
+    # rows longer than RANK_MAX take the buckets' order (_numba._order_row): a binary-exact
+    # lattice gives many equal distances within a row (ties broken by Idp), and a period
+    # of 14 dp within 2 supports of 3.5 dp reaches particles through several images
+    dp = 0.25
+    g = np.arange(14) * dp
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    idp = np.random.default_rng(5).permutation(pos.shape[0])
+    centres = np.arange(0, pos.shape[0], 3)
+    nb = both(pos, 3.5 * dp, centres, dim=3, idp=idp, periodic=periodic)
+    assert np.max(nb.counts) > 150
+    r = nb.distances[nb.offsets[centres.size // 2] : nb.offsets[centres.size // 2 + 1]]
+    assert np.unique(r).size < r.size / 4  # ties: the order is decided by Idp
+    # and a jittered cloud (distinct distances) of about 150 neighbours a row
+    jit = pos + np.random.default_rng(6).uniform(-0.1, 0.1, pos.shape) * dp
+    nb = both(jit, 3.5 * dp, centres, dim=3, idp=idp, periodic=periodic)
+    assert np.median(nb.counts) > 100
+
+
 def test_edge_cases():
     pos = np.array([[0.0, 0, 0], [0.05, 0, 0], [5.0, 0, 0]])
     nb = both(pos, 0.1, dim=2)

@@ -1,14 +1,25 @@
 """Compiled (numba) kernels of the neighbour search: a cell-linked list, as DualSPHysics uses.
 
-:func:`cell_sort` bins the particles into cells of side at least the support radius with a
-stable counting sort (O(N + cells)) and copies the sorted coordinates into one contiguous
-array a coordinate. Every centre scans the 3 (2D: 3 x 3 = 9, 3D: 27) cells around it, which
-are 3 (2D) or 9 (3D) contiguous runs of the sorted arrays; the centres are
-visited in cell order (neighbouring centres read the same cells, which stay in cache).
-Period images are searched by scanning around ``pos_i - shift`` for every shift. The exact
-test ``r_ij <= support`` and the distance ``sqrt(sum_k (q_k - p_k)^2)`` (components summed
-in coordinate order, no fastmath) are the same floating-point expressions as in
-:func:`dsph_post.sph.neighbours.find_neighbours_kdtree`, so the lists agree bit for bit.
+:func:`cell_sort` bins the particles into cells of side at least ``support / per`` with
+a stable counting sort (O(N + cells)) and copies the sorted coordinates into one contiguous
+array a coordinate (``per``: :data:`~dsph_post.sph.neighbours.CELLS_PER_SUPPORT`, cells of
+``h`` in 3D, of ``2h`` in 2D). The exact test ``r_ij <= support`` and the distance
+``sqrt(sum_k (q_k - p_k)^2)`` (components summed in coordinate order, no fastmath) are the
+same floating-point expressions as in :func:`dsph_post.sph.neighbours.find_neighbours_kdtree`,
+so the lists agree bit for bit.
+
+Cells
+-----
+A centre scans the rows of cells along x (contiguous runs of the sorted arrays) whose y
+(and z) cells lie within the support, visited in cell order (neighbouring centres read
+the same cells, which stay in cache). In 3D a row is skipped when its y and z slabs alone
+are farther than the support, and cut along x to the cells within
+``sqrt(support^2 - g_y^2 - g_z^2)`` (:func:`_run`): with cells of h the candidates are
+about 2.3 times the neighbours (318 for 140 on the 3D dam break, against 660 in the 27
+cells of 2h). Every gap is taken less a pad of :data:`PAD` cells and every reach grown by
+it, far above the rounding that can put a particle in the cell beside its own, so no
+particle within the support is missed. Period images are searched by scanning around
+``pos_i - shift`` for every shift.
 
 Two passes. :data:`count_pairs` counts the entries of every row (O(N) memory; the memory
 budget is checked after it). It decides on ``r^2`` alone, which is exact away from the
@@ -16,7 +27,8 @@ support (:data:`RSQ_MARGIN`), in a branch-free loop that the compiler vectorises
 row with a candidate in the thin band around ``support^2`` is recounted with the exact
 ``sqrt(r^2) <= support``. :data:`fill_pairs` gathers each row's candidates with
 ``r^2 <= support^2 (1 + RSQ_MARGIN)`` into a small scratch (a branch-free append), keeps
-those with ``sqrt(r^2) <= support``, orders them by ``(r_ij, Idp_j)``, drops a particle
+those with ``sqrt(r^2) <= support``, orders them by ``(r_ij, Idp_j)`` without a general sort
+(:func:`_order_row`: buckets of ``r^D``, then an insertion sort within them), drops a particle
 reached twice through period images, and writes the row in place at the offset the count
 pass gave it, into lists the caller allocated (``displacements`` already (nnz, 3)). The
 scratch is sized once from the count pass's most candidates of a row (growing it inside
@@ -67,18 +79,24 @@ CELL_MARGIN = 1e-6
 #: pair decided on ``r^2`` is decided the same way by the exact test.
 RSQ_MARGIN = 1e-9
 
-#: Rows up to this length are sorted by counting each hit's place; longer rows by a
-#: stable argsort.
-RANK_MAX = 64
+#: Pad of the cell bounds, as a fraction of the cell side: a row of cells is skipped, or
+#: cut short along x, only when every particle it holds is farther than the support by
+#: more than the rounding of a cell index (module docstring, "Cells").
+PAD = 1e-6
+
+#: Rows up to this length without period images are ordered by counting each hit's place
+#: (O(nk^2), branch-free, vectorised: faster on the 2D tank's rows of 19 than the
+#: buckets' scatter), longer ones by buckets (:func:`_order_row`).
+RANK_MAX = 32
 
 
 @njit(cache=True, nogil=True)
-def cell_sort(p, support, centres):
+def cell_sort(p, support, centres, per):
     """Bin the particles by cell (stable counting sort) and prepare the arrays of both passes.
 
-    The cell side is ``support (1 + CELL_MARGIN)``, grown by 1.5 while the box would hold
-    more than ``8 N + 64`` cells (a tiny h in a big domain): larger cells cost time, never
-    correctness.
+    The cell side is ``support (1 + CELL_MARGIN) / per`` (``per`` cells a support), grown
+    by 1.5 while the box would hold more than ``8 N + 64`` cells (a tiny h in a big
+    domain): larger cells cost time, never correctness.
 
     The coordinates must be finite (checked by the caller, ``neighbours._check``).
 
@@ -116,7 +134,7 @@ def cell_sort(p, support, centres):
     order = np.arange(n)
     ps = np.empty((d, n))
     row_of = np.full(n, -1, dtype=np.int64)
-    cell = support * (1 + CELL_MARGIN)
+    cell = support * (1 + CELL_MARGIN) / per
     while True:
         total = 1.0
         for k in range(d):
@@ -163,21 +181,61 @@ def cell_sort(p, support, centres):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _range(x, lo, cell, nc):
-    """First and last cell index (clipped to the grid) within one cell of coordinate ``x``."""
-    v = (x - lo) / cell
-    if v < -2.0 or v > nc + 1.0:
+def _span(x, reach, lo, cell, nc):
+    """First and last cell index (clipped to the grid) of ``[x - reach, x + reach]``.
+
+    ``(1, 0)`` (empty) when the interval misses the grid: an image far outside the box.
+    """
+    v0 = (x - reach - lo) / cell
+    v1 = (x + reach - lo) / cell
+    if v1 < 0.0 or v0 >= nc:
         return 1, 0
-    c = int(np.floor(v))
-    return max(c - 1, 0), min(c + 1, nc - 1)
+    c0 = int(np.floor(v0)) if v0 > 0.0 else 0
+    c1 = int(np.floor(v1)) if v1 < nc else nc - 1
+    return c0, min(c1, nc - 1)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gap(x, lo, cell, c, pad):
+    """Distance from ``x`` to the slab of cell ``c`` along one axis, less ``pad`` (>= 0)."""
+    a = lo + c * cell
+    g = 0.0
+    if x < a:
+        g = a - x
+    elif x > a + cell:
+        g = x - (a + cell)
+    return max(g - pad, 0.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _run(x0, g2, reach, pad, lo0, cell, nc0, start, base, prune):
+    """Sorted positions ``[a0, a1)`` of the cells of one x-row within ``reach`` of the centre.
+
+    ``g2``: the squared gaps (each less ``pad``) from the centre to the row's y and z
+    slabs. The row is skipped (``a0 == a1``) when they alone exceed ``reach``, else its
+    cells are those within ``sqrt(reach^2 - g2) + pad`` of ``x0`` along x: every
+    particle within ``support`` of the centre is in them (module docstring, "Cells").
+    Without ``prune`` (2D) every row's cells within ``reach`` along x.
+    """
+    if not prune:  # 2D: three rows of short runs, where the pruning cost more than it saved
+        l0, h0 = _span(x0, reach, lo0, cell, nc0)
+        if l0 > h0:
+            return np.uint64(0), np.uint64(0)
+        return np.uint64(start[base + l0]), np.uint64(start[base + h0 + 1])
+    rem = reach * reach - g2
+    if rem < 0.0:
+        return np.uint64(0), np.uint64(0)
+    l0, h0 = _span(x0, np.sqrt(rem) + pad, lo0, cell, nc0)
+    if l0 > h0:
+        return np.uint64(0), np.uint64(0)
+    return np.uint64(start[base + l0]), np.uint64(start[base + h0 + 1])
 
 
 # The run loops compute r^2 of the image q = p_j + t with t = 0 for shift 0: adding 0.0
 # turns a -0.0 into +0.0, which changes the sign of a zero difference but never its square,
-# so r^2 has the bits of the kd-tree backend's. The displacements, where the sign of a zero
-# counts, are computed without it (fill_pairs). The loops are written out in the passes
-# (not called per run: a call per run, or a table of runs, made the count pass 2-3 times
-# slower, measured) and index the sorted arrays with unsigned integers.
+# so r^2 has the bits of the reference's. The displacements, where the sign of a zero
+# counts, are computed without it (fill_pairs). The inner loops are written out in the
+# passes and index the sorted arrays with unsigned integers.
 
 
 @njit(cache=True, nogil=True)
@@ -187,20 +245,25 @@ def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support
     The slow path of :func:`count_pairs`, for a row with a candidate in the band around
     ``support^2``; the particle itself is counted (as there).
     """
+    pad = cell * PAD
+    reach = support + pad
     count = 0
     for s in range(shifts.shape[0]):
         t0 = shifts[s, 0]
         t1 = shifts[s, 1]
         t2 = shifts[s, 2] if three else 0.0
-        l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
-        l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+        l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
         l2, h2 = 0, 0
         if three:
-            l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
+            l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
         for c2 in range(l2, h2 + 1):
+            gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
             for c1 in range(l1, h1 + 1):
+                gy = _gap(x1 - t1, lo[1], cell, c1, pad)
                 base = (c2 * ncell[1] + c1) * ncell[0]
-                for a in range(np.uint64(start[base + l0]), np.uint64(start[base + h0 + 1])):
+                a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell, ncell[0],
+                              start, base, three)  # fmt: skip
+                for a in range(a0, a1):
                     e0 = (p0[a] + t0) - x0
                     e1 = (p1[a] + t1) - x1
                     acc = e0 * e0 + e1 * e1
@@ -237,6 +300,8 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
     cand = np.empty(m, dtype=np.int64)
     lo2 = support * support * (1.0 - RSQ_MARGIN)
     hi2 = support * support * (1.0 + RSQ_MARGIN)
+    pad = cell * PAD
+    reach = support + pad
     for k in prange(m):
         ai = csort[k]
         x0 = p0[ai]
@@ -249,17 +314,18 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
             t0 = shifts[s, 0]
             t1 = shifts[s, 1]
             t2 = shifts[s, 2] if three else 0.0
-            l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
-            l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+            l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
             l2, h2 = 0, 0
             if three:
-                l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
+                l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
             for c2 in range(l2, h2 + 1):
+                gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
                 for c1 in range(l1, h1 + 1):
+                    gy = _gap(x1 - t1, lo[1], cell, c1, pad)
                     base = (c2 * ncell[1] + c1) * ncell[0]
-                    a0 = np.uint64(start[base + l0])
-                    a1 = np.uint64(start[base + h0 + 1])
-                    n_cand += start[base + h0 + 1] - start[base + l0]
+                    a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell,
+                                  ncell[0], start, base, three)  # fmt: skip
+                    n_cand += np.int64(a1 - a0)
                     if three:
                         for a in range(a0, a1):
                             e0 = (p0[a] + t0) - x0
@@ -285,29 +351,47 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _sort_row(nk, key_r, key_id, perm):
-    """``perm[:nk]``: the hits of a row in ``(r, Idp)`` order, stable.
+def _order_row(nk, key_r, key_id, perm, bucket, first, scale, three):
+    """``perm[:nk]``: the hits of a row in ``(r, Idp)`` order, stable (hit order on ties).
 
-    Each hit's place is the number of hits before it in that order (equal keys: the
-    earlier hit first), counted by a branch-free loop the compiler vectorises: faster here
-    than an insertion sort, whose mispredicted branches cost more than the n^2 compares
-    on rows of about 20 (measured: 24 against 28 ms for the fill pass at 22k particles).
-    A row longer than :data:`RANK_MAX` is sorted by a stable argsort instead.
+    No general sort: a counting sort of the hits into ``nk`` buckets by ``r^D / support^D``
+    (``scale = 1 / support^D``: a uniform cloud fills them evenly), which is a
+    non-decreasing function of ``r`` in floating point (each product correctly rounded),
+    so two hits in the order of their buckets are in ``r`` order and equal ``r`` share a
+    bucket; then an insertion sort by ``(r, Idp)`` of the bucketed row, which moves a hit
+    only within its bucket (about one a bucket): O(nk) on a row of any length. Both steps
+    are stable, so the order is that of a stable sort by ``(r, Idp)`` of the hits.
+    ``bucket`` (nk) and ``first`` (nk + 1) are scratch.
     """
-    if nk > RANK_MAX:
-        by_id = np.argsort(key_id[:nk], kind="mergesort")
-        perm[:nk] = by_id[np.argsort(key_r[:nk][by_id], kind="mergesort")]
-        return
+    for b in range(nk + 1):
+        first[b] = 0
     for k in range(nk):
+        r = key_r[k]
+        v = r * r * scale
+        if three:
+            v = v * r
+        b = min(np.int64(v * nk), nk - 1)  # r <= support: v <= 1 (to round-off)
+        bucket[k] = b
+        first[b + 1] += 1
+    for b in range(nk):
+        first[b + 1] += first[b]
+    for k in range(nk):
+        b = bucket[k]
+        perm[first[b]] = k
+        first[b] += 1
+    for t in range(1, nk):
+        k = perm[t]
         rk = key_r[k]
         ik = key_id[k]
-        place = 0
-        for t in range(nk):
-            rt = key_r[t]
-            it = key_id[t]
-            first = np.int64(it < ik) | (np.int64(it == ik) & np.int64(t < k))
-            place += np.int64(rt < rk) | (np.int64(rt == rk) & first)
-        perm[place] = k
+        u = t - 1
+        while u >= 0:
+            w = perm[u]
+            rw = key_r[w]
+            if rw < rk or (rw == rk and key_id[w] <= ik):
+                break
+            perm[u + 1] = w
+            u -= 1
+        perm[u + 1] = k
 
 
 def _fill_rows(
@@ -319,24 +403,22 @@ def _fill_rows(
     The body of :data:`fill_pairs` (serial) and :data:`fill_pairs_parallel`. The centres
     (``csort``, ``crow`` as in :func:`_count_rows`) are cut into ``chunks`` runs, one
     iteration each with its own scratch (sized by ``max_cand``, the count pass's most
-    candidates of a row); every row is written at its raw offset (``offsets``, from the
-    count pass) into ``out_j``, ``out_d`` and ``out_r`` ((nnz, 3), zeros in y in 2D:
+    candidates of a row); every row is written once, at its raw offset (``offsets``, from
+    the count pass), into ``out_j``, ``out_d`` and ``out_r`` ((nnz, 3), zeros in y in 2D:
     ``col1`` is the output column of the second used coordinate), and its length after
     the dedupe into ``kept`` (-1: the row disagrees with the count, an internal error).
     A row depends on nothing but the inputs, so the lists are the same bits for any
     ``chunks`` and thread count.
 
-    A particle reached through several period images appears once, with its smallest
-    distance (the first copy in the sorted row): a row with hits through more than one
-    shift (``multi``; the particle itself is always a hit of shift 0, so only rows within
-    the support of a periodic boundary) is ordered by :func:`_sort_row` and written in
-    order, each entry checked against the row's earlier ones (row-local, no array shared
-    between rows). Every other row has its hits all through shift 0 and distinct ids:
-    each hit's place is counted as in :func:`_sort_row` and the hit written there at once.
+    The hits are ordered by :func:`_order_row`. A particle reached through several period
+    images appears once, with its smallest distance (the first copy in the sorted row):
+    a row with hits through more than one shift (``multi``; the particle itself is always
+    a hit of shift 0, so only rows within the support of a periodic boundary) checks each
+    entry against the row's earlier ones (row-local, no array shared between rows).
 
-    The displacement is ``-(q - p_i)`` when ``i`` comes first in the kd-tree backend's
-    point order (``i < j``, or ``j`` reached through an image, which always comes after
-    the originals) and ``p_i - q`` otherwise, ``q = p_j`` or ``p_j + s`` for an image: the
+    The displacement is ``-(q - p_i)`` when ``i`` comes first in the reference's point
+    order (``i < j``, or ``j`` reached through an image, which always comes after the
+    originals) and ``p_i - q`` otherwise, ``q = p_j`` or ``p_j + s`` for an image: the
     same bits, zeros' signs included.
     """
     m = csort.shape[0]
@@ -346,6 +428,9 @@ def _fill_rows(
     p1 = ps[1]
     p2 = ps[d - 1]
     hi2 = support * support * (1.0 + RSQ_MARGIN)
+    pad = cell * PAD
+    reach = support + pad
+    scale = 1.0 / (support * support * support) if three else 1.0 / (support * support)
     cap = max_cand + 1  # every candidate may be written (one spare slot)
     for q in prange(chunks):
         buf_a = np.empty(cap, dtype=np.uint64)  # sorted position of each hit
@@ -354,6 +439,8 @@ def _fill_rows(
         key_r = np.empty(cap)
         key_id = np.empty(cap, dtype=np.int64)
         perm = np.empty(cap, dtype=np.int64)
+        bucket = np.empty(cap, dtype=np.int64)
+        first = np.empty(cap + 1, dtype=np.int64)
         for k in range(q * m // chunks, (q + 1) * m // chunks):
             ai = csort[k]
             c = crow[k]
@@ -368,17 +455,18 @@ def _fill_rows(
                 t0 = shifts[s, 0]
                 t1 = shifts[s, 1]
                 t2 = shifts[s, 2] if three else 0.0
-                l0, h0 = _range(x0 - t0, lo[0], cell, ncell[0])
-                l1, h1 = _range(x1 - t1, lo[1], cell, ncell[1])
+                l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
                 l2, h2 = 0, 0
                 if three:
-                    l2, h2 = _range(x2 - t2, lo[2], cell, ncell[2])
+                    l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
                 before = nh
                 for c2 in range(l2, h2 + 1):
+                    gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
                     for c1 in range(l1, h1 + 1):
+                        gy = _gap(x1 - t1, lo[1], cell, c1, pad)
                         base = (c2 * ncell[1] + c1) * ncell[0]
-                        a0 = np.uint64(start[base + l0])
-                        a1 = np.uint64(start[base + h0 + 1])
+                        a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell,
+                                      ncell[0], start, base, three)  # fmt: skip
                         # branch-free append: every candidate is written at nh, which
                         # moves on only for r^2 <= hi2 (hence the one spare slot)
                         if three:
@@ -417,7 +505,7 @@ def _fill_rows(
             if nk != offsets[c + 1] - e0:
                 kept[c] = -1
                 continue
-            if not multi:
+            if not multi and nk <= RANK_MAX:
                 # 3. each hit's place in (r, Idp) order (distinct ids), written there
                 for k2 in range(nk):
                     rk = key_r[k2]
@@ -445,19 +533,20 @@ def _fill_rows(
                 kept[c] = nk
                 continue
             # 3. order by (r, Idp), 4. write the row, each particle once
-            _sort_row(nk, key_r, key_id, perm)
+            _order_row(nk, key_r, key_id, perm, bucket, first, scale, three)
             e = e0
             for t in range(nk):
                 k2 = perm[t]
                 a = buf_a[k2]
                 s = buf_s[k2]
                 j = order[a]
-                again = False
-                for u in range(e0, e):
-                    if out_j[u] == j:
-                        again = True
-                if again:
-                    continue
+                if multi:
+                    again = False
+                    for u in range(e0, e):
+                        if out_j[u] == j:
+                            again = True
+                    if again:
+                        continue
                 out_j[e] = j
                 out_d[e] = key_r[k2]
                 q0 = p0[a]
@@ -468,6 +557,7 @@ def _fill_rows(
                     q1 = q1 + shifts[s, 1]
                     if three:
                         q2 = q2 + shifts[s, 2]
+                # -(q - p_i), or p_i - q (the sign of a zero differs); selected
                 flip = (s != 0) | (i < j)
                 out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
                 out_r[e, col1] = -(q1 - x1) if flip else x1 - q1

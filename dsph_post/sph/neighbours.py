@@ -391,6 +391,11 @@ NUMBA_BYTES_PER_ENTRY = 80
 #: 1 ms serial, where the start and the wait of the threads begin to be a fair share.
 PARALLEL_MIN_CENTRES = 2000
 
+#: Cells a support radius of the compiled search, by dimension (docs/performance.md,
+#: "Neighbour search"): cells of ``h`` in 3D, where about 150 neighbours of a centre lie
+#: in the 5 x 5 x 5 cells around it, rows of them cut to the sphere; of ``2h`` in 2D.
+CELLS_PER_SUPPORT = {2: 1, 3: 2}
+
 #: Default neighbour-list memory limit: this fraction of the machine's physical memory.
 DEFAULT_MEMORY_FRACTION = 0.5
 
@@ -521,7 +526,7 @@ def find_neighbours_numba(
             np.zeros((0, 3)),
         )
     lo, cell, ncell, order, start, ps, csort, crow = _compiled.call(
-        _numba.cell_sort, p, float(support), centres
+        _numba.cell_sort, p, float(support), centres, CELLS_PER_SUPPORT[dim]
     )
     # threads when there are enough rows to share (the serial kernels otherwise)
     threads = _compiled.threads() if centres.size >= PARALLEL_MIN_CENTRES else 1
