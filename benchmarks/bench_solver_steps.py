@@ -10,9 +10,11 @@ same machine kind, so the ratio is the figure (issue 24's aims: the dam-break pa
 For each run, every part is analysed once untimed (compiled kernels loaded), then
 ``DSPH_BENCH_REPEATS`` times (default 5) with every stage (``dp.analyse``, as the batch);
 each stage's median over the parts and repeats, ``read`` the part's reading, ``stages`` the
-sum of the stages. ``run`` is the whole batch (``dp.run`` into a fresh folder, outputs
-written: the median of 3) over its parts. The load average is printed beside each run,
-since the machine is shared. Writes ``out/bench/solver_steps.csv``.
+sum of the stages, ``stages_cpu`` the CPU seconds of this process (all its threads) over
+them, which a loaded machine inflates less than the wall time. ``run`` is the whole
+batch (``dp.run`` into a fresh folder, outputs written: the median of 3) over its parts.
+The load average is printed beside each run, since the machine is shared.
+Writes ``out/bench/solver_steps.csv``.
 
 ``python -m benchmarks solver_steps``.
 """
@@ -64,18 +66,23 @@ def measure(label: str, folder: str, parts: str) -> list[dict]:
     for n in numbers:  # untimed: the compiled kernels loaded, the caches filled
         dp.analyse(frames[n])
     seconds: dict[str, list[float]] = {}
+    cpu = []
     for _ in range(REPEATS):
         for n in numbers:
+            c = time.process_time()
             res = dp.analyse(frames[n])
+            cpu.append(time.process_time() - c)
             for name, s in res.seconds.items():
                 seconds.setdefault(name, []).append(s)
             stages = sum(s for name, s in res.seconds.items() if name != "read")
             seconds.setdefault("stages", []).append(stages)
+    seconds["stages_cpu"] = cpu
     read = []
-    for n in numbers:
-        t = time.perf_counter()
-        run.frame(n)
-        read.append(time.perf_counter() - t)
+    for entry in run.rundir.parts:
+        if entry.number in frames:
+            t = time.perf_counter()
+            run.rundir.load(entry)
+            read.append(time.perf_counter() - t)
     seconds["read"] = read
     batch = []
     for _ in range(3):
