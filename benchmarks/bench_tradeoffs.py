@@ -97,7 +97,6 @@ class Variant:
 
 VARIANTS = (
     Variant("default"),
-    Variant("neighbours kdtree", {"neighbours": {"backend": "kdtree"}}),
     Variant("sigma pooled", {"discontinuities": {"method": "paper", "sigma": "pooled"}}),
     Variant("fdr_quantile t", {"discontinuities": {"method": "paper", "fdr_quantile": "t"}}),
     Variant(

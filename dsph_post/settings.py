@@ -147,6 +147,9 @@ class Settings:
             target = sections[section]
             known = {f.name: f for f in dataclasses.fields(target)}
             for key, value in table.items():
+                if key in getattr(target, "REMOVED", {}):
+                    why = target.REMOVED[key]
+                    raise SettingsError(f"{origin}: {section}.{key} was removed: {why}")
                 if key not in known:
                     allowed = ", ".join(known)
                     raise SettingsError(f"{origin}: unknown key {section}.{key} (known: {allowed})")

@@ -112,11 +112,6 @@ def test_options_that_need_every_sequence_are_refused_in_blocks(periodic_tank):
         _run(periodic_tank, {}, disc, ["discontinuities"])
 
 
-def test_kdtree_over_the_budget_is_refused(periodic_tank):
-    with pytest.raises(SettingsError, match="compiled search only"):
-        _run(periodic_tank, {"chunk_entries": 900, "backend": "kdtree"}, stages=["neighbours"])
-
-
 def test_clear_errors_when_nothing_fits(periodic_tank):
     frame = periodic_tank.frames[0]
     # the per-particle arrays alone are over the limit

@@ -56,10 +56,10 @@ def test_huge_h_is_refused_with_the_default_limit_scaled_down():
 
 def test_stage_option():
     s = Settings()
-    assert s.neighbours.backend == "fast"
+    assert not hasattr(s.neighbours, "backend")
     assert s.neighbours.memory_limit_gib == 0.0
-    bad = type(s.neighbours)(backend="gpu")
-    with pytest.raises(SettingsError, match="neighbours.backend"):
-        bad.validate()
+    # an old settings file's backend gets its own message, not "unknown key"
+    with pytest.raises(SettingsError, match="neighbours.backend was removed: the search is"):
+        Settings().update({"neighbours": {"backend": "kdtree"}}, origin="old.toml")
     with pytest.raises(SettingsError, match="memory_limit_gib"):
         type(s.neighbours)(memory_limit_gib=-1.0).validate()

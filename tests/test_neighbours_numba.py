@@ -108,8 +108,6 @@ def test_edge_cases():
 def test_fast_is_numba_and_errors():
     pos = np.random.default_rng(1).uniform(0, 1, (50, 3))
     assert_bit_identical(find_neighbours(pos, 0.3), BACKENDS["numba"](pos, 0.3))
-    with pytest.raises(SettingsError, match="unknown neighbour backend"):
-        find_neighbours(pos, 0.3, backend="gpu")
     with pytest.raises(SettingsError):
         BACKENDS["numba"](pos, 0.1, periodic=((0.05, 0, 0),))
 

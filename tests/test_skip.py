@@ -152,12 +152,12 @@ def test_2d_search_and_sums_use_two_columns(scene, monkeypatch):
 
     monkeypatch.setattr(scipy.spatial, "cKDTree", tree)
     monkeypatch.setattr(_compiled, "call", call)
-    lists = {}
-    for backend in ("kdtree", "numba"):
-        settings = Settings()
-        settings.neighbours.backend = backend
-        ctx = run_stages(PartContext(frame, const, settings), plan(["vorticity"]))
-        lists[backend] = ctx.results["neighbours"]
+    ctx = run_stages(PartContext(frame, const, Settings()), plan(["vorticity"]))
+    lists = {"numba": ctx.results["neighbours"]}
+    fluid = np.flatnonzero(frame.fluid)
+    lists["kdtree"] = neighbours_mod.BACKENDS["kdtree"](
+        frame.pos, 2 * const.h, fluid, dim=2, periodic=const.periodic, idp=frame.idp
+    )
     n = frame.n
     assert shapes["kdtree"][1] == 2 and shapes["kdtree"][0] >= n
     assert shapes["numba"] == (n, 2)

@@ -18,7 +18,11 @@ WRITER_BUSY = threading.Event()
 
 @cache
 def has_numba() -> bool:
-    """Whether numba imports: the compiled kernels' backends fall back to numpy without it."""
+    """Whether numba imports (a dependency).
+
+    Only the detector (``wavelets/fdr.py``) still asks; the neighbour search, the SPH sums
+    and the sequences no longer fall back to numpy.
+    """
     try:
         import numba  # noqa: F401
     except ImportError:  # pragma: no cover - numba is a dependency

@@ -57,7 +57,6 @@ __all__ = [
     "check_budget",
     "estimate_entries",
     "count_neighbours",
-    "backend_name",
     "BudgetError",
     "BACKENDS",
     "float32_roundoff",
@@ -561,21 +560,15 @@ def find_neighbours_numba(
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
 
 
-#: The search backends by name: ``numba`` (compiled cell-linked list), ``kdtree`` (scipy,
-#: vectorised numpy), ``reference`` (brute force, tests only); ``fast`` is ``numba`` when
-#: numba is installed, else ``kdtree``.
+#: The searches by name, for the tests that compare them: ``numba`` (the compiled
+#: cell-linked list, :func:`find_neighbours`), ``kdtree`` (scipy, vectorised numpy: a fast
+#: independent check on real parts) and ``reference`` (brute force). Only the compiled one
+#: runs in the pipeline.
 BACKENDS = {
     "numba": find_neighbours_numba,
     "kdtree": find_neighbours_kdtree,
     "reference": None,  # filled below
 }
-
-
-def backend_name(backend: str) -> str:
-    """The backend ``backend`` stands for: ``fast`` is ``numba`` when installed, else ``kdtree``."""
-    from ._compiled import has_numba
-
-    return ("numba" if has_numba() else "kdtree") if backend == "fast" else backend
 
 
 def count_neighbours(
@@ -608,7 +601,6 @@ def find_neighbours(
     domain_min=None,
     domain_max=None,
     idp: np.ndarray | None = None,
-    backend: str = "fast",
     memory_limit: float | None = None,
 ) -> Neighbours:
     """Neighbours of each centre particle within the kernel support (METHOD.md section 1).
@@ -633,9 +625,6 @@ def find_neighbours(
         tighter exact criterion.
     idp : ndarray of int, optional
         Particle ids, the tie-break of the ``(r_ij, Idp_j)`` order (the index by default).
-
-    backend : {"fast", "numba", "kdtree", "reference"}
-        The search (:data:`BACKENDS`); all give the same lists bit for bit.
     memory_limit : float, optional
         Bytes the lists may take (:func:`check_budget`); the default is
         :func:`default_memory_limit`, ``float("inf")`` disables the check.
@@ -648,17 +637,17 @@ def find_neighbours(
     Raises
     ------
     SettingsError
-        Bad ``dim``, support radius, centres, idp, period vectors or backend, or lists
-        that would exceed ``memory_limit``.
+        Bad ``dim``, support radius, centres, idp or period vectors, or lists that would
+        exceed ``memory_limit``.
+
+    Notes
+    -----
+    The compiled cell-linked list (:func:`find_neighbours_numba`); the kd-tree and the
+    brute-force searches give the same lists bit for bit and are kept for the tests.
     """
-    name = backend_name(backend)
-    if name not in BACKENDS:
-        raise SettingsError(
-            f"unknown neighbour backend {backend!r}: use one of fast, {', '.join(BACKENDS)}"
-        )
-    func = BACKENDS[name]
-    kwargs = {} if name == "reference" else {"memory_limit": memory_limit}
-    return func(pos, support, centres, dim, periodic, domain_min, domain_max, idp, **kwargs)
+    return find_neighbours_numba(
+        pos, support, centres, dim, periodic, domain_min, domain_max, idp, memory_limit
+    )
 
 
 def reference_neighbours(

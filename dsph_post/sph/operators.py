@@ -94,10 +94,8 @@ def _choose_backend(backend: str) -> None:
 
 
 def _use_compiled(backend: str) -> bool:
-    """Whether the compiled sums are used: backend ``fast`` and numba importable."""
-    from ._compiled import has_numba
-
-    return backend == "fast" and has_numba()
+    """Whether the compiled sums are used: backend ``fast``."""
+    return backend == "fast"
 
 
 def _check_lists(neigh: Neighbours) -> np.ndarray:

@@ -36,8 +36,8 @@ def sequences(
     mass, press, rho : ndarray, shape (N,)
         Mass [kg], pressure [Pa] and density [kg/m^3] of every particle of the frame.
     backend : {"fast", "numpy"}
-        ``fast``: one compiled pass over the lists (``_numba_sums.sequence_values``) when
-        numba is installed; ``numpy``: gathers of the entries, the reference. The same
+        ``fast``: one compiled pass over the lists (``_numba_sums.sequence_values``);
+        ``numpy``: gathers of the entries, the reference. The same
         expression in the same order: the same bits (``tests/test_sequences.py``).
 
     Returns
@@ -52,7 +52,7 @@ def sequences(
         raise SettingsError("mass, press and rho need one value a particle each")
     if backend not in ("fast", "numpy"):
         raise SettingsError(f"sequences backend must be 'fast' or 'numpy', got {backend!r}")
-    if backend == "fast" and _compiled.has_numba():
+    if backend == "fast":
         from . import _numba_sums
 
         return _compiled.call(

@@ -18,14 +18,10 @@ from typing import Any
 import numpy as np
 
 from ..errors import SettingsError
-from ..settings import choice
 from ..sph.neighbours import (
-    BACKENDS,
-    KDTREE_BYTES_PER_ENTRY,
     NUMBA_BYTES_PER_ENTRY,
     BudgetError,
     Neighbours,
-    backend_name,
     count_neighbours,
     default_memory_limit,
     find_neighbours,
@@ -42,8 +38,6 @@ PIPELINE_BYTES_PER_ENTRY = 128
 #: Bytes per particle of what is held whole whatever the chunking: the frame, the
 #: per-particle results of every stage and their outputs (docs/performance.md).
 PARTICLE_BYTES = 600
-#: Backend bytes an entry while it builds the lists (the search's own budget check).
-_SEARCH_BYTES = {"numba": NUMBA_BYTES_PER_ENTRY, "kdtree": KDTREE_BYTES_PER_ENTRY}
 
 
 @dataclass
@@ -57,9 +51,6 @@ class NeighbourOptions:
         section 0), the default; ``false`` ignores them, as DualSPHysics's PartVTK does
         (its ``Vor`` and ``Ace`` near the period are sums over one side only,
         ``docs/sph.md``). Without a period in the case it changes nothing.
-    backend : {"fast", "numba", "kdtree", "reference"}
-        The search; every backend gives the same lists bit for bit (``fast`` is the
-        compiled cell-linked list when numba is installed, else the kd-tree).
     memory_limit_gib : float
         Memory budget of one part, GiB; 0 means half the machine's physical memory,
         shared by the parts computed at once on it (``--jobs``, ``--scheduler local``).
@@ -72,13 +63,19 @@ class NeighbourOptions:
     """
 
     periodic: bool = True
-    backend: str = "fast"
     memory_limit_gib: float = 0.0
     chunk_entries: int = 0
 
+    #: Keys of earlier versions, with why they went (a settings file that has one is
+    #: refused with this message, not as an unknown key).
+    REMOVED = {
+        "backend": "the search is always the compiled cell-linked list (the kd-tree and "
+        "reference backends gave the same lists bit for bit and only the tests keep them); "
+        "delete the line",
+    }
+
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
-        choice("neighbours.backend", self.backend, ("fast", *BACKENDS))
         if not self.memory_limit_gib >= 0:
             raise SettingsError(
                 f"neighbours.memory_limit_gib must be >= 0 (0: the default), "
@@ -220,7 +217,6 @@ def run(ctx: PartContext) -> StageOutput:
     sharing = run.jobs if run.scheduler in ("", "local") else 1  # remote: its own machine
     limit, budget = _budget(opts, frame.n, sharing)
     centres = np.flatnonzero(frame.fluid)
-    name = backend_name(opts.backend)
     where = dict(
         dim=const.dim,
         periodic=const.periodic if opts.periodic else (),
@@ -230,20 +226,14 @@ def run(ctx: PartContext) -> StageOutput:
 
     def search(rows: np.ndarray, memory_limit: float = float("inf")) -> Neighbours:
         return find_neighbours(
-            frame.pos, 2.0 * const.h, rows, idp=frame.idp, backend=name,
-            memory_limit=memory_limit, **where,
+            frame.pos, 2.0 * const.h, rows, idp=frame.idp, memory_limit=memory_limit,
+            **where,
         )  # fmt: skip
 
     # the search's own check: its bytes an entry, the entries within the block budget
-    search_limit = min(limit, budget * _SEARCH_BYTES[name]) if name in _SEARCH_BYTES else None
     try:
-        neigh = search(centres, search_limit)
-    except BudgetError as exc:
-        if name != "numba":
-            raise SettingsError(
-                f"{exc} (lists over the budget are built in blocks by the compiled search "
-                f"only: backend '{opts.backend}' holds them whole)"
-            ) from exc
+        neigh = search(centres, min(limit, budget * NUMBA_BYTES_PER_ENTRY))
+    except BudgetError:
         counts = count_neighbours(frame.pos, 2.0 * const.h, centres, **where)
         bounds = split_blocks(counts, budget)
         neigh = NeighbourBlocks(centres, bounds, counts, 2.0 * const.h, search, budget)
