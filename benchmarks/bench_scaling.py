@@ -137,7 +137,9 @@ def one(kind: str, size: float) -> dict:
         for lo in range(0, centres.size, QUERY_BLOCK):
             tree.query_ball_point(pts[centres[lo : lo + QUERY_BLOCK]], support)
 
-    row["ball_s"] = _median(bare_query, repeats)
+    # DSPH_BENCH_NO_BALL=1 skips the bare query (minutes at a million 3D particles)
+    no_ball = os.environ.get("DSPH_BENCH_NO_BALL")
+    row["ball_s"] = float("nan") if no_ball else _median(bare_query, repeats)
     if c.dim == 2 or n <= REPEAT_MAX:  # the whole lists: 80 B an entry
         row["search_s"] = _median(
             lambda: BACKENDS["numba"](fr.pos, support, centres, dim=c.dim, idp=fr.idp), repeats
@@ -149,8 +151,10 @@ def one(kind: str, size: float) -> dict:
     for _ in range(repeats + (repeats > 1)):
         ctx = PartContext(fr, c, settings, timeline=FramesTimeline(frames))
         t = time.perf_counter()
+        cpu = time.process_time()
         run_stages(ctx, plan(None))
         totals.append(time.perf_counter() - t)
+        seconds.setdefault("pipeline_cpu", []).append(time.process_time() - cpu)
         for name, s in ctx.seconds.items():
             seconds.setdefault(name, []).append(s)
         neigh = ctx.results["neighbours"]
