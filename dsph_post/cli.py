@@ -196,6 +196,9 @@ def run(
     if scheduler is not None:
         settings.run.scheduler = scheduler
     requests = [s.strip() for s in stages.split(",") if s.strip()] if stages else None
+    from .sph._compiled import announce_compiles
+
+    announce_compiles(lambda line: tqdm.write(f"dsph-post: {line}", file=sys.stderr))
     bar = tqdm(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"
     )

@@ -330,3 +330,24 @@ print("ok", numba.threading_layer())
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[0] == "ok"
+
+
+def test_compiles_are_announced_and_cache_loads_are_not():
+    from numba import njit
+
+    from dsph_post.sph import _compiled
+
+    lines: list[str] = []
+    first = not _compiled._ANNOUNCE  # the CLI's run may have registered it already
+    _compiled.announce_compiles(lines.append)
+
+    @njit
+    def doubled(x):
+        return 2 * x
+
+    assert doubled(3) == 6  # compiled now
+    assert doubled(4) == 8  # already compiled: nothing said
+    if first:
+        assert lines[0] == "compiling kernels, first run only (cached for the next runs)"
+    assert lines[-1].startswith("compiled kernel ") and "(doubled)" in lines[-1]
+    assert len([x for x in lines if "(doubled)" in x]) == 1

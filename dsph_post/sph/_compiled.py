@@ -30,6 +30,56 @@ def has_numba() -> bool:
     return True
 
 
+#: ``{"write": callable}`` once :func:`announce_compiles` registered its listener.
+_ANNOUNCE: dict = {}
+
+
+def announce_compiles(write) -> None:
+    """Say on ``write`` (one line a call) when numba compiles a kernel, with a running count.
+
+    The first compile writes ``compiling kernels, first run only``, then every kernel
+    compiled (not the functions compiled inside it) one line with its name and the seconds
+    since the first. numba's ``numba:compile`` event fires only when machine code is
+    compiled, never when it is loaded from the on-disk cache (``cache=True``), so a run
+    with its kernels cached says nothing. The listener is registered once a process (the
+    CLI's ``run``; forked ``--jobs`` workers inherit it); a later call replaces ``write``.
+    """
+    first = not _ANNOUNCE
+    _ANNOUNCE["write"] = write
+    if not first:
+        return
+    import time
+
+    from numba.core import event
+
+    lock = threading.Lock()
+    local = threading.local()
+    state = {"start": None, "done": 0}
+
+    class _Announce(event.Listener):
+        def on_start(self, ev):
+            local.depth = getattr(local, "depth", 0) + 1
+            with lock:
+                if state["start"] is None:
+                    state["start"] = time.perf_counter()
+                    _ANNOUNCE["write"](
+                        "compiling kernels, first run only (cached for the next runs)"
+                    )
+
+        def on_end(self, ev):
+            local.depth -= 1
+            if local.depth:
+                return
+            with lock:
+                state["done"] += 1
+                func = getattr(ev.data.get("dispatcher"), "py_func", None)
+                name = getattr(func, "__name__", "?")
+                secs = time.perf_counter() - state["start"]
+                _ANNOUNCE["write"](f"compiled kernel {state['done']} ({name}), {secs:.0f} s")
+
+    event.register("numba:compile", _Announce())
+
+
 def call(fn, *args):
     """``fn(*args)``, re-raising a signal's exception that numba wrapped in SystemError."""
     try:
