@@ -11,7 +11,9 @@ For each run, every part is analysed once untimed (compiled kernels loaded), the
 ``DSPH_BENCH_REPEATS`` times (default 5) with every stage (``dp.analyse``, as the batch);
 each stage's median over the parts and repeats, ``read`` the part's reading, ``stages`` the
 sum of the stages, ``stages_cpu`` the CPU seconds of this process (all its threads) over
-them, which a loaded machine inflates less than the wall time. ``run`` is the whole
+them, which a loaded machine inflates less than the wall time, and ``<stage>_cpu`` each
+stage's (the stage runner's clock switched to ``time.process_time``, a second pass).
+``run`` is the whole
 batch (``dp.run`` into a fresh folder, outputs written: the median of 3) over its parts.
 The load average is printed beside each run, since the machine is shared.
 Writes ``out/bench/solver_steps.csv``.
@@ -87,6 +89,20 @@ def measure(label: str, folder: str, parts: str) -> list[dict]:
             stages = sum(s for name, s in res.seconds.items() if name != "read")
             seconds.setdefault("stages", []).append(stages)
     seconds["stages_cpu"] = cpu
+    # each stage's CPU seconds: the stage runner's clock switched to process_time
+    import types
+
+    import dsph_post.stages as stages_mod
+
+    stages_mod.time = types.SimpleNamespace(perf_counter=time.process_time)
+    try:
+        for _ in range(REPEATS):
+            for n in numbers:
+                for name, s in dp.analyse(frames[n]).seconds.items():
+                    if name != "read":
+                        seconds.setdefault(f"{name}_cpu", []).append(s)
+    finally:
+        stages_mod.time = time
     read = []
     for entry in run.rundir.parts:
         if entry.number in frames:
