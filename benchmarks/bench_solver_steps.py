@@ -13,8 +13,8 @@ each stage's median over the parts and repeats, ``read`` the part's reading, ``s
 sum of the stages, ``stages_cpu`` the CPU seconds of this process (all its threads) over
 them, which a loaded machine inflates less than the wall time, and ``<stage>_cpu`` each
 stage's (the stage runner's clock switched to ``time.process_time``, a second pass).
-``run`` is the whole
-batch (``dp.run`` into a fresh folder, outputs written: the median of 3) over its parts.
+``run`` is the whole batch (``dp.run`` into a fresh folder, outputs written: the median
+of 3) over its parts.
 The load average is printed beside each run, since the machine is shared.
 Writes ``out/bench/solver_steps.csv``.
 
