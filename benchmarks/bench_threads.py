@@ -67,9 +67,7 @@ def kernels(quick: bool, numba, rows: list[dict]) -> None:
         got = {}
         for n in (threads, 1):
             numba.set_num_threads(n)
-            got[("search", n)] = _steady(
-                functools.partial(find_neighbours, pos, support, dim=2)
-            )
+            got[("search", n)] = _steady(functools.partial(find_neighbours, pos, support, dim=2))
             got[("detector", n)] = _steady(
                 functools.partial(detect_compiled, values, offsets, parallel=n > 1)
             )
