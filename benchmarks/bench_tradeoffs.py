@@ -24,7 +24,7 @@ For every variant of the settings (:data:`VARIANTS`), measured in one run:
   - acceleration: the ``hydrostatic`` scene (jitter 0.02), median ``|a| / g`` of eqn 1 over
     the interior on the variant's neighbour lists (:func:`benchmarks.bench_sph.hydrostatic_error`).
 
-The variants: the neighbour search (``numba`` against ``kdtree``: identical lists), the
+The variants (the neighbour search is no longer one: one search, no setting): the
 noise level (per-particle against pooled sigma), the FDR quantile, the coherent transform
 (scattered against the grid, whose wavelet ``[coherent] wavelet`` is the only transform
 order there is to choose: METHOD.md fixes the detector's wavelet to coif1, so it has no
