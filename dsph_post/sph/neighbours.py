@@ -57,7 +57,6 @@ __all__ = [
     "check_budget",
     "estimate_entries",
     "count_neighbours",
-    "backend_name",
     "BudgetError",
     "BACKENDS",
     "float32_roundoff",
@@ -391,6 +390,11 @@ NUMBA_BYTES_PER_ENTRY = 80
 #: 1 ms serial, where the start and the wait of the threads begin to be a fair share.
 PARALLEL_MIN_CENTRES = 2000
 
+#: Cells a support radius of the compiled search, by dimension (docs/performance.md,
+#: "Neighbour search"): cells of ``h`` in 3D, where about 150 neighbours of a centre lie
+#: in the 5 x 5 x 5 cells around it, rows of them cut to the sphere; of ``2h`` in 2D.
+CELLS_PER_SUPPORT = {2: 1, 3: 2}
+
 #: Default neighbour-list memory limit: this fraction of the machine's physical memory.
 DEFAULT_MEMORY_FRACTION = 0.5
 
@@ -521,7 +525,7 @@ def find_neighbours_numba(
             np.zeros((0, 3)),
         )
     lo, cell, ncell, order, start, ps, csort, crow = _compiled.call(
-        _numba.cell_sort, p, float(support), centres
+        _numba.cell_sort, p, float(support), centres, CELLS_PER_SUPPORT[dim]
     )
     # threads when there are enough rows to share (the serial kernels otherwise)
     threads = _compiled.threads() if centres.size >= PARALLEL_MIN_CENTRES else 1
@@ -556,21 +560,15 @@ def find_neighbours_numba(
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
 
 
-#: The search backends by name: ``numba`` (compiled cell-linked list), ``kdtree`` (scipy,
-#: vectorised numpy), ``reference`` (brute force, tests only); ``fast`` is ``numba`` when
-#: numba is installed, else ``kdtree``.
+#: The searches by name, for the tests that compare them: ``numba`` (the compiled
+#: cell-linked list, :func:`find_neighbours`), ``kdtree`` (scipy, vectorised numpy: a fast
+#: independent check on real parts) and ``reference`` (brute force). Only the compiled one
+#: runs in the pipeline.
 BACKENDS = {
     "numba": find_neighbours_numba,
     "kdtree": find_neighbours_kdtree,
     "reference": None,  # filled below
 }
-
-
-def backend_name(backend: str) -> str:
-    """The backend ``backend`` stands for: ``fast`` is ``numba`` when installed, else ``kdtree``."""
-    from ._compiled import has_numba
-
-    return ("numba" if has_numba() else "kdtree") if backend == "fast" else backend
 
 
 def count_neighbours(
@@ -603,7 +601,6 @@ def find_neighbours(
     domain_min=None,
     domain_max=None,
     idp: np.ndarray | None = None,
-    backend: str = "fast",
     memory_limit: float | None = None,
 ) -> Neighbours:
     """Neighbours of each centre particle within the kernel support (METHOD.md section 1).
@@ -628,9 +625,6 @@ def find_neighbours(
         tighter exact criterion.
     idp : ndarray of int, optional
         Particle ids, the tie-break of the ``(r_ij, Idp_j)`` order (the index by default).
-
-    backend : {"fast", "numba", "kdtree", "reference"}
-        The search (:data:`BACKENDS`); all give the same lists bit for bit.
     memory_limit : float, optional
         Bytes the lists may take (:func:`check_budget`); the default is
         :func:`default_memory_limit`, ``float("inf")`` disables the check.
@@ -643,17 +637,17 @@ def find_neighbours(
     Raises
     ------
     SettingsError
-        Bad ``dim``, support radius, centres, idp, period vectors or backend, or lists
-        that would exceed ``memory_limit``.
+        Bad ``dim``, support radius, centres, idp or period vectors, or lists that would
+        exceed ``memory_limit``.
+
+    Notes
+    -----
+    The compiled cell-linked list (:func:`find_neighbours_numba`); the kd-tree and the
+    brute-force searches give the same lists bit for bit and are kept for the tests.
     """
-    name = backend_name(backend)
-    if name not in BACKENDS:
-        raise SettingsError(
-            f"unknown neighbour backend {backend!r}: use one of fast, {', '.join(BACKENDS)}"
-        )
-    func = BACKENDS[name]
-    kwargs = {} if name == "reference" else {"memory_limit": memory_limit}
-    return func(pos, support, centres, dim, periodic, domain_min, domain_max, idp, **kwargs)
+    return find_neighbours_numba(
+        pos, support, centres, dim, periodic, domain_min, domain_max, idp, memory_limit
+    )
 
 
 def reference_neighbours(
