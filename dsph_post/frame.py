@@ -38,6 +38,15 @@ IDP_MAX = 2**32 - 1
 #: Relative disagreement between a file's pressure and the equation of state that is warned of.
 EOS_TOLERANCE = 1e-3
 
+#: The farthest coordinate a part may hold, in smoothing lengths: ``2**32 h``. Beyond it a
+#: float64 coordinate is rounded by more than ``h / 2**20`` (a millionth of h), so
+#: distances near the support ``2 h`` are decided by round-off, and the cell grid of the
+#: neighbour search, whose cell indices are whole numbers of cells of side ``2 h``, stops
+#: being exact long before its 64-bit indices overflow (at ``2**63`` cells, 1.6e17 m for
+#: ``h = 0.0085`` m: a coordinate of 1e18 m crashed the compiled search). A bit flip in a
+#: float32 exponent gives such values; no DualSPHysics case is that large.
+FAR_IN_H = 2.0**32
+
 #: The smallest pressure scale the equation-of-state check divides by, as a fraction of
 #: ``B``: a part at rest (rho = rho0, p = 0 everywhere) is compared in Pa against
 #: ``EOS_TOLERANCE * EOS_SCALE_FLOOR * B`` instead of relative to a pressure of ~0.
@@ -350,6 +359,26 @@ def _check_finite(path: Path, name: str, arr: np.ndarray) -> None:
             )
 
 
+def _check_extent(path: Path, idp: np.ndarray, pos: np.ndarray, h: float) -> None:
+    """Refuse a part with a coordinate farther than ``FAR_IN_H * h`` from the origin."""
+    if not (math.isfinite(h) and h > 0):
+        return  # the constants' own check names h
+    limit = FAR_IN_H * h
+    far = np.abs(pos) > limit
+    if not far.any():
+        return
+    rows = np.flatnonzero(far.any(axis=1))
+    row = int(rows[np.argmax(np.abs(pos[rows]).max(axis=1))])
+    axis = int(np.argmax(np.abs(pos[row])))
+    raise InputError(
+        path,
+        f"{rows.size} particle(s) beyond {limit:.3g} m of the origin (2^32 h, h = {h:g} m), "
+        f"the farthest Idp {int(idp[row])} at {'xyz'[axis]} = {pos[row, axis]:.6g} m: "
+        "positions that far cannot resolve h, and the neighbour search cannot represent "
+        "the part (a corrupted value, such as a flipped exponent bit?)",
+    )
+
+
 def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> list[str]:
     """Named warnings for values no run of ``constants`` can hold (METHOD.md section 0).
 
@@ -417,7 +446,8 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     ------
     InputError
         Naming the file: missing Idp, position or density, an empty part, mismatched array
-        lengths, NaN or infinite values, zero or negative density, duplicate Idp, or a
+        lengths, NaN or infinite values, zero or negative density, duplicate Idp, a
+        coordinate beyond :data:`FAR_IN_H` smoothing lengths (with ``constants``), or a
         missing value that the constants would have to supply when none are given.
     """
     path = raw.path
@@ -464,6 +494,8 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
         dup = idp[1:][idp[1:] == idp[:-1]]
         raise InputError(path, f"{dup.size} duplicate Idp value(s) (first {int(dup[0])})")
     pos, vel, rho = pos[order], vel[order], rho[order]
+    if constants is not None:
+        _check_extent(path, idp, pos, constants.h)
     notes: list[str] = []
 
     ptype_raw = arrays.pop("type", None)
