@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Iterable, Mapping
+from numbers import Integral
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -242,6 +243,7 @@ class Run:
 
     def entry(self, number: int) -> PartEntry:
         """The entry of part ``number`` (one of :attr:`parts`)."""
+        number = _part_number(number, "part")
         for entry in self.rundir.parts:
             if entry.number == number:
                 return entry
@@ -355,6 +357,16 @@ class Run:
         return self.info()
 
 
+def _part_number(number: Any, name: str) -> int:
+    """``number`` as a part number (an int, numpy's too), or a SettingsError saying what it was."""
+    if isinstance(number, bool) or not isinstance(number, Integral):
+        raise SettingsError(
+            f"{ORIGIN}: {name} must be a part number (an int such as 3), got {number!r} "
+            f"({type(number).__name__})"
+        )
+    return int(number)
+
+
 def _part_range(numbers: list[int]) -> str:
     return f"{numbers[0]}..{numbers[-1]}" if numbers else "none"
 
@@ -442,7 +454,7 @@ def _settings(
                 f"give the input with dp.open_run / dp.read and analyse's stage sections only"
             )
     base.update(dict(sections), origin=ORIGIN)
-    return base.validate()
+    return base.validate(origin=ORIGIN)
 
 
 def _requests(stages: str | Iterable[str] | None) -> list[str] | None:
@@ -578,7 +590,7 @@ def analyse(
         target = target.frame(part)
     elif not isinstance(target, Part):
         target = read(target, part=part)
-    elif part is not None and part != target.number:
+    elif part is not None and _part_number(part, "part") != target.number:
         raise SettingsError(f"{ORIGIN}.analyse: part={part} given with part {target.number}")
     chosen = _settings(settings, sections, batch=False)
     chosen.input.source = target.run.source
@@ -639,6 +651,15 @@ def run(
     """
     from .pipeline import run_pipeline
 
+    if isinstance(parts, Integral) and not isinstance(parts, bool):
+        parts = str(int(parts))  # parts=3: the part 3
+    elif parts is not None and not isinstance(parts, str):
+        raise SettingsError(
+            f'{ORIGIN}.run: parts must be a selection such as "3", "2-7", "5-" or '
+            f'"0,4,9" (a str), or one part number; got {parts!r}'
+        )
+    if not str(out).strip():
+        raise SettingsError(f"{ORIGIN}.run: out is empty; name the output folder")
     chosen = _settings(settings, sections, batch=True)
     return run_pipeline(path, out, chosen, parts=parts, requests=_requests(stages), force=force)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -35,6 +36,9 @@ from .errors import SettingsError
 
 #: Sections of the batch itself (every other section belongs to a stage).
 BATCH_SECTIONS = ("input", "output", "run")
+
+#: The most parts computed at once (``[run] jobs``, ``--jobs``): each is a process.
+MAX_JOBS = 1024
 
 
 @dataclass
@@ -69,9 +73,10 @@ class RunSettings:
     scheduler: str = ""
 
     def validate(self) -> None:
-        """Raise :class:`SettingsError` for a job count below 1 or a blank scheduler."""
-        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int) or self.jobs < 1:
+        """Raise :class:`SettingsError` for a job count outside 1..MAX_JOBS or a blank scheduler."""
+        if isinstance(self.jobs, bool) or not isinstance(self.jobs, int):
             raise SettingsError(f"run.jobs must be a whole number >= 1, got {self.jobs!r}")
+        in_range("run.jobs", self.jobs, 1, MAX_JOBS)
         if not isinstance(self.scheduler, str) or (self.scheduler and not self.scheduler.strip()):
             raise SettingsError(
                 f'run.scheduler must be "local" or a dask scheduler address, got {self.scheduler!r}'
@@ -109,12 +114,21 @@ class Settings:
         """Every section by name: the batch's, then the stages' in registry order."""
         return {**{name: getattr(self, name) for name in BATCH_SECTIONS}, **self.stages}
 
-    def validate(self) -> Settings:
-        """Check every section; returns self."""
-        for section in self.sections().values():
-            check = getattr(section, "validate", None)
-            if check is not None:
-                check()
+    def validate(self, origin: str | None = None) -> Settings:
+        """Check every section; returns self.
+
+        ``origin`` (the settings file, or the API call) starts every message, so a value
+        refused here names its key and where it was set.
+        """
+        try:
+            for section in self.sections().values():
+                check = getattr(section, "validate", None)
+                if check is not None:
+                    check()
+        except SettingsError as exc:
+            if origin is None:
+                raise
+            raise SettingsError(f"{origin}: {exc}") from exc
         return self
 
     def to_dict(self) -> dict[str, Any]:
@@ -159,21 +173,88 @@ class Settings:
         return self
 
 
+#: The range of a whole-number setting as read (each key's ``validate`` narrows it).
+INT_RANGE = (-(2**63), 2**63 - 1)
+
+
 def _typed(current: Any, value: Any, name: str, origin: str) -> Any:
-    """``value`` checked against the type of the default ``current``."""
+    """``value`` checked against the type of the default ``current``.
+
+    Numbers are checked here, where they are read: a float setting must be finite (TOML
+    allows ``nan`` and ``inf``) and an integer one within 64 bits, so nothing later meets a
+    value no computation can use; each section's ``validate`` then checks its own ranges.
+    """
     if isinstance(current, bool):
         if not isinstance(value, bool):
-            raise SettingsError(f"{origin}: {name} must be true or false")
+            raise SettingsError(f"{origin}: {name} must be true or false, got {_shown(value)}")
     elif isinstance(current, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SettingsError(f"{origin}: {name} must be a number")
-        value = float(value)
+            raise SettingsError(f"{origin}: {name} must be a number, got {_shown(value)}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise SettingsError(
+                f"{origin}: {name} = {_shown(value)} is beyond the range of a float"
+            ) from None
+        if not math.isfinite(value):
+            raise SettingsError(f"{origin}: {name} must be a finite number, got {value}")
     elif isinstance(current, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SettingsError(f"{origin}: {name} must be a whole number")
-    elif isinstance(current, str) and not isinstance(value, str):
-        raise SettingsError(f"{origin}: {name} must be a string")
+            raise SettingsError(f"{origin}: {name} must be a whole number, got {_shown(value)}")
+        if not INT_RANGE[0] <= value <= INT_RANGE[1]:
+            raise SettingsError(
+                f"{origin}: {name} = {_shown(value)} is beyond the range of a 64-bit integer"
+            )
+    elif isinstance(current, str):
+        if not isinstance(value, str):
+            raise SettingsError(f"{origin}: {name} must be a string, got {_shown(value)}")
+        if "\0" in value:
+            raise SettingsError(f"{origin}: {name} holds a NUL character")
     return value
+
+
+def _shown(value: Any, limit: int = 40) -> str:
+    """``value`` as a message shows it: its repr, shortened (a 400-digit integer)."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        text = str(value)  # Python refuses str() beyond 4300 digits
+        text = text if len(text) <= limit else f"{text[:12]}... ({len(text.lstrip('-'))} digits)"
+        return text
+    text = repr(value)
+    if len(text) > limit:
+        text = f"{text[: limit - 3]}..."
+    kind = {list: "an array", dict: "a table"}.get(type(value))
+    return f"{kind} {text}" if kind else text
+
+
+def in_range(
+    name: str,
+    value: float,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    open_low: bool = False,
+    open_high: bool = False,
+    why: str = "",
+) -> None:
+    """Raise :class:`SettingsError` unless ``value`` is finite and within ``[low, high]``.
+
+    ``open_low`` / ``open_high`` exclude the ends; ``why`` follows the message (what the
+    bound protects). The message names the key, ``name`` (``section.key``).
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        raise SettingsError(f"{name} must be a finite number, got {value}")
+    below = low is not None and (value <= low if open_low else value < low)
+    above = high is not None and (value >= high if open_high else value > high)
+    if below or above:
+        if low == 0 and open_low and high is None:
+            bounds = "positive"
+        elif high is None:
+            bounds = f"{'>' if open_low else '>='} {low:g}"
+        elif low is None:
+            bounds = f"{'<' if open_high else '<='} {high:g}"
+        else:
+            bounds = f"in {'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+        raise SettingsError(f"{name} must be {bounds}, got {_shown(value)}{why}")
 
 
 def choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -198,8 +279,5 @@ def load_settings(path: str | Path | None = None) -> Settings:
         except tomllib.TOMLDecodeError as exc:
             raise SettingsError(f"{path}: not valid TOML: {exc}") from exc
         settings.update(values, origin=str(path))
-        try:
-            return settings.validate()
-        except SettingsError as exc:
-            raise SettingsError(f"{path}: {exc}") from exc
+        return settings.validate(origin=str(path))
     return settings.validate()

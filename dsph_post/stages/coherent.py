@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SettingsError
-from ..settings import choice
+from ..settings import choice, in_range
 from ..wavelets.threshold import coherent_vorticity
 from . import PartContext, Stage, StageOutput, fluid_fill
 
@@ -66,18 +66,18 @@ class CoherentOptions:
     max_iter: int = 50
     cell: float | str = field(default=1.0, metadata={"words": ("auto",)})
 
+    #: The largest ``max_iter`` (the iteration converges in tens; each pass is O(N)).
+    MAX_ITER = 10_000
+
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
         choice("coherent.transform", self.transform, ("scattered", "grid"))
         choice("coherent.wavelet", self.wavelet, ("sym3", "bior1.3"))
         choice("coherent.variance", self.variance, ("subset", "all"))
         choice("coherent.grid_details", self.grid_details, ("occupied", "all"))
-        if not self.c > 0:
-            raise SettingsError(f"coherent.c must be positive, got {self.c}")
-        if not 0 < self.tol < 1:
-            raise SettingsError(f"coherent.tol must be in (0, 1), got {self.tol}")
-        if self.max_iter < 1:
-            raise SettingsError(f"coherent.max_iter must be >= 1, got {self.max_iter}")
+        in_range("coherent.c", self.c, 0.0, open_low=True)
+        in_range("coherent.tol", self.tol, 0.0, 1.0, open_low=True, open_high=True)
+        in_range("coherent.max_iter", self.max_iter, 1, self.MAX_ITER)
         if isinstance(self.cell, str):
             choice("coherent.cell", self.cell, ("auto",))
         elif isinstance(self.cell, bool) or not (math.isfinite(self.cell) and self.cell > 0):

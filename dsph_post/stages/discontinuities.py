@@ -27,7 +27,7 @@ from ..detector.step import StepResult, physical_floor
 from ..detector.step import detect as detect_step
 from ..errors import SettingsError
 from ..frame import FLUID
-from ..settings import choice
+from ..settings import choice, in_range
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES, DiscontinuityResult
 from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
 from .neighbours import NeighbourBlocks, concat_rows, each_block
@@ -104,8 +104,7 @@ class DiscontinuityOptions:
             raise SettingsError(
                 f"discontinuities.max_spikes must be an integer >= 0, got {self.max_spikes}"
             )
-        if not 0 < self.q < 1:
-            raise SettingsError(f"discontinuities.q must be in (0, 1), got {self.q}")
+        in_range("discontinuities.q", self.q, 0.0, 1.0, open_low=True, open_high=True)
         choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
         choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t", "calibrated"))
         choice("discontinuities.coefficients", self.coefficients, ("inside", "all"))

@@ -38,9 +38,9 @@ import numpy as np
 import pandas as pd
 
 from ..detector.step import segment_lists
-from ..errors import InputError, SettingsError
+from ..errors import InputError
 from ..frame import FLUID, local_origin
-from ..settings import choice
+from ..settings import choice, in_range
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
 from . import PartContext, Stage, StageOutput, fluid_fill, quantile_stats
 from .neighbours import concat_rows, each_block
@@ -101,6 +101,11 @@ class MovementOptions:
     hist_range: str = "data"
     control_seed: int = 0
 
+    #: The most bins (a part's table then holds 40,004 rows, docs/reliability.md).
+    MAX_BINS = 10_000
+    #: The largest ``alpha`` (cases use 0.01-0.1; beyond, viscosity swamps eqn 1).
+    ALPHA_MAX = 1e3
+
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
         choice("movement.select", self.select, ("coherent", "discontinuous"))
@@ -108,10 +113,17 @@ class MovementOptions:
         choice("movement.split", self.split, ("median", "height"))
         choice("movement.segment_norm", self.segment_norm, SEGMENT_NORMS)
         choice("movement.hist_range", self.hist_range, ("data", "fixed"))
-        if not self.hist_max > 0:
-            raise SettingsError(f"movement.hist_max must be positive, got {self.hist_max}")
-        if self.bins < 1:
-            raise SettingsError(f"movement.bins must be >= 1, got {self.bins}")
+        in_range("movement.alpha", self.alpha, None, self.ALPHA_MAX)
+        in_range("movement.split_height", self.split_height)
+        in_range("movement.hist_max", self.hist_max, 0.0, open_low=True)
+        in_range(
+            "movement.bins",
+            self.bins,
+            1,
+            self.MAX_BINS,
+            why=" (each part writes 4 histograms of bins + 1 rows; docs/outputs.md)",
+        )
+        in_range("movement.control_seed", self.control_seed, 0, 2**63 - 1)
 
 
 def _min_image(d: np.ndarray, periodic, dim: int) -> np.ndarray:

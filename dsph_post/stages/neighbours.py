@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import SettingsError
-from ..settings import choice
+from ..settings import choice, in_range
 from ..sph.neighbours import (
     BACKENDS,
     KDTREE_BYTES_PER_ENTRY,
@@ -79,16 +79,22 @@ class NeighbourOptions:
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
         choice("neighbours.backend", self.backend, ("fast", *BACKENDS))
-        if not self.memory_limit_gib >= 0:
-            raise SettingsError(
-                f"neighbours.memory_limit_gib must be >= 0 (0: the default), "
-                f"got {self.memory_limit_gib}"
-            )
-        if not self.chunk_entries >= 0:
-            raise SettingsError(
-                f"neighbours.chunk_entries must be >= 0 (0: from the memory limit), "
-                f"got {self.chunk_entries}"
-            )
+        physical = 2 * default_memory_limit() / 2**30
+        in_range(
+            "neighbours.memory_limit_gib",
+            self.memory_limit_gib,
+            0.0,
+            physical,
+            why=f" (0: the default; at most this machine's {physical:.3g} GiB of memory, "
+            "beyond which the budget protects nothing)",
+        )
+        in_range(
+            "neighbours.chunk_entries",
+            self.chunk_entries,
+            0,
+            2**53,
+            why=" (0: from the memory limit)",
+        )
 
 
 @dataclass
