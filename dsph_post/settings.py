@@ -260,7 +260,7 @@ def in_range(
 def choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
     """Raise :class:`SettingsError` unless ``value`` is one of ``allowed``."""
     if value not in allowed:
-        raise SettingsError(f"{name} must be one of {', '.join(allowed)}; got '{value}'")
+        raise SettingsError(f"{name} must be one of {', '.join(allowed)}; got {_shown(value)}")
 
 
 def load_settings(path: str | Path | None = None) -> Settings:
@@ -269,7 +269,7 @@ def load_settings(path: str | Path | None = None) -> Settings:
     if path is not None:
         path = Path(path)
         try:
-            values = tomllib.loads(path.read_text(encoding="utf-8"))
+            values = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is fine
         except OSError as exc:
             raise SettingsError(f"{path}: cannot read settings file: {exc.strerror}") from exc
         except UnicodeDecodeError as exc:

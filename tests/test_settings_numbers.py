@@ -62,6 +62,8 @@ def refused(tmp_path: Path, text: str) -> str:
         ('[input]\ncase = "a\\u0000b"', "input.case", "NUL"),
         ("[movement]\nbins = 4.5", "movement.bins", "whole number, got 4.5"),
         ("[movement]\nalpha = [1, 2]", "movement.alpha", "a number, got an array"),
+        ("[movement]\nhist_max = 5e-324", "movement.hist_max", ">= 1e-30, got 5e-324"),
+        (f'[output]\ncompressor = "{"x" * 5000}"', "output.compressor", "got 'xxxx"),
     ],
 )
 def test_a_number_no_computation_can_use_is_refused_naming_key_and_file(
@@ -124,3 +126,9 @@ def test_run_takes_one_part_number_and_refuses_an_empty_out(tmp_path: Path):
     assert list(tmp_path.iterdir()) == []
     result = dp.run(SAMPLE, tmp_path / "o", parts=3, stages="neighbours")
     assert [o.part for o in result.outcomes] == [3]
+
+
+def test_a_utf8_bom_and_crlf_line_ends_are_a_valid_settings_file(tmp_path: Path):
+    path = tmp_path / "windows.toml"
+    path.write_bytes(b"\xef\xbb\xbf[movement]\r\nbins = 20\r\n")
+    assert load_settings(path).movement.bins == 20

@@ -105,6 +105,8 @@ class MovementOptions:
     MAX_BINS = 10_000
     #: The largest ``alpha`` (cases use 0.01-0.1; beyond, viscosity swamps eqn 1).
     ALPHA_MAX = 1e3
+    #: The smallest ``hist_max`` [m] (5e-324 gave numpy's "too many bins" after computing).
+    HIST_MAX_MIN = 1e-30
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
@@ -115,7 +117,12 @@ class MovementOptions:
         choice("movement.hist_range", self.hist_range, ("data", "fixed"))
         in_range("movement.alpha", self.alpha, None, self.ALPHA_MAX)
         in_range("movement.split_height", self.split_height)
-        in_range("movement.hist_max", self.hist_max, 0.0, open_low=True)
+        in_range(
+            "movement.hist_max",
+            self.hist_max,
+            self.HIST_MAX_MIN,
+            why=" m (below, the tail histogram's bins are not representable)",
+        )
         in_range(
             "movement.bins",
             self.bins,
