@@ -55,7 +55,14 @@ def _errors_to_messages(func):
         except DsphPostError as exc:
             click.echo(f"dsph-post: error: {_one_line(str(exc))}", err=True)
             sys.exit(EXIT_BAD_INPUT)
-        except (OSError, MemoryError) as exc:
+        except MemoryError:
+            click.echo(
+                "dsph-post: error: out of memory: lower [neighbours] memory_limit_gib (a part "
+                "is then processed in blocks) or --jobs (docs/performance.md, 'Memory budget')",
+                err=True,
+            )
+            sys.exit(EXIT_BAD_INPUT)
+        except OSError as exc:
             where = getattr(exc, "filename", None)
             msg = f"{where}: {exc.strerror or exc}" if where else str(exc)
             click.echo(f"dsph-post: error: {_one_line(msg)}", err=True)
@@ -130,7 +137,7 @@ class _RunCommand(click.Command):
     "--out",
     "out_dir",
     required=True,
-    type=click.Path(path_type=Path),
+    type=click.Path(),  # a str: Path("") would be the current directory
     help="Output folder (vtp/, <case>.pvd, summary.csv, parts/, manifest.json).",
 )
 @click.option("--parts", default=None, help="Parts to process: 3, 2-7, 5-, 0,4,9 (default all).")
@@ -163,12 +170,13 @@ class _RunCommand(click.Command):
     metavar="ADDRESS",
     help="Run the parts on a dask cluster: 'local' (--jobs workers on this machine) or a "
     "scheduler's address such as tcp://host:8786 (pip install 'dsph-post[distributed]'; "
-    "docs/performance.md).",
+    "docs/performance.md). Starting a cluster takes seconds: on a few small parts 'local' "
+    "is slower than serial.",
 )
 @_errors_to_messages
 def run(
     path: Path,
-    out_dir: Path,
+    out_dir: str | Path,
     parts: str | None,
     stages: str | None,
     settings_file: Path | None,
@@ -180,6 +188,12 @@ def run(
 ) -> None:
     """Run the pipeline over every part of PATH and write results for ParaView."""
     import signal
+
+    from .errors import SettingsError
+
+    if not str(out_dir).strip():
+        raise SettingsError("-o/--out is empty: name the output folder (-o . for this one)")
+    out_dir = Path(out_dir)
 
     from tqdm import tqdm
 

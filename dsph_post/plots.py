@@ -130,6 +130,25 @@ def _run_manifest(out_dir: Path) -> dict:
     return open_output(out_dir).data
 
 
+def _no_movement_why(manifest: dict) -> str:
+    """Why a folder has no movement histograms: the stage did not run, wrote none, or had none."""
+    arrays = manifest.get("arrays") if isinstance(manifest.get("arrays"), dict) else {}
+    if "movement" not in arrays:
+        return "no movement outputs: run 'dsph-post run' with the movement stage into it"
+    settings = manifest.get("settings") if isinstance(manifest.get("settings"), dict) else {}
+    output = settings.get("output") if isinstance(settings.get("output"), dict) else {}
+    off = [key for key in ("flagged_csv", "vtp") if output.get(key) is False]
+    if off:
+        return (
+            "the movement stage ran but what the plot reads was not written ([output] "
+            f"{' = false, '.join(off)} = false): re-run with it true (and --force)"
+        )
+    return (
+        "the movement stage ran but computed no movement in any part (it needs the time "
+        "to the next part: a run of one part, or parts without a usable time, have none)"
+    )
+
+
 def _done_parts(manifest: dict) -> list[dict]:
     return [
         p
@@ -292,9 +311,7 @@ def plot_movement(
         and p.get("vtp")
     }
     if not rows:
-        raise InputError(
-            out_dir, "no movement outputs (parts/*_movement_hist.csv): run the movement stage"
-        )
+        raise InputError(out_dir, _no_movement_why(manifest))
     chosen = set(_chosen_parts(parts, sorted(rows), out_dir))
     groups = dt_groups({n: r for n, r in rows.items() if n in chosen})
     if not groups:
@@ -495,6 +512,11 @@ def plot_coherent(
             "'dsph-post run' with the coherent stage (e.g. --stages coherent,discontinuities)"
         )
     entries = [p for p in manifest["parts"] if isinstance(p, dict) and p.get("part") == part]
+    if entries and not entries[0].get("vtp") and entries[0].get("status") == "done":
+        raise SettingsError(
+            f"{out_dir}: part {part} has no .vtp ([output] vtp = false): re-run with vtp = "
+            "true (and --force) to plot it"
+        )
     if not entries or not isinstance(entries[0].get("vtp"), str):
         have = [p.get("part") for p in manifest["parts"] if isinstance(p, dict)]
         listed = f"{have[0]}..{have[-1]}" if have else "none"

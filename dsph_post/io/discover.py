@@ -481,6 +481,12 @@ def _load_constants(
     constants, source = None, None
     if case is not None:
         case = Path(case)
+        if case.is_dir():
+            xmls = sorted(p.name for p in case.glob("*.xml"))[:3]
+            hint = f" (it holds {', '.join(xmls)})" if xmls else ""
+            raise InputError(
+                case, f"a folder, not a case file: give the case XML or Part_Head.ibi4{hint}"
+            )
         if not case.is_file():
             raise InputError(case, "case file not found")
         part_format = format_for_suffix(case.suffix)

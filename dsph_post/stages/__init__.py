@@ -158,7 +158,7 @@ def plan(requests: Iterable[str] | None = None) -> list[Stage]:
         name = todo.pop()
         name = by_array.get(name, name)
         if name not in stages:
-            known = ", ".join(list(stages) + sorted(by_array))
+            known = ", ".join(dict.fromkeys(list(stages) + sorted(by_array)))
             raise SettingsError(f"unknown stage or array '{name}' (known: {known})")
         if name not in wanted:
             wanted.add(name)

@@ -247,7 +247,8 @@ def _check_target(outdir: Path, overwrite: bool) -> None:
         raise SettingsError(f"{outdir}: exists and is not a directory")
     if outdir.is_dir() and any(outdir.iterdir()) and not overwrite:
         raise SettingsError(
-            f"{outdir}: directory exists and is not empty (use overwrite to replace it)"
+            f"{outdir}: directory exists and is not empty "
+            "(--overwrite, or overwrite=True, replaces it)"
         )
 
 
