@@ -47,6 +47,11 @@ EOS_TOLERANCE = 1e-3
 #: float32 exponent gives such values; no DualSPHysics case is that large.
 FAR_IN_H = 2.0**32
 
+#: Densities outside ``[rho0 / RHO_FACTOR, RHO_FACTOR rho0]`` are named in a note: no
+#: single-phase run holds them (DualSPHysics drops fluid particles outside its RhopOut
+#: limits, by default 700-1300 kg/m^3 for water), and 1e-30 kg/m^3 makes volumes of 1e27.
+RHO_FACTOR = 10.0
+
 #: The smallest pressure scale the equation-of-state check divides by, as a fraction of
 #: ``B``: a part at rest (rho = rho0, p = 0 everywhere) is compared in Pa against
 #: ``EOS_TOLERANCE * EOS_SCALE_FLOOR * B`` instead of relative to a pressure of ~0.
@@ -379,14 +384,27 @@ def _check_extent(path: Path, idp: np.ndarray, pos: np.ndarray, h: float) -> Non
     )
 
 
-def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> list[str]:
+def _implausible(
+    idp: np.ndarray, pos: np.ndarray, rho: np.ndarray, constants: CaseConstants
+) -> list[str]:
     """Named warnings for values no run of ``constants`` can hold (METHOD.md section 0).
 
-    Idp at or beyond the case's particle count (possible only with inlets, which create
-    particles) and a 2D part whose y is not constant. (Positions are not checked against the
+    A density far from rho0 (:data:`RHO_FACTOR`), Idp at or beyond the case's particle
+    count (possible only with inlets, which create particles) and a 2D part whose y is not
+    constant. (Positions are not checked against the
     case XML's limits: those are GenCase's initial particle box, which a flow may leave.)
     """
     notes = []
+    rho0 = constants.rho0
+    odd = (rho < rho0 / RHO_FACTOR) | (rho > RHO_FACTOR * rho0)
+    if rho0 > 0 and odd.any():
+        first = int(np.argmax(odd))
+        notes.append(
+            f"{int(np.count_nonzero(odd))} particle(s) with a density outside "
+            f"[{rho0 / RHO_FACTOR:g}, {rho0 * RHO_FACTOR:g}] kg/m^3 (rho0 = {rho0:g}; first Idp "
+            f"{int(idp[first])}, Rhop {rho[first]:.3g}): a corrupted value, or constants of "
+            "another case?"
+        )
     if constants.casenp and int(idp[-1]) >= constants.casenp:
         k = int(np.count_nonzero(idp >= constants.casenp))
         notes.append(
@@ -399,7 +417,7 @@ def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> 
         if float(np.ptp(y)) > 1e-6 * max(float(np.max(np.abs(y))), 1.0):
             notes.append(
                 f"the case is 2D (x-z plane) but y varies from {y.min():.6g} to {y.max():.6g} m: "
-                f"y is ignored, are these constants this run's?"
+                f"y is ignored (neighbours, movement), are these constants this run's?"
             )
     return notes
 
@@ -569,7 +587,7 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     else:
         raise InputError(path, "no Press array and no case constants for the equation of state")
     if constants is not None:
-        notes.extend(_implausible(idp, pos, constants))
+        notes.extend(_implausible(idp, pos, rho, constants))
 
     extra: dict[str, np.ndarray] = {}
     for name, arr in arrays.items():

@@ -447,7 +447,14 @@ def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     return series
 
 
-def _find_case_xml(folders: list[Path]) -> Path | None:
+def _find_case_xml(folders: list[Path], warnings: list[str] | None = None) -> Path | None:
+    """The first ``*.xml`` holding ``<case`` in ``folders``; None when there is none.
+
+    When there is none, the XML files named like the run's case (``<name>.xml`` of a
+    ``<name>_out`` folder) that were skipped, as a folder, unreadable, empty or not a case
+    XML, are named in ``warnings``: a damaged case file is never skipped without a word.
+    """
+    skipped = []
     for folder in folders:
         if not folder.is_dir():
             continue
@@ -456,10 +463,20 @@ def _find_case_xml(folders: list[Path]) -> Path | None:
                 continue
             try:
                 head = xml.read_bytes()[:4096]
-            except OSError:
+            except IsADirectoryError:
+                skipped.append((xml, "a folder"))
+                continue
+            except OSError as exc:
+                skipped.append((xml, f"unreadable ({exc.strerror})"))
                 continue
             if b"<case" in head:
                 return xml
+            skipped.append((xml, "empty" if not head.strip() else "not a case XML (no <case>)"))
+    if warnings is not None:
+        names = {f.name[: -len("_out")] for f in folders if f.name.endswith("_out")}
+        for xml, why in skipped:
+            if xml.stem in names or xml.parent.name == f"{xml.stem}_out":
+                warnings.append(f"{xml}: skipped as the case XML: {why}")
     return None
 
 
@@ -498,7 +515,7 @@ def _load_constants(
             constants = casexml.read_case_xml(case)
         source = case
     if constants is None:
-        xml = _find_case_xml(folders)
+        xml = _find_case_xml(folders, warnings)
         if xml is not None:
             constants, source = casexml.read_case_xml(xml), xml
     if constants is None:

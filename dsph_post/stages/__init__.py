@@ -208,13 +208,35 @@ def _check_output(stage: Stage, out: StageOutput, n: int) -> None:
 
 
 def quantile_stats(values: np.ndarray, prefix: str, quantiles: dict[str, float]) -> dict:
-    """``{prefix_name: percentile}`` of the finite ``values`` (NaN when there are none)."""
+    """``{prefix_name: percentile}`` of ``values`` but NaN (NaN when there are none).
+
+    Infinite values rank beyond every finite one: a percentile whose interpolation reaches
+    one is infinite (the max of a part with an overflowing value is inf, not the largest
+    finite value); the others are those of the finite values' positions in the whole.
+    """
     values = np.asarray(values, dtype=np.float64)
-    values = values[np.isfinite(values)]
+    values = values[~np.isnan(values)]
     if values.size == 0:
         return {f"{prefix}_{name}": float("nan") for name in quantiles}
-    got = np.percentile(values, list(quantiles.values()))
+    if np.all(np.isfinite(values)):
+        got = np.percentile(values, list(quantiles.values()))
+    else:
+        got = [_percentile_with_infinities(np.sort(values), q) for q in quantiles.values()]
     return {f"{prefix}_{name}": float(v) for name, v in zip(quantiles, got, strict=True)}
+
+
+def _percentile_with_infinities(ordered: np.ndarray, q: float) -> float:
+    """The linear percentile (numpy's) of sorted ``ordered``, infinite where it reaches one."""
+    pos = q / 100 * (ordered.size - 1)
+    i = int(np.floor(pos))
+    frac = pos - i
+    lo = float(ordered[i])
+    if frac == 0 or i + 1 >= ordered.size:
+        return lo
+    hi = float(ordered[i + 1])
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return hi if np.isinf(hi) and hi > 0 else lo
+    return lo + frac * (hi - lo)
 
 
 def fluid_fill(n: int, centres: np.ndarray, values: np.ndarray, fill: Any) -> np.ndarray:

@@ -159,6 +159,8 @@ def reference_movement(ctx: PartContext, centres: np.ndarray, dt: float, nxt) ->
     found = (idp_next[where] == frame.idp[centres]) if found else np.zeros(centres.size, bool)
     d = np.zeros((centres.size, 3))
     d[found] = pos_next[where[found]] - frame.pos[centres[found]]
+    if const.dim == 2:
+        d[:, 1] = 0.0  # a 2D run lives in the x-z plane: y is ignored, as by the neighbours
     d = _min_image(d, const.periodic, const.dim)
     out = np.sqrt(np.einsum("ij,ij->i", d, d))
     return np.where(found, out, speed)
@@ -184,7 +186,7 @@ def _histograms(delta, region, opts: MovementOptions) -> pd.DataFrame:
     rows = []
     ranges = histogram_ranges(delta, opts)
     for code, name in REGION_NAMES.items():
-        values = delta[(region == code) & np.isfinite(delta)]
+        values = delta[(region == code) & ~np.isnan(delta)]  # an infinite one: overflow
         for kind, (lo, hi) in ranges.items():
             if hi <= lo:  # no data, or one value: a range that holds it
                 hi = lo + max(abs(lo), 1e-300)
