@@ -6,6 +6,8 @@
 # a notebook). Run from the project's root folder; `tests/test_docs_examples.py` runs it.
 
 # %%
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -51,5 +53,6 @@ for ax in (ax1, ax2):
     ax.set_aspect("equal")
     ax.set_ylabel("z [m]")
 ax2.set_xlabel("x [m]")
-fig.savefig("notebook_part3.png", dpi=100)
+Path("out").mkdir(exist_ok=True)  # out/ holds what the project's examples write
+fig.savefig("out/notebook_part3.png", dpi=100)
 assert np.isfinite(fluid["disc_count"]).all()

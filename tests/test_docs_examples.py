@@ -72,7 +72,8 @@ def test_markdown_examples_run(page: Path, tmp_path: Path):
 def test_docs_scripts_run(script: Path, tmp_path: Path):
     _run(script.read_text(encoding="utf-8"), tmp_path, script.name)
     if script.name == "notebook.py":
-        assert (tmp_path / "notebook_part3.png").stat().st_size > 10_000
+        assert (tmp_path / "out" / "notebook_part3.png").stat().st_size > 10_000
+        assert not list(tmp_path.glob("*.png"))  # nothing in the folder it runs from
 
 
 def test_the_examples_are_found():
