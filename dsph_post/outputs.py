@@ -49,13 +49,85 @@ def _parse_manifest(path: Path) -> dict[str, Any]:
         data = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise InputError(path, f"unreadable manifest: not valid JSON ({exc})") from exc
+    except RecursionError as exc:
+        raise InputError(path, "unreadable manifest: JSON nested too deeply") from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(path, f"unreadable manifest: {exc}") from exc
     if not isinstance(data, dict):
         raise InputError(path, "manifest is not a JSON object")
     if not isinstance(data.get("parts", []), list):
         raise InputError(path, "not a dsph-post manifest ('parts' is not a list)")
+    _check_manifest(path, data)
     return data
+
+
+#: The type of each manifest entry the tool reads (None allowed where noted).
+_TOP_TYPES = {"case": str, "settings": dict, "stages": list, "constants": dict, "warnings": list}
+_RECORD_TYPES = {"status": str, "summary": dict, "outputs": dict, "inputs": dict, "notes": list}
+
+
+def _check_manifest(path: Path, data: dict[str, Any]) -> None:
+    """:class:`InputError` for a hand-damaged manifest: what the tool reads has its type.
+
+    Every record's part number is a whole number >= 0 and appears once; its time a number
+    (or null); a finished part's ``vtp`` a relative path inside the folder (or null), its
+    ``n_particles`` a whole number, its ``summary`` and ``outputs`` tables (``inputs`` too); the
+    settings a table of tables; the case a plain name. The message says which entry.
+    """
+
+    def bad(what: str) -> InputError:
+        return InputError(
+            path, f"damaged manifest: {what} (a dsph-post run with --force rewrites it)"
+        )
+
+    for key, kind in _TOP_TYPES.items():
+        if key in data and not isinstance(data[key], kind):
+            raise bad(f"{key!r} is {type(data[key]).__name__}, expected {kind.__name__}")
+    case = data.get("case", "")
+    if "/" in case or "\\" in case or case in (".", ".."):
+        raise bad(f"'case' {case!r} is not a plain name")
+    for name, section in data.get("settings", {}).items():
+        if not isinstance(section, dict):
+            raise bad(f"settings section {name!r} is not a table")
+    seen: set[int] = set()
+    for i, rec in enumerate(data.get("parts", [])):
+        if not isinstance(rec, dict):
+            raise bad(f"parts[{i}] is not a record")
+        number = rec.get("part")
+        if number is not None and (
+            isinstance(number, bool) or not isinstance(number, int) or number < 0
+        ):
+            raise bad(f"parts[{i}] 'part' is {number!r}, expected a part number")
+        if number in seen:
+            raise bad(f"parts[{i}] repeats part {number}")
+        seen.add(number)
+        t = rec.get("time")
+        if t is not None and (isinstance(t, bool) or not isinstance(t, int | float)):
+            raise bad(f"parts[{i}] 'time' is {t!r}, expected a number")
+        for key, kind in _RECORD_TYPES.items():
+            if key in rec and not isinstance(rec[key], kind):
+                raise bad(
+                    f"parts[{i}] {key!r} is {type(rec[key]).__name__}, expected {kind.__name__}"
+                )
+        for key in ("outputs", "inputs"):
+            if not all(isinstance(v, str) for v in rec.get(key, {}).values()):
+                raise bad(f"parts[{i}] {key!r} holds a file name that is not text")
+        if rec.get("status", "done") != "done":
+            continue
+        for key in ("summary", "outputs"):
+            if key not in rec:
+                raise bad(f"parts[{i}] (a finished part) has no {key!r}")
+        vtp = rec.get("vtp")
+        if vtp is not None and (
+            not isinstance(vtp, str) or Path(vtp).is_absolute() or ".." in Path(vtp).parts
+        ):
+            raise bad(f"parts[{i}] 'vtp' is {vtp!r}, expected a file name inside the folder")
+        for name in rec.get("outputs", {}).values():
+            if Path(name).is_absolute() or ".." in Path(name).parts:
+                raise bad(f"parts[{i}] output {name!r} is not inside the folder")
+        n = rec.get("n_particles")
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 0):
+            raise bad(f"parts[{i}] 'n_particles' is {n!r}, expected a whole number")
 
 
 def load_manifest(out_dir: str | Path) -> dict[str, Any] | None:

@@ -1,0 +1,105 @@
+"""A hand-damaged manifest gives a clear message, never a traceback (issue 27, defect 6).
+
+Before: a record without ``summary``, ``outputs`` or ``settings`` given as strings, a part
+number as a string, a ``vtp`` as a number and a deeply nested array ended in KeyError,
+TypeError, AttributeError or RecursionError tracebacks in ``run``, ``plot`` and
+``dp.open_output``; a record added twice listed one ``.vtp`` twice in the ``.pvd``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+import dsph_post as dp
+from dsph_post.cli import EXIT_BAD_INPUT, main
+from dsph_post.errors import DsphPostError
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "sample_data" / "CaseSloshing_out"
+RUN = ["--parts", "0-1", "--stages", "discontinuities"]
+
+
+def _record(change):
+    def mutate(d):
+        change(d["parts"][0])
+        return d
+
+    return mutate
+
+
+def _top(key, value):
+    def mutate(d):
+        d[key] = value
+        return d
+
+    return mutate
+
+
+def _twice(d):
+    d["parts"].append(copy.deepcopy(d["parts"][0]))
+    return d
+
+
+MUTATIONS = {
+    "no summary": _record(lambda r: r.pop("summary")),
+    "summary a string": _record(lambda r: r.__setitem__("summary", "x")),
+    "outputs a string": _record(lambda r: r.__setitem__("outputs", "x")),
+    "settings a string": _top("settings", "x"),
+    "a settings section a string": lambda d: (d["settings"].__setitem__("output", "x"), d)[1],
+    "part a string": _record(lambda r: r.__setitem__("part", "1")),
+    "time a string": _record(lambda r: r.__setitem__("time", "x")),
+    "vtp a number": _record(lambda r: r.__setitem__("vtp", 3)),
+    "vtp outside the folder": _record(lambda r: r.__setitem__("vtp", "/etc/passwd")),
+    "case a path": _top("case", "../../x"),
+    "a record twice": _twice,
+}
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("manifest") / "base"
+    res = CliRunner().invoke(main, ["run", str(SAMPLE), "-o", str(out), *RUN])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def damaged(base: Path, tmp_path: Path, text: str) -> Path:
+    out = tmp_path / "out"
+    shutil.copytree(base, out)
+    (out / "manifest.json").write_text(text, encoding="utf-8")
+    return out
+
+
+def no_traceback(args: list[str]) -> str:
+    res = CliRunner().invoke(main, args)
+    assert res.exception is None or isinstance(res.exception, SystemExit), res.exception
+    assert res.exit_code in (0, EXIT_BAD_INPUT), res.output
+    return res.output
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(MUTATIONS))
+def test_a_damaged_manifest_is_named_in_every_reader(base: Path, tmp_path: Path, name: str):
+    data = MUTATIONS[name](json.loads((base / "manifest.json").read_text()))
+    out = damaged(base, tmp_path, json.dumps(data))
+    with pytest.raises(DsphPostError, match=r"manifest.json: damaged manifest: "):
+        folder = dp.open_output(out)
+        folder.summary(), folder.settings()
+        for rec in folder.parts:
+            folder.arrays(rec["part"])
+    no_traceback(["plot", "tracks", str(out), "--png", str(tmp_path / "t.png")])
+    no_traceback(["plot", "sequence", str(out), "--part", "0", "--idp", "2000"])
+    said = no_traceback(["run", str(SAMPLE), "-o", str(out), *RUN])
+    assert "damaged manifest" in said, said
+
+
+def test_a_deeply_nested_manifest_is_named(base: Path, tmp_path: Path):
+    out = damaged(base, tmp_path, '{"parts": ' + "[" * 100_000 + "]" * 100_000 + "}")
+    with pytest.raises(DsphPostError, match="JSON nested too deeply"):
+        dp.open_output(out)
