@@ -74,6 +74,8 @@ CHOICES: dict[str, tuple[str, ...] | None] = {
     "movement.next_part": ("any", "same_series"),
     "movement.segment_norm": ("analytic", "shepard"),
     "movement.split": ("median", "height"),
+    "movement.hist_range": ("data", "fixed"),
+    "coherent.cell": ("auto",),  # or a number of dp (RANGES)
 }
 PHYSICAL_GIB = 2 * default_memory_limit() / 2**30
 #: ``key: (low, high, low open, high open)``; None: unbounded on that side.
@@ -89,6 +91,8 @@ RANGES: dict[str, tuple[float | None, float | None, bool, bool]] = {
     "movement.split_height": (None, None, False, False),
     "movement.hist_max": (0, None, True, False),
     "movement.bins": (1, 10_000, False, False),
+    "movement.control_seed": (0, 2**63 - 1, False, False),
+    "coherent.cell": (0, None, True, False),
 }
 
 #: Hostile values as TOML text, by the kind of key they are aimed at (any key gets any).
@@ -328,7 +332,7 @@ EDGE_VALUES: list[dict[str, dict[str, Any]]] = [
     {"coherent": {"c": 5e-324, "tol": 5e-324, "max_iter": 10_000}},
     {"coherent": {"c": 1.7e308, "tol": 0.999999999, "max_iter": 1}},
     {"coherent": {"transform": "grid", "c": 1e300, "wavelet": "bior1.3", "grid_details": "all"}},
-    {"discontinuities": {"q": 5e-324, "sigma": "pooled", "fdr_quantile": "t"}},
+    {"discontinuities": {"q": 1e-12, "sigma": "pooled", "fdr_quantile": "t"}},
     {"discontinuities": {"q": 0.9999999999999999, "fdr_quantile": "calibrated"}},
     {"discontinuities": {"q": 0.5, "coefficients": "all", "backend": "reference"}},
     {"neighbours": {"chunk_entries": 1, "memory_limit_gib": 1e-300}},

@@ -63,6 +63,7 @@ def refused(tmp_path: Path, text: str) -> str:
         ("[movement]\nbins = 4.5", "movement.bins", "whole number, got 4.5"),
         ("[movement]\nalpha = [1, 2]", "movement.alpha", "a number, got an array"),
         ("[movement]\nhist_max = 5e-324", "movement.hist_max", ">= 1e-30, got 5e-324"),
+        ("[discontinuities]\nq = 5e-324", "discontinuities.q", "in [1e-12, 1), got 5e-324"),
         (f'[output]\ncompressor = "{"x" * 5000}"', "output.compressor", "got 'xxxx"),
     ],
 )

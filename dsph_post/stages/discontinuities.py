@@ -104,7 +104,14 @@ class DiscontinuityOptions:
             raise SettingsError(
                 f"discontinuities.max_spikes must be an integer >= 0, got {self.max_spikes}"
             )
-        in_range("discontinuities.q", self.q, 0.0, 1.0, open_low=True, open_high=True)
+        in_range(
+            "discontinuities.q",
+            self.q,
+            1e-12,
+            1.0,
+            open_high=True,
+            why=" (below, the quantiles of q k / (2m) underflow: 5e-324 gave -inf thresholds)",
+        )
         choice("discontinuities.sigma", self.sigma, ("particle", "pooled"))
         choice("discontinuities.fdr_quantile", self.fdr_quantile, ("normal", "t", "calibrated"))
         choice("discontinuities.coefficients", self.coefficients, ("inside", "all"))
