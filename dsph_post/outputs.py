@@ -43,7 +43,7 @@ def series_file(out_dir: str | Path, case: str) -> Path:
     return Path(out_dir) / f"{case}.pvd"
 
 
-def _parse_manifest(path: Path) -> dict[str, Any]:
+def _parse_manifest(path: Path, batch: bool = False) -> dict[str, Any]:
     """The manifest's JSON object, or :class:`InputError` naming what is wrong."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -57,7 +57,7 @@ def _parse_manifest(path: Path) -> dict[str, Any]:
         raise InputError(path, "manifest is not a JSON object")
     if not isinstance(data.get("parts", []), list):
         raise InputError(path, "not a dsph-post manifest ('parts' is not a list)")
-    _check_manifest(path, data)
+    _check_manifest(path, data, batch)
     return data
 
 
@@ -66,13 +66,15 @@ _TOP_TYPES = {"case": str, "settings": dict, "stages": list, "constants": dict, 
 _RECORD_TYPES = {"status": str, "summary": dict, "outputs": dict, "inputs": dict, "notes": list}
 
 
-def _check_manifest(path: Path, data: dict[str, Any]) -> None:
+def _check_manifest(path: Path, data: dict[str, Any], batch: bool = False) -> None:
     """:class:`InputError` for a hand-damaged manifest: what the tool reads has its type.
 
     Every record's part number is a whole number >= 0 and appears once; its time a number
     (or null); a finished part's ``vtp`` a relative path inside the folder (or null), its
     ``n_particles`` a whole number, its ``summary`` and ``outputs`` tables (``inputs`` too); the
-    settings a table of tables; the case a plain name. The message says which entry.
+    settings a table of tables; the case a plain name. ``batch``: a finished part must
+    also have its ``summary`` and ``outputs`` (the batch builds on them; readers do not
+    need them). The message says which entry.
     """
 
     def bad(what: str) -> InputError:
@@ -114,7 +116,7 @@ def _check_manifest(path: Path, data: dict[str, Any]) -> None:
                 raise bad(f"parts[{i}] {key!r} holds a file name that is not text")
         if rec.get("status", "done") != "done":
             continue
-        for key in ("summary", "outputs"):
+        for key in ("summary", "outputs") if batch else ():
             if key not in rec:
                 raise bad(f"parts[{i}] (a finished part) has no {key!r}")
         vtp = rec.get("vtp")
@@ -140,7 +142,7 @@ def load_manifest(out_dir: str | Path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     try:
-        return _parse_manifest(path)
+        return _parse_manifest(path, batch=True)
     except InputError as exc:
         log.warning("%s; every part is recomputed", exc)
         return None

@@ -88,11 +88,14 @@ def no_traceback(args: list[str]) -> str:
 def test_a_damaged_manifest_is_named_in_every_reader(base: Path, tmp_path: Path, name: str):
     data = MUTATIONS[name](json.loads((base / "manifest.json").read_text()))
     out = damaged(base, tmp_path, json.dumps(data))
-    with pytest.raises(DsphPostError, match=r"manifest.json: damaged manifest: "):
+    try:
         folder = dp.open_output(out)
         folder.summary(), folder.settings()
         for rec in folder.parts:
             folder.arrays(rec["part"])
+        assert name == "no summary", "opened"  # readers do not need a record's summary
+    except DsphPostError as exc:
+        assert "manifest.json: damaged manifest: " in str(exc)
     no_traceback(["plot", "tracks", str(out), "--png", str(tmp_path / "t.png")])
     no_traceback(["plot", "sequence", str(out), "--part", "0", "--idp", "2000"])
     said = no_traceback(["run", str(SAMPLE), "-o", str(out), *RUN])
