@@ -38,6 +38,20 @@ IDP_MAX = 2**32 - 1
 #: Relative disagreement between a file's pressure and the equation of state that is warned of.
 EOS_TOLERANCE = 1e-3
 
+#: The farthest coordinate a part may hold, in smoothing lengths: ``2**32 h``. Beyond it a
+#: float64 coordinate is rounded by more than ``h / 2**20`` (a millionth of h), so
+#: distances near the support ``2 h`` are decided by round-off, and the cell grid of the
+#: neighbour search, whose cell indices are whole numbers of cells of side ``2 h``, stops
+#: being exact long before its 64-bit indices overflow (at ``2**63`` cells, 1.6e17 m for
+#: ``h = 0.0085`` m: a coordinate of 1e18 m crashed the compiled search). A bit flip in a
+#: float32 exponent gives such values; no DualSPHysics case is that large.
+FAR_IN_H = 2.0**32
+
+#: Densities outside ``[rho0 / RHO_FACTOR, RHO_FACTOR rho0]`` are named in a note: no
+#: single-phase run holds them (DualSPHysics drops fluid particles outside its RhopOut
+#: limits, by default 700-1300 kg/m^3 for water), and 1e-30 kg/m^3 makes volumes of 1e27.
+RHO_FACTOR = 10.0
+
 #: The smallest pressure scale the equation-of-state check divides by, as a fraction of
 #: ``B``: a part at rest (rho = rho0, p = 0 everywhere) is compared in Pa against
 #: ``EOS_TOLERANCE * EOS_SCALE_FLOOR * B`` instead of relative to a pressure of ~0.
@@ -350,14 +364,47 @@ def _check_finite(path: Path, name: str, arr: np.ndarray) -> None:
             )
 
 
-def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> list[str]:
+def _check_extent(path: Path, idp: np.ndarray, pos: np.ndarray, h: float) -> None:
+    """Refuse a part with a coordinate farther than ``FAR_IN_H * h`` from the origin."""
+    if not (math.isfinite(h) and h > 0):
+        return  # the constants' own check names h
+    limit = FAR_IN_H * h
+    far = np.abs(pos) > limit
+    if not far.any():
+        return
+    rows = np.flatnonzero(far.any(axis=1))
+    row = int(rows[np.argmax(np.abs(pos[rows]).max(axis=1))])
+    axis = int(np.argmax(np.abs(pos[row])))
+    raise InputError(
+        path,
+        f"{rows.size} particle(s) beyond {limit:.3g} m of the origin (2^32 h, h = {h:g} m), "
+        f"the farthest Idp {int(idp[row])} at {'xyz'[axis]} = {pos[row, axis]:.6g} m: "
+        "positions that far cannot resolve h, and the neighbour search cannot represent "
+        "the part (a corrupted value, such as a flipped exponent bit?)",
+    )
+
+
+def _implausible(
+    idp: np.ndarray, pos: np.ndarray, rho: np.ndarray, constants: CaseConstants
+) -> list[str]:
     """Named warnings for values no run of ``constants`` can hold (METHOD.md section 0).
 
-    Idp at or beyond the case's particle count (possible only with inlets, which create
-    particles) and a 2D part whose y is not constant. (Positions are not checked against the
+    A density far from rho0 (:data:`RHO_FACTOR`), Idp at or beyond the case's particle
+    count (possible only with inlets, which create particles) and a 2D part whose y is not
+    constant. (Positions are not checked against the
     case XML's limits: those are GenCase's initial particle box, which a flow may leave.)
     """
     notes = []
+    rho0 = constants.rho0
+    odd = (rho < rho0 / RHO_FACTOR) | (rho > RHO_FACTOR * rho0)
+    if rho0 > 0 and odd.any():
+        first = int(np.argmax(odd))
+        notes.append(
+            f"{int(np.count_nonzero(odd))} particle(s) with a density outside "
+            f"[{rho0 / RHO_FACTOR:g}, {rho0 * RHO_FACTOR:g}] kg/m^3 (rho0 = {rho0:g}; first Idp "
+            f"{int(idp[first])}, Rhop {rho[first]:.3g}): a corrupted value, or constants of "
+            "another case?"
+        )
     if constants.casenp and int(idp[-1]) >= constants.casenp:
         k = int(np.count_nonzero(idp >= constants.casenp))
         notes.append(
@@ -370,7 +417,7 @@ def _implausible(idp: np.ndarray, pos: np.ndarray, constants: CaseConstants) -> 
         if float(np.ptp(y)) > 1e-6 * max(float(np.max(np.abs(y))), 1.0):
             notes.append(
                 f"the case is 2D (x-z plane) but y varies from {y.min():.6g} to {y.max():.6g} m: "
-                f"y is ignored, are these constants this run's?"
+                f"y is ignored (neighbours, movement), are these constants this run's?"
             )
     return notes
 
@@ -417,7 +464,8 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     ------
     InputError
         Naming the file: missing Idp, position or density, an empty part, mismatched array
-        lengths, NaN or infinite values, zero or negative density, duplicate Idp, or a
+        lengths, NaN or infinite values, zero or negative density, duplicate Idp, a
+        coordinate beyond :data:`FAR_IN_H` smoothing lengths (with ``constants``), or a
         missing value that the constants would have to supply when none are given.
     """
     path = raw.path
@@ -464,6 +512,8 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
         dup = idp[1:][idp[1:] == idp[:-1]]
         raise InputError(path, f"{dup.size} duplicate Idp value(s) (first {int(dup[0])})")
     pos, vel, rho = pos[order], vel[order], rho[order]
+    if constants is not None:
+        _check_extent(path, idp, pos, constants.h)
     notes: list[str] = []
 
     ptype_raw = arrays.pop("type", None)
@@ -537,7 +587,7 @@ def build_frame(raw: RawPart, constants: CaseConstants | None = None) -> Frame:
     else:
         raise InputError(path, "no Press array and no case constants for the equation of state")
     if constants is not None:
-        notes.extend(_implausible(idp, pos, constants))
+        notes.extend(_implausible(idp, pos, rho, constants))
 
     extra: dict[str, np.ndarray] = {}
     for name, arr in arrays.items():

@@ -38,9 +38,9 @@ import numpy as np
 import pandas as pd
 
 from ..detector.step import segment_lists
-from ..errors import InputError, SettingsError
+from ..errors import InputError
 from ..frame import FLUID, local_origin
-from ..settings import choice
+from ..settings import choice, in_range
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
 from . import PartContext, Stage, StageOutput, TrackField, fluid_fill, quantile_stats
 from .neighbours import concat_rows, each_block
@@ -101,6 +101,13 @@ class MovementOptions:
     hist_range: str = "data"
     control_seed: int = 0
 
+    #: The most bins (a part's table then holds 40,004 rows, docs/reliability.md).
+    MAX_BINS = 10_000
+    #: The largest ``alpha`` (cases use 0.01-0.1; beyond, viscosity swamps eqn 1).
+    ALPHA_MAX = 1e3
+    #: The smallest ``hist_max`` [m] (5e-324 gave numpy's "too many bins" after computing).
+    HIST_MAX_MIN = 1e-30
+
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
         choice("movement.select", self.select, ("coherent", "discontinuous"))
@@ -108,10 +115,22 @@ class MovementOptions:
         choice("movement.split", self.split, ("median", "height"))
         choice("movement.segment_norm", self.segment_norm, SEGMENT_NORMS)
         choice("movement.hist_range", self.hist_range, ("data", "fixed"))
-        if not self.hist_max > 0:
-            raise SettingsError(f"movement.hist_max must be positive, got {self.hist_max}")
-        if self.bins < 1:
-            raise SettingsError(f"movement.bins must be >= 1, got {self.bins}")
+        in_range("movement.alpha", self.alpha, None, self.ALPHA_MAX)
+        in_range("movement.split_height", self.split_height)
+        in_range(
+            "movement.hist_max",
+            self.hist_max,
+            self.HIST_MAX_MIN,
+            why=" m (below, the tail histogram's bins are not representable)",
+        )
+        in_range(
+            "movement.bins",
+            self.bins,
+            1,
+            self.MAX_BINS,
+            why=" (each part writes 4 histograms of bins + 1 rows; docs/outputs.md)",
+        )
+        in_range("movement.control_seed", self.control_seed, 0, 2**63 - 1)
 
 
 def _min_image(d: np.ndarray, periodic, dim: int) -> np.ndarray:
@@ -140,6 +159,8 @@ def reference_movement(ctx: PartContext, centres: np.ndarray, dt: float, nxt) ->
     found = (idp_next[where] == frame.idp[centres]) if found else np.zeros(centres.size, bool)
     d = np.zeros((centres.size, 3))
     d[found] = pos_next[where[found]] - frame.pos[centres[found]]
+    if const.dim == 2:
+        d[:, 1] = 0.0  # a 2D run lives in the x-z plane: y is ignored, as by the neighbours
     d = _min_image(d, const.periodic, const.dim)
     out = np.sqrt(np.einsum("ij,ij->i", d, d))
     return np.where(found, out, speed)
@@ -165,7 +186,7 @@ def _histograms(delta, region, opts: MovementOptions) -> pd.DataFrame:
     rows = []
     ranges = histogram_ranges(delta, opts)
     for code, name in REGION_NAMES.items():
-        values = delta[(region == code) & np.isfinite(delta)]
+        values = delta[(region == code) & ~np.isnan(delta)]  # an infinite one: overflow
         for kind, (lo, hi) in ranges.items():
             if hi <= lo:  # no data, or one value: a range that holds it
                 hi = lo + max(abs(lo), 1e-300)
