@@ -649,16 +649,18 @@ _CRASH_CODES = (134, 139, -6, -11)
 
 
 def run_pvbatch(cmd: list[str], timeout: float | None) -> subprocess.CompletedProcess:
-    """Run a pvbatch command line, once more if pvbatch crashed while starting to render.
+    """Run a pvbatch command line, up to twice more if pvbatch crashed while starting to render.
 
     Under load, pvbatch under a fresh Xvfb sometimes aborts while it probes the OpenGL
     context (SIGABRT in vtkPVRenderingCapabilitiesInformation, measured on this machine
-    with other jobs running) and then works when started again; any other failure is
-    returned as it is.
+    with other jobs running, twice in a row once) and then works when started again; any
+    other failure is returned as it is.
     """
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
-    if proc.returncode in _CRASH_CODES and "Signal: SIG" in (proc.stderr or ""):
-        time.sleep(1.0)
+    for attempt in range(1, 3):
+        if proc.returncode not in _CRASH_CODES or "Signal: SIG" not in (proc.stderr or ""):
+            break
+        time.sleep(1.0 * attempt)
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
     return proc
 

@@ -43,7 +43,7 @@ def test_an_empty_out_is_refused_and_writes_nothing(tmp_path: Path):
 
 
 def test_out_of_memory_says_so_and_what_to_do(monkeypatch, tmp_path: Path):
-    import dsph_post.pipeline as pipeline
+    import dsph_post.batch as pipeline
 
     def no_memory(*args, **kwargs):
         raise MemoryError()

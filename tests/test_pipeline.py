@@ -442,7 +442,7 @@ def test_settings_file(tmp_path: Path):
         ("[discontinuities]\nqq = 1\n", "unknown key discontinuities.qq"),
         ("[discontinuity]\nq = 1\n", r"unknown section \[discontinuity\]"),
         ('[discontinuities]\nq = "x"\n', "must be a number"),
-        ("[discontinuities]\nq = 2\n", r"must be in \(0, 1\)"),
+        ("[discontinuities]\nq = 2\n", r"discontinuities.q must be in \[1e-12, 1\)"),
         ('[discontinuities]\nsigma = "global"\n', "must be one of particle, pooled"),
         ("[discontinuities\n", "not valid TOML"),
     ]:

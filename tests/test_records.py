@@ -64,7 +64,12 @@ def test_records_left_by_a_killed_batch_are_read_with_its_manifest(tmp_path: Pat
     that is not a record, half-written or foreign, is left out)."""
     out = tmp_path
     (out / "manifest.json").write_text(
-        json.dumps({"version": "x", "parts": [{"part": 0, "status": "done", "time": 0.0}]})
+        json.dumps(
+            {
+                "version": "x",
+                "parts": [{"part": 0, "status": "done", "time": 0.0, "summary": {}, "outputs": {}}],
+            }
+        )
     )
     log = RecordLog(out)
     one = PartRecord(part=1, time=0.1, status="done", inputs={}, worker={}, vtp="vtp/a.vtp")
@@ -79,4 +84,6 @@ def test_records_left_by_a_killed_batch_are_read_with_its_manifest(tmp_path: Pat
     assert parts_saved(out) == [1]
     log.clear()
     assert not (out / RECORDS).exists()
-    assert load_state(out)["parts"] == [{"part": 0, "status": "done", "time": 0.0}]
+    assert load_state(out)["parts"] == [
+        {"part": 0, "status": "done", "time": 0.0, "summary": {}, "outputs": {}}
+    ]

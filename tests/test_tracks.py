@@ -450,10 +450,9 @@ def test_two_jobs_write_the_track_arrays_in_the_workers(rundir, full, tmp_path, 
 def test_two_jobs_give_the_serial_batch_track_arrays(rundir, full, tmp_path):
     """--jobs 2: the track arrays of every .vtp are bit for bit the serial batch's."""
     from dsph_post import tracks
-    from dsph_post.settings import Settings
 
     out = tmp_path / "out"
-    settings = Settings()
+    settings = paper()
     settings.run.jobs = 2
     result = run_pipeline(rundir, out, settings=settings)
     assert result.counts()["done"] == PARTS
