@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SettingsError
+from . import FlagCounts
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +90,7 @@ DEGENERATE_RTOL = 1e-12
 
 
 @dataclass
-class StepResult:
+class StepResult(FlagCounts):
     """Per-particle (and per-entry) output of :func:`detect`.
 
     Attributes
@@ -129,20 +130,6 @@ class StepResult:
     gradient: np.ndarray
     floor: float
     options: dict = field(default_factory=dict)
-
-    @property
-    def n(self) -> int:
-        """Number of particles (sequences)."""
-        return int(self.seq_len.shape[0])
-
-    @property
-    def flagged(self) -> np.ndarray:
-        """Mask of the particles with a break."""
-        return self.disc_count >= 1
-
-    def fraction_flagged(self) -> float:
-        """Fraction of the particles with a break."""
-        return float(np.mean(self.flagged)) if self.n else 0.0
 
     @property
     def break_offsets(self) -> np.ndarray:

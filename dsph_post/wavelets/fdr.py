@@ -52,6 +52,7 @@ import numpy as np
 import pywt
 from scipy.special import ndtri, stdtrit
 
+from ..detector import FlagCounts
 from ..errors import InputError, SettingsError
 
 __all__ = [
@@ -114,7 +115,7 @@ _COEFFS = ("inside", "all")
 
 
 @dataclass
-class DiscontinuityResult:
+class DiscontinuityResult(FlagCounts):
     """Per-particle output of the discontinuity detector (METHOD.md section 3).
 
     Attributes
@@ -155,20 +156,6 @@ class DiscontinuityResult:
     breaks: np.ndarray
     options: dict = field(default_factory=dict)
     null: NullFit | None = None
-
-    @property
-    def n(self) -> int:
-        """Number of particles (sequences)."""
-        return int(self.seq_len.shape[0])
-
-    @property
-    def flagged(self) -> np.ndarray:
-        """Mask of the particles with at least one discontinuity."""
-        return self.disc_count >= 1
-
-    def fraction_flagged(self) -> float:
-        """Fraction of the particles with at least one discontinuity."""
-        return float(np.mean(self.flagged)) if self.n else 0.0
 
     def breaks_of(self, c: int) -> np.ndarray:
         """Return the breaks of particle (row) ``c``."""
