@@ -65,8 +65,23 @@ echo "dsph-post run $SAMPLE -o $OUT"
 "$DSPH_POST" run "$SAMPLE" -o "$OUT"
 
 start=$SECONDS
-run_pvbatch=(pvbatch)
-[ -n "${DISPLAY:-}" ] || run_pvbatch=(xvfb-run -a pvbatch)
+# Xvfb -noreset: by default Xvfb resets when its last client leaves, and pvbatch leaves
+# after probing OpenGL and connects again to render; a connection during the reset fails
+# ("bad X server connection", SIGABRT, exit 134: the CI run of 2026-12-21 died so, twice in
+# a row; here 4 of 10 starts without it, 0 of 12 with it). The same as pv.XVFB_ARGS.
+# A DISPLAY with no X server behind it counts as none (dsph_post.paraview.display_usable).
+XVFB_ARGS="-screen 0 1280x1024x24 -noreset"
+PYTHON="$(dirname "$DSPH_POST")/python"
+[ -x "$PYTHON" ] || PYTHON=python3
+run_pvbatch=(xvfb-run -a -s "$XVFB_ARGS" pvbatch)
+if [ -n "${DISPLAY:-}" ]; then
+  if "$PYTHON" -c 'import os, sys; from dsph_post.paraview import display_usable as d
+sys.exit(0 if d(os.environ["DISPLAY"]) else 1)'; then
+    run_pvbatch=(pvbatch)
+  else
+    echo "DISPLAY=$DISPLAY has no X server answering: pvbatch runs under xvfb-run"
+  fi
+fi
 # pvbatch under a fresh Xvfb can abort while probing OpenGL on a loaded machine (SIGABRT,
 # exit 134); start it once more then, as dsph_post.paraview.run_pvbatch does.
 pvbatch_retry() {
@@ -118,8 +133,7 @@ pvbatch_retry .ci/pvplugin.py "$REAL_OUT/manifest.json" --plugin "$PLUGIN"
 pvbatch_retry .ci/pvplugin.py "$REAL_OUT/export/CaseOpenFtMove.xdmf" --reader xdmf
 "$DSPH_POST" export "$REAL_OUT" --format vtu
 pvbatch_retry .ci/pvplugin.py "$REAL_OUT/export/CaseOpenFtMove.pvd" --reader pvd
-PYTHON="$(dirname "$DSPH_POST")/python"
-if [ -x "$PYTHON" ]; then
+if [ -x "$(dirname "$DSPH_POST")/python" ]; then
   "$PYTHON" -m pytest -q -p no:cacheprovider tests/test_paraview_plugin.py tests/test_export.py
 fi
 echo "plugin and export check took $((SECONDS - start)) s"
@@ -129,7 +143,7 @@ echo "plugin and export check took $((SECONDS - start)) s"
 GUI_PNG="${PVCHECK_GUI_PNG:-$OUT/paraview_plugin_gui.png}"
 READY="$OUT/pvgui.ready"
 rm -f "$READY"
-xvfb-run -a -s "-screen 0 1600x1000x24" bash -c '
+xvfb-run -a -s "-screen 0 1600x1000x24 -noreset" bash -c '
   HOME="$1" DSPH_PLUGIN="$2" DSPH_OPEN="$3" DSPH_READY="$4" paraview --script=.ci/pvgui.py \
     >"$1/pvgui.log" 2>&1 &
   pid=$!

@@ -1,6 +1,6 @@
 """Check a ``dsph-post run`` output directory in the real ParaView (run with pvbatch).
 
-    xvfb-run -a pvbatch .ci/pvcheck.py OUT [--png PATH] [--array NAME]
+    xvfb-run -a -s "-screen 0 1280x1024x24 -noreset" pvbatch .ci/pvcheck.py OUT [--png PATH] [--array NAME]
 
 Everything expected comes from ``OUT/manifest.json``: the parts' physical times, their
 particle counts, and the stage arrays (``"arrays"``), so each new stage is covered as soon as

@@ -1,7 +1,7 @@
 """Open a run with the dsph-post reader plugin in the real ParaView (run with pvbatch).
 
-    xvfb-run -a pvbatch .ci/pvplugin.py FILE --plugin PLUGIN [--json OUT] [--steps all|first-last]
-    xvfb-run -a pvbatch .ci/pvplugin.py FILE --reader xdmf|pvd [--json OUT]
+    xvfb-run -a -s "-screen 0 1280x1024x24 -noreset" pvbatch .ci/pvplugin.py FILE --plugin PLUGIN [--json OUT] [--steps all|first-last]
+    xvfb-run -a -s "-screen 0 1280x1024x24 -noreset" pvbatch .ci/pvplugin.py FILE --reader xdmf|pvd [--json OUT]
 
 Loads ``PLUGIN`` (``dsph-post paraview --plugin-path``) with ``LoadPlugin`` and opens ``FILE``
 (a ``Part_XXXX.bi4``, a case XML or a dsph-post ``manifest.json``) with its reader

@@ -26,6 +26,7 @@ import functools
 import math
 import os
 import random
+import re
 import shutil
 import subprocess
 import sys
@@ -621,6 +622,53 @@ def _script_body() -> str:
     return text.split(_END_OF_SETTINGS, 1)[1]
 
 
+#: Xvfb's arguments under xvfb-run. ``-noreset``: by default Xvfb resets when its last client
+#: disconnects, and pvbatch disconnects after probing OpenGL and connects again to render;
+#: a connection during the reset fails ("bad X server connection", SIGABRT, exit 134). On
+#: this machine, right after a ``dsph-post run``, pvbatch under plain ``xvfb-run -a``
+#: aborted in 4 of 10 starts (and in CI, twice in a row); with ``-noreset`` in 0 of 12.
+XVFB_ARGS = "-screen 0 1280x1024x24 -noreset"
+
+#: Where local X servers put their sockets (``X<N>`` for display ``:N``).
+X11_SOCKET_DIR = "/tmp/.X11-unix"
+
+
+def display_usable(display: str | None, timeout: float = 2.0) -> bool:
+    """Whether an X server accepts connections on ``display`` (``:N``, ``:N.S``, ``host:N``).
+
+    A DISPLAY can be left set with no server behind it (a closed ssh -X session, a killed
+    Xvfb), and pvbatch then aborts with "bad X server connection" (exit 134), so the
+    variable alone is not trusted: a local display is tried on its socket
+    ``/tmp/.X11-unix/XN`` (and Linux's abstract one), a remote one on TCP port 6000 + N.
+    """
+    import socket
+
+    if not display:
+        return False
+    match = re.fullmatch(r"(?P<host>[^:]*):(?P<num>\d+)(?:\.\d+)?", display.strip())
+    if match is None:
+        return False
+    host, num = match["host"], int(match["num"])
+    if host in ("", "unix"):
+        paths = [f"{X11_SOCKET_DIR}/X{num}"]
+        if sys.platform.startswith("linux"):
+            paths.insert(0, f"\0{X11_SOCKET_DIR}/X{num}")
+        for path in paths:
+            try:
+                with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+                    sock.settimeout(timeout)
+                    sock.connect(path)
+                return True
+            except OSError:
+                continue
+        return False
+    try:
+        with socket.create_connection((host, 6000 + num), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
 def _pvbatch_command() -> list[str]:
     """Return the command that runs ``pvbatch`` here (via ``xvfb-run -a`` when headless)."""
     pvbatch = shutil.which("pvbatch")
@@ -630,18 +678,20 @@ def _pvbatch_command() -> list[str]:
             "on Debian/Ubuntu: apt-get install --no-install-recommends paraview "
             "python3-paraview xvfb"
         )
-    if os.environ.get("DISPLAY") or sys.platform in ("win32", "darwin"):
+    if sys.platform in ("win32", "darwin") or display_usable(os.environ.get("DISPLAY")):
         return [pvbatch]
+    display = os.environ.get("DISPLAY")
+    why = "DISPLAY is unset" if not display else f"no X server answers on DISPLAY={display}"
     xvfb = shutil.which("xvfb-run")
     if xvfb is None:
         raise DsphPostError(
-            "no display (DISPLAY is unset) and xvfb-run is missing, so pvbatch cannot render; "
+            f"no display ({why}) and xvfb-run is missing, so pvbatch cannot render; "
             "install xvfb (apt-get install xvfb) or run under a display"
         )
     # xvfb-run -a takes the first free display from 99 on, and two starting at once can
     # race for the same one; a random starting number makes that unlikely.
     start = random.randint(100, 30000)
-    return [xvfb, "-a", "-n", str(start), pvbatch]
+    return [xvfb, "-a", "-n", str(start), "-s", XVFB_ARGS, pvbatch]
 
 
 #: pvbatch's exit codes when it aborts or crashes (SIGABRT, SIGSEGV; by the shell or not).

@@ -477,3 +477,37 @@ def test_coherent_threshold_on_a_real_run(run2d: Path, tmp_path: Path, pvbatch):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert f"{len(listed)} stage arrays" in proc.stdout or "stage arrays" in proc.stdout
     assert "coherent threshold keeps the" in proc.stdout and "vorticity render" in proc.stdout
+
+
+def test_a_display_with_no_server_counts_as_none(tmp_path, monkeypatch):
+    """A DISPLAY left set with no server behind it: pvbatch must go through xvfb-run then.
+
+    Trusting the variable, pvbatch finds no server and dies with "bad X server connection"
+    (exit 134). A display is usable only when its X socket accepts a connection; a socket
+    file left behind by a dead server does not count. Under xvfb-run, Xvfb gets
+    ``-noreset`` (see pv.XVFB_ARGS).
+    """
+    import socket
+
+    monkeypatch.setattr(pv, "X11_SOCKET_DIR", str(tmp_path))
+    for display in (None, "", "not a display", ":7", ":7.0"):
+        assert not pv.display_usable(display), display
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(str(tmp_path / "X7"))
+    server.listen(16)  # connections are never accepted: room for all of them in the backlog
+    try:
+        assert pv.display_usable(":7")
+        assert pv.display_usable(":7.0")
+        assert pv.display_usable("unix:7")
+        assert not pv.display_usable(":8")
+        if shutil.which("pvbatch") and shutil.which("xvfb-run"):
+            monkeypatch.setenv("DISPLAY", ":8")
+            cmd = pv._pvbatch_command()
+            assert Path(cmd[0]).name == "xvfb-run"
+            assert "-noreset" in cmd[cmd.index("-s") + 1]
+            monkeypatch.setenv("DISPLAY", ":7")
+            assert Path(pv._pvbatch_command()[0]).name == "pvbatch"
+    finally:
+        server.close()
+    assert (tmp_path / "X7").exists()  # the stale socket file of a dead server
+    assert not pv.display_usable(":7")
