@@ -121,7 +121,7 @@ echo "real-run check took $((SECONDS - start)) s"
 # The reader plugin (dsph_post/paraview_plugin) on the v5.4 runs (bi4): the 2D sloshing tank
 # through its case XML, the 3D dam break through a part, and an output folder through its
 # manifest; then `dsph-post export` read back by ParaView's XDMF and PVD readers. The values
-# are compared with dp.read (and the .vtp files) by the tests named below.
+# are compared with dp.read (and the .vtp files) by the tests named at the end of this section.
 start=$SECONDS
 PLUGIN="$("$DSPH_POST" paraview --plugin-path)"
 TANK="$DATA/v5.4-CaseSloshingMotion_dp0.004_out"
@@ -133,9 +133,8 @@ pvbatch_retry .ci/pvplugin.py "$REAL_OUT/manifest.json" --plugin "$PLUGIN"
 pvbatch_retry .ci/pvplugin.py "$REAL_OUT/export/CaseOpenFtMove.xdmf" --reader xdmf
 "$DSPH_POST" export "$REAL_OUT" --format vtu
 pvbatch_retry .ci/pvplugin.py "$REAL_OUT/export/CaseOpenFtMove.pvd" --reader pvd
-if [ -x "$(dirname "$DSPH_POST")/python" ]; then
-  "$PYTHON" -m pytest -q -p no:cacheprovider tests/test_paraview_plugin.py tests/test_export.py
-fi
+# tests/test_paraview_plugin.py and tests/test_export.py compare these readers' values with
+# dp.read and the .vtp files; they run in `make test` (CI runs it next), not twice here.
 echo "plugin and export check took $((SECONDS - start)) s"
 
 # The GUI with the plugin loaded, under Xvfb: the dam break's last part coloured by Press
