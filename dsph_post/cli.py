@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import math
-import statistics
 import sys
 from pathlib import Path
 
@@ -291,42 +289,10 @@ def _closing_memory(peaks: dict[str, float]) -> str:
 
 
 def _closing_medians(rows: list[dict]) -> str:
-    """The per-part medians the closing line reports, for the stages that ran.
+    """What the closing line says of the stages that ran: their declarations (``Stage.closing``)."""
+    from .stages import closing_phrases
 
-    Which statistics, and how each reads: the stages' declarations (``Stage.closing``).
-    The movement change is a median per dt (parts of different dt are never pooled:
-    delta grows with dt^2, the movement with dt), with its ratio to the control's.
-    """
-    from .stages import closing_stats
-
-    def median(key: str, of: list[dict]) -> float:
-        values = [r[key] for r in of if isinstance(r.get(key), int | float)]
-        values = [v for v in values if math.isfinite(v)]
-        return float(statistics.median(values)) if values else math.nan
-
-    parts = []
-    for key, text in closing_stats():
-        value = median(key, rows)
-        if math.isfinite(value):
-            if key == "pct_disc":  # the detector that flagged them (METHOD.md 3.1 / 3.2)
-                methods = sorted({str(r["disc_method"]) for r in rows if r.get("disc_method")})
-                text += f" (method {'/'.join(methods)})" if methods else ""
-            parts.append(text.format(value))
-    if any("movement_rel_median" in r for r in rows):
-        from .stages.movement import dt_groups
-
-        numbered = dict(enumerate(rows))
-        for dt, members in dt_groups(numbered).items():
-            mine = [numbered[i] for i in members]
-            value = median("movement_rel_median", mine)
-            if not math.isfinite(value):
-                continue
-            ratios = [median(f"movement_rel_ratio_{r}", mine) for r in ("lower", "upper")]
-            ratio = "/".join("n/a" if not math.isfinite(v) else f"{v:.2f}" for v in ratios)
-            parts.append(
-                f"movement change {value:.0%} of the step's movement at dt {dt:.4g} s "
-                f"({len(mine)} parts; lower/upper {ratio} x the control's)"
-            )
+    parts = closing_phrases(rows)
     return f"; {', '.join(parts)} (medians over parts)" if parts else ""
 
 

@@ -56,6 +56,12 @@ def run(ctx: PartContext) -> StageOutput:
     )
 
 
+def fastest_part(rows: list[dict]) -> list[str]:
+    """A closing phrase that is not one median: the part with the most fast particles."""
+    rates = [(r["toy_pct_fast"], r["part"]) for r in rows if "toy_pct_fast" in r]
+    return [f"most fast in part {max(rates)[1]}"] if rates else []
+
+
 def fast_flag(arrays: dict[str, np.ndarray]) -> np.ndarray:
     """The track field: the part's fast particles."""
     return arrays["toy_fast"] == 1
@@ -74,7 +80,7 @@ TOY = Stage(
         ("toy_fast", 0, "slow", (0.2, 0.4, 0.8)),
         ("toy_fast", 1, "fast", (0.9, 0.1, 0.1)),
     ),
-    closing=(("toy_pct_fast", "{:.1f}% fast"),),
+    closing=(("toy_pct_fast", "{:.1f}% fast"), fastest_part),
     track=(TrackField("toy_fast", ("toy_fast",), fast_flag, "count", "fast_parts"),),
 )
 
@@ -114,7 +120,8 @@ def test_a_stage_registered_from_outside_plugs_in(toy, two_parts: Path, tmp_path
     summary = pd.read_csv(out / "summary.csv")
     assert summary["toy_pct_fast"].notna().all() and "seconds_toy" in summary.columns
     pct = float(summary["toy_pct_fast"].median())
-    assert f"{pct:.1f}% fast (medians over parts)" in res.output
+    top = max(zip(summary["toy_pct_fast"], summary["part"], strict=True))[1]
+    assert f"{pct:.1f}% fast, most fast in part {top} (medians over parts)" in res.output
     for part in range(2):
         _, arrays, _ = read_vtp(out / "vtp" / f"CaseOpenFtMove_{part:04d}.vtp")
         fluid = arrays["Type"] == 3

@@ -15,6 +15,8 @@ about it (docs/extending.md).
 from __future__ import annotations
 
 import importlib
+import math
+import statistics
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -166,9 +168,13 @@ class Stage:
     labels : tuple of (array, code, label, (r, g, b))
         The codes of its categorical integer arrays: ``paraview`` colours the array by
         these categories, in this order, with these names and colours (0-1 each).
-    closing : tuple of (stat, format)
-        Statistics the batch's closing line gives the median over parts of
-        (``format.format(median)``, e.g. ``"{:.1f}% coherent"``), in this order.
+    closing : tuple of (stat, format) or callable
+        What the batch's closing line says of the stage, in this order: a ``(stat,
+        format)`` pair gives the median over parts of a summary statistic
+        (``format.format(median)``, e.g. ``"{:.1f}% coherent"``; nothing when no part has
+        a finite value); a callable ``closing(rows) -> list of str`` takes the parts'
+        summary rows and returns its phrases itself (a statistic that is not one median:
+        the movement's, one per dt). :func:`median_over_parts` helps.
     track : tuple of TrackField
         What it adds to the particles followed across parts (dsph_post/tracks.py).
     """
@@ -183,7 +189,7 @@ class Stage:
     reads_adjacent: bool = False
     thresholds: tuple[tuple[str, str, float, float | None], ...] = ()
     labels: tuple[tuple[str, int, str, tuple[float, float, float]], ...] = ()
-    closing: tuple[tuple[str, str], ...] = ()
+    closing: tuple[tuple[str, str] | Callable[[list[dict]], list[str]], ...] = ()
     track: tuple[TrackField, ...] = ()
 
 
@@ -241,9 +247,30 @@ def labels() -> dict[str, dict[int, tuple[str, tuple[float, float, float]]]]:
     return out
 
 
-def closing_stats() -> list[tuple[str, str]]:
-    """Every stage's closing-line statistics, in registry order (:attr:`Stage.closing`)."""
-    return [c for stage in registry().values() for c in stage.closing]
+def median_over_parts(rows: list[dict], key: str) -> float:
+    """The median of ``key`` over the summary rows with a finite number there (else NaN)."""
+    values = [r[key] for r in rows if isinstance(r.get(key), int | float)]
+    values = [v for v in values if math.isfinite(v)]
+    return float(statistics.median(values)) if values else math.nan
+
+
+def closing_phrases(rows: list[dict]) -> list[str]:
+    """What the closing line says of the parts' ``rows``: every stage's :attr:`Stage.closing`.
+
+    In registry order; a ``(stat, format)`` pair gives its median over the parts, or
+    nothing when no part has a finite value.
+    """
+    phrases: list[str] = []
+    for stage in registry().values():
+        for item in stage.closing:
+            if callable(item):
+                phrases.extend(item(rows))
+                continue
+            key, text = item
+            value = median_over_parts(rows, key)
+            if math.isfinite(value):
+                phrases.append(text.format(value))
+    return phrases
 
 
 def track_fields() -> list[TrackField]:

@@ -18,6 +18,7 @@ count, so runs of different dimension and resolution can be compared (docs/detec
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +30,15 @@ from ..errors import SettingsError
 from ..frame import FLUID
 from ..settings import choice, in_range
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES, DiscontinuityResult
-from . import PartContext, Stage, StageOutput, TrackField, fluid_fill, quantile_stats
+from . import (
+    PartContext,
+    Stage,
+    StageOutput,
+    TrackField,
+    fluid_fill,
+    median_over_parts,
+    quantile_stats,
+)
 from .neighbours import NeighbourBlocks, concat_rows, each_block
 from .sequences import sequence_values
 
@@ -418,6 +427,17 @@ def _flagged(arrays: dict[str, np.ndarray]) -> np.ndarray:
 #: Colours of the detector's status codes 0-3 in viewers (``paraview``).
 _STATUS_RGB = ((0.30, 0.69, 0.29), (1.0, 0.50, 0.0), (0.60, 0.31, 0.64), (0.89, 0.10, 0.11))
 
+
+def _closing(rows: list[dict]) -> list[str]:
+    """The closing line's flag rate (median over parts) and the detector that flagged them."""
+    value = median_over_parts(rows, "pct_disc")
+    if not math.isfinite(value):
+        return []
+    methods = sorted({str(r["disc_method"]) for r in rows if r.get("disc_method")})
+    method = f" (method {'/'.join(methods)})" if methods else ""
+    return [f"{value:.1f}% of fluid particles flagged{method}"]
+
+
 STAGE = Stage(
     name="discontinuities",
     needs=("sequences",),
@@ -442,7 +462,7 @@ STAGE = Stage(
             *((c, STATUS_NAMES[c], rgb) for c, rgb in zip(STATUS_NAMES, _STATUS_RGB, strict=True)),
         )
     ),
-    closing=(("pct_disc", "{:.1f}% of fluid particles flagged"),),
+    closing=(_closing,),
     track=(
         TrackField(
             "disc",

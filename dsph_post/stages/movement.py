@@ -42,7 +42,15 @@ from ..errors import InputError
 from ..frame import FLUID, local_origin
 from ..settings import choice, in_range
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
-from . import PartContext, Stage, StageOutput, TrackField, fluid_fill, quantile_stats
+from . import (
+    PartContext,
+    Stage,
+    StageOutput,
+    TrackField,
+    fluid_fill,
+    median_over_parts,
+    quantile_stats,
+)
 from .neighbours import concat_rows, each_block
 
 #: ``region`` codes.
@@ -554,6 +562,28 @@ def _moved(arrays: dict[str, np.ndarray]) -> np.ndarray:
     return np.where(selected & np.isfinite(delta), delta, 0.0)
 
 
+def _closing(rows: list[dict]) -> list[str]:
+    """The closing line's movement change: a median per dt, never pooled (METHOD.md 6).
+
+    Delta grows with dt^2 and the movement with dt, so parts of different dt get one phrase
+    each, with the median ratio of the selected particles' change to the control's.
+    """
+    numbered = dict(enumerate(rows))
+    phrases = []
+    for dt, members in dt_groups(numbered).items():
+        mine = [numbered[i] for i in members]
+        value = median_over_parts(mine, "movement_rel_median")
+        if not math.isfinite(value):
+            continue
+        ratios = [median_over_parts(mine, f"movement_rel_ratio_{r}") for r in ("lower", "upper")]
+        ratio = "/".join("n/a" if not math.isfinite(v) else f"{v:.2f}" for v in ratios)
+        phrases.append(
+            f"movement change {value:.0%} of the step's movement at dt {dt:.4g} s "
+            f"({len(mine)} parts; lower/upper {ratio} x the control's)"
+        )
+    return phrases
+
+
 STAGE = Stage(
     name="movement",
     needs=("neighbours", "kernel", "discontinuities", "coherent"),
@@ -561,6 +591,7 @@ STAGE = Stage(
     run=run,
     options=MovementOptions,
     reads_adjacent=True,
+    closing=(_closing,),
     track=(
         TrackField(
             "selected",
