@@ -63,7 +63,14 @@ def _parse_manifest(path: Path, batch: bool = False) -> dict[str, Any]:
 
 #: The type of each manifest entry the tool reads (None allowed where noted).
 _TOP_TYPES = {"case": str, "settings": dict, "stages": list, "constants": dict, "warnings": list}
-_RECORD_TYPES = {"status": str, "summary": dict, "outputs": dict, "inputs": dict, "notes": list}
+_RECORD_TYPES = {
+    "status": str,
+    "summary": dict,
+    "outputs": dict,
+    "inputs": dict,
+    "notes": list,
+    "sizes": dict,
+}
 
 
 def _check_manifest(path: Path, data: dict[str, Any], batch: bool = False) -> None:
@@ -114,6 +121,9 @@ def _check_manifest(path: Path, data: dict[str, Any], batch: bool = False) -> No
         for key in ("outputs", "inputs"):
             if not all(isinstance(v, str) for v in rec.get(key, {}).values()):
                 raise bad(f"parts[{i}] {key!r} holds a file name that is not text")
+        sizes = rec.get("sizes", {}).values()
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in sizes):
+            raise bad(f"parts[{i}] 'sizes' holds a size that is not a whole number")
         if rec.get("status", "done") != "done":
             continue
         for key in ("summary", "outputs") if batch else ():

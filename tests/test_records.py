@@ -82,8 +82,8 @@ def test_records_left_by_a_killed_batch_are_read_with_its_manifest(tmp_path: Pat
     assert [(p["part"], p["status"]) for p in state["parts"]] == [(0, "failed"), (1, "done")]
     assert PartRecord.from_dict(state["parts"][1]) == one
     assert parts_saved(out) == [1]
-    log.clear()
-    assert not (out / RECORDS).exists()
+    log.clear()  # its own files only: a user's note in the folder stays, and the folder
+    assert [p.name for p in (out / RECORDS).iterdir()] == ["notes.txt"]
     assert load_state(out)["parts"] == [
         {"part": 0, "status": "done", "time": 0.0, "summary": {}, "outputs": {}}
     ]

@@ -235,6 +235,7 @@ def write_part(
         vtp=written.get("vtp"),
         inputs=inputs,
         outputs=written,
+        sizes={k: (out_dir / rel).stat().st_size for k, rel in written.items() if k != "vtp"},
         summary=summary_row(ctx, entry),
         notes=list(ctx.frame.notes),
         worker=worker_memory(),

@@ -12,6 +12,7 @@ skipped, and the others are computed again.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +23,8 @@ import numpy as np
 from ..errors import InputError
 from ..io.atomic import write_text_atomic
 from ..outputs import MANIFEST, load_manifest
+
+log = logging.getLogger(__name__)
 
 #: The folder of an output folder that holds the records of a running (or killed) batch.
 RECORDS = ".records"
@@ -49,6 +52,9 @@ class PartRecord:
     summary: dict[str, Any] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     track_digest: str | None = None
+    #: Bytes of each output but the ``.vtp`` (which the track arrays may rewrite), as
+    #: written: a re-run recomputes a part whose file is not that size (:mod:`.intact`).
+    sizes: dict[str, int] = field(default_factory=dict)
     #: The record's JSON line once encoded, with the digest it was encoded with (a record
     #: is made whole at once; only ``track_digest`` is given later).
     _line: tuple[str | None, str] | None = field(
@@ -79,6 +85,7 @@ class PartRecord:
             "vtp": self.vtp,
             "inputs": self.inputs,
             "outputs": self.outputs,
+            "sizes": self.sizes,
             "summary": self.summary,
             "notes": self.notes,
             "worker": self.worker,
@@ -107,6 +114,7 @@ class PartRecord:
             summary=data.get("summary") or {},
             notes=list(data.get("notes") or []),
             track_digest=data.get("track_digest"),
+            sizes=data.get("sizes") or {},
         )
 
     def warnings(self) -> list[str]:
@@ -189,16 +197,20 @@ class RecordLog:
         for path in sorted(self.folder.glob("[0-9]*.json")):
             try:
                 record = PartRecord.from_dict(json.loads(path.read_text(encoding="utf-8")))
-            except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError):
                 record = None
             if record is not None:
                 out[record.part] = record
+            else:
+                log.warning(
+                    "%s: a damaged part record, not used; that part is computed again", path
+                )
         return out
 
     def clear(self) -> None:
         """Remove the record files (the manifest now holds them)."""
         if self.folder.is_dir():
-            for path in self.folder.iterdir():
+            for path in self.folder.glob("[0-9]*.json"):  # its own files only
                 if path.is_file():
                     path.unlink()
             try:

@@ -13,6 +13,7 @@ import logging
 import os
 import time
 from collections.abc import Callable, Iterable
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,11 +23,23 @@ from ..errors import InputError, SettingsError
 from ..io.atomic import remove_stale_temporaries
 from ..io.discover import PartEntry, RunDir, discover
 from ..io.lock import lock_folder
+from ..outputs import load_manifest
 from ..settings import Settings
 from ..stages import Stage, plan
 from ..tracks import SIDECAR_KEY, rebuild_tracks, sidecar_cache
 from . import executors
-from .folder import OWNED_DIRS, check_out_dir, claim_out_dir, identity, sweep, write_series
+from .folder import (
+    OWNED_DIRS,
+    check_out_dir,
+    claim_out_dir,
+    identity,
+    left_note,
+    listed_outputs,
+    series_damage,
+    sweep,
+    write_series,
+)
+from .intact import damage
 from .part import inputs_of, require_constants
 from .records import RECORDS, PartRecord, RecordLog, load_state, save_manifest
 from .track_order import TrackOrder
@@ -97,6 +110,46 @@ class BatchInterrupted(Exception):
         super().__init__(
             f"interrupted ({signal_name}): {saved} of {total} parts saved; the same command resumes"
         )
+
+
+def signal_name(exc: BaseException) -> str | None:
+    """The signal (``"SIGINT"``, ``"SIGTERM"``) whose exception ``exc`` is, else None.
+
+    Also through a SystemError numba wrapped one in (raised while compiled code ran, or
+    while it loaded a cached kernel); None for any other exception.
+    """
+    for _ in range(20):
+        if isinstance(exc, KeyboardInterrupt):
+            return "SIGINT"
+        if isinstance(exc, Terminated):
+            return "SIGTERM"
+        if not isinstance(exc, SystemError):
+            return None
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+@contextmanager
+def signals_deferred():
+    """SIGINT and SIGTERM held back (main thread, POSIX) until the block ends, then raised.
+
+    Around the writes that make the folder consistent (:meth:`Batch._finish`): a signal
+    there waited for them instead of leaving ``summary.csv`` behind the manifest.
+    """
+    import signal
+    import threading
+
+    held = {signal.SIGINT, signal.SIGTERM}
+    if threading.current_thread() is not threading.main_thread() or not hasattr(
+        signal, "pthread_sigmask"
+    ):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a pending signal is raised here
 
 
 def usable_cores() -> int:
@@ -171,6 +224,8 @@ class Batch:
     peaks: dict[str, float] = field(default_factory=dict)
     manifest: dict[str, Any] = field(default_factory=dict)
     log: RecordLog | None = None
+    gone: list[int] = field(default_factory=list)
+    listed: set[str] = field(default_factory=set)
 
     @property
     def out_dir(self) -> Path:
@@ -188,11 +243,21 @@ class Batch:
         # Parts of an earlier batch that this one does not touch stay in the series.
         # (Not one whose outputs were deleted since: the series lists only files present.)
         selected = {e.number for e in self.entries}
-        kept = {
-            n: p
-            for n, p in earlier.items()
-            if n not in selected and all((out_dir / rel).is_file() for rel in p.outputs.values())
-        }
+        kept = {}
+        for n, p in earlier.items():
+            if n in selected or not all((out_dir / rel).is_file() for rel in p.outputs.values()):
+                continue
+            problem = damage(out_dir, p)
+            if problem:  # not selected, so not recomputed: dropped, and said
+                self.manifest["warnings"].append(
+                    f"part {n:04d} dropped: its output {problem}; a run that selects it "
+                    "computes it again"
+                )
+            else:
+                kept[n] = p
+        self.gone = self._inputs_gone(kept)
+        for n in self.gone if self.force else ():
+            del kept[n]  # --force: the folder describes the input as it is now
         self.records = dict(kept)
         if self.on_start is not None:
             self.on_start(len(self.entries))
@@ -211,14 +276,22 @@ class Batch:
                 executors.run_serial(self.work, todo, self._done_with)
             elif todo:
                 executors.run_in_pool(self.work, jobs, todo, self._done_with)
-        except KeyboardInterrupt:
-            interrupted = "SIGINT"
-        except Terminated:
-            interrupted = "SIGTERM"
+        except (KeyboardInterrupt, Terminated, SystemError) as exc:
+            interrupted = signal_name(exc)
+            if interrupted is None:
+                raise
         finally:
             if interrupted:
                 self._count_unreported(set(kept))
-            pvd, summary = self._finish()
+            series: list = []
+            try:
+                with signals_deferred():
+                    series.extend(self._finish())
+            except (KeyboardInterrupt, Terminated) as exc:  # came while finishing: held till done
+                if len(series) != 2:
+                    raise
+                interrupted = interrupted or signal_name(exc)
+            pvd, summary = series
         result = RunResult(
             out_dir=out_dir,
             run=run,
@@ -239,7 +312,10 @@ class Batch:
         run, settings, stages = self.work.run, self.work.settings, self.work.stages
         stage_names = [s.name for s in stages]
         ident = identity(run, settings, stage_names)
-        old = claim_out_dir(self.out_dir, load_state(self.out_dir), ident, settings, self.force)
+        state = load_state(self.out_dir)
+        self.listed = listed_outputs(state)
+        old = claim_out_dir(self.out_dir, state, ident, settings, self.force)
+        repaired = series_damage(self.out_dir, load_manifest(self.out_dir) if old else None)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         earlier: dict[int, PartRecord] = {}
         for p in (old or {}).get("parts", []):
@@ -261,10 +337,32 @@ class Batch:
             "stages": stage_names,
             "arrays": {s.name: list(s.arrays) for s in stages},
             "warnings": run_warnings(run, self.entries)
-            + ([self.lock_note] if self.lock_note else []),
+            + ([self.lock_note] if self.lock_note else [])
+            + repaired,
             "parts": [],
         }
         return earlier
+
+    def _inputs_gone(self, kept: dict[int, PartRecord]) -> list[int]:
+        """The kept parts whose input the run no longer has, with the run's warning on them.
+
+        Their results stay (an input deleted to save space must not cost its results) but
+        are marked: a warning on every run, the note of their ``summary.csv`` row and the
+        manifest's ``inputs_gone``; ``--force`` removes them.
+        """
+        present = {e.number for e in self.work.run.parts}
+        gone = sorted(n for n in kept if n not in present)
+        if gone:
+            names = _numbers(gone)
+            if self.force:
+                note = f"removed the results of {len(gone)} part(s) whose input is gone: {names}"
+            else:
+                note = (
+                    f"{len(gone)} part(s) kept from an earlier run whose input is gone: {names} "
+                    f"(marked in summary.csv; --force removes them)"
+                )
+            self.manifest["warnings"].append(note)
+        return gone
 
     def _skip_unchanged(self, reusable: dict[int, PartRecord]) -> list[executors.Todo]:
         """Keep each part whose inputs and outputs are as recorded; the others, to compute.
@@ -276,11 +374,13 @@ class Batch:
         for entry in self.entries:
             prev = reusable.get(entry.number)
             inputs = None if prev is None else inputs_of(work.run, entry, work.stages, work.digests)
-            if (
-                prev is not None
-                and prev.inputs == inputs
-                and all((self.out_dir / rel).is_file() for rel in prev.outputs.values())
-            ):
+            same = prev is not None and prev.inputs == inputs
+            problem = damage(self.out_dir, prev) if same else ""
+            if problem:  # never trusted: computed again, and said
+                self.manifest["warnings"].append(
+                    f"part {entry.number:04d} recomputed: its output {problem}"
+                )
+            if same and not problem:
                 self.records[entry.number] = prev
                 outcome = PartOutcome(entry.number, "skipped", "unchanged", prev.summary)
                 self._report(outcome, prev.warnings())
@@ -335,9 +435,17 @@ class Batch:
     def _finish(self) -> tuple[Path | None, Path]:
         """Whatever happened, the folder's series, summary and tracks describe what it holds."""
         out_dir, settings = self.out_dir, self.work.settings
-        sweep(out_dir, self.records)
+        left = sweep(out_dir, self.records, self.work.run.case_name, self.listed)
+        note = left_note(left)
+        if note and note not in self.manifest["warnings"]:
+            self.manifest["warnings"].append(note)
+        gone = [] if self.force else [n for n in self.gone if n in self.records]
+        if gone:
+            self.manifest["inputs_gone"] = gone
         self._save()  # before the series: a sidecar that cannot be read stops them
-        pvd, summary = write_series(out_dir, self.work.run.case_name, self.records, settings)
+        pvd, summary = write_series(
+            out_dir, self.work.run.case_name, self.records, settings, gone=gone
+        )
         # tracks.csv and the .vtp track arrays from every part the folder holds
         parts = {
             n: (r.outputs[SIDECAR_KEY], r.vtp, r.track_digest)
@@ -349,6 +457,30 @@ class Batch:
         self._save()
         self.log.clear()  # the manifest holds every record now
         return pvd, summary
+
+
+def check_tensile(run: RunDir, settings: Settings, stages: list[Stage]) -> None:
+    """Refuse ``movement.tensile`` on a case whose kernel is not the cubic spline.
+
+    A :class:`SettingsError` before any part is read (``kernel.name = "case"``: the case's
+    kernel is known once the case is read). The explicit kernel names are checked with
+    the settings (:meth:`Settings.validate`).
+    """
+    if not any(s.name == "movement" for s in stages) or not settings.movement.tensile:
+        return
+    if settings.kernel.name == "case" and run.constants.kernel_name != "cubic":
+        source = run.constants_source or run.root
+        raise SettingsError(
+            f"movement.tensile = true is the cubic spline's correction, but the case's kernel "
+            f'is {run.constants.kernel_name} ({source}): set kernel.name = "cubic" or '
+            "movement.tensile = false"
+        )
+
+
+def _numbers(parts: list[int]) -> str:
+    """Part numbers for a message: the first ten, then how many more."""
+    text = ", ".join(f"{n:04d}" for n in parts[:10])
+    return text + (f" and {len(parts) - 10} more" if len(parts) > 10 else "")
 
 
 def run_pipeline(
@@ -408,6 +540,7 @@ def run_pipeline(
     )
     require_constants(run)
     stages = plan(requests)
+    check_tensile(run, settings, stages)
     check_out_dir(run, out_dir)
     entries = run.select(parts)
     if out_dir.exists() and not out_dir.is_dir():

@@ -1,0 +1,171 @@
+"""The folder after an input part is deleted (stale results), and what the sweep may remove."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from dsph_post.batch.folder import GONE_NOTE
+from dsph_post.cli import main
+
+CASE = "CaseOpenFtMove"
+STAGES = "discontinuities"  # fast; the folder's rules are the same for every stage
+
+
+def invoke(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture()
+def run3(run2d: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / f"{CASE}_out"
+    (dst / "data").mkdir(parents=True)
+    shutil.copy(run2d / f"{CASE}.xml", dst)
+    shutil.copy(run2d / "Run.out", dst)
+    for k in range(3):
+        shutil.copy(run2d / "data" / f"Part_{k:04d}.bi4", dst / "data")
+    return dst
+
+
+def test_a_deleted_input_keeps_its_results_marked_and_force_removes_them(run3, tmp_path):
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES).exit_code == 0
+    (run3 / "data" / "Part_0002.bi4").unlink()
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert res.exit_code == 0, res.output
+    assert "1 part(s) kept from an earlier run whose input is gone: 0002" in res.output
+    summary = pd.read_csv(out / "summary.csv")
+    assert list(summary["part"]) == [0, 1, 2]
+    assert summary.set_index("part").loc[2, "note"] == GONE_NOTE
+    assert summary.set_index("part")["note"].isna()[[0, 1]].all()  # only that one is marked
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["inputs_gone"] == [2]
+    assert (out / "vtp" / f"{CASE}_0002.vtp").is_file()
+    # said again on every run, not only the first
+    again = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert "whose input is gone: 0002" in again.output
+    # --force: the folder describes the input as it is now, and says what it removed
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--force")
+    assert res.exit_code == 0, res.output
+    assert "removed the results of 1 part(s) whose input is gone: 0002" in res.output
+    assert list(pd.read_csv(out / "summary.csv")["part"]) == [0, 1]
+    assert not (out / "vtp" / f"{CASE}_0002.vtp").exists()
+    assert not list((out / "parts").glob(f"{CASE}_0002*"))
+    assert "inputs_gone" not in json.loads((out / "manifest.json").read_text())
+    assert f"{CASE}_0002" not in (out / f"{CASE}.pvd").read_text()
+
+
+def test_the_sweep_removes_only_files_dsph_post_wrote(run3, tmp_path):
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "0-1").exit_code == 0
+    mine = {
+        out / "vtp" / "notes.txt": "mine",
+        out / "parts" / "my_table.csv": "a,b\n1,2\n",
+        out / "vtp" / "Other_0001.vtp": "another case's file",
+        # a live write of a process on another host: not this batch's to remove
+        out / "vtp" / f".{CASE}_0001.vtp.~123@elsewhere~abc.tmp": "x",
+        out / ".records" / "notes.txt": "mine",
+    }
+    for path, text in mine.items():
+        path.parent.mkdir(exist_ok=True)
+        path.write_text(text)
+    # a part the tool wrote but no record lists (a batch killed before recording it)
+    orphan = out / "vtp" / f"{CASE}_0007.vtp"
+    orphan.write_text("orphan")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "2")
+    assert res.exit_code == 0, res.output
+    assert not orphan.exists()
+    for path, text in mine.items():
+        assert path.read_text() == text, path
+    assert "3 file(s) in vtp/ or parts/ not written by dsph-post left as they are" in res.output
+    assert "vtp/notes.txt" in res.output and "parts/my_table.csv" in res.output
+    # --force with other settings replaces the results, and still leaves these alone
+    settings = tmp_path / "s.toml"
+    settings.write_text("[discontinuities]\nlevel = 0.05\n")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--settings", settings, "--force")
+    assert res.exit_code == 0, res.output
+    for path, text in mine.items():
+        assert path.read_text() == text, path
+    assert sorted(p.name for p in (out / "vtp").glob(f"{CASE}_*.vtp")) == [
+        f"{CASE}_{k:04d}.vtp" for k in range(3)
+    ]
+
+
+def test_only_user_files_in_vtp_is_not_a_folder_of_outputs(run3, tmp_path):
+    out = tmp_path / "out"
+    (out / "vtp").mkdir(parents=True)
+    (out / "vtp" / "notes.txt").write_text("mine")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "0")
+    assert res.exit_code == 0, res.output
+    assert (out / "vtp" / "notes.txt").read_text() == "mine"
+
+
+def _cut(path: Path, keep: float = 0.5) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * keep)])
+
+
+def test_damaged_outputs_are_found_recomputed_and_named(run3, tmp_path):
+    from dsph_post.batch.intact import vtp_problem
+
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES).exit_code == 0
+    fresh = {p.name: p.read_bytes() for p in (out / "vtp").iterdir()}
+    assert all(vtp_problem(out / "vtp" / name) == "" for name in fresh)
+    vtp = out / "vtp" / f"{CASE}_0001.vtp"
+    _cut(vtp)
+    table = next((out / "parts").glob(f"{CASE}_0002_*.csv"))
+    _cut(table, 0.7)
+    sidecar = out / "parts" / f"{CASE}_0000_track.npz"
+    data = bytearray(sidecar.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size, a bit flipped: the zip's CRC sees it
+    sidecar.write_bytes(bytes(data))
+    _cut(out / "summary.csv")
+    (out / f"{CASE}.pvd").write_text("<?xml")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert res.exit_code == 0, res.output
+    assert "Traceback" not in res.output and "allow_pickle" not in res.output
+    assert f"part 0001 recomputed: its output vtp/{CASE}_0001.vtp: cut short" in res.output
+    assert f"part 0002 recomputed: its output parts/{table.name}:" in res.output
+    assert f"part 0000 recomputed: its output parts/{sidecar.name}: not a readable" in res.output
+    assert "summary.csv did not match the manifest (damaged?): written again" in res.output
+    assert f"{CASE}.pvd did not match the manifest (damaged?): written again" in res.output
+    assert "3 part(s) processed, 0 unchanged" in res.output
+    assert {p.name: p.read_bytes() for p in (out / "vtp").iterdir()} == fresh
+    assert list(pd.read_csv(out / "summary.csv")["part"]) == [0, 1, 2]
+    # the next run finds nothing to repair
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert "0 part(s) processed, 3 unchanged" in res.output
+    assert "(damaged?)" not in res.output and "recomputed" not in res.output
+
+
+def test_a_damaged_output_of_a_part_not_selected_is_dropped_and_said(run3, tmp_path):
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES).exit_code == 0
+    _cut(out / "parts" / f"{CASE}_0002_track.npz")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "0")
+    assert res.exit_code == 0, res.output
+    assert "part 0002 dropped: its output parts/" in res.output
+    assert list(pd.read_csv(out / "summary.csv")["part"]) == [0, 1]
+    assert not (out / "vtp" / f"{CASE}_0002.vtp").exists()
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert "1 part(s) processed, 2 unchanged" in res.output
+
+
+def test_a_damaged_record_is_named_and_its_part_computed_again(run3, tmp_path, caplog):
+    from dsph_post.batch.records import RECORDS
+
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "0").exit_code == 0
+    (out / RECORDS).mkdir()
+    (out / RECORDS / "0001.json").write_text('{"part": 1, "sta')
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert res.exit_code == 0, res.output
+    assert "0001.json: a damaged part record, not used" in res.output + caplog.text
+    assert "2 part(s) processed, 1 unchanged" in res.output
+    assert not (out / RECORDS).exists()
