@@ -76,7 +76,54 @@ class _EchoHandler(logging.Handler):
         click.echo(_one_line(self.format(record)), err=True)
 
 
-@click.group()
+class _Signal(BaseException):
+    """SIGINT or SIGTERM outside a command's own handling.
+
+    click's ``Aborted!`` never sees it: it is no ``KeyboardInterrupt``.
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_signal(signum, frame) -> None:
+    raise _Signal(signum)
+
+
+#: The signal a ``run`` got, as its handler saw it (one lost in a finaliser still counts).
+SIGNALLED: list[str] = []
+
+
+class _Main(click.Group):
+    """The command group: SIGINT / SIGTERM give one line and 130 / 143 from its start on.
+
+    ``run`` installs its own handlers while its batch runs (the finished parts are saved);
+    every other moment (parsing the options, reading the settings, ``plot``, ``info``)
+    has these. Before ``main`` is called (Python starting, ``import dsph_post.cli``: a
+    fraction of a second) Python's own defaults apply.
+    """
+
+    def main(self, *args, **kwargs):
+        import signal
+        import threading
+
+        previous = {}
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                previous[signum] = signal.signal(signum, _on_signal)
+        try:
+            return super().main(*args, **kwargs)
+        except _Signal as stop:
+            name = signal.Signals(stop.signum).name
+            click.echo(f"dsph-post: interrupted ({name}); nothing was being written", err=True)
+            sys.exit(EXIT_SIGINT if stop.signum == signal.SIGINT else EXIT_SIGTERM)
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+
+
+@click.group(cls=_Main)
 @click.version_option(__version__, prog_name="dsph-post")
 @click.option(
     "-v",
@@ -196,6 +243,7 @@ def run(
     from tqdm import tqdm
 
     from .batch import BatchInterrupted, Terminated, run_pipeline
+    from .batch.run import signal_name
     from .settings import load_settings
 
     settings = load_settings(settings_file)
@@ -228,12 +276,18 @@ def run(
             )
 
     def on_term(signum, frame) -> None:
+        SIGNALLED.append("SIGTERM")
         raise Terminated()
+
+    def on_int(signum, frame) -> None:
+        SIGNALLED.append("SIGINT")
+        raise KeyboardInterrupt()
 
     # Ctrl-C / kill -INT raise KeyboardInterrupt even where the shell started us with SIGINT
     # ignored (a background job); SIGTERM stops the batch the same way.
+    SIGNALLED.clear()
     previous = {
-        signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler),
+        signal.SIGINT: signal.signal(signal.SIGINT, on_int),
         signal.SIGTERM: signal.signal(signal.SIGTERM, on_term),
     }
     try:
@@ -253,15 +307,29 @@ def run(
             click.echo(f"dsph-post: warning: {w}", err=True)
         click.echo(f"dsph-post: {stop} -> {stop.result.out_dir}", err=True)
         sys.exit(EXIT_SIGINT if stop.signal_name == "SIGINT" else EXIT_SIGTERM)
-    except (KeyboardInterrupt, Terminated) as stop:  # before the first part: nothing written
+    except (KeyboardInterrupt, Terminated, SystemError) as stop:
+        # outside the batch's parts (discovery, the lock, the claim): nothing of this batch
+        # written; numba wraps a signal raised in compiled code in SystemError
+        name = signal_name(stop)
+        if name is None:
+            raise
         bar.close()
-        name = "SIGINT" if isinstance(stop, KeyboardInterrupt) else "SIGTERM"
         click.echo(f"dsph-post: interrupted ({name}) before any part was processed", err=True)
         sys.exit(EXIT_SIGINT if name == "SIGINT" else EXIT_SIGTERM)
     finally:
         bar.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+    if SIGNALLED:  # a signal the batch did not see (lost in a finaliser): it still stops
+        name = SIGNALLED[0]
+        for w in result.warnings:
+            click.echo(f"dsph-post: warning: {w}", err=True)
+        click.echo(
+            f"dsph-post: interrupted ({name}) as the batch ended: its parts are saved "
+            f"-> {result.out_dir}",
+            err=True,
+        )
+        sys.exit(EXIT_SIGINT if name == "SIGINT" else EXIT_SIGTERM)
     counts = result.counts()
     rows = [o.row for o in result.outcomes if o.row]
     extra = _closing_medians(rows) + _closing_memory(result.peak_rss_mib)

@@ -125,11 +125,24 @@ class Settings:
                 check = getattr(section, "validate", None)
                 if check is not None:
                     check()
+            self._check_across()
         except SettingsError as exc:
             if origin is None:
                 raise
             raise SettingsError(f"{origin}: {exc}") from exc
         return self
+
+    def _check_across(self) -> None:
+        """Options of two sections that contradict each other (one section's are its own)."""
+        movement, kernel = self.stages.get("movement"), self.stages.get("kernel")
+        if movement is None or kernel is None or not movement.tensile:
+            return
+        if kernel.name not in ("case", "cubic"):
+            raise SettingsError(
+                f"movement.tensile = true is the cubic spline's correction, but kernel.name = "
+                f'"{kernel.name}": set kernel.name = "cubic" (or "case" for a cubic case), '
+                "or movement.tensile = false"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict ``{section: {key: value}}`` (for the manifest)."""
