@@ -91,10 +91,6 @@ def _on_signal(signum, frame) -> None:
     raise _Signal(signum)
 
 
-#: The signal a ``run`` got, as its handler saw it (one lost in a finaliser still counts).
-SIGNALLED: list[str] = []
-
-
 class _Main(click.Group):
     """The command group: SIGINT / SIGTERM give one line and 130 / 143 from its start on.
 
@@ -243,7 +239,7 @@ def run(
     from tqdm import tqdm
 
     from .batch import BatchInterrupted, Terminated, run_pipeline
-    from .batch.run import signal_name
+    from .batch.run import PENDING, signal_name
     from .settings import load_settings
 
     settings = load_settings(settings_file)
@@ -276,16 +272,23 @@ def run(
             )
 
     def on_term(signum, frame) -> None:
-        SIGNALLED.append("SIGTERM")
+        PENDING.append("SIGTERM")
         raise Terminated()
 
     def on_int(signum, frame) -> None:
-        SIGNALLED.append("SIGINT")
+        PENDING.append("SIGINT")
         raise KeyboardInterrupt()
+
+    def unraisable(info) -> None:
+        # a signal's exception raised inside a finaliser is dropped by Python with a
+        # traceback; PENDING holds it, and the batch stops at the next part
+        if not isinstance(info.exc_value, KeyboardInterrupt | Terminated):
+            default_unraisable(info)
 
     # Ctrl-C / kill -INT raise KeyboardInterrupt even where the shell started us with SIGINT
     # ignored (a background job); SIGTERM stops the batch the same way.
-    SIGNALLED.clear()
+    PENDING.clear()
+    default_unraisable, sys.unraisablehook = sys.unraisablehook, unraisable
     previous = {
         signal.SIGINT: signal.signal(signal.SIGINT, on_int),
         signal.SIGTERM: signal.signal(signal.SIGTERM, on_term),
@@ -320,8 +323,9 @@ def run(
         bar.close()
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-    if SIGNALLED:  # a signal the batch did not see (lost in a finaliser): it still stops
-        name = SIGNALLED[0]
+        sys.unraisablehook = default_unraisable
+    if PENDING:  # a signal lost after the last part (in a finaliser): it still stops
+        name = PENDING[0]
         for w in result.warnings:
             click.echo(f"dsph-post: warning: {w}", err=True)
         click.echo(

@@ -169,3 +169,41 @@ def test_a_damaged_record_is_named_and_its_part_computed_again(run3, tmp_path, c
     assert "0001.json: a damaged part record, not used" in res.output + caplog.text
     assert "2 part(s) processed, 1 unchanged" in res.output
     assert not (out / RECORDS).exists()
+
+
+def test_a_signal_lost_in_a_finaliser_still_stops_the_batch(run3, tmp_path, monkeypatch):
+    """Python drops an exception raised in ``__del__`` (with a traceback): the batch stops
+    at the next part all the same, with the line and exit code of an interrupt."""
+    import gc
+    import os
+    import signal
+
+    import dsph_post.batch.part as part
+    from dsph_post.cli import EXIT_SIGINT
+
+    real = part.process_part
+    calls = []
+
+    class Finaliser:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGINT)  # its handler runs here, inside __del__
+            for _ in range(1000):  # the handler runs between these bytecodes
+                pass
+
+    def process_part(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            Finaliser()
+            gc.collect()
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(part, "process_part", process_part)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["run", str(run3), "-o", str(out), "--stages", STAGES])
+    assert res.exit_code == EXIT_SIGINT, res.output
+    assert "interrupted (SIGINT): 1 of 3 parts saved; the same command resumes" in res.output
+    assert "Traceback" not in res.output
+    assert list(pd.read_csv(out / "summary.csv")["part"]) == [0]
+    monkeypatch.setattr(part, "process_part", real)
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert res.exit_code == 0 and "2 part(s) processed, 1 unchanged" in res.output

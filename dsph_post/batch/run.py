@@ -90,6 +90,18 @@ class Terminated(BaseException):
     """Raised in the main process on SIGTERM (the CLI installs the handler), like Ctrl-C."""
 
 
+#: The signals whose handler ran (the CLI's appends the name before raising): a batch
+#: that catches the exception clears it; one lost on the way (raised inside a finaliser,
+#: whose exceptions Python prints and drops) is raised again when the next part is done.
+PENDING: list[str] = []
+
+
+def raise_pending() -> None:
+    """Raise the exception of a signal :data:`PENDING` holds (one that was lost)."""
+    if PENDING:
+        raise KeyboardInterrupt() if PENDING[0] == "SIGINT" else Terminated()
+
+
 class BatchInterrupted(Exception):
     """The batch was stopped by SIGINT or SIGTERM; the finished parts were saved.
 
@@ -280,6 +292,7 @@ class Batch:
             interrupted = signal_name(exc)
             if interrupted is None:
                 raise
+            PENDING.clear()
         finally:
             if interrupted:
                 self._count_unreported(set(kept))
@@ -291,6 +304,7 @@ class Batch:
                 if len(series) != 2:
                     raise
                 interrupted = interrupted or signal_name(exc)
+                PENDING.clear()
             pvd, summary = series
         result = RunResult(
             out_dir=out_dir,
@@ -398,6 +412,7 @@ class Batch:
             key = f"{worker['pid']}@{worker['host']}"
             self.peaks[key] = max(self.peaks.get(key, 0.0), worker["peak_rss_mib"])
         self.log.write(record)
+        raise_pending()  # a signal lost since the last part stops the batch here (it is saved)
         if record.done:
             outcome = PartOutcome(record.part, "done", "", record.summary)
             timing = ", ".join(
