@@ -207,3 +207,27 @@ def test_a_signal_lost_in_a_finaliser_still_stops_the_batch(run3, tmp_path, monk
     monkeypatch.setattr(part, "process_part", real)
     res = invoke("run", run3, "-o", out, "--stages", STAGES)
     assert res.exit_code == 0 and "2 part(s) processed, 1 unchanged" in res.output
+
+
+def test_the_periodic_warning_says_the_period_is_ignored_when_it_is(run3, tmp_path):
+    """(Not the folder's: a run's warning, item 14.) ``periodic = false`` is said as such."""
+    out = tmp_path / "out"
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "0")
+    assert "neighbours found across it" in res.output
+    settings = tmp_path / "s.toml"
+    settings.write_text("[neighbours]\nperiodic = false\n")
+    res = invoke(
+        "run",
+        run3,
+        "-o",
+        tmp_path / "o2",
+        "--stages",
+        STAGES,
+        "--parts",
+        "0",
+        "--settings",
+        settings,
+    )
+    assert res.exit_code == 0, res.output
+    assert "neighbours found across it" not in res.output
+    assert "ignored ([neighbours] periodic = false)" in res.output

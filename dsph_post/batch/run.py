@@ -21,7 +21,7 @@ from typing import Any
 from .. import __version__
 from ..errors import InputError, SettingsError
 from ..io.atomic import remove_stale_temporaries
-from ..io.discover import PartEntry, RunDir, discover
+from ..io.discover import PERIODIC_IGNORED, PERIODIC_USED, PartEntry, RunDir, discover
 from ..io.lock import lock_folder
 from ..outputs import load_manifest
 from ..settings import Settings
@@ -184,10 +184,24 @@ def jobs_warning(settings: Settings, jobs: int) -> list[str]:
     ]
 
 
-def run_warnings(run: RunDir, entries: list[PartEntry]) -> list[str]:
-    """The run's warnings but those a selected part's failure repeats (one message each)."""
+def run_warnings(
+    run: RunDir, entries: list[PartEntry], settings: Settings | None = None
+) -> list[str]:
+    """The run's warnings but those a selected part's failure repeats (one message each).
+
+    With ``[neighbours] periodic = false`` the periodic domain's warning says the period
+    is ignored (not that neighbours are found across it).
+    """
     failing = {str(InputError(e.path, e.problem)) for e in entries if e.problem}
-    return [w for w in run.warnings if w not in failing]
+    out = [w for w in run.warnings if w not in failing]
+    if settings is not None and not settings.neighbours.periodic:
+        out = [
+            w[: -len(PERIODIC_USED)] + PERIODIC_IGNORED
+            if w.startswith("periodic domain") and w.endswith(PERIODIC_USED)
+            else w
+            for w in out
+        ]
+    return out
 
 
 def constants_dict(run: RunDir) -> dict[str, Any]:
@@ -350,7 +364,7 @@ class Batch:
             "settings_fingerprint": ident["settings_fingerprint"],
             "stages": stage_names,
             "arrays": {s.name: list(s.arrays) for s in stages},
-            "warnings": run_warnings(run, self.entries)
+            "warnings": run_warnings(run, self.entries, settings)
             + ([self.lock_note] if self.lock_note else [])
             + repaired,
             "parts": [],

@@ -674,6 +674,11 @@ def _rank(series: Series) -> tuple:
     return (fmt.rank, -fmt.count(series.files[min(series.files)]), series.prefix)
 
 
+#: The end of the run's warning on a periodic domain, and its end with the period ignored.
+PERIODIC_USED = ": neighbours found across it"
+PERIODIC_IGNORED = ": ignored ([neighbours] periodic = false), no neighbour across it"
+
+
 def discover(
     path: str | Path,
     source: str | None = None,
@@ -786,7 +791,7 @@ def discover(
         )
     if constants is not None and constants.periodic:
         vecs = "; ".join("(" + ", ".join(f"{c:g}" for c in v) + ")" for v in constants.periodic)
-        warnings.append(f"periodic domain, period vector(s) {vecs}: neighbours found across it")
+        warnings.append(f"periodic domain, period vector(s) {vecs}{PERIODIC_USED}")
     case_name = (
         constants.case_name
         if constants is not None and constants.case_name

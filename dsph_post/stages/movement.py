@@ -174,6 +174,51 @@ def reference_movement(ctx: PartContext, centres: np.ndarray, dt: float, nxt) ->
     return np.where(found, out, speed)
 
 
+#: The largest plausible median of ``D / (|v| dt + |g| dt^2 / 2 + h)`` over a part's fluid
+#: matched by Idp in the next part (:func:`next_part_note`). Measured on the shared real
+#: runs (three parts each of CaseOpenFtMove, CaseSloshingMotion dp 0.004, CaseDambreak3D):
+#: 0.002-0.125 as written, 1.2-34 with the next part's Idp shuffled.
+NEXT_PART_RATIO = 0.5
+
+
+def next_part_note(ctx: PartContext, dt: float, nxt, next_part: int | None) -> str:
+    """A note when the next part's particles do not follow this part's by Idp ("" if they do).
+
+    A particle moves about ``|v| dt`` (plus ``|g| dt^2 / 2`` if it falls, plus ``h``)
+    between parts; when the median of the matched fluid particles' displacement over that
+    is above :data:`NEXT_PART_RATIO`, the next part's Idp do not name the same particles
+    (a permuted or relabelled part, another run's), and its reference movement ``D`` means
+    nothing: said, since the result would otherwise be silently wrong.
+    """
+    frame, const = ctx.frame, ctx.constants
+    if nxt is None or not (math.isfinite(dt) and dt > 0):
+        return ""
+    idp_next, pos_next = nxt
+    fluid = np.flatnonzero(frame.fluid)
+    if idp_next.size == 0 or fluid.size == 0:
+        return ""
+    where = np.minimum(np.searchsorted(idp_next, frame.idp[fluid]), idp_next.size - 1)
+    found = idp_next[where] == frame.idp[fluid]
+    if np.count_nonzero(found) < 10:
+        return ""
+    rows = fluid[found]
+    d = pos_next[where[found]] - frame.pos[rows]
+    if const.dim == 2:
+        d[:, 1] = 0.0
+    d = _min_image(d, const.periodic, const.dim)
+    speed = np.sqrt(np.einsum("ij,ij->i", frame.vel[rows], frame.vel[rows]))
+    allowed = speed * dt + 0.5 * float(np.linalg.norm(const.gravity)) * dt * dt + const.h
+    ratio = float(np.median(np.sqrt(np.einsum("ij,ij->i", d, d)) / allowed))
+    if ratio <= NEXT_PART_RATIO:
+        return ""
+    return (
+        f"movement of part {frame.part}: the particles of next part {next_part} are not where "
+        f"this part's move them (median displacement {ratio:.3g} x (|v| dt + |g| dt^2/2 + h), "
+        f"at most {NEXT_PART_RATIO} in a run): its Idp do not follow the particles (a "
+        "permuted or relabelled part, or another run's?), so movement_rel is meaningless"
+    )
+
+
 def histogram_ranges(delta: np.ndarray, opts: MovementOptions) -> dict[str, tuple]:
     """``{"all": (lo, hi), "tail": (lo, hi)}`` of the delta histograms.
 
@@ -436,6 +481,9 @@ def run(ctx: PartContext) -> StageOutput:
     dt, nxt_part, nxt = _time_step(ctx, timeline, opts.next_part == "same_series")
     if not math.isfinite(dt):
         return _not_computed(ctx)
+    note = next_part_note(ctx, dt, nxt, nxt_part)
+    if note:
+        ctx.frame.notes.append(note)
     common = momentum_inputs(ctx, opts)
     chosen = disc.disc_count >= 1
     if opts.select == "coherent":
