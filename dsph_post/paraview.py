@@ -746,7 +746,12 @@ def run_view_script(
     before: dict[Path, float] = {}
     if png_dir is not None:
         png = Path(png_dir).resolve()
-        png.mkdir(parents=True, exist_ok=True)
+        if png.exists() and not png.is_dir():
+            raise InputError(png_dir, "--png names a file: give the folder the PNGs go to")
+        try:
+            png.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(png_dir, f"cannot make the PNG folder ({exc.strerror})") from exc
         before = {p: p.stat().st_mtime_ns for p in png.glob("*.png")}
         cmd += ["--png", str(png)]
     try:
