@@ -313,6 +313,17 @@ def _med(of: list[dict], key: str) -> float:
     return float(np.median(v)) if v.size else math.nan
 
 
+def beyond_cut(ratio: float) -> str:
+    """The share of the selected's median beyond the control's: ``1 - 1 / ratio``.
+
+    A ratio below 1 (the selected move less than the control) has none beyond the cut:
+    "none (ratio 0.87)", not a negative share.
+    """
+    if ratio < 1:
+        return f"none (ratio {ratio:.2f})"
+    return f"{1 - 1 / ratio:.0%}"
+
+
 def _rows_movement(parts: list[dict], method: str) -> list[tuple]:
     rows = []
     for label, _ in MOVEMENT_CELLS:
@@ -354,8 +365,8 @@ def _rows_movement(parts: list[dict], method: str) -> list[tuple]:
             )
             notes = [
                 f"cutting an unflagged sequence at the same rank already changes the movement "
-                f"by {cl:.0%} / {cu:.0%}, so {1 - 1 / rl:.0%} / {1 - 1 / ru:.0%} of the selected's "
-                "median is beyond what the cut alone does"
+                f"by {cl:.0%} / {cu:.0%}, so {beyond_cut(rl)} / {beyond_cut(ru)} of the "
+                "selected's median is beyond what the cut alone does"
                 if rl > 0 and ru > 0
                 else "no control"
             ]

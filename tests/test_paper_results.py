@@ -32,9 +32,21 @@ def test_dt_groups_never_mix_two_dt():
     groups = dt_groups(rows)
     assert list(groups.values()) == [[0, 1], [2, 5]]
     assert all(
-        max(rows[n]["movement_dt"] for n in g) / min(rows[n]["movement_dt"] for n in g) < 1.01
+        max(rows[n]["movement_dt"] for n in g) / min(rows[n]["movement_dt"] for n in g) < 1.05
         for g in groups.values()
     )
+
+
+def test_dt_groups_keep_one_series_of_a_real_run_together(run2d):
+    """CaseOpenFtMove's intervals jitter by up to two solver steps (1.7%): one dt group."""
+    from dsph_post.io.discover import discover
+
+    run = discover(run2d, source="bi4")
+    times = [p.time for p in run.parts]
+    rows = {k: {"movement_dt": b - a} for k, (a, b) in enumerate(zip(times, times[1:]))}
+    assert list(dt_groups(rows).values()) == [sorted(rows)]
+    rows[len(rows)] = {"movement_dt": 0.02}  # another series (twice the interval)
+    assert len(dt_groups(rows)) == 2
 
 
 def test_the_closing_line_gives_one_movement_median_per_dt():
@@ -115,3 +127,10 @@ def test_plot_grid_refuses_a_scattered_run(tmp_path):
     result = CliRunner().invoke(main, ["plot", "grid", str(tmp_path / "out"), "--part", "0"])
     assert result.exit_code == EXIT_BAD_INPUT or result.exit_code != 0
     assert "transform" in result.output and "Traceback" not in result.output
+
+
+def test_paper_table_says_none_beyond_the_cut_when_the_control_moves_more():
+    from benchmarks.paper_table import beyond_cut
+
+    assert beyond_cut(5.83) == "83%"
+    assert beyond_cut(0.87) == "none (ratio 0.87)"  # was "-15%"

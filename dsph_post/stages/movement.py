@@ -348,14 +348,20 @@ def control_particles_reference(selected, pool, region, seq_len, disc_first) -> 
 
 
 #: Relative difference of two parts' dt within which they are one dt (:func:`dt_groups`).
-DT_RTOL = 0.01
+#: DualSPHysics writes a part at the first solver step past each output time, so a part is
+#: late by up to one step and two intervals of one series differ by up to two steps: on
+#: CaseOpenFtMove (110 steps an interval of 0.01 s, Run.out) the 20 intervals span
+#: 0.009915-0.010081 s, 1.7% (the last is 1.05% off the first, which 1% split off); on the
+#: dp 0.002 tank 0.01%. 5% holds that jitter down to 40 steps an output interval, and stays
+#: far below the factor (2, 10) between two output series.
+DT_RTOL = 0.05
 
 
 def dt_groups(rows: dict[int, dict]) -> dict[float, list[int]]:
     """Parts grouped by their movement dt (``movement_dt`` of the summary row), each sorted.
 
     Parts whose dt differ are never pooled (METHOD.md section 6: delta grows with dt^2 and
-    D with dt); dts within ``DT_RTOL`` (1%) of a group's first are that group: DualSPHysics
+    D with dt); dts within ``DT_RTOL`` (5%) of a group's first are that group: DualSPHysics
     writes a part at the first solver step past each output time, so the intervals of one
     output series differ by up to a step (0.099994-0.100012 s on the dp 0.002 tank), while
     two series differ by a factor (0.02 and 0.2 s). A part without a finite dt is left out.
