@@ -43,7 +43,10 @@ def test_dt_groups_keep_one_series_of_a_real_run_together(run2d):
 
     run = discover(run2d, source="bi4")
     times = [p.time for p in run.parts]
-    rows = {k: {"movement_dt": b - a} for k, (a, b) in enumerate(zip(times, times[1:]))}
+    rows = {
+        k: {"movement_dt": b - a}
+        for k, (a, b) in enumerate(zip(times[:-1], times[1:], strict=True))
+    }
     assert list(dt_groups(rows).values()) == [sorted(rows)]
     rows[len(rows)] = {"movement_dt": 0.02}  # another series (twice the interval)
     assert len(dt_groups(rows)) == 2
