@@ -112,7 +112,7 @@ class _Main(click.Group):
             return super().main(*args, **kwargs)
         except _Signal as stop:
             name = signal.Signals(stop.signum).name
-            click.echo(f"dsph-post: interrupted ({name}); nothing was being written", err=True)
+            click.echo(f"dsph-post: interrupted ({name})", err=True)
             sys.exit(EXIT_SIGINT if stop.signum == signal.SIGINT else EXIT_SIGTERM)
         finally:
             for signum, handler in previous.items():

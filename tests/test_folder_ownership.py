@@ -231,3 +231,27 @@ def test_the_periodic_warning_says_the_period_is_ignored_when_it_is(run3, tmp_pa
     assert res.exit_code == 0, res.output
     assert "neighbours found across it" not in res.output
     assert "ignored ([neighbours] periodic = false)" in res.output
+
+
+@pytest.mark.parametrize(("signame", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_before_the_batch_starts_gives_one_line_and_its_code(
+    run3, tmp_path, monkeypatch, signame, code
+):
+    """Before ``run`` installs its handlers (reading the settings): not click's 'Aborted!'."""
+    import os
+    import signal
+    import time
+
+    import dsph_post.settings as settings_module
+
+    def load_settings(path=None):
+        os.kill(os.getpid(), getattr(signal, signame))
+        time.sleep(1)  # the handler runs before this ends
+        raise AssertionError("the signal did not stop the command")
+
+    monkeypatch.setattr(settings_module, "load_settings", load_settings)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    res = CliRunner().invoke(main, ["run", str(run3), "-o", str(tmp_path / "out")])
+    assert res.exit_code == code, res.output
+    assert res.output.strip() == f"dsph-post: interrupted ({signame})"
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
