@@ -691,6 +691,11 @@ def test_the_manifest_text_is_the_manifest_with_a_line_per_part():
         "part", "time", "status", "n_particles", "vtp", "inputs", "outputs", "summary",
         "notes", "worker",
     ]  # fmt: skip
+    sized = dataclasses.replace(typed, sizes={"flagged": 120})
+    assert list(json.loads(manifest_text({"parts": [sized]}))["parts"][0]) == [
+        "part", "time", "status", "n_particles", "vtp", "inputs", "outputs", "sizes",
+        "summary", "notes", "worker",
+    ]  # fmt: skip
 
 
 def test_more_jobs_than_cores_is_named(small_run: Path, tmp_path: Path, monkeypatch):

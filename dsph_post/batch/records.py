@@ -85,7 +85,7 @@ class PartRecord:
             "vtp": self.vtp,
             "inputs": self.inputs,
             "outputs": self.outputs,
-            "sizes": self.sizes,
+            **({"sizes": self.sizes} if self.sizes else {}),  # none: kept before they were
             "summary": self.summary,
             "notes": self.notes,
             "worker": self.worker,
