@@ -1,6 +1,7 @@
 """Validation harness of the discontinuity detectors against METHOD.md 3.0 (issue 22).
 
-For every part of a run, for ``method = "step"`` (both fits) and ``"paper"``:
+For every part of a run, for ``method = "step"`` (the default; the quadratic fit; floor
+factors 0 and 1 instead of 0.01) and ``"paper"``:
 
 1. **order null**: each sequence's (s_ij, r_ij, fluid) entries permuted at random along the
    ranks (a random key per entry, sorted within rows), the full detector run on that; the
@@ -48,7 +49,8 @@ SEED = 22
 METHODS = {
     "step": ("step", {"fit": "linear"}),
     "step-quadratic": ("step", {"fit": "quadratic"}),
-    "step-nofloor": ("step", {"fit": "linear", "floor": 0.0}),
+    "step-nofloor": ("step", {"fit": "linear", "floor_factor": 0.0}),
+    "step-floor1": ("step", {"fit": "linear", "floor_factor": 1.0}),
     "paper": ("paper", {}),
 }
 
@@ -75,7 +77,9 @@ def run_method(label, values, offsets, disp, fluid, floor):
     if method == "paper":
         res = fdr.detect(values, offsets)
     else:
-        res = step.detect(values, offsets, disp, fluid, **{"floor": floor, **opts})
+        opts = dict(opts)
+        factor = opts.pop("floor_factor", step.FLOOR_FACTOR)
+        res = step.detect(values, offsets, disp, fluid, **{"floor": factor * floor, **opts})
     return res.disc_count >= 1, res.disc_first
 
 

@@ -699,8 +699,9 @@ def detect_breaks(
         The entries that are fluid neighbours (the step method's fit uses them); None: all.
     constants : CaseConstants, optional
         The case constants (``dp.read(...).constants``): the step method's floor is then
-        ``floor_factor x massfluid |g| dp / rho0``, the pressure ``rho0 |g| dp`` in the units
-        of ``s_ij``. Without them the floor is derived from the data
+        ``floor_factor x massfluid |g| dp / rho0`` (``floor_factor`` default 0.01), the
+        pressure ``0.01 rho0 |g| dp`` in the units of ``s_ij``. Without them the floor is
+        ``floor_factor`` times one derived from the data
         (:func:`dsph_post.detector.step.data_floor`: the median of the fitted gradient
         times the nearest-neighbour distance, the same number in a hydrostatic column),
         unless ``floor=`` gives it.
@@ -708,7 +709,7 @@ def detect_breaks(
         As ``[discontinuities] method``.
     **options
         ``step``: ``level``, ``fit``, ``floor``, ``floor_factor``, ``spike_k``,
-        ``max_spikes``; ``paper``: ``q``, ``sigma``, ``fdr_quantile``, ``coefficients``.
+        ``max_spikes``, ``permutations``; ``paper``: ``q``, ``sigma``, ``fdr_quantile``, ``coefficients``.
 
     Returns
     -------
@@ -722,9 +723,17 @@ def detect_breaks(
 
         allowed = {"q", "sigma", "fdr_quantile", "coefficients"}
     elif method == "step":
-        from .detector.step import detect, physical_floor
+        from .detector.step import FLOOR_FACTOR, detect, physical_floor
 
-        allowed = {"level", "fit", "floor", "floor_factor", "spike_k", "max_spikes"}
+        allowed = {
+            "level",
+            "fit",
+            "floor",
+            "floor_factor",
+            "spike_k",
+            "max_spikes",
+            "permutations",
+        }
     else:
         raise SettingsError(f"detect_breaks: method must be 'step' or 'paper', got {method!r}")
     unknown = sorted(set(options) - allowed)
@@ -735,7 +744,7 @@ def detect_breaks(
         )
     if method == "paper":
         return detect(np.asarray(values, dtype=np.float64), np.asarray(offsets), **options)
-    factor = float(options.pop("floor_factor", 1.0))
-    if options.get("floor") is None:
-        options["floor"] = factor * physical_floor(constants) if constants is not None else None
-    return detect(values, offsets, displacements, fluid, **options)
+    factor = float(options.pop("floor_factor", FLOOR_FACTOR))
+    if options.get("floor") is None and constants is not None:
+        options["floor"] = factor * physical_floor(constants)
+    return detect(values, offsets, displacements, fluid, floor_factor=factor, **options)

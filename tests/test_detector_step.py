@@ -101,9 +101,9 @@ def test_compiled_equals_reference_on_a_real_part(part10):
         b = step.detect_reference(*args, fit=fit, floor=0.0)
         for name in ("disc_count", "disc_first", "disc_status", "disc_spikes", "spike"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-        for name in ("disc_stat", "disc_pvalue"):
+        for name in ("disc_pvalue", "draws"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-        for name in ("disc_step", "disc_sigma", "gradient"):
+        for name in ("disc_stat", "disc_step", "disc_sigma", "gradient"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9)
         assert (a.disc_status == 0).sum() > 600 and a.disc_spikes.any()
 
@@ -142,10 +142,11 @@ def test_a_spike_is_not_a_break():
     # the rest is noise: flags at about the test level, never at the spike
     assert res.fraction_flagged() < 0.03
     assert not np.any(res.disc_first[res.flagged] == 12)
-    # without the spike rule the same rows have their spike in the test (still not a step
-    # for a rank test, but the fit is bent): the rule is what sets it apart
+    # without the spike rule the spike stays in the test: not counted, and still rarely a
+    # break, since the permutation null moves the one outlier to every rank alike
     none = step.detect(s, off, r, floor=0.0, max_spikes=0)
     assert np.all(none.disc_spikes == 0)
+    assert none.fraction_flagged() < 0.05
 
 
 def test_floor_and_options():

@@ -2,10 +2,9 @@
 
 :func:`step_rows` runs the per-sequence test on every row of a CSR block in one compiled
 pass (``prange`` over rows: each row's result depends on that row alone, so the result is
-the same for any thread count); :func:`null_samples` draws the permutation null of the
-statistic for one sequence length. :mod:`dsph_post.detector.step` holds the plain
-per-particle reference (:func:`~dsph_post.detector.step.detect_reference`) the tests
-compare this kernel with, number for number.
+the same for any thread count and any split into blocks). :mod:`dsph_post.detector.step`
+holds the plain per-particle reference (:func:`~dsph_post.detector.step.detect_reference`)
+the tests compare this kernel with, number for number.
 
 Per row (``L`` entries in rank order, values ``s``, displacements ``r``, a fluid mask):
 
@@ -15,11 +14,12 @@ Per row (``L`` entries in rank order, values ``s``, displacements ``r``, a fluid
 2. residuals ``e_j`` of every entry; robust scale ``1.4826 MAD``; the entries with
    ``|e - median| > spike_k x scale`` are *spikes* when there are at most ``max_spikes``
    of them: they leave the fit (refitted without them) and the test;
-3. mid-ranks ``R`` of the kept residuals, ``U_k = 2 sum_(j<=k) R_j - k (L' + 1)``, the
-   statistic ``T = max_k |U_k| / sqrt(k (L' - k) (L' + 1) / 3)`` over
-   ``k in [kmin, L' - kmin]`` (``standardised``; else the Pettitt form ``max |U_k| /
-   L'^1.5``), the break at the first argmax;
-4. the step ``mean(e after) - mean(e before)`` of the kept residuals at the break.
+3. the kept residuals centred, ``d_j = e_j - mean``; the standardised CUSUM
+   ``T = max_k |sum_(j<=k) d_j| / sqrt(k (L' - k) / L')`` over ``k in [kmin, L' - kmin]``,
+   the break at the first argmax; the step ``mean(e after) - mean(e before)``;
+4. the p-value of ``T`` under the row's own permutation null (the kept residuals in a
+   uniformly random order), by sequential Monte Carlo (Besag & Clifford 1991) with a
+   splitmix64 generator seeded by the row's length and end values.
 
 Importing this module compiles nothing; the functions compile on first call and are
 cached on disk (``cache=True``).
@@ -39,6 +39,9 @@ MAD_SCALE = 1.4826
 COLUMN_RTOL = 1e-12
 #: ``max |e - median| <= DEGENERATE_RTOL x median |s|``: the row is ``degenerate``.
 DEGENERATE_RTOL = 1e-12
+#: A permutation's statistic within this relative distance below the observed one counts as
+#: reaching it (ties of a quantised sequence: conservative, and proof against round-off).
+TIE_RTOL = 1e-9
 
 
 @njit(cache=True, nogil=True)
@@ -113,54 +116,6 @@ def _fit(values, disp, use, lo, hi, quadratic, coef, mean):
 
 
 @njit(cache=True, nogil=True)
-def _argsort(keys, m, idx, tmp):
-    """``idx[:m]`` = a stable ascending order of ``keys[:m]`` (insertion runs + merges)."""
-    run = 16
-    for i in range(m):
-        idx[i] = i
-    for start in range(0, m, run):
-        stop = min(start + run, m)
-        for i in range(start + 1, stop):
-            v = idx[i]
-            kv = keys[v]
-            j = i - 1
-            while j >= start and keys[idx[j]] > kv:
-                idx[j + 1] = idx[j]
-                j -= 1
-            idx[j + 1] = v
-    width = run
-    src, dst = idx, tmp
-    swapped = False
-    while width < m:
-        for lo in range(0, m, 2 * width):
-            mid = min(lo + width, m)
-            hi = min(lo + 2 * width, m)
-            i, j, t = lo, mid, lo
-            while i < mid and j < hi:
-                if keys[src[j]] < keys[src[i]]:
-                    dst[t] = src[j]
-                    j += 1
-                else:
-                    dst[t] = src[i]
-                    i += 1
-                t += 1
-            while i < mid:
-                dst[t] = src[i]
-                i += 1
-                t += 1
-            while j < hi:
-                dst[t] = src[j]
-                j += 1
-                t += 1
-        src, dst = dst, src
-        swapped = not swapped
-        width *= 2
-    if swapped:
-        for i in range(m):
-            idx[i] = src[i]
-
-
-@njit(cache=True, nogil=True)
 def _residuals(values, disp, lo, hi, quadratic, coef, mean, e):
     """``e[j - lo]`` = value minus the fit, for every entry of the row."""
     for j in range(lo, hi):
@@ -174,257 +129,50 @@ def _residuals(values, disp, lo, hi, quadratic, coef, mean, e):
 
 
 @njit(cache=True, nogil=True)
-def _median_sorted(s, m):
-    """Median of the sorted ``s[:m]``."""
+def _median(a, m, w):
+    """Median of ``a[:m]`` (unchanged), by selection in the scratch ``w`` (Hoare, median of 3)."""
+    for i in range(m):
+        w[i] = a[i]
     h = m // 2
+    lo = 0
+    hi = m - 1
+    while hi > lo:
+        mid = (lo + hi) // 2
+        x, y, z = w[lo], w[mid], w[hi]
+        if x > y:
+            x, y = y, x
+        if y > z:
+            y = z
+            if x > y:
+                y = x
+        pivot = y
+        i = lo
+        j = hi
+        while i <= j:
+            while w[i] < pivot:
+                i += 1
+            while w[j] > pivot:
+                j -= 1
+            if i <= j:
+                t = w[i]
+                w[i] = w[j]
+                w[j] = t
+                i += 1
+                j -= 1
+        if h <= j:
+            hi = j
+        elif h >= i:
+            lo = i
+        else:
+            break
+    upper = w[h]
     if m % 2:
-        return s[h]
-    return 0.5 * (s[h - 1] + s[h])
-
-
-@njit(cache=True, nogil=True)
-def _mad_sorted(s, m, med):
-    """``median |s - med|`` of the sorted ``s[:m]``: a merge walk out from the middle.
-
-    The deviations of ``s[:h]`` (``h = m // 2``) grow downwards, those of ``s[h:]``
-    upwards; the ``(m - 1) // 2``-th and ``m // 2``-th smallest of the merged walk are the
-    two middle ones (the same values, hence the same median, as a sort of ``|s - med|``).
-    """
-    h = m // 2
-    i = h - 1
-    j = h
-    lo_mid = 0.0
-    hi_mid = 0.0
-    for t in range(h + 1):
-        di = med - s[i] if i >= 0 else np.inf
-        dj = s[j] - med if j < m else np.inf
-        if di <= dj:
-            v = di
-            i -= 1
-        else:
-            v = dj
-            j += 1
-        if t == (m - 1) // 2:
-            lo_mid = v
-        if t == h:
-            hi_mid = v
-    return 0.5 * (lo_mid + hi_mid)
-
-
-@njit(cache=True, nogil=True)
-def _statistic(ranks, m, kmin, standardised):
-    """``(T, k)``: the largest normalised ``|U_k|`` over ``k in [kmin, m - kmin]``, its k."""
-    best = -1.0
-    arg = 0
-    cum = 0.0
-    for k in range(1, m - kmin + 1):
-        cum += ranks[k - 1]
-        if k < kmin:
-            continue
-        u = abs(2.0 * cum - k * (m + 1.0))
-        if standardised:
-            t = u / np.sqrt(k * (m - k) * (m + 1.0) / 3.0)
-        else:
-            t = u / m**1.5
-        if t > best:
-            best = t
-            arg = k
-    return best, arg
-
-
-@njit(cache=True, nogil=True)
-def _ranked(e, m, idx, tmp, srt):
-    """Sort ``e[:m]`` (order ``idx``, values ``srt``); return (median, 1.4826 MAD)."""
-    _argsort(e, m, idx, tmp)
-    for t in range(m):
-        srt[t] = e[idx[t]]
-    med = _median_sorted(srt, m)
-    return med, MAD_SCALE * _mad_sorted(srt, m, med)
-
-
-@njit(cache=True, nogil=True)
-def _one_row(
-    values,
-    disp,
-    fluid,
-    lo,
-    hi,
-    quadratic,
-    spike_k,
-    max_spikes,
-    kmin,
-    standardised,
-    min_length,
-    e,
-    keep,
-    order,
-    ranks,
-    kept,
-    idx,
-    tmp,
-    srt,
-    coef,
-    mean,
-    spike,
-):
-    """The test on one row; returns (status, T, k, first, sigma, step, n_spikes, |b|)."""
-    L = hi - lo
-    if L == 0:
-        return _ISOLATED, np.nan, 0, 0, np.nan, np.nan, 0, np.nan
-    if L < min_length:
-        return _TOO_SHORT, np.nan, 0, 0, np.nan, np.nan, 0, np.nan
-    p = 4 if quadratic else 3
-    nf = 0
-    for j in range(lo, hi):
-        if fluid[j]:
-            nf += 1
-    for j in range(lo, hi):
-        keep[j - lo] = fluid[j] if nf >= p + 3 else True
-    _fit(values, disp, keep, lo, hi, quadratic, coef, mean)
-    _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
-    med, scale = _ranked(e, L, idx, tmp, srt)
-    # spikes: the few entries far off the others (order-free: the ends of the sorted values)
-    limit = spike_k * scale
-    n_out = 0
-    a = 0
-    while a < L and med - srt[a] > limit:
-        n_out += 1
-        a += 1
-    b = L - 1
-    while b >= 0 and srt[b] - med > limit:
-        n_out += 1
-        b -= 1
-    n_spikes = 0
-    m = L
-    if 1 <= n_out <= max_spikes and scale > 0.0:
-        for j in range(L):
-            if abs(e[j] - med) > limit:
-                spike[lo + j] = True
-                n_spikes += 1
-                keep[j] = False
-        _fit(values, disp, keep, lo, hi, quadratic, coef, mean)
-        _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
-        m = 0
-        for j in range(L):
-            if not spike[lo + j]:
-                order[m] = j  # original rank of kept entry m
-                kept[m] = e[j]
-                m += 1
-        med, scale = _ranked(kept, m, idx, tmp, srt)
-    else:
-        for j in range(L):
-            order[j] = j
-            kept[j] = e[j]
-    grad = np.sqrt(coef[0] ** 2 + coef[1] ** 2 + coef[2] ** 2)
-    # degenerate: every kept residual at round-off of the sequence's scale median |s|
-    spread = max(med - srt[0], srt[m - 1] - med)
-    smax = 0.0
-    for j in range(lo, hi):
-        smax = max(smax, abs(values[j]))
-    if not spread > DEGENERATE_RTOL * smax:  # else it passes against the median too
-        sabs = np.empty(L)
-        for j in range(L):
-            sabs[j] = abs(values[lo + j])
-        sabs.sort()
-        sscale = _median_sorted(sabs, L)
-        if not spread > DEGENERATE_RTOL * sscale:
-            return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad
-    if m < 2 * kmin:
-        return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad
-    # mid-ranks of the kept residuals (idx: their sorted order, srt: the sorted values)
-    i = 0
-    while i < m:
-        j = i
-        while j + 1 < m and srt[j + 1] == srt[i]:
-            j += 1
-        r = 0.5 * (i + j) + 1.0
-        for t in range(i, j + 1):
-            ranks[idx[t]] = r
-        i = j + 1
-    stat, k = _statistic(ranks, m, kmin, standardised)
-    before = 0.0
-    for t in range(k):
-        before += kept[t]
-    after = 0.0
-    for t in range(k, m):
-        after += kept[t]
-    step = after / (m - k) - before / k
-    return _OK, stat, k, order[k], scale, step, n_spikes, grad
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def step_rows(
-    values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, standardised, min_length
-):
-    """The test on every row of a CSR block (see the module docstring).
-
-    Returns
-    -------
-    status (int8), stat (T, NaN untested), kept (L' the tested length), first (the
-    number of neighbours before the first kept entry after the break; 0 untested),
-    sigma (robust scale of the kept residuals), step, n_spikes, grad (|b| of the fit),
-    spike (bool per entry).
-    """
-    n = offsets.size - 1
-    status = np.empty(n, dtype=np.int8)
-    stat = np.empty(n)
-    kept_len = np.zeros(n, dtype=np.int64)
-    first = np.zeros(n, dtype=np.int64)
-    sigma = np.empty(n)
-    step = np.empty(n)
-    n_spikes = np.zeros(n, dtype=np.int64)
-    grad = np.empty(n)
-    spike = np.zeros(values.size, dtype=np.bool_)
-    longest = 1
-    for c in range(n):
-        longest = max(longest, offsets[c + 1] - offsets[c])
-    nblocks = (n + 255) // 256
-    for blk in prange(nblocks):
-        e = np.empty(longest)
-        keep = np.empty(longest, dtype=np.bool_)
-        order = np.empty(longest, dtype=np.int64)
-        ranks = np.empty(longest)
-        kept = np.empty(longest)
-        idx = np.empty(longest, dtype=np.int64)
-        tmp = np.empty(longest, dtype=np.int64)
-        srt = np.empty(longest)
-        coef = np.zeros(4)
-        mean = np.zeros(5)
-        for c in range(blk * 256, min(n, (blk + 1) * 256)):
-            lo, hi = offsets[c], offsets[c + 1]
-            st, t, k, f, sg, sp, ns, g = _one_row(
-                values,
-                disp,
-                fluid,
-                lo,
-                hi,
-                quadratic,
-                spike_k,
-                max_spikes,
-                kmin,
-                standardised,
-                min_length,
-                e,
-                keep,
-                order,
-                ranks,
-                kept,
-                idx,
-                tmp,
-                srt,
-                coef,
-                mean,
-                spike,
-            )
-            status[c] = st
-            stat[c] = t
-            kept_len[c] = (hi - lo) - ns
-            first[c] = f
-            sigma[c] = sg
-            step[c] = sp
-            n_spikes[c] = ns
-            grad[c] = g
-    return status, stat, kept_len, first, sigma, step, n_spikes, grad, spike
+        return upper
+    lower = w[0]
+    for i in range(1, h):  # the largest of w[:h], all <= w[h]
+        if w[i] > lower:
+            lower = w[i]
+    return 0.5 * (lower + upper)
 
 
 @njit(cache=True, nogil=True)
@@ -438,33 +186,269 @@ def _splitmix(state):
 
 
 @njit(cache=True, nogil=True)
-def null_samples(length, n, kmin, standardised, seed):
-    """``n`` draws of the statistic on random permutations of ``1..length``, sorted.
+def _row_seed(values, lo, hi, seed):
+    """The generator's start for one row: the seed, the length and the row's end values' bits.
 
-    A fixed generator (splitmix64 seeded by ``seed`` and ``length``) and Fisher-Yates
-    shuffles: the same numbers on every machine and whatever else the frame holds.
+    Depends on the row alone (not on its place in the block), so a part gives the same
+    p-values however it is split into blocks.
     """
-    state = np.uint64(seed) * np.uint64(1000003) + np.uint64(length)
-    ranks = np.empty(length)
-    for i in range(length):
-        ranks[i] = i + 1.0
-    out = np.empty(n)
-    for s in range(n):
-        for i in range(length - 1, 0, -1):
-            state, z = _splitmix(state)
-            j = np.int64((z >> np.uint64(11)) % np.uint64(i + 1))
-            t = ranks[i]
-            ranks[i] = ranks[j]
-            ranks[j] = t
-        out[s], _ = _statistic(ranks, length, kmin, standardised)
-    out.sort()
-    return out
+    first = values[lo : lo + 1].view(np.uint64)[0]
+    last = values[hi - 1 : hi].view(np.uint64)[0]
+    state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(hi - lo)
+    state = state ^ first
+    state, z = _splitmix(state)
+    return state ^ last
+
+
+@njit(cache=True, nogil=True)
+def _cusum(d, m, kmin, wts):
+    """``(T, k)``: ``max_k |sum_(j<k) d_j| wts[k]`` over ``k in [kmin, m - kmin]``, first argmax."""
+    best = -1.0
+    arg = 0
+    cum = 0.0
+    for k in range(1, m - kmin + 1):
+        cum += d[k - 1]
+        if k < kmin:
+            continue
+        t = abs(cum) * wts[k]
+        if t > best:
+            best = t
+            arg = k
+    return best, arg
+
+
+@njit(cache=True, nogil=True)
+def _permutation_test(d, m, kmin, lim, draws, stop, state):
+    """Sequential Monte-Carlo permutation test (Besag & Clifford 1991): (p, draws made).
+
+    Each draw is a forward Fisher-Yates shuffle of ``d`` in place, its CUSUM accumulated as
+    the prefix is drawn; the draw exceeds as soon as a ``|C_k| >= lim[k]`` (the rest of
+    the permutation cannot undo that, so it is not drawn); ``lim[k] = thr / wts[k]``. Drawing stops at ``stop``
+    exceedances (p = stop / draws made) or after ``draws`` (p = (1 + exceedances) /
+    (draws + 1)).
+    """
+    g = 0
+    made = 0
+    z = np.uint64(0)
+    spare = False  # each 64 random bits give two 32-bit draws
+    while made < draws:
+        made += 1
+        cum = 0.0
+        for i in range(m - kmin):
+            if spare:
+                r = z & np.uint64(0xFFFFFFFF)
+            else:
+                state, z = _splitmix(state)
+                r = z >> np.uint64(32)
+            spare = not spare
+            j = i + np.int64((r * np.uint64(m - i)) >> np.uint64(32))
+            t = d[i]
+            d[i] = d[j]
+            d[j] = t
+            cum += d[i]
+            if i + 1 >= kmin and abs(cum) >= lim[i + 1]:
+                g += 1
+                break
+        if g >= stop:
+            return stop / made, made
+    return (g + 1.0) / (draws + 1.0), made
+
+
+@njit(cache=True, nogil=True)
+def _one_row(
+    values,
+    disp,
+    fluid,
+    lo,
+    hi,
+    quadratic,
+    spike_k,
+    max_spikes,
+    kmin,
+    min_length,
+    draws,
+    stop,
+    seed,
+    e,
+    keep,
+    order,
+    kept,
+    buf,
+    work,
+    wts,
+    coef,
+    mean,
+    spike,
+):
+    """The test on one row: (status, T, k, first, sigma, step, n_spikes, |b|, p, draws)."""
+    L = hi - lo
+    if L == 0:
+        return _ISOLATED, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0
+    if L < min_length:
+        return _TOO_SHORT, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0
+    p = 4 if quadratic else 3
+    nf = 0
+    for j in range(lo, hi):
+        if fluid[j]:
+            nf += 1
+    for j in range(lo, hi):
+        keep[j - lo] = fluid[j] if nf >= p + 3 else True
+    _fit(values, disp, keep, lo, hi, quadratic, coef, mean)
+    _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
+    med = _median(e, L, work)
+    for j in range(L):
+        buf[j] = abs(e[j] - med)
+    scale = MAD_SCALE * _median(buf, L, work)
+    # spikes: the few entries far off the others (their values only, not their order)
+    limit = spike_k * scale
+    n_out = 0
+    for j in range(L):
+        if buf[j] > limit:
+            n_out += 1
+    n_spikes = 0
+    m = L
+    if 1 <= n_out <= max_spikes and scale > 0.0:
+        for j in range(L):
+            if buf[j] > limit:
+                spike[lo + j] = True
+                n_spikes += 1
+                keep[j] = False
+        _fit(values, disp, keep, lo, hi, quadratic, coef, mean)
+        _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
+        m = 0
+        for j in range(L):
+            if not spike[lo + j]:
+                order[m] = j  # original rank of kept entry m
+                kept[m] = e[j]
+                m += 1
+    else:
+        for j in range(L):
+            order[j] = j
+            kept[j] = e[j]
+    if n_spikes:
+        med = _median(kept, m, work)
+        for j in range(m):
+            buf[j] = abs(kept[j] - med)
+        scale = MAD_SCALE * _median(buf, m, work)
+    spread = 0.0
+    for j in range(m):
+        spread = max(spread, buf[j])
+    grad = np.sqrt(coef[0] ** 2 + coef[1] ** 2 + coef[2] ** 2)
+    # degenerate: every kept residual at round-off of the sequence's scale median |s|
+    smax = 0.0
+    for j in range(lo, hi):
+        smax = max(smax, abs(values[j]))
+    if not spread > DEGENERATE_RTOL * smax:  # else it passes against the median too
+        for j in range(L):
+            buf[j] = abs(values[lo + j])
+        if not spread > DEGENERATE_RTOL * _median(buf, L, work):
+            return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad, np.nan, 0
+    if m < 2 * kmin:
+        return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad, np.nan, 0
+    # the standardised CUSUM of the centred kept residuals
+    total = 0.0
+    for j in range(m):
+        total += kept[j]
+    centre = total / m
+    ss = 0.0
+    for j in range(m):
+        buf[j] = kept[j] - centre
+        ss += buf[j] * buf[j]
+    if not ss > 0.0:
+        return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad, np.nan, 0
+    for k in range(kmin, m - kmin + 1):
+        wts[k] = 1.0 / np.sqrt(k * (m - k) / m)
+    best, k = _cusum(buf, m, kmin, wts)
+    before = 0.0
+    for t in range(k):
+        before += kept[t]
+    after = 0.0
+    for t in range(k, m):
+        after += kept[t]
+    step = after / (m - k) - before / k
+    state = _row_seed(values, lo, hi, seed)
+    thr = best * (1.0 - TIE_RTOL)
+    for t in range(kmin, m - kmin + 1):
+        wts[t] = thr * np.sqrt(t * (m - t) / m)  # now the limits of |C_t|
+    pval, made = _permutation_test(buf, m, kmin, wts, draws, stop, state)
+    stat = best / np.sqrt(ss / (m - 1.0))
+    return _OK, stat, k, order[k], scale, step, n_spikes, grad, pval, made
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def null_tables(lengths, n, kmin, standardised, seed):
-    """:func:`null_samples` of several lengths (rows of the result), over threads."""
-    out = np.empty((lengths.size, n))
-    for i in prange(lengths.size):
-        out[i] = null_samples(lengths[i], n, kmin, standardised, seed)
-    return out
+def step_rows(
+    values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length, draws, stop, seed
+):
+    """The test on every row of a CSR block (see the module docstring).
+
+    Returns
+    -------
+    status (int8), stat (T, NaN untested), kept (L' the tested length), first (the
+    number of neighbours before the first kept entry after the break; 0 untested),
+    sigma (robust scale of the kept residuals), step, n_spikes, grad (|b| of the fit),
+    spike (bool per entry), pvalue, made (permutations drawn).
+    """
+    n = offsets.size - 1
+    status = np.empty(n, dtype=np.int8)
+    stat = np.empty(n)
+    kept_len = np.zeros(n, dtype=np.int64)
+    first = np.zeros(n, dtype=np.int64)
+    sigma = np.empty(n)
+    step = np.empty(n)
+    n_spikes = np.zeros(n, dtype=np.int64)
+    grad = np.empty(n)
+    pvalue = np.empty(n)
+    made = np.zeros(n, dtype=np.int64)
+    spike = np.zeros(values.size, dtype=np.bool_)
+    longest = 1
+    for c in range(n):
+        longest = max(longest, offsets[c + 1] - offsets[c])
+    nblocks = (n + 255) // 256
+    for blk in prange(nblocks):
+        e = np.empty(longest)
+        keep = np.empty(longest, dtype=np.bool_)
+        order = np.empty(longest, dtype=np.int64)
+        kept = np.empty(longest)
+        buf = np.empty(longest)
+        work = np.empty(longest)
+        wts = np.empty(longest + 1)
+        coef = np.zeros(4)
+        mean = np.zeros(5)
+        for c in range(blk * 256, min(n, (blk + 1) * 256)):
+            lo, hi = offsets[c], offsets[c + 1]
+            st, t, k, f, sg, sp, ns, g, pv, md = _one_row(
+                values,
+                disp,
+                fluid,
+                lo,
+                hi,
+                quadratic,
+                spike_k,
+                max_spikes,
+                kmin,
+                min_length,
+                draws,
+                stop,
+                seed,
+                e,
+                keep,
+                order,
+                kept,
+                buf,
+                work,
+                wts,
+                coef,
+                mean,
+                spike,
+            )
+            status[c] = st
+            stat[c] = t
+            kept_len[c] = (hi - lo) - ns
+            first[c] = f
+            sigma[c] = sg
+            step[c] = sp
+            n_spikes[c] = ns
+            grad[c] = g
+            pvalue[c] = pv
+            made[c] = md
+    return status, stat, kept_len, first, sigma, step, n_spikes, grad, spike, pvalue, made

@@ -41,11 +41,8 @@ outputs to round-off).
 
 from __future__ import annotations
 
-import hashlib
 import logging
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -58,19 +55,21 @@ __all__ = [
     "StepResult",
     "detect",
     "detect_reference",
-    "null_table",
     "physical_floor",
     "data_floor",
     "LEVEL",
-    "NULL_DRAWS",
+    "PERMUTATIONS",
+    "FLOOR_FACTOR",
 ]
 
 #: Default per-particle test level.
 LEVEL = 0.01
-#: Monte-Carlo permutations per sequence length of the null table.
-NULL_DRAWS = 10000
-#: Seed of the null tables (results are deterministic).
-NULL_SEED = 2024
+#: Largest number of permutations drawn per sequence (sequential Monte Carlo).
+PERMUTATIONS = 99
+#: The floor is this times ``rho0 |g| dp`` (docs/detector.md: measured at rest and in flow).
+FLOOR_FACTOR = 0.01
+#: Seed of the permutations (results are deterministic).
+SEED = 2024
 #: Smallest segment on either side of a break.
 KMIN = 3
 #: Shortest sequence tested (as the paper method).
@@ -78,15 +77,13 @@ MIN_LENGTH = 8
 #: Spike rule: farther than SPIKE_K robust scales from the median, at most MAX_SPIKES.
 SPIKE_K = 6.0
 MAX_SPIKES = 2
-#: Version of the null tables' definition (part of the disk cache's file names).
-_NULL_VERSION = 1
-#: The tables held in memory: (length, draws, kmin, standardised, seed) -> sorted draws.
-_TABLES: dict[tuple, np.ndarray] = {}
 
 OK, TOO_SHORT, DEGENERATE, ISOLATED = 0, 1, 2, 3
 MAD_SCALE = 1.4826
 COLUMN_RTOL = 1e-12
 DEGENERATE_RTOL = 1e-12
+TIE_RTOL = 1e-9
+_MASK = (1 << 64) - 1
 
 
 @dataclass
@@ -101,7 +98,8 @@ class StepResult(FlagCounts):
     disc_sigma : ndarray of float64
         Robust scale ``1.4826 MAD`` of the kept residuals (NaN untested).
     disc_threshold : ndarray of float64
-        The statistic's critical value at ``level`` for the particle's ``L'``.
+        NaN: the null is each particle's own permutation distribution, drawn sequentially,
+        so there is no fixed critical value (``disc_pvalue`` carries the test).
     disc_stat, disc_pvalue, disc_step : ndarray of float64
         The statistic ``T``, its p-value and the step size at the break (units of ``s``).
     disc_spikes : ndarray of int64
@@ -110,6 +108,8 @@ class StepResult(FlagCounts):
         Per entry: a spike.
     gradient : ndarray of float64
         ``|b|`` of the fit (for :func:`data_floor`).
+    draws : ndarray of int64
+        Permutations drawn for the particle's p-value (0 untested).
     floor : float
         The step floor used.
     options : dict
@@ -128,6 +128,7 @@ class StepResult(FlagCounts):
     disc_spikes: np.ndarray
     spike: np.ndarray
     gradient: np.ndarray
+    draws: np.ndarray
     floor: float
     options: dict = field(default_factory=dict)
 
@@ -176,90 +177,6 @@ def data_floor(gradient: np.ndarray, nearest: np.ndarray) -> float:
     return float(np.median(gradient[ok] * nearest[ok]))
 
 
-def _cache_dir() -> Path | None:
-    root = os.environ.get("DSPH_POST_CACHE")
-    if root == "":
-        return None
-    base = Path(root) if root else Path.home() / ".cache" / "dsph-post"
-    return base / "step-null"
-
-
-def _cache_name(key: tuple) -> str:
-    text = f"v{_NULL_VERSION}-" + "-".join(str(k) for k in key)
-    return hashlib.sha1(text.encode()).hexdigest()[:16] + f"-L{key[0]}.npy"
-
-
-def null_table(
-    lengths,
-    kmin: int = KMIN,
-    standardised: bool = True,
-    draws: int = NULL_DRAWS,
-    seed: int = NULL_SEED,
-) -> dict[int, np.ndarray]:
-    """The sorted null draws of the statistic for each length (memory, then disk, then MC).
-
-    The draws of a length depend only on ``(length, draws, kmin, standardised, seed)``,
-    never on which other lengths a frame has, so a cached table is the one that would be
-    computed. The disk cache is ``$DSPH_POST_CACHE/step-null`` (default
-    ``~/.cache/dsph-post``; ``DSPH_POST_CACHE=""`` turns it off); a cache that cannot be
-    written is only logged.
-    """
-    from . import _numba_step as k
-
-    out: dict[int, np.ndarray] = {}
-    missing = []
-    folder = _cache_dir()
-    for length in sorted({int(x) for x in lengths}):
-        key = (length, draws, kmin, bool(standardised), seed)
-        if key in _TABLES:
-            out[length] = _TABLES[key]
-            continue
-        path = folder / _cache_name(key) if folder is not None else None
-        if path is not None and path.is_file():
-            try:
-                table = np.load(path, allow_pickle=False)
-                if table.shape == (draws,):
-                    _TABLES[key] = out[length] = table
-                    continue
-            except (OSError, ValueError):
-                pass
-        missing.append(length)
-    if missing:
-        tables = k.null_tables(np.asarray(missing, np.int64), draws, kmin, standardised, seed)
-        for length, table in zip(missing, tables, strict=True):
-            key = (length, draws, kmin, bool(standardised), seed)
-            _TABLES[key] = out[length] = table
-            if folder is None:
-                continue
-            try:
-                folder.mkdir(parents=True, exist_ok=True)
-                tmp = folder / f".{os.getpid()}-{_cache_name(key)}"
-                np.save(tmp, table)
-                os.replace(tmp, folder / _cache_name(key))
-            except OSError as err:  # the cache is a convenience
-                log.debug("step null table not cached: %s", err)
-    return out
-
-
-def _pvalues(stat: np.ndarray, kept: np.ndarray, tested: np.ndarray, level: float, opts):
-    """p-values and critical values of the tested rows from the null tables of their L'."""
-    pvalue = np.full(stat.shape, np.nan)
-    crit = np.full(stat.shape, np.nan)
-    if not tested.any():
-        return pvalue, crit
-    tables = null_table(np.unique(kept[tested]), opts["kmin"], opts["standardised"])
-    draws = NULL_DRAWS
-    # smallest number of exceedances allowed at the level: (1 + c) / (draws + 1) <= level
-    allowed = int(np.floor(level * (draws + 1) - 1))
-    for length, table in tables.items():  # a loop over lengths, not particles
-        rows = np.flatnonzero(tested & (kept == length))
-        exceed = draws - np.searchsorted(table, stat[rows], side="left")
-        pvalue[rows] = (1.0 + exceed) / (draws + 1.0)
-        # critical value: flagged iff T > table[draws - allowed - 1] (T >= it for ties)
-        crit[rows] = table[draws - allowed - 1] if allowed >= 0 else np.inf
-    return pvalue, crit
-
-
 def _check(values, offsets, displacements, fluid):
     values = np.ascontiguousarray(values, dtype=np.float64)
     offsets = np.ascontiguousarray(offsets, dtype=np.int64)
@@ -292,52 +209,58 @@ def _check(values, offsets, displacements, fluid):
     return values, offsets, disp, fluid
 
 
-def _options(level, fit, kmin, spike_k, max_spikes, statistic) -> dict:
+def _options(level, fit, kmin, spike_k, max_spikes, permutations) -> dict:
     if not 0 < level < 1:
         raise SettingsError(f"level must be in (0, 1), got {level}")
     if fit not in ("linear", "quadratic"):
         raise SettingsError(f"fit must be 'linear' or 'quadratic', got {fit!r}")
-    if statistic not in ("standardised", "pettitt"):
-        raise SettingsError(f"statistic must be 'standardised' or 'pettitt', got {statistic!r}")
     if not int(kmin) >= 1:
         raise SettingsError(f"kmin must be >= 1, got {kmin}")
     if not spike_k > 0 or int(max_spikes) < 0:
         raise SettingsError(f"spike_k must be > 0 and max_spikes >= 0; got {spike_k}, {max_spikes}")
+    permutations = int(permutations)
+    # flagged iff (1 + exceedances) / (permutations + 1) <= level: at most `allowed`
+    allowed = int(np.floor(level * (permutations + 1) * (1 + 1e-12))) - 1
+    if allowed < 0:
+        raise SettingsError(
+            f"permutations must be at least 1 / level - 1 = {int(np.ceil(1 / level - 1))} "
+            f"for a p-value of {level} to be reachable; got {permutations}"
+        )
     return dict(
         level=float(level),
         fit=fit,
         kmin=int(kmin),
         spike_k=float(spike_k),
         max_spikes=int(max_spikes),
-        statistic=statistic,
-        standardised=statistic == "standardised",
+        permutations=permutations,
+        stop=allowed + 1,
     )
 
 
-def _finish(raw, values, offsets, disp, opts, floor) -> StepResult:
-    status, stat, kept, first, sigma, step, n_spikes, grad, spike = raw
+def _finish(raw, values, offsets, disp, opts, floor, floor_factor) -> StepResult:
+    status, stat, kept, first, sigma, step, n_spikes, grad, spike, pvalue, made = raw
     tested = status == OK
-    pvalue, crit = _pvalues(stat, kept, tested, opts["level"], opts)
     if floor is None:
         starts = offsets[:-1][tested]
         nearest = np.full(status.shape, np.nan)
         nearest[tested] = np.linalg.norm(disp[starts], axis=1)
-        floor = data_floor(np.where(tested, grad, np.nan), nearest)
-    flag = tested & (pvalue <= opts["level"]) & (np.abs(step) >= floor)
+        floor = floor_factor * data_floor(np.where(tested, grad, np.nan), nearest)
+    flag = tested & (pvalue <= opts["level"] * (1 + 1e-12)) & (np.abs(step) >= floor)
     lengths = np.diff(offsets)
     return StepResult(
         seq_len=lengths.astype(np.int64),
         disc_count=flag.astype(np.int64),
         disc_first=np.where(flag, first, 0).astype(np.int64),
         disc_sigma=np.where(tested | (status == DEGENERATE), sigma, np.nan),
-        disc_threshold=crit,
+        disc_threshold=np.full(status.shape, np.nan),
         disc_status=status.astype(np.uint8),
         disc_stat=np.where(tested, stat, np.nan),
-        disc_pvalue=pvalue,
+        disc_pvalue=np.where(tested, pvalue, np.nan),
         disc_step=np.where(tested, step, np.nan),
         disc_spikes=n_spikes.astype(np.int64),
         spike=spike,
         gradient=np.where(tested, grad, np.nan),
+        draws=np.where(tested, made, 0).astype(np.int64),
         floor=float(floor),
         options={**opts, "floor": float(floor)},
     )
@@ -352,10 +275,11 @@ def detect(
     level: float = LEVEL,
     fit: str = "linear",
     floor: float | None = None,
+    floor_factor: float = FLOOR_FACTOR,
     kmin: int = KMIN,
     spike_k: float = SPIKE_K,
     max_spikes: int = MAX_SPIKES,
-    statistic: str = "standardised",
+    permutations: int = PERMUTATIONS,
 ) -> StepResult:
     """Test every sequence of a CSR block for a step (module docstring; compiled).
 
@@ -374,11 +298,16 @@ def detect(
     fit : {"linear", "quadratic"}
         The residuals' fit.
     floor : float, optional
-        Smallest step flagged (units of the values); None: :func:`data_floor`.
-    kmin, spike_k, max_spikes, statistic
+        Smallest step flagged (units of the values); None: ``floor_factor`` times
+        :func:`data_floor`.
+    floor_factor : float
+        Only with ``floor=None``.
+    kmin, spike_k, max_spikes
         Module docstring.
+    permutations : int
+        Largest number of permutations drawn per sequence (at least ``1 / level - 1``).
     """
-    opts = _options(level, fit, kmin, spike_k, max_spikes, statistic)
+    opts = _options(level, fit, kmin, spike_k, max_spikes, permutations)
     values, offsets, disp, fluid = _check(values, offsets, displacements, fluid)
     from . import _numba_step as k
 
@@ -391,19 +320,36 @@ def detect(
         opts["spike_k"],
         opts["max_spikes"],
         opts["kmin"],
-        opts["standardised"],
         MIN_LENGTH,
+        opts["permutations"],
+        opts["stop"],
+        SEED,
     )
-    return _finish(raw, values, offsets, disp, opts, floor)
+    return _finish(raw, values, offsets, disp, opts, floor, floor_factor)
+
+
+def _splitmix(state):
+    state = (state + 0x9E3779B97F4A7C15) & _MASK
+    z = state
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _MASK
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _MASK
+    return state, z ^ (z >> 31)
+
+
+def _reference_seed(s):
+    bits = s[[0, -1]].view(np.uint64)
+    state = (SEED * 0x9E3779B97F4A7C15 + s.size) & _MASK
+    state, _ = _splitmix(state ^ int(bits[0]))
+    return state ^ int(bits[1])
 
 
 def _reference_row(s, r, fl, opts):
     """One sequence the obvious way (numpy per particle); the kernel's tuple."""
     L = s.size
     if L == 0:
-        return ISOLATED, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.zeros(0, bool)
+        return ISOLATED, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0, np.zeros(0, bool)
     if L < MIN_LENGTH:
-        return TOO_SHORT, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.zeros(L, bool)
+        return TOO_SHORT, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0, np.zeros(L, bool)
     cols = [r[:, 0], r[:, 1], r[:, 2]]
     if opts["fit"] == "quadratic":
         cols.append((r**2).sum(axis=1))
@@ -435,30 +381,59 @@ def _reference_row(s, r, fl, opts):
     sigma = MAD_SCALE * np.median(np.abs(ek - med))
     grad = float(np.sqrt((coef[:3] ** 2).sum()))
     spread = np.max(np.abs(ek - med))
+    ns = int(spike.sum())
+    none = (np.nan, 0)
     if m < 2 * opts["kmin"] or not spread > DEGENERATE_RTOL * np.median(np.abs(s)):
-        return DEGENERATE, np.nan, 0, 0, sigma, np.nan, int(spike.sum()), grad, spike
-    # mid-ranks
-    ranks = np.empty(m)
-    order = np.argsort(ek, kind="mergesort")
-    sorted_e = ek[order]
-    i = 0
-    while i < m:
-        j = i
-        while j + 1 < m and sorted_e[j + 1] == sorted_e[i]:
-            j += 1
-        ranks[order[i : j + 1]] = 0.5 * (i + j) + 1.0
-        i = j + 1
-    best, arg = -1.0, 0
-    for k in range(opts["kmin"], m - opts["kmin"] + 1):
-        u = abs(2.0 * ranks[:k].sum() - k * (m + 1.0))
-        if opts["standardised"]:
-            t = u / np.sqrt(k * (m - k) * (m + 1.0) / 3.0)
-        else:
-            t = u / m**1.5
-        if t > best:
-            best, arg = t, k
+        return DEGENERATE, np.nan, 0, 0, sigma, np.nan, ns, grad, *none, spike
+    total = 0.0
+    for v in ek:  # summed in order, as the kernel does
+        total += v
+    d = ek - total / m
+    ss = 0.0
+    for v in d:
+        ss += v * v
+    if not ss > 0:
+        return DEGENERATE, np.nan, 0, 0, sigma, np.nan, ns, grad, *none, spike
+    kmin = opts["kmin"]
+    ks = np.arange(kmin, m - kmin + 1)
+    wts = 1.0 / np.sqrt(ks * (m - ks) / m)
+
+    cum = np.cumsum(d)[ks - 1]
+    t = np.abs(cum) * wts
+    arg = int(ks[np.argmax(t)])
+    best = float(t.max())
     step = ek[arg:].mean() - ek[:arg].mean()
-    return OK, best, arg, int(kept_pos[arg]), sigma, step, int(spike.sum()), grad, spike
+    # sequential Monte Carlo (Besag & Clifford): permutations until `stop` reach T
+    thr = best * (1.0 - TIE_RTOL)
+    lim = thr * np.sqrt(ks * (m - ks) / m)
+    state = _reference_seed(s)
+    perm = d.copy()
+    g = made = z = 0
+    spare = False
+    pval = None
+    while made < opts["permutations"]:
+        made += 1
+        c = 0.0
+        for i in range(m - kmin):
+            if spare:
+                rnd = z & 0xFFFFFFFF
+            else:
+                state, z = _splitmix(state)
+                rnd = z >> 32
+            spare = not spare
+            j = i + ((rnd * (m - i)) >> 32)
+            perm[i], perm[j] = perm[j], perm[i]
+            c += perm[i]
+            if i + 1 >= kmin and abs(c) >= lim[i + 1 - kmin]:
+                g += 1
+                break
+        if g >= opts["stop"]:
+            pval = opts["stop"] / made
+            break
+    if pval is None:
+        pval = (g + 1.0) / (opts["permutations"] + 1.0)
+    stat = best / np.sqrt(ss / (m - 1.0))
+    return OK, stat, arg, int(kept_pos[arg]), sigma, step, ns, grad, pval, made, spike
 
 
 def detect_reference(
@@ -470,23 +445,24 @@ def detect_reference(
     level: float = LEVEL,
     fit: str = "linear",
     floor: float | None = None,
+    floor_factor: float = FLOOR_FACTOR,
     kmin: int = KMIN,
     spike_k: float = SPIKE_K,
     max_spikes: int = MAX_SPIKES,
-    statistic: str = "standardised",
+    permutations: int = PERMUTATIONS,
 ) -> StepResult:
     """:func:`detect` one particle at a time in plain numpy (tests only)."""
-    opts = _options(level, fit, kmin, spike_k, max_spikes, statistic)
+    opts = _options(level, fit, kmin, spike_k, max_spikes, permutations)
     values, offsets, disp, fluid = _check(values, offsets, displacements, fluid)
     n = offsets.size - 1
-    cols = [[] for _ in range(8)]
+    cols = [[] for _ in range(10)]
     spikes = np.zeros(values.size, bool)
     for c in range(n):  # reference implementation: a loop over particles on purpose
         lo, hi = offsets[c], offsets[c + 1]
         row = _reference_row(values[lo:hi], disp[lo:hi], fluid[lo:hi], opts)
-        for col, v in zip(cols, row[:8], strict=True):
+        for col, v in zip(cols, row[:10], strict=True):
             col.append(v)
-        spikes[lo:hi] = row[8]
+        spikes[lo:hi] = row[10]
     status = np.asarray(cols[0], np.int8)
     ns = np.asarray(cols[6], np.int64)
     raw = (
@@ -499,8 +475,10 @@ def detect_reference(
         ns,
         np.asarray(cols[7], float),
         spikes,
+        np.asarray(cols[8], float),
+        np.asarray(cols[9], np.int64),
     )
-    return _finish(raw, values, offsets, disp, opts, floor)
+    return _finish(raw, values, offsets, disp, opts, floor, floor_factor)
 
 
 def segment_lists(lists, disc, rows: slice, first=None):

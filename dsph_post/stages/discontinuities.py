@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from ..detector.step import StepResult, physical_floor
+from ..detector.step import PERMUTATIONS, StepResult, physical_floor
 from ..detector.step import detect as detect_step
 from ..errors import SettingsError
 from ..frame import FLUID
@@ -61,12 +61,14 @@ class DiscontinuityOptions:
         + FDR (METHOD.md 3.2; the options ``q`` to ``backend`` are its own).
     level : float
         ``step``: the per-particle test level (the false-alarm rate of one sequence
-        without a break, before the floor).
+        without a break, before the floor). The permutation test draws at most 99
+        permutations, or ``1 / level - 1`` for a smaller level.
     fit : {"linear", "quadratic"}
         ``step``: the residuals' fit ``s ~ a + b.r`` (``+ c |r|^2``).
     floor_factor : float
         ``step``: flag only steps of at least this times ``rho0 |g| dp`` (in the units of
-        ``s``: ``massfluid |g| dp / rho0``); 0 turns the floor off.
+        ``s``: ``massfluid |g| dp / rho0``); 0 turns the floor off. Default 0.01, not
+        METHOD.md 3.1's 1 (a measured deviation: docs/detector.md).
     spike_k, max_spikes : float, int
         ``step``: at most ``max_spikes`` residuals farther than ``spike_k`` robust scales
         from the median are spikes (not breaks, never a cut).
@@ -88,7 +90,7 @@ class DiscontinuityOptions:
     method: str = "step"
     level: float = 0.01
     fit: str = "linear"
-    floor_factor: float = 1.0
+    floor_factor: float = 0.01
     spike_k: float = 6.0
     max_spikes: int = 2
     q: float = 0.025
@@ -291,6 +293,7 @@ def join_step(parts: list[StepResult]) -> StepResult:
         "disc_spikes",
         "spike",
         "gradient",
+        "draws",
     )
     joined = {n: np.concatenate([getattr(p, n) for p in parts]) for n in names}
     return StepResult(**joined, floor=parts[0].floor, options=parts[0].options)
@@ -313,6 +316,7 @@ def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
             floor=floor,
             spike_k=opts.spike_k,
             max_spikes=opts.max_spikes,
+            permutations=max(PERMUTATIONS, int(np.ceil(1.0 / opts.level - 1e-9)) - 1),
         )
         return res, near_boundary(lists, frame.ptype)
 
