@@ -709,7 +709,8 @@ def detect_breaks(
         As ``[discontinuities] method``.
     **options
         ``step``: ``level``, ``fit``, ``floor``, ``floor_factor``, ``spike_k``,
-        ``max_spikes``, ``permutations``; ``paper``: ``q``, ``sigma``, ``fdr_quantile``, ``coefficients``.
+        ``max_spikes``, ``permutations``; ``paper``: ``q``, ``sigma``, ``fdr_quantile``,
+        ``coefficients``.
 
     Returns
     -------

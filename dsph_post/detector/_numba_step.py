@@ -223,9 +223,9 @@ def _permutation_test(d, m, kmin, lim, draws, stop, state):
 
     Each draw is a forward Fisher-Yates shuffle of ``d`` in place, its CUSUM accumulated as
     the prefix is drawn; the draw exceeds as soon as a ``|C_k| >= lim[k]`` (the rest of
-    the permutation cannot undo that, so it is not drawn); ``lim[k] = thr / wts[k]``. Drawing stops at ``stop``
-    exceedances (p = stop / draws made) or after ``draws`` (p = (1 + exceedances) /
-    (draws + 1)).
+    the permutation cannot undo that, so it is not drawn); ``lim[k] = thr / wts[k]``.
+    Drawing stops at ``stop`` exceedances (p = stop / draws made) or after ``draws``
+    (p = (1 + exceedances) / (draws + 1)).
     """
     g = 0
     made = 0
@@ -377,7 +377,18 @@ def _one_row(
 
 @njit(cache=True, nogil=True, parallel=True)
 def step_rows(
-    values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length, draws, stop, seed
+    values,
+    disp,
+    fluid,
+    offsets,
+    quadratic,
+    spike_k,
+    max_spikes,
+    kmin,
+    min_length,
+    draws,
+    stop,
+    seed,
 ):
     """The test on every row of a CSR block (see the module docstring).
 

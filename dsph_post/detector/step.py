@@ -1,4 +1,4 @@
-"""The ``step`` discontinuity detector (METHOD.md 3.1; docs/detector.md): a rank test per sequence.
+"""The ``step`` discontinuity detector (METHOD.md 3.1; docs/detector.md): a permutation test.
 
 A *break* is a change of level along a particle's distance-ordered sequence ``s_ij``. Per
 sequence (fluid particle i, ``L`` neighbours in rank order):
@@ -14,29 +14,35 @@ sequence (fluid particle i, ``L`` neighbours in rank order):
    per entry (``spike``), refitted without, and take no part in the test, so a spike is
    never a break and never a cut. The rule looks at the residuals' values only, not at
    their order, so under the order null the kept residuals stay exchangeable.
-3. **Statistic.** The Mann-Whitney / Pettitt CUSUM of the mid-ranks ``R_j`` of the kept
-   residuals (``L'`` of them): ``U_k = 2 sum_(j<=k) R_j - k (L' + 1)``, standardised by its
-   permutation standard deviation ``sqrt(k (L' - k) (L' + 1) / 3)``, maximised over ``k``
-   in ``[kmin, L' - kmin]``; the break is the first argmax (``k`` kept neighbours before
-   it).
-4. **Null.** Under the order null the ranks are a uniform random permutation of ``1..L'``
-   whatever the residuals' distribution and scale, so the statistic's null distribution
-   depends on ``L'`` alone. It is tabulated once per length by Monte Carlo
-   (:data:`NULL_DRAWS` permutations, a fixed generator, :func:`null_table`), kept in
-   memory and on disk, and the p-value is ``(1 + #{T_null >= T}) / (NULL_DRAWS + 1)``:
-   exact up to the Monte-Carlo error (about 0.001 at a level of 0.01). Ties (mid-ranks)
-   make the test conservative.
+3. **Statistic.** The standardised CUSUM of the kept residuals themselves (``L'`` of them),
+   centred ``d_j = e_j - mean``: ``T = max_k |sum_(j<=k) d_j| / sqrt(k (L' - k) / L')``
+   over ``k`` in ``[kmin, L' - kmin]``, reported divided by the residuals' standard
+   deviation (``disc_stat``); the break is the first argmax (``k`` kept neighbours before
+   it). It is the likelihood-ratio statistic of one mean shift, and uses the values, not
+   their ranks, so a step three ranks from an end is seen (a rank statistic is capped
+   there: a perfect separation at ``k = 3`` of 19 gives a rank ``z`` of 2.68).
+4. **Null.** The particle's own kept residuals in a uniformly random order (the order
+   null, conditional on the values: distribution-free, whatever the tails or scale).
+   Sequential Monte Carlo (Besag & Clifford 1991): forward Fisher-Yates permutations,
+   their CUSUM accumulated as they are drawn, a permutation "reaches" ``T`` at the first
+   ``k`` where it does; drawing stops at the first one that reaches it (p = 1 / draws
+   made), else after ``permutations`` (99: p = 1 / 100). So the test is exact at the
+   level 0.01 (flagged iff none of 99 permutations reaches ``T``), and a particle far from
+   significance stops after a few permutations. The generator (splitmix64) is seeded by
+   :data:`SEED`, the row's length and its end values: deterministic, and the same for
+   any split of a part into blocks. Ties count as reaching (conservative).
 5. **Flag** when ``p <= level`` (a per-particle test level, not a false-discovery rate)
    and ``|step| >= floor``, the step the mean difference of the kept residuals across the
-   break. The floor (METHOD.md 3.1 item 4) is the hydrostatic change over one spacing,
-   ``rho0 |g| dp`` in pressure, ``massfluid |g| dp / rho0`` in the units of ``s``
-   (:func:`physical_floor`); without the case constants, :func:`data_floor`: the frame's
-   median of ``|b| x`` the nearest-neighbour distance, which is the same number in a
-   hydrostatic column.
+   break. The floor is :data:`FLOOR_FACTOR` ``= 0.01`` times the hydrostatic change over
+   one spacing, ``rho0 |g| dp`` in pressure (METHOD.md 3.1 item 4 has the factor 1; the
+   smaller one is a measured deviation, docs/detector.md), ``massfluid |g| dp / rho0`` in
+   the units of ``s`` (:func:`physical_floor`); without the case constants the same
+   factor times :func:`data_floor`: the frame's median of ``|b| x`` the nearest-neighbour
+   distance, which is the same number in a hydrostatic column.
 
 :func:`detect` is the compiled path (:mod:`._numba_step`); :func:`detect_reference` the
-plain per-particle loop, for the tests (same flags, breaks and spikes; the continuous
-outputs to round-off).
+plain per-particle loop, for the tests (same flags, breaks, spikes, p-values and draws;
+the continuous outputs to round-off).
 """
 
 from __future__ import annotations
