@@ -1,8 +1,8 @@
 """Stage ``discontinuities`` (METHOD.md section 3; paper 2.1, 3.1): where sequences break.
 
 Two methods (``[discontinuities] method``): ``"step"`` (the default, METHOD.md 3.1,
-:mod:`dsph_post.detector.step`): a rank test for a change of level per sequence with an
-exact permutation null, spikes set apart; ``"paper"`` (METHOD.md 3.2,
+:mod:`dsph_post.detector.step`): a test for a change of level per sequence (CUSUM of the
+residuals) against the sequence's own permutation null, spikes set apart; ``"paper"`` (METHOD.md 3.2,
 :mod:`dsph_post.wavelets.fdr`): the paper's coiflet DWT + FDR, unchanged bit for bit.
 
 Besides the frame's flag rate, the summary row has it per region and per band of neighbour
@@ -57,7 +57,7 @@ class DiscontinuityOptions:
     Attributes
     ----------
     method : {"step", "paper"}
-        The rank test for a step (METHOD.md 3.1, the default) or the paper's coiflet DWT
+        The permutation test for a step (METHOD.md 3.1, the default) or the paper's coiflet DWT
         + FDR (METHOD.md 3.2; the options ``q`` to ``backend`` are its own).
     level : float
         ``step``: the per-particle test level (the false-alarm rate of one sequence
@@ -493,7 +493,7 @@ STAGE = Stage(
         "disc_null_dof",
         "disc_null_factor",
     ),
-    doc="a step along each sequence: rank test with an exact permutation null (method step) "
+    doc="a step along each sequence: CUSUM against its own permutation null (method step) "
     "or coif1 DWT + FDR (method paper); status codes "
     + ", ".join(f"{c} {n}" for c, n in STATUS_NAMES.items())
     + f", {NOT_FLUID} not fluid",
