@@ -2,8 +2,9 @@
 
 Two methods (``[discontinuities] method``): ``"step"`` (the default, METHOD.md 3.1,
 :mod:`dsph_post.detector.step`): a test for a change of level per sequence (CUSUM of the
-residuals) against the sequence's own permutation null, spikes set apart; ``"paper"`` (METHOD.md 3.2,
-:mod:`dsph_post.wavelets.fdr`): the paper's coiflet DWT + FDR, unchanged bit for bit.
+residuals) against the sequence's own permutation null, spikes set apart; ``"paper"``
+(METHOD.md 3.2, :mod:`dsph_post.wavelets.fdr`): the paper's coiflet DWT + FDR, unchanged
+bit for bit.
 
 Besides the frame's flag rate, the summary row has it per region and per band of neighbour
 count, so runs of different dimension and resolution can be compared (docs/detector.md):
