@@ -43,13 +43,16 @@ def test_detect_breaks_floor_from_constants_or_data():
     c = scene.constants
     s, off, r = _rows(100, 40, 3, at=20, size=6.0)
     res = dp.detect_breaks(s, off, r, constants=c)
-    assert res.floor == pytest.approx(c.massfluid * 9.81 * c.dp / c.rho0, rel=1e-3)
+    full = c.massfluid * 9.81 * c.dp / c.rho0  # rho0 |g| dp in the units of s
+    assert res.floor == pytest.approx(step.FLOOR_FACTOR * full, rel=1e-3)
     half = dp.detect_breaks(s, off, r, constants=c, floor_factor=0.5)
-    assert half.floor == pytest.approx(0.5 * res.floor)
+    assert half.floor == pytest.approx(0.5 * full)
     s, off, r = _rows(100, 40, 3, noise=0.01)
-    data = dp.detect_breaks(s, off, r)  # no constants: |b| x the nearest distance
+    data = dp.detect_breaks(s, off, r, floor_factor=1.0)  # no constants: |b| x nearest
     grad = np.median(np.linalg.norm([0.5, 0.0, -0.3]) * np.linalg.norm(r[off[:-1]], axis=1))
     assert data.floor == pytest.approx(grad, rel=0.05)
+    default = dp.detect_breaks(s, off, r)
+    assert default.floor == pytest.approx(step.FLOOR_FACTOR * data.floor)
     big = dataclasses.replace(c, massfluid=c.massfluid * 1e9)
     assert dp.detect_breaks(s, off, r, constants=big).fraction_flagged() == 0.0
 
