@@ -19,7 +19,7 @@ Per row (``L`` entries in rank order, values ``s``, displacements ``r``, a fluid
    the break at the first argmax; the step ``mean(e after) - mean(e before)``;
 4. the p-value of ``T`` under the row's own permutation null (the kept residuals in a
    uniformly random order), by sequential Monte Carlo (Besag & Clifford 1991) with a
-   splitmix64 generator seeded by the row's length and end values.
+   splitmix64 generator seeded by the number of kept residuals.
 
 Importing this module compiles nothing; the functions compile on first call and are
 cached on disk (``cache=True``).
@@ -186,18 +186,17 @@ def _splitmix(state):
 
 
 @njit(cache=True, nogil=True)
-def _row_seed(values, lo, hi, seed):
-    """The generator's start for one row: the seed, the length and the row's end values' bits.
+def _row_seed(length, seed):
+    """The generator's start for a row of ``length`` kept entries: the seed and the length.
 
-    Depends on the row alone (not on its place in the block), so a part gives the same
-    p-values however it is split into blocks.
+    Not the values: the flags are then the same for any split of a part into blocks, and
+    for the same sequences at another scale (``tests/test_stress.py``'s lattices at h =
+    1414 m and 1.4 um). Each particle's test stays exact (its permutations are independent
+    of its values); particles of one length share them.
     """
-    first = values[lo : lo + 1].view(np.uint64)[0]
-    last = values[hi - 1 : hi].view(np.uint64)[0]
-    state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(hi - lo)
-    state = state ^ first
+    state = np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(length)
     state, z = _splitmix(state)
-    return state ^ last
+    return state ^ z
 
 
 @njit(cache=True, nogil=True)
@@ -366,7 +365,7 @@ def _one_row(
     for t in range(k, m):
         after += kept[t]
     step = after / (m - k) - before / k
-    state = _row_seed(values, lo, hi, seed)
+    state = _row_seed(m, seed)
     thr = best * (1.0 - TIE_RTOL)
     for t in range(kmin, m - kmin + 1):
         wts[t] = thr * np.sqrt(t * (m - t) / m)  # now the limits of |C_t|

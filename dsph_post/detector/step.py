@@ -29,8 +29,9 @@ sequence (fluid particle i, ``L`` neighbours in rank order):
    made), else after ``permutations`` (99: p = 1 / 100). So the test is exact at the
    level 0.01 (flagged iff none of 99 permutations reaches ``T``), and a particle far from
    significance stops after a few permutations. The generator (splitmix64) is seeded by
-   :data:`SEED`, the row's length and its end values: deterministic, and the same for
-   any split of a part into blocks. Ties count as reaching (conservative).
+   :data:`SEED` and ``L'``, not by the values: deterministic, the same for any split of a
+   part into blocks and for the same sequences at another scale. Ties count as reaching
+   (conservative).
 5. **Flag** when ``p <= level`` (a per-particle test level, not a false-discovery rate)
    and ``|step| >= floor``, the step the mean difference of the kept residuals across the
    break. The floor is :data:`FLOOR_FACTOR` ``= 0.01`` times the hydrostatic change over
@@ -342,11 +343,10 @@ def _splitmix(state):
     return state, z ^ (z >> 31)
 
 
-def _reference_seed(s):
-    bits = s[[0, -1]].view(np.uint64)
-    state = (SEED * 0x9E3779B97F4A7C15 + s.size) & _MASK
-    state, _ = _splitmix(state ^ int(bits[0]))
-    return state ^ int(bits[1])
+def _reference_seed(m):
+    state = (SEED * 0x9E3779B97F4A7C15 + m) & _MASK
+    state, z = _splitmix(state)
+    return state ^ z
 
 
 def _reference_row(s, r, fl, opts):
@@ -412,7 +412,7 @@ def _reference_row(s, r, fl, opts):
     # sequential Monte Carlo (Besag & Clifford): permutations until `stop` reach T
     thr = best * (1.0 - TIE_RTOL)
     lim = thr * np.sqrt(ks * (m - ks) / m)
-    state = _reference_seed(s)
+    state = _reference_seed(m)
     perm = d.copy()
     g = made = z = 0
     spare = False
