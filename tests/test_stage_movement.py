@@ -34,7 +34,7 @@ def test_selection_delta_and_reference_movement(sloshing, monkeypatch):
     real = operators.segment_acceleration
 
     def spy(neigh, disc_first, *args, rows=None, **kw):
-        asked["rows"] = np.asarray(rows).copy()
+        asked["centres"] = neigh.centres[np.asarray(rows)].copy()
         return real(neigh, disc_first, *args, rows=rows, **kw)
 
     monkeypatch.setattr(movement, "segment_acceleration", spy)
@@ -50,7 +50,7 @@ def test_selection_delta_and_reference_movement(sloshing, monkeypatch):
     control = ctx.results["movement"].control
     assert control.size and not np.intersect1d(control, np.flatnonzero(selected)).size
     np.testing.assert_array_equal(
-        asked["rows"], np.sort(np.concatenate([np.flatnonzero(selected), control]))
+        asked["centres"], centres[np.sort(np.concatenate([np.flatnonzero(selected), control]))]
     )
     delta = ctx.arrays["movement_delta"][centres]
     rel = ctx.arrays["movement_rel"][centres]
@@ -271,3 +271,43 @@ def test_control_particles_against_the_reference():
         n_sel = int(np.sum(keys[selected] == key))
         n_cand = int(np.sum((keys == key) & ~flagged))
         assert int(np.sum(keys[selected[matched]] == key)) == min(n_sel, n_cand)
+
+
+def test_segment_lists_of_the_computed_rows_alone_give_the_same_bits(sloshing):
+    """The stage's segment 1 from the computed rows' lists == from the whole block's lists.
+
+    ``_computed_rows`` takes the rows whose segmentwise acceleration is computed (and
+    their spikes) before the spikes are dropped; the result must be the whole block's,
+    row for row, bit for bit, for a block that starts after the first row.
+    """
+    from types import SimpleNamespace
+
+    from dsph_post.detector.step import segment_lists
+
+    ctx = _run(sloshing)
+    neigh = ctx.results["neighbours"]
+    common = movement.momentum_inputs(ctx)
+    counts = neigh.counts
+    rng = np.random.default_rng(3)
+    spike = rng.random(int(neigh.offsets[-1])) < 0.05
+    first = np.where(counts >= 3, rng.integers(1, np.maximum(counts - 1, 2)), 0)
+    disc = SimpleNamespace(seq_len=counts, disc_first=first, spike=spike)
+    part = slice(7, neigh.n_centres - 5)
+    lo, hi = int(neigh.offsets[part.start]), int(neigh.offsets[part.stop])
+    block, _ = neigh.take_rows(np.arange(part.start, part.stop))
+    assert np.array_equal(block.indices, neigh.indices[lo:hi])
+    mine = np.flatnonzero((first[part] >= 1) & (rng.random(block.n_centres) < 0.3))
+    assert mine.size > 10 and spike[lo:hi].any()
+    # before: the whole block loses its spikes, the rows computed among all
+    seg, cut = segment_lists(block, disc, part, first[part])
+    a_all, h_all = operators.segment_acceleration(seg, cut, rows=mine, **common)
+    # now: the computed rows alone
+    sub, sub_disc = movement._computed_rows(block, disc, part, mine)
+    seg1, cut1 = segment_lists(sub, sub_disc, slice(0, mine.size), first[part][mine])
+    every = np.arange(mine.size)
+    a_sub, h_sub = operators.segment_acceleration(seg1, cut1, rows=every, **common)
+    assert np.array_equal(cut1, cut[mine])
+    assert np.array_equal(a_sub, a_all, equal_nan=True)
+    assert np.array_equal(h_sub, h_all, equal_nan=True)
+    for t, c in enumerate(mine):  # the rows themselves, spikes dropped
+        np.testing.assert_array_equal(seg1.of(t)[0], seg.of(c)[0])

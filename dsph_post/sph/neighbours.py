@@ -122,6 +122,27 @@ class Neighbours:
         sl = slice(int(self.offsets[c]), int(self.offsets[c + 1]))
         return self.indices[sl], self.distances[sl]
 
+    def take_rows(self, rows: np.ndarray) -> tuple[Neighbours, np.ndarray]:
+        """The lists of the centre rows ``rows`` alone (in that order), and their entries.
+
+        Returns the lists (rows in the order given, each row's entries as they are) and
+        the index of every entry of them into this one's entries, so that per-entry
+        arrays (a detector's ``spike``) can be taken along.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        starts = self.offsets[rows]
+        lengths = self.offsets[rows + 1] - starts
+        offsets = np.zeros(rows.size + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        entry = np.arange(int(offsets[-1]), dtype=np.int64)
+        entry += np.repeat(starts - offsets[:-1], lengths)
+        disp = None if self.displacements is None else self.displacements[entry]
+        sub = Neighbours(
+            offsets, self.indices[entry], self.distances[entry], self.centres[rows],
+            self.support, disp,
+        )  # fmt: skip
+        return sub, entry
+
     def displacements_of(self, c: int) -> np.ndarray:
         """``r_ij = pos_i - pos_j`` (period images applied) of centre row ``c``, shape (L, 3)."""
         if self.displacements is None:

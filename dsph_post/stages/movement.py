@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -469,6 +470,27 @@ def momentum_inputs(ctx: PartContext, opts: MovementOptions | None = None) -> di
     )
 
 
+def _computed_rows(lists, disc, part: slice, mine: np.ndarray):
+    """The lists of the block's rows ``mine`` alone and the detector's result on them.
+
+    ``lists``: the neighbour lists of the centre rows ``part`` (a block), ``disc`` the
+    part's detector result. The result holds what :func:`segment_lists` reads of a part's
+    result, for a part made of these rows alone (``seq_len``, ``disc_first``, the
+    entries' ``spike``), so the spike-free segment lists are built for the rows whose
+    segmentwise acceleration is computed, not the whole block (the same rows, entries and
+    bits: every row is summed on its own).
+    """
+    sub, entry = lists.take_rows(mine)
+    rows = np.arange(part.start, part.start + lists.n_centres)[mine]
+    spike = getattr(disc, "spike", None)
+    if spike is not None:
+        spike = spike[int(np.sum(disc.seq_len[: part.start])) + entry]
+    result = SimpleNamespace(
+        seq_len=disc.seq_len[rows], disc_first=disc.disc_first[rows], spike=spike
+    )
+    return sub, result
+
+
 def run(ctx: PartContext) -> StageOutput:
     """Full and segmentwise accelerations, the movement change and its statistics."""
     opts = ctx.settings.movement
@@ -520,8 +542,14 @@ def run(ctx: PartContext) -> StageOutput:
     def block(lists, part: slice):
         """The full acceleration of a block's rows and the segmentwise one of its computed."""
         mine = np.flatnonzero(computed[part])
-        seg, cut1 = segment_lists(lists, disc, part, first[part])  # spikes leave segment 1
-        a1, _ = segment_acceleration(seg, cut1, rows=mine, segment_norm=opts.segment_norm, **common)
+        # only the computed rows' lists (a few percent of the block's entries), with their
+        # detector result, lose their spikes (segment 1 never holds one)
+        sub, sub_disc = _computed_rows(lists, disc, part, mine)
+        seg, cut1 = segment_lists(sub, sub_disc, slice(0, mine.size), first[part][mine])
+        every = np.arange(mine.size, dtype=np.int64)
+        a1, _ = segment_acceleration(
+            seg, cut1, rows=every, segment_norm=opts.segment_norm, **common
+        )
         return acceleration(lists, h=const.h, **common), a1
 
     acc, a1_all = concat_rows(each_block(neigh, block))
