@@ -246,6 +246,27 @@ def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threa
             assert {_numba.count_pairs_parallel, _numba.fill_pairs_parallel} <= kernels
 
 
+def test_parts_below_the_parallel_size_never_compile_the_parallel_kernels(monkeypatch):
+    """A part of fewer centres than PARALLEL_MIN_CENTRES takes the serial kernels whatever
+    the thread count, so a run of such parts never compiles the parallel ones (the first
+    run's compile: docs/performance.md, "First run")."""
+    from dsph_post.sph import _compiled, _numba, neighbours
+
+    def refuse(*args):
+        raise AssertionError("parallel kernel called")
+
+    monkeypatch.setattr(_numba, "count_pairs_parallel", refuse)
+    monkeypatch.setattr(_numba, "fill_pairs_parallel", refuse)
+    monkeypatch.setattr(_compiled, "threads", lambda: 2)
+    assert neighbours.PARALLEL_MIN_CENTRES >= 100_000
+    pos = np.random.default_rng(4).random((6000, 3))
+    lists = BACKENDS["numba"](pos, 0.08, dim=3)
+    assert_bit_identical(lists, BACKENDS["kdtree"](pos, 0.08, dim=3))
+    monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 100)  # the threads' path
+    with pytest.raises(AssertionError, match="parallel kernel"):
+        BACKENDS["numba"](pos, 0.08, dim=3)
+
+
 def test_threads_only_on_the_main_thread(numba_threads):
     import threading
 

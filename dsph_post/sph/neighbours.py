@@ -406,10 +406,13 @@ KDTREE_BYTES_PER_ENTRY = 220
 NUMBA_BYTES_PER_ENTRY = 80
 
 #: The compiled search runs its parallel kernels (:func:`~dsph_post.sph._compiled.threads`
-#: threads) from this many centres on; below, its serial ones. A round number, not a
-#: measured crossover: 2000 centres (of 5000 particles, 20 neighbours each) take about
-#: 1 ms serial, where the start and the wait of the threads begin to be a fair share.
-PARALLEL_MIN_CENTRES = 2000
+#: threads) from this many centres on; below, its serial ones. Threads paid in every run
+#: at 340k particles (1.2-1.8 times faster) and varied below (an 85k part: 51-86 ms on two
+#: threads against 46-70 on one; on the 3D dam break's 9,600 centres 1.23 times faster
+#: in wall time at load 6.8, the same CPU: docs/performance.md, "Threads"), while the
+#: two parallel kernels cost most of the first run's compile ("First run"): a run of
+#: parts below this size never compiles them.
+PARALLEL_MIN_CENTRES = 200_000
 
 #: Cells a support radius of the compiled search, by dimension (docs/performance.md,
 #: "Neighbour search"): cells of ``h`` in 3D, where about 150 neighbours of a centre lie
