@@ -73,7 +73,7 @@ def _sort_run(pos, order, lo, hi, a, dim):
         q = order[lo]
         order[lo] = order[lo + end]
         order[lo + end] = q
-        _sift(pos, order, lo, 0, end, a, dim)
+        _sift(pos, order, lo, np.int64(0), end, a, dim)
 
 
 @njit(cache=True, nogil=True)
@@ -96,7 +96,7 @@ def _sift(pos, order, lo, root, end, a, dim):
 def _break_ties(pos, order, a, dim):
     """Sort every run of equal coordinate ``a`` in ``order`` by the other keys."""
     n = order.size
-    lo = 0
+    lo = np.int64(0)
     while lo < n:
         x = pos[order[lo], a]
         hi = lo + 1
@@ -122,7 +122,9 @@ def _split(pos, orders):
     right = np.zeros(n, np.uint8)  # 1: the particle goes to the right child
     start = np.empty(n_nodes, np.int64)
     size = np.empty(n_nodes, np.int64)
-    kid = np.full(n_nodes, -1, np.int64)  # the first child of a splitting node
+    kid = np.empty(n_nodes, np.int64)  # the first child of a splitting node
+    for j in range(n_nodes):  # a loop: np.full here doubled the compile time (as a slice copy)
+        kid[j] = -1
     depth_off = np.zeros(66, np.int64)
     start[0] = 0
     size[0] = n
@@ -166,7 +168,8 @@ def _split(pos, orders):
                 src = orders[a]
                 dst = out[a]
                 if a == axis:  # already split there
-                    dst[s : s + m] = src[s : s + m]
+                    for i in range(np.uint64(s), np.uint64(s + m)):
+                        dst[i] = src[i]
                     continue
                 # a stable partition, branch-free: n_left particles go left
                 left_at = np.uint64(s)
@@ -182,7 +185,10 @@ def _split(pos, orders):
         orders, out = out, orders
         t += 1
         depth_off[t + 1] = nxt
-    return depth_off[: t + 2].copy(), start, kid, orders[0].astype(np.int64)
+    leaf_order = np.empty(n, np.int64)
+    for i in range(n):
+        leaf_order[i] = orders[0, i]
+    return depth_off[: t + 2].copy(), start, kid, leaf_order
 
 
 @njit(cache=True, nogil=True)
@@ -191,7 +197,7 @@ def _merge(pos, weights, start, kid, leaf_order):
     n, dim = pos.shape
     n_nodes = 2 * n - 1
     leaf = np.empty(n_nodes, np.bool_)
-    leaf_particle = np.full(n_nodes, -1, np.int64)
+    leaf_particle = np.empty(n_nodes, np.int64)
     w = np.empty(n_nodes)
     c = np.empty((n_nodes, dim))  # centroids
     rep = np.empty(n_nodes, np.int64)
@@ -226,6 +232,7 @@ def _merge(pos, weights, start, kid, leaf_order):
             db += eb * eb
         i = (ka - 1) // 2
         leaf[j] = False
+        leaf_particle[j] = -1
         w[j] = wi
         w_a[i] = wa
         w_b[i] = wb
