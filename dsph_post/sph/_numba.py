@@ -130,10 +130,16 @@ def cell_sort(p, support, centres, per):
             x = p[a, k]
             lo[k] = min(lo[k], x)
             hi[k] = max(hi[k], x)
-    ncell = np.ones(3, dtype=np.int64)
-    order = np.arange(n)
+    # loops, not np.ones / np.full / a slice copy: each array function cost about a
+    # second of this kernel's first compile (docs/performance.md, "First run")
+    ncell = np.empty(3, dtype=np.int64)
+    for k in range(3):
+        ncell[k] = 1
+    order = np.empty(n, dtype=np.int64)  # every position is written below
     ps = np.empty((d, n))
-    row_of = np.full(n, -1, dtype=np.int64)
+    row_of = np.empty(n, dtype=np.int64)
+    for a in range(n):
+        row_of[a] = -1
     cell = support * (1 + CELL_MARGIN) / per
     while True:
         total = 1.0
@@ -145,7 +151,9 @@ def cell_sort(p, support, centres, per):
         cell *= 1.5
     cid = np.empty(n, dtype=np.int64)
     cells = ncell[0] * ncell[1] * ncell[2]
-    start = np.zeros(cells + 1, dtype=np.int64)
+    start = np.empty(cells + 1, dtype=np.int64)
+    for c in range(cells + 1):
+        start[c] = 0
     for a in range(n):
         lin = 0
         mult = 1
@@ -158,7 +166,9 @@ def cell_sort(p, support, centres, per):
         start[lin + 1] += 1
     for c in range(cells):
         start[c + 1] += start[c]
-    fill = start[:-1].copy()
+    fill = np.empty(cells, dtype=np.int64)
+    for c in range(cells):
+        fill[c] = start[c]
     for a in range(n):
         t = fill[cid[a]]
         fill[cid[a]] = t + 1
