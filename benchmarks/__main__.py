@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 #: Long reports on the real runs: run only when named.
-REPORTS = ("paper_table",)
+REPORTS = ("paper_table", "first_run")
 
 
 def available() -> list[str]:
