@@ -190,7 +190,7 @@ def cell_sort(p, support, centres, per):
     return lo, cell, ncell, order, start, ps, csort, crow
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _span(x, reach, lo, cell, nc):
     """First and last cell index (clipped to the grid) of ``[x - reach, x + reach]``.
 
@@ -205,7 +205,7 @@ def _span(x, reach, lo, cell, nc):
     return c0, min(c1, nc - 1)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _gap(x, lo, cell, c, pad):
     """Distance from ``x`` to the slab of cell ``c`` along one axis, less ``pad`` (>= 0)."""
     a = lo + c * cell
@@ -217,7 +217,7 @@ def _gap(x, lo, cell, c, pad):
     return max(g - pad, 0.0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _run(x0, g2, reach, pad, lo0, cell, nc0, start, base, prune):
     """Sorted positions ``[a0, a1)`` of the cells of one x-row within ``reach`` of the centre.
 
@@ -360,7 +360,7 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
     return counts, cand
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _order_row(nk, key_r, key_id, perm, bucket, first, scale, three):
     """``perm[:nk]``: the hits of a row in ``(r, Idp)`` order, stable (hit order on ties).
 
