@@ -45,16 +45,38 @@ from dsph_post.synth.scenes import scene_pressure_step, scene_sloshing
 from dsph_post.timeline import FramesTimeline
 from dsph_post.wavelets.fdr import STATUS
 
-FLAGS = ("seq_len", "disc_count", "disc_first", "disc_status")
-FLOATS = ("disc_sigma", "disc_threshold")
+FLAGS = ("seq_len", "disc_count", "disc_first", "disc_status", "disc_spikes")
+#: Per method, the float outputs in the units of the sequence (they scale with it) and
+#: those without units (a critical value, a p-value: unchanged by a change of units).
+FLOATS = {
+    "paper": (("disc_sigma", "disc_threshold"), ()),
+    "step": (("disc_sigma", "disc_step"), ("disc_threshold", "disc_pvalue")),
+}
+METHODS = tuple(FLOATS)
+#: ``step``: seeded pressure noise (Pa) added to the scenes. Their sequences are two-valued
+#: (the pressure step) or smooth (the sloshing tank at dp 0.005), so the step method, whose
+#: residuals are then constant or below its floor, finds about nothing to flag in them; with
+#: 50 Pa (the floor rho0 |g| dp is 49 Pa) every sequence is tested and a few dozen flagged.
+STEP_NOISE_PA = 50.0
 
 
-def disc_arrays(frame: Frame, constants: CaseConstants) -> dict[str, np.ndarray]:
+def disc_arrays(frame: Frame, constants: CaseConstants, method: str) -> dict[str, np.ndarray]:
     """The per-particle outputs of the ``discontinuities`` stage (and the stages it needs)."""
-    # the scenes' flags are the paper detector's (the step method finds about none in them)
-    settings = Settings().update({"discontinuities": {"method": "paper"}})
+    settings = Settings().update({"discontinuities": {"method": method}})
     ctx = run_stages(PartContext(frame, constants, settings), plan(["discontinuities"]))
     return ctx.arrays
+
+
+def noisy(frame: Frame, seed: int) -> Frame:
+    """``frame`` with :data:`STEP_NOISE_PA` of seeded noise on the pressure."""
+    rng = np.random.default_rng(seed)
+    return dataclasses.replace(frame, press=frame.press + rng.normal(0, STEP_NOISE_PA, frame.n))
+
+
+@pytest.fixture(scope="module", params=METHODS)
+def method(request) -> str:
+    """Every invariance below holds for both detectors."""
+    return request.param
 
 
 @pytest.fixture(scope="module")
@@ -79,25 +101,36 @@ def sloshing():
 
 
 @pytest.fixture(scope="module")
-def reference(step_jitter, step_lattice, sloshing):
+def cases(method, step_jitter, step_lattice, sloshing):
+    """The scenes the method is tested on: as built (paper), with pressure noise (step)."""
+    out = {"jitter": step_jitter, "lattice": step_lattice, "sloshing": sloshing}
+    if method == "step":
+        out = {
+            name: (noisy(frame, seed), constants)
+            for seed, (name, (frame, constants)) in enumerate(out.items())
+        }
+    return out
+
+
+@pytest.fixture(scope="module")
+def reference(method, cases):
     out = {}
-    for name, (frame, constants) in {
-        "jitter": step_jitter,
-        "lattice": step_lattice,
-        "sloshing": sloshing,
-    }.items():
-        arrays = disc_arrays(frame, constants)
+    for name, (frame, constants) in cases.items():
+        arrays = disc_arrays(frame, constants, method)
         assert np.count_nonzero(arrays["disc_count"] > 0) > 10, f"{name}: no flags to compare"
         out[name] = arrays
     return out
 
 
-def assert_same_flags(ref: dict, got: dict, float_scale: float | None = 1.0, rtol: float = 0.0):
+def assert_same_flags(
+    ref: dict, got: dict, method: str, float_scale: float | None = 1.0, rtol: float = 0.0
+):
     """Integer outputs identical; float outputs times ``float_scale`` within ``rtol``.
 
-    With ``rtol > 0`` (a transformation that rounds) the floats are compared where the
-    status is ``ok``: a *degenerate* sequence (two-valued, constant between its jumps) has a
-    noise estimate made of round-off, which no tolerance relative to it bounds.
+    The outputs without units (:data:`FLOATS`) are compared unscaled. With ``rtol > 0`` (a
+    transformation that rounds) the floats are compared where the status is ``ok``: a
+    *degenerate* sequence (two-valued, constant between its jumps) has a noise estimate made
+    of round-off, which no tolerance relative to it bounds.
     """
     for name in FLAGS:
         a, b = ref[name], got[name]
@@ -107,15 +140,17 @@ def assert_same_flags(ref: dict, got: dict, float_scale: float | None = 1.0, rto
         return
     where = ref["disc_status"] == STATUS["ok"] if rtol else np.ones(ref["disc_status"].size, bool)
     assert np.count_nonzero(where) > 100
-    for name in FLOATS:
-        np.testing.assert_allclose(
-            got[name][where],
-            ref[name][where] * float_scale,
-            rtol=rtol,
-            atol=0,
-            equal_nan=True,
-            err_msg=name,
-        )
+    scaled, unitless = FLOATS[method]
+    for names, factor in ((scaled, float_scale), (unitless, 1.0)):
+        for name in names:
+            np.testing.assert_allclose(
+                got[name][where],
+                ref[name][where] * factor,
+                rtol=rtol,
+                atol=0,
+                equal_nan=True,
+                err_msg=name,
+            )
 
 
 def translated(frame: Frame, constants: CaseConstants, shift, to_float32: bool = False):
@@ -144,20 +179,20 @@ SHIFT = (float(np.float32(3.7)), 0.0, float(np.float32(-1.35)))
 
 
 @pytest.mark.parametrize("scene", ["jitter", "lattice", "sloshing"])
-def test_translation_by_a_float32_shift(scene, reference, step_jitter, step_lattice, sloshing):
-    frame, constants = {"jitter": step_jitter, "lattice": step_lattice, "sloshing": sloshing}[scene]
+def test_translation_by_a_float32_shift(scene, method, reference, cases):
+    frame, constants = cases[scene]
     moved, consts = translated(frame, constants, SHIFT)
     np.testing.assert_array_equal(  # the premise: differences unchanged bit for bit
         moved.pos[1:] - moved.pos[:-1], frame.pos[1:] - frame.pos[:-1]
     )
-    assert_same_flags(reference[scene], disc_arrays(moved, consts))
+    assert_same_flags(reference[scene], disc_arrays(moved, consts, method), method)
 
 
-def test_translation_of_a_jittered_case_by_1000_m_in_float64(reference, step_jitter):
+def test_translation_of_a_jittered_case_by_1000_m_in_float64(method, reference, cases):
     """Positions kept in float64: r_ij changes by round-off only, far from 2h without ties."""
-    frame, constants = step_jitter
+    frame, constants = cases["jitter"]
     moved, consts = translated(frame, constants, (1000.0, 0.0, 1000.0))
-    assert_same_flags(reference["jitter"], disc_arrays(moved, consts), rtol=1e-9)
+    assert_same_flags(reference["jitter"], disc_arrays(moved, consts, method), method, rtol=1e-9)
 
 
 SHIFT_1000 = np.array([1000.0, 0.0, 1000.0])
@@ -192,8 +227,8 @@ def exact_pair(scene, precision: str, periodic: bool):
     return (near, constants), (far, moved)
 
 
-def all_stages(frames, constants, transform):
-    settings = Settings().update({"discontinuities": {"method": "paper"}})
+def all_stages(frames, constants, transform, method):
+    settings = Settings().update({"discontinuities": {"method": method}})
     settings.coherent.transform = transform
     ctx = PartContext(frames[0], constants, settings, timeline=FramesTimeline(frames))
     return run_stages(ctx, plan(None))
@@ -215,12 +250,15 @@ POSITION_COLUMNS = {"x": 0, "y": 1, "z": 2}
     ],
 )
 def test_every_output_of_every_stage_unchanged_by_an_exact_1000_m_shift(
-    precision, periodic, transform, sloshing_scene
+    precision, periodic, transform, method, sloshing_scene
 ):
     """The issue's test: a rigid shift of 1000 m leaves the flags (and all else) unchanged."""
-    (near, c_near), (far, c_far) = exact_pair(sloshing_scene, precision, periodic)
-    ref = all_stages(near, c_near, transform)
-    got = all_stages(far, c_far, transform)
+    scene = sloshing_scene
+    if method == "step":
+        scene = dataclasses.replace(scene, frames=[noisy(f, k) for k, f in enumerate(scene.frames)])
+    (near, c_near), (far, c_far) = exact_pair(scene, precision, periodic)
+    ref = all_stages(near, c_near, transform, method)
+    got = all_stages(far, c_far, transform, method)
     assert np.count_nonzero(ref.arrays["disc_count"] > 0) > 10
     if periodic:  # the period is used: some neighbours are reached through an image
         neigh = ref.results["neighbours"]
@@ -326,17 +364,23 @@ def test_roundoff_warning_reaches_the_run_warnings(tmp_path: Path):
 
 
 @pytest.mark.parametrize("binary", [True, False])
-def test_reordering_the_particles_in_the_file(binary, reference, sloshing, tmp_path: Path):
+def test_reordering_the_particles_in_the_file(binary, method, reference, cases, tmp_path: Path):
     """A PartVTK file written in a random particle order reads and flags the same."""
-    frame, constants = sloshing
+    frame, constants = cases["sloshing"]
     order = np.random.default_rng(5).permutation(frame.n)
     path = tmp_path / "PartAll_0001.vtk"
-    arrays = ["Idp", "Vel", "Rhop", "Type"]  # pressure and mass from the constants, as before
+    # pressure and mass from the constants, as before (step: the noisy pressure, written)
+    arrays = ["Idp", "Vel", "Rhop", "Type"] + (["Press"] if method == "step" else [])
     write_partvtk(path, frame, arrays=arrays, binary=binary, order=order)
     again = read_frame(path, constants)
     np.testing.assert_array_equal(again.idp, frame.idp)
     np.testing.assert_array_equal(again.pos, frame.pos)  # float32 values: exact both ways
-    assert_same_flags(reference["sloshing"], disc_arrays(again, constants))
+    if method == "step":  # the file holds float32: the reference is the frame as written
+        frame = dataclasses.replace(frame, press=again.press)
+        ref = disc_arrays(frame, constants, method)
+    else:
+        ref = reference["sloshing"]
+    assert_same_flags(ref, disc_arrays(again, constants, method), method)
 
 
 def rescaled(frame: Frame, constants: CaseConstants, length: float, time: float, mass: float):
@@ -382,28 +426,70 @@ def rescaled(frame: Frame, constants: CaseConstants, length: float, time: float,
 
 
 @pytest.mark.parametrize("scene", ["lattice", "sloshing"])
-def test_units_scaled_by_powers_of_two(scene, reference, step_lattice, sloshing):
+def test_units_scaled_by_powers_of_two(scene, method, reference, cases):
     """Every scaled value is exact, lattice ties at 2h included: identical flags."""
-    frame, constants = {"lattice": step_lattice, "sloshing": sloshing}[scene]
+    frame, constants = cases[scene]
     f, c, seq_scale = rescaled(frame, constants, length=1024.0, time=4.0, mass=0.125)
-    assert_same_flags(reference[scene], disc_arrays(f, c), float_scale=seq_scale)
+    assert_same_flags(reference[scene], disc_arrays(f, c, method), method, float_scale=seq_scale)
 
 
-def test_units_metres_to_millimetres(reference, step_jitter):
+def test_units_metres_to_millimetres(method, reference, cases):
     """m -> mm, kg and s kept: r_ij and the sequences round, no pair is near 2h."""
-    frame, constants = step_jitter
+    frame, constants = cases["jitter"]
     f, c, seq_scale = rescaled(frame, constants, length=1000.0, time=1.0, mass=1.0)
-    assert_same_flags(reference["jitter"], disc_arrays(f, c), float_scale=seq_scale, rtol=1e-9)
+    got = disc_arrays(f, c, method)
+    assert_same_flags(reference["jitter"], got, method, float_scale=seq_scale, rtol=1e-9)
 
 
 @pytest.mark.parametrize("y", [0.0, 0.37, -12.5])
 @pytest.mark.parametrize("scene", ["lattice", "sloshing"])
-def test_2d_case_in_another_plane(scene, y, reference, step_lattice, sloshing):
+def test_2d_case_in_another_plane(scene, y, method, reference, cases):
     """A 2D case at y = const: the flags do not depend on the constant."""
-    frame, constants = {"lattice": step_lattice, "sloshing": sloshing}[scene]
+    frame, constants = cases[scene]
     assert constants.data2d
     pos = frame.pos.copy()
     pos[:, 1] = y
     moved = dataclasses.replace(frame, pos=pos)
     consts = dataclasses.replace(constants, data2d_posy=y)
-    assert_same_flags(reference[scene], disc_arrays(moved, consts))
+    assert_same_flags(reference[scene], disc_arrays(moved, consts, method), method)
+
+
+def relabelled(frame: Frame, seed: int) -> tuple[Frame, np.ndarray]:
+    """The frame with its Idp values permuted at random (sorted again by the new Idp).
+
+    Returns the frame and ``where``: the new row of each old row.
+    """
+    new_idp = np.random.default_rng(seed).permutation(frame.n).astype(frame.idp.dtype)
+    order = np.argsort(new_idp, kind="stable")  # new row k holds old row order[k]
+    take = {name: getattr(frame, name)[order] for name in ("pos", "vel", "rho", "press", "mass")}
+    ptype, mk = frame.ptype[order], None if frame.mk is None else frame.mk[order]
+    moved = dataclasses.replace(frame, idp=new_idp[order], ptype=ptype, mk=mk, **take)
+    where = np.empty(frame.n, dtype=np.int64)
+    where[order] = np.arange(frame.n)
+    return moved, where
+
+
+def test_idp_relabelling_of_a_jittered_case(method, reference, cases):
+    """New Idp values, the same particles: Idp only breaks ties of r_ij, which jitter avoids."""
+    frame, constants = cases["jitter"]
+    moved, where = relabelled(frame, seed=9)
+    got = disc_arrays(moved, constants, method)
+    back = {name: np.asarray(a)[where] for name, a in got.items()}
+    assert_same_flags(reference["jitter"], back, method)
+
+
+@pytest.mark.parametrize("scene", ["jitter", "lattice", "sloshing"])
+def test_2d_case_rotated_by_a_quarter_turn(scene, method, reference, cases):
+    """(x, z) -> (-z, x): exact in floating point, distances and ties kept, |g| the same.
+
+    The step method's fit ``s ~ a + b . r`` swaps its columns, so its least squares round
+    differently: its float outputs agree to round-off (measured 1.3e-15), the flags exactly.
+    """
+    frame, constants = cases[scene]
+    pos = frame.pos.copy()
+    pos[:, 0], pos[:, 2] = -frame.pos[:, 2], frame.pos[:, 0]
+    moved = dataclasses.replace(frame, pos=pos)
+    gx, gy, gz = constants.gravity
+    consts = dataclasses.replace(constants, gravity=(-gz, gy, gx), domain_min=None, domain_max=None)
+    rtol = 1e-9 if method == "step" else 0.0
+    assert_same_flags(reference[scene], disc_arrays(moved, consts, method), method, rtol=rtol)
