@@ -18,6 +18,7 @@ keys (``discontinuities={"q": 0.05}``), checked with the settings file's rules a
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections.abc import Iterable, Mapping
 from numbers import Integral
@@ -36,6 +37,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
     from .batch import RunResult
     from .outputs import OutputFolder
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "Analysis",
@@ -444,6 +447,7 @@ def _settings(
     if isinstance(settings, Settings):
         base = Settings()
         base.update(settings.to_dict(), origin=ORIGIN)
+        base.given = set(settings.given)  # what was set, not every key copied here
     else:
         base = load_settings(settings)
     if not batch:
@@ -598,6 +602,9 @@ def analyse(
     chosen.input.merge_extra = target.run.rundir.merge_extra
     planned = plan(_requests(stages))
     frame = dataclasses.replace(target.frame, notes=list(target.frame.notes))
+    for note in chosen.warnings(s.name for s in planned):
+        log.warning("%s", note)
+        frame.notes.append(note)
     ctx = process_part(target.run.rundir, target.entry, chosen, planned, frame=frame)
     return Analysis(
         part=target,

@@ -102,6 +102,9 @@ class Settings:
     output: OutputSettings = field(default_factory=OutputSettings)
     run: RunSettings = field(default_factory=RunSettings)
     stages: dict[str, Any] = field(default_factory=_stage_sections)
+    #: The keys a settings file or call set, as ``(section, key)`` (:meth:`update`), for
+    #: :meth:`warnings`: an option set to its default value is set all the same.
+    given: set[tuple[str, str]] = field(default_factory=set, repr=False, compare=False)
 
     def __getattr__(self, name: str) -> Any:
         # Only called when normal lookup fails: the stage sections.
@@ -143,6 +146,30 @@ class Settings:
                 f'"{kernel.name}": set kernel.name = "cubic" (or "case" for a cubic case), '
                 "or movement.tensile = false"
             )
+
+    def warnings(self, stages: Iterable[str] | None = None) -> list[str]:
+        """What these settings ask for that the run will not use: one message per problem.
+
+        A stage section may say so with ``unused(given)``, ``given`` the names of its keys
+        that were set (:attr:`given`) or differ from their defaults (set in code). Only
+        the sections of ``stages`` (None: all) are asked. The batch records these once per
+        run in the manifest's ``warnings`` (and prints them at the end).
+        """
+        keep = None if stages is None else set(stages)
+        out: list[str] = []
+        for name, section in self.stages.items():
+            check = getattr(section, "unused", None)
+            if check is None or (keep is not None and name not in keep):
+                continue
+            default = type(section)()
+            given = {key for sec, key in self.given if sec == name}
+            given |= {
+                f.name
+                for f in dataclasses.fields(section)
+                if getattr(section, f.name) != getattr(default, f.name)
+            }
+            out.extend(check(given))
+        return out
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict ``{section: {key: value}}`` (for the manifest)."""
@@ -186,6 +213,7 @@ class Settings:
                     current = known[key].default if words else getattr(target, key)
                     value = _typed(current, value, f"{section}.{key}", origin)
                 setattr(target, key, value)
+                self.given.add((section, key))
         return self
 
 

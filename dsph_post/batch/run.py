@@ -365,6 +365,7 @@ class Batch:
             "stages": stage_names,
             "arrays": {s.name: list(s.arrays) for s in stages},
             "warnings": run_warnings(run, self.entries, settings)
+            + settings.warnings(stage_names)
             + ([self.lock_note] if self.lock_note else [])
             + repaired,
             "parts": [],

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
@@ -99,6 +100,29 @@ class DiscontinuityOptions:
     fdr_quantile: str = "normal"
     coefficients: str = "inside"
     backend: str = "fast"
+
+    #: The options only one method reads (``method`` itself is the only one both read).
+    METHOD_KEYS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "step": ("level", "fit", "floor_factor", "spike_k", "max_spikes"),
+        "paper": ("q", "sigma", "fdr_quantile", "coefficients", "backend"),
+    }
+
+    def unused(self, given: set[str]) -> list[str]:
+        """The warning for options of ``given`` (set by the user) that the method ignores.
+
+        Not an error: users switch ``method`` to compare the two with the rest unchanged.
+        """
+        out = []
+        for method, keys in self.METHOD_KEYS.items():
+            ignored = [k for k in keys if k in given and method != self.method]
+            if ignored:
+                out.append(
+                    f"[discontinuities] {', '.join(ignored)} "
+                    f"{'is' if len(ignored) == 1 else 'are'} read only by method = "
+                    f'"{method}"; this run uses method = "{self.method}", which ignores '
+                    f"{'it' if len(ignored) == 1 else 'them'}"
+                )
+        return out
 
     def validate(self) -> None:
         """Raise :class:`SettingsError` for an option outside its allowed values."""
