@@ -380,7 +380,11 @@ def plot() -> None:
 @click.option("--png", default=None, type=click.Path(path_type=Path), help="Output PNG path.")
 @_errors_to_messages
 def plot_sequence_cmd(out_dir: Path, part: int, idp: int, png: Path | None) -> None:
-    """A particle's sequence with its breaks and its DWT coefficients (paper figs 2, 3)."""
+    """A particle's sequence, its break and what the run's detector tested.
+
+    Method step: the residuals in rank order and the rank statistic against its critical
+    value; method paper: the coif1 details and the FDR threshold (paper figs 2, 3).
+    """
     from .plots import plot_sequence
 
     click.echo(plot_sequence(out_dir, part, idp, png))

@@ -33,11 +33,82 @@ def sequence_of(ctx, c: int) -> np.ndarray:
     return values[neigh.offsets[c] : neigh.offsets[c + 1]]
 
 
+def _row_lists(ctx, c: int):
+    """Centre row ``c``'s own neighbour list (indices, displacements) as one-row lists."""
+    neigh = ctx.results["neighbours"]
+    if hasattr(neigh, "displacements_of"):
+        return neigh.indices[neigh.offsets[c] : neigh.offsets[c + 1]], neigh.displacements_of(c)
+    one = neigh.search(neigh.centres[c : c + 1])
+    return one.indices, one.displacements
+
+
+def step_profile(seq, disp, fluid, spike, fit: str = "linear", kmin: int = 3) -> dict:
+    """What ``method = "step"`` tests on one sequence (METHOD.md 3.1), for the figure.
+
+    The residuals of the least-squares fit ``s ~ a + b . r`` (``quadratic``: ``+ c |r|^2``)
+    over the fluid neighbours but the spikes, in rank order, and the standardised
+    Mann-Whitney CUSUM of their mid-ranks against the split ``k`` (kept neighbours before
+    it), as :mod:`dsph_post.detector.step` defines them; ``spike`` is the detector's own
+    per-entry spike mask. A test pins the profile's maximum to the detector's ``disc_stat``.
+
+    Returns
+    -------
+    dict
+        ``residual`` (L,), ``kept`` (positions of the kept entries), ``split`` (the full
+        sequence's ``b``, neighbours before each split), ``stat`` (the statistic per split).
+    """
+    from scipy.stats import rankdata
+
+    seq = np.asarray(seq, dtype=np.float64)
+    r = np.asarray(disp, dtype=np.float64)
+    cols = [r[:, 0], r[:, 1], r[:, 2]] + ([(r**2).sum(axis=1)] if fit == "quadratic" else [])
+    x = np.stack(cols, axis=1)
+    use = np.asarray(fluid, bool) if np.count_nonzero(fluid) >= x.shape[1] + 3 else None
+    use = np.ones(seq.size, bool) if use is None else use.copy()
+    use &= ~np.asarray(spike, bool)
+    xc = x - x[use].mean(axis=0)
+    yc = seq - seq[use].mean()
+    var = (xc[use] ** 2).sum(axis=0)
+    keep_col = var > 1e-12 * var[:3].max() if var[:3].max() > 0 else np.zeros(var.size, bool)
+    coef = np.zeros(x.shape[1])
+    if keep_col.any():
+        coef[keep_col] = np.linalg.lstsq(xc[use][:, keep_col], yc[use], rcond=None)[0]
+    residual = yc - xc @ coef
+    kept = np.flatnonzero(~np.asarray(spike, bool))
+    ek = residual[kept]
+    m = ek.size
+    ranks = rankdata(ek)  # mid-ranks
+    ks = np.arange(kmin, m - kmin + 1)
+    csum = np.cumsum(ranks)
+    if ks.size == 0:
+        return dict(residual=residual, kept=kept, split=ks, stat=np.zeros(0))
+    u = np.abs(2.0 * csum[ks - 1] - ks * (m + 1.0))
+    stat = u / np.sqrt(ks * (m - ks) * (m + 1.0) / 3.0)
+    split = np.where(ks < m, kept[np.minimum(ks, m - 1)], seq.size)
+    return dict(residual=residual, kept=kept, split=split, stat=stat)
+
+
+def _sequence_method(folder, part: int, settings) -> str:
+    """The detector a part of the folder was flagged with: its summary's ``disc_method``."""
+    try:
+        row = folder.record(part).get("summary") or {}
+    except (KeyError, SettingsError, InputError):
+        row = {}
+    method = row.get("disc_method") if isinstance(row, dict) else None
+    if method in ("step", "paper"):
+        return str(method)
+    return settings.discontinuities.method  # the manifest's settings (an older folder)
+
+
 def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | None = None) -> Path:
-    """Draw particle ``idp``'s sequence (paper eqn 3), its breaks and its coif1 details.
+    """Draw particle ``idp``'s sequence (paper eqn 3), its break and what the detector tested.
 
     The part is re-read from the run recorded in ``out_dir``'s manifest and processed with
-    the same settings, so the figure shows exactly what the run computed.
+    the same settings, so the figure shows exactly what the run computed. The lower panels
+    follow the run's method (the part's ``disc_method``): ``step`` (METHOD.md 3.1), the
+    residuals in rank order with the spikes marked, and the standardised statistic against
+    the split with its critical value, the break and the p-value; ``paper`` (3.2), the coif1
+    detail coefficients with the noise level and the FDR threshold (paper figs 2, 3).
 
     Returns
     -------
@@ -54,6 +125,8 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
     if not folder.input:
         raise InputError(folder.manifest, "not a dsph-post manifest (no 'input' run directory)")
     settings = folder.settings()
+    method = _sequence_method(folder, part, settings)
+    settings.discontinuities.method = method
     run = discover(
         folder.input,
         source=settings.input.source or None,
@@ -77,49 +150,166 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
     length = seq.size
     breaks = res.breaks_of(c)
     status = STATUS_NAMES[int(res.disc_status[c])]
+    step = method == "step"
 
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.5), constrained_layout=True)
+    rows = 3 if step else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(7.5, 3.2 * rows + 0.2), constrained_layout=True)
+    ax1 = axes[0]
     k_idx = np.arange(1, length + 1)
-    ax1.plot(k_idx, seq, "o-", color="0.2", ms=4, lw=1)
-    for b in breaks:
-        ax1.axvline(b + 0.5, color="red", lw=1.5)
+    ax1.plot(k_idx, seq, "o-", color="0.2", ms=4, lw=1, label="$s_{ij}$")
+    for n, b in enumerate(breaks):
+        ax1.axvline(b + 0.5, color="red", lw=1.5, label="break" if n == 0 else None)
     ax1.set_xlabel("neighbour index (1 = closest)")
     ax1.set_ylabel(r"$s_{ij} = m_j (p_j + p_i) / (\rho_j \rho_i)$")
     ax1.set_title(
-        f"part {part:04d}, Idp {idp}: L = {length}, {len(breaks)} break(s), status {status}"
+        f"part {part:04d}, Idp {idp}: L = {length}, {len(breaks)} break(s), status {status} "
+        f"(method {method})",
+        fontsize=10,
     )
-    if length >= 8:
-        n = 1 << int(np.ceil(np.log2(length)))
-        padded = np.concatenate([seq, np.full(n - length, seq[-1])])
-        _, detail = pywt.dwt(padded, WAVELET, mode="periodization")
-        flen = pywt.Wavelet(WAVELET).dec_len
-        k_all = np.arange(detail.size)
-        centre = support_start(k_all, flen) + flen / 2 - 0.5 + 1  # 1-based sample position
-        if settings.discontinuities.coefficients == "inside":
-            lo, hi = inside_range(length, flen)
-            used = (k_all >= lo) & (k_all < int(hi))
-        else:
-            used = np.ones(detail.size, bool)
-        ax2.axvspan(length + 0.5, n + 0.5, color="0.92", label="padding (repeated last value)")
-        ax2.stem(centre[used], np.abs(detail[used]), basefmt=" ", label="|d| taking part")
-        if (~used).any():
-            ax2.plot(centre[~used], np.abs(detail[~used]), "x", color="0.6", label="not used")
-        sigma = float(res.disc_sigma[c])
-        if np.isfinite(sigma):
-            ax2.axhline(sigma, color="0.5", ls=":", lw=1, label=f"noise sigma = {sigma:.3g}")
-        thr = float(res.disc_threshold[c])
-        if np.isfinite(thr):
-            ax2.axhline(thr, color="red", ls="--", lw=1, label=f"threshold $t_{{k_F}}$ = {thr:.3g}")
-        ax2.set_xlabel("sample position of the coefficient's support centre")
-        ax2.set_ylabel("|detail coefficient| (coif1, level 1)")
-        ax2.legend(fontsize=8)
+    if step:
+        _draw_step(axes[1], axes[2], ctx, res, c, seq, settings.discontinuities)
     else:
-        ax2.text(0.5, 0.5, f"L = {length} < 8: too short to test", ha="center")
+        _draw_paper(axes[1], res, c, seq, settings.discontinuities)
+    if ax1.get_legend_handles_labels()[0]:
+        ax1.legend(fontsize=8, loc="best")
+    ax1.set_xlim(0.5, length + 0.5)
+    for ax in axes:
+        ax.xaxis.get_major_locator().set_params(integer=True)
     png = Path(png) if png else out_dir / "plots" / f"sequence_{part:04d}_{idp}.png"
     with atomic_path(png) as tmp:
         fig.savefig(tmp, dpi=120, format="png")
     plt.close(fig)
     return png
+
+
+def _draw_paper(ax2, res, c: int, seq: np.ndarray, opts) -> None:
+    """The paper method's panel: the coif1 details, the noise level, the FDR threshold."""
+    length = seq.size
+    if length < 8:
+        ax2.text(0.5, 0.5, f"L = {length} < 8: too short to test", ha="center")
+        return
+    n = 1 << int(np.ceil(np.log2(length)))
+    padded = np.concatenate([seq, np.full(n - length, seq[-1])])
+    _, detail = pywt.dwt(padded, WAVELET, mode="periodization")
+    flen = pywt.Wavelet(WAVELET).dec_len
+    k_all = np.arange(detail.size)
+    centre = support_start(k_all, flen) + flen / 2 - 0.5 + 1  # 1-based sample position
+    if opts.coefficients == "inside":
+        lo, hi = inside_range(length, flen)
+        used = (k_all >= lo) & (k_all < int(hi))
+    else:
+        used = np.ones(detail.size, bool)
+    ax2.axvspan(length + 0.5, n + 0.5, color="0.92", label="padding (repeated last value)")
+    ax2.stem(centre[used], np.abs(detail[used]), basefmt=" ", label="|d| taking part")
+    if (~used).any():
+        ax2.plot(centre[~used], np.abs(detail[~used]), "x", color="0.6", label="not used")
+    sigma = float(res.disc_sigma[c])
+    if np.isfinite(sigma):
+        ax2.axhline(sigma, color="0.5", ls=":", lw=1, label=f"noise sigma = {sigma:.3g}")
+    thr = float(res.disc_threshold[c])
+    if np.isfinite(thr):
+        ax2.axhline(thr, color="red", ls="--", lw=1, label=f"threshold $t_{{k_F}}$ = {thr:.3g}")
+    ax2.set_xlabel("sample position of the coefficient's support centre")
+    ax2.set_ylabel("|detail coefficient| (coif1, level 1)")
+    ax2.legend(fontsize=8)
+
+
+def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
+    """The step method's panels: residuals in rank order, the statistic per split."""
+    length = seq.size
+    status = int(res.disc_status[c])
+    if status != 0:
+        why = STATUS_NAMES[status]
+        for ax in (ax2, ax3):
+            ax.text(0.5, 0.5, f"status {why}: not tested (L = {length})", ha="center")
+            ax.set_axis_off()
+        return
+    indices, disp = _row_lists(ctx, c)
+    fluid = ctx.frame.ptype[indices] == FLUID
+    start = int(np.sum(res.seq_len[:c]))
+    spike = np.asarray(res.spike[start : start + length], bool)
+    prof = step_profile(seq, disp, fluid, spike, fit=opts.fit)
+    e = prof["residual"]
+    k_idx = np.arange(1, length + 1)
+    flagged = bool(res.disc_count[c])
+    first = int(res.disc_first[c])
+    ax2.axhline(0.0, color="0.8", lw=0.8)
+    ax2.plot(k_idx[~spike], e[~spike], "o-", color="0.2", ms=4, lw=1, label="residual $e_j$")
+    if spike.any():
+        ax2.plot(
+            k_idx[spike],
+            e[spike],
+            "X",
+            color="tab:orange",
+            ms=9,
+            ls="none",
+            label=f"spike ({int(spike.sum())}: left out of the fit and the test)",
+        )
+    if flagged:
+        kept = prof["kept"]
+        before, after = kept[kept < first], kept[kept >= first]
+        for part_, name in ((before, "before"), (after, "after")):
+            if part_.size:
+                ax2.hlines(
+                    e[part_].mean(),
+                    part_[0] + 0.5,
+                    part_[-1] + 1.5,
+                    color="red",
+                    lw=1.2,
+                    label="mean before / after the break" if name == "before" else None,
+                )
+        ax2.axvline(first + 0.5, color="red", lw=1.5)
+    ax2.set_xlim(0.5, length + 0.5)
+    ax2.set_xlabel("neighbour index (1 = closest)")
+    fit = "a + b.r" + (" + c|r|^2" if opts.fit == "quadratic" else "")
+    ax2.set_ylabel(f"residual of $s \\sim$ {fit}")
+    step_size = float(res.disc_step[c])
+    floor = float(res.floor)
+    ax2.set_title(
+        f"residuals in rank order; step {step_size:.3g} (floor {floor:.3g}, units of s)",
+        fontsize=10,
+    )
+    ax2.legend(fontsize=8, loc="best")
+    crit = float(res.disc_threshold[c])
+    pvalue = float(res.disc_pvalue[c])
+    ax3.plot(
+        prof["split"] + 0.5,
+        prof["stat"],
+        "-",
+        color="tab:blue",
+        lw=1.2,
+        label="standardised rank CUSUM $T_k$",
+    )
+    if np.isfinite(crit):
+        ax3.axhline(
+            crit,
+            color="red",
+            ls="--",
+            lw=1,
+            label=f"critical value at level {opts.level:g}: {crit:.3g}",
+        )
+    if prof["stat"].size:
+        best = int(np.argmax(prof["stat"]))
+        where = prof["split"][best] + 0.5
+        ax3.plot(
+            where,
+            prof["stat"][best],
+            "o",
+            color="red" if flagged else "0.4",
+            label=f"max T = {float(res.disc_stat[c]):.3g}, p = {pvalue:.3g}"
+            + ("" if flagged else " (not flagged)"),
+        )
+    ax3.set_xlim(0.5, length + 0.5)
+    ax3.set_xlabel("split: neighbours before it (break between b and b + 1)")
+    ax3.set_ylabel("$T_k$")
+    verdict = "flagged" if flagged else "not flagged"
+    why = ""
+    if not flagged and np.isfinite(pvalue) and pvalue <= opts.level:
+        why = ": step below the floor"
+    elif not flagged:
+        why = f": p > {opts.level:g}"
+    ax3.set_title(f"the test: {verdict}{why}", fontsize=10)
+    ax3.legend(fontsize=8, loc="best")
 
 
 # --- particles followed across parts, and the movement change (issue 10) -------------------
