@@ -170,7 +170,7 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
         _draw_step(axes[1], axes[2], ctx, res, c, seq, settings.discontinuities)
     else:
         _draw_paper(axes[1], res, c, seq, settings.discontinuities)
-    if ax1.get_legend_handles_labels()[0]:
+    if len(breaks):
         ax1.legend(fontsize=8, loc="best")
     ax1.set_xlim(0.5, length + 0.5)
     for ax in axes:
@@ -211,7 +211,7 @@ def _draw_paper(ax2, res, c: int, seq: np.ndarray, opts) -> None:
         ax2.axhline(thr, color="red", ls="--", lw=1, label=f"threshold $t_{{k_F}}$ = {thr:.3g}")
     ax2.set_xlabel("sample position of the coefficient's support centre")
     ax2.set_ylabel("|detail coefficient| (coif1, level 1)")
-    ax2.legend(fontsize=8)
+    ax2.legend(fontsize=8, loc="best", framealpha=0.85)
 
 
 def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
@@ -358,6 +358,18 @@ def _chosen_parts(spec: str | None, have: list[int], out_dir: Path) -> list[int]
     return chosen
 
 
+def plural(n: int, word: str) -> str:
+    """``1 part``, ``2 parts``: a count with its noun."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
+
+
+def _integer_ticks(axis) -> None:
+    """Ticks at whole numbers only (an axis of counts: parts, neighbours)."""
+    from matplotlib.ticker import MaxNLocator
+
+    axis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
+
+
 def _save_png(fig, png: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -408,6 +420,14 @@ def plot_tracks(
     table = pd.read_csv(path)
     done = [p for p in _done_parts(manifest) if p.get("vtp")]
     n_parts = len(_done_parts(manifest))
+    last = max(done, key=lambda p: p["part"]) if done else None
+    vtp = read_vtp(out_dir / last["vtp"]) if last else None
+    # tracks.csv holds every particle; only the fluid is tested (the .vtp's Type says which)
+    kind = "particles"
+    if vtp is not None and "Type" in vtp[1] and "Idp" in vtp[1]:
+        fluid_idp = np.asarray(vtp[1]["Idp"])[np.asarray(vtp[1]["Type"]) == FLUID]
+        table = table[np.isin(table["idp"].to_numpy(), fluid_idp)]
+        kind = "fluid particles"
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
     ever = table[table["disc_parts"] >= 1]
     for ax, col, label in (
@@ -419,15 +439,18 @@ def plot_tracks(
         ax.hist(values, bins=np.arange(0.5, top + 1.5), color="tab:blue", edgecolor="white")
         ax.set_yscale("log")
         ax.set_xlabel(label)
-        ax.set_ylabel("particles")
+        ax.set_ylabel(kind)
+        ax.set_xlim(0.5, top + 0.5)
+        _integer_ticks(ax.xaxis)
     axes[0].set_title(
-        f"{len(ever)} of {len(table)} particles discontinuous at least once ({n_parts} parts)"
+        f"{len(ever)} of {len(table)} {kind} discontinuous at least once "
+        f"({plural(n_parts, 'part')})",
+        fontsize=10,
     )
     axes[1].set_title(f"median run {np.median(ever['longest_disc_run']) if len(ever) else 0:g}")
     ax = axes[2]
-    if done:
-        last = max(done, key=lambda p: p["part"])
-        points, arrays, _ = read_vtp(out_dir / last["vtp"])
+    if vtp is not None:
+        points, arrays, _ = vtp
         if manifest.get("dim") != 3:
             plane, slice_at = "xz", None
         dp = (manifest.get("constants") or {}).get("dp")
@@ -438,14 +461,20 @@ def plot_tracks(
         count = arrays.get("disc_parts", np.zeros(points.shape[0]))
         shown = fluid & keep
         order = np.argsort(count[shown], kind="stable")  # the most persistent on top
+        # a count: one colour per whole number, ticks at the numbers
+        top = int(max(1, np.max(count[shown]) if shown.any() else 1))
+        cmap = plt.get_cmap("viridis", top + 1)
         sc = ax.scatter(
             u[shown][order],
             w[shown][order],
             s=2,
             c=count[shown][order],
-            cmap="viridis",
+            cmap=cmap,
+            vmin=-0.5,
+            vmax=top + 0.5,
         )
-        fig.colorbar(sc, ax=ax, label="disc_parts up to this part")
+        cb = fig.colorbar(sc, ax=ax, label="disc_parts up to this part")
+        _integer_ticks(cb.ax.yaxis)
         ax.set_aspect("equal")
         if shown.any():  # the fluid, not the whole tank
             lo, hi = w[shown].min(), w[shown].max()
@@ -551,7 +580,8 @@ def plot_movement(
         if axrow[1].has_data():
             axrow[1].set_yscale("log")
         axrow[0].set_title(
-            f"dt = {dt:.4g} s, {len(members)} part(s) {_part_list(members)}: density of delta"
+            f"dt = {dt:.4g} s, {plural(len(members), 'part')} {_part_list(members)}: "
+            "density of delta"
         )
         axrow[1].set_title(f"the tail [{ranges['tail'][0]:.3g}, {ranges['tail'][1]:.3g}] m")
         _draw_control(axrow[2], rows, members, colours)
@@ -923,8 +953,13 @@ def _draw_coherent(
     else:
         parts.append("no disc_count in this run")
     base(ax, "; ".join(parts))
+    # beside the panel, where the other two have their colour bars: never over the particles
     ax.legend(
-        loc="upper right", fontsize=7, markerscale=max(1.0, 3.0 / np.sqrt(size)), framealpha=0.85
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        fontsize=7,
+        markerscale=max(1.0, 3.0 / np.sqrt(size)),
+        frameon=False,
     )
     view = labels.get("view", "" if manifest.get("dim") == 2 else "x-z projection")
     ax.set_xlabel(labels.get("x", "x [m]") + (f" ({view})" if view else ""))
@@ -937,10 +972,9 @@ def _draw_coherent(
     cval = f"{cval:.3g}" if isinstance(cval, int | float) else "?"
     captured = stat("captured_fraction")
     time_ = float(entry.get("time", np.nan))
-    fig.suptitle(
-        f"{manifest.get('case', '')} part {part:04d}, t = {time_:.4g} s: "
-        f"coherent vorticity ({how}, c = {cval}, {it} iterations, high cut {high:.3g}, "
-        f"captured {captured:.3f})",
+    fig.suptitle(  # two lines: one was wider than the figure (its ends were cut off)
+        f"{manifest.get('case', '')} part {part:04d}, t = {time_:.4g} s: coherent vorticity\n"
+        f"{how}, c = {cval}, {it} iterations, high cut {high:.3g}, captured {captured:.3f}",
         fontsize=11,
     )
     png = Path(png) if png else out_dir / "plots" / f"coherent_{part:04d}.png"
@@ -1044,16 +1078,21 @@ def plot_grid(out_dir: str | Path, part: int, png: str | Path | None = None) -> 
     ax.hlines(ze[iz], xe[ix][0], xe[ix][-1], colors="0.6", lw=0.4)
     inside = np.all((xz >= lo - size) & (xz <= hi + size), axis=1)
     ax.scatter(*xz[inside & captured].T, s=9, c="tab:blue", label="captured (its cell's one)")
-    ax.scatter(*xz[inside & ~captured].T, s=9, c="tab:red", label="uncaptured")
+    if (inside & ~captured).any():
+        ax.scatter(*xz[inside & ~captured].T, s=9, c="tab:red", label="uncaptured")
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     ax.set_title("the window: cell edges, empty cells white, the particles")
     ax = fig.add_subplot(grid[2])
     ax.scatter(*xz[captured].T, s=0.3, c="tab:blue", label="captured")
-    ax.scatter(*xz[~captured].T, s=0.3, c="tab:red", label="uncaptured")
+    if (~captured).any():
+        ax.scatter(*xz[~captured].T, s=0.3, c="tab:red", label="uncaptured")
     ax.set_title(f"captured {captured.sum()} of {captured.size} fluid particles ({frac:.3f})")
-    ax.legend(fontsize=8, markerscale=8, loc="upper right")
+    # beside the panel, not over the particles
+    ax.legend(
+        fontsize=8, markerscale=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False
+    )
     for ax in fig.axes:
         ax.set_aspect("equal")
         ax.set_ylabel("z [m]" if col == 2 else "y [m]")
