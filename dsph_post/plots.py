@@ -852,7 +852,7 @@ def _draw_coherent(
     width = 10.0
     panel_h = float(np.clip(width * 0.85 * zr / xr, 1.6, 5.0))
     fig, axes = plt.subplots(
-        3, 1, figsize=(width, 3 * panel_h + 1.4), constrained_layout=True, sharex=True
+        3, 1, figsize=(width, 3 * panel_h + 1.4), layout="compressed", sharex=True
     )
     dp = (manifest.get("constants") or {}).get("dp")
     spacing = float(dp) if isinstance(dp, int | float) and dp > 0 else xr / np.sqrt(x.size)

@@ -34,8 +34,7 @@ def _figure(monkeypatch, draw):
     monkeypatch.setattr(plt, "close", lambda fig=None: figs.append(fig))
     draw()
     monkeypatch.undo()
-    (fig,) = figs
-    fig.canvas.draw()  # tick labels and the layout are made at drawing
+    (fig,) = figs  # as saved: drawing it again lets the layout settle differently
     return fig
 
 
@@ -84,10 +83,25 @@ def test_coherent_legend_beside_the_data_and_the_title_inside_the_figure(folders
     fig = _figure(monkeypatch, lambda: plots.plot_coherent(folder, 1, folder / "c.png"))
     ax = [a for a in fig.axes if a.get_legend() is not None][-1]
     assert not _inside(fig, ax, ax.get_legend())
+    fig.set_dpi(110)  # plot coherent's PNG
     renderer = fig.canvas.get_renderer()
     title = fig._suptitle.get_window_extent(renderer)
-    box = fig.bbox
-    assert box.x0 <= title.x0 and title.x1 <= box.x1  # not cut off at either end
+    assert 0 <= title.x0 and title.x1 <= renderer.width  # not cut off at either end
+    assert_labels_inside(fig)
+
+
+def assert_labels_inside(fig, dpi: float = 110) -> None:
+    """Every axis label and tick label of the figure lies within it (none clipped)."""
+    fig.set_dpi(dpi)  # the PNG's: the layout made when it was saved, measured at its dpi
+    renderer = fig.canvas.get_renderer()
+    width = renderer.width
+    for ax in fig.axes:
+        texts = [ax.yaxis.label, ax.xaxis.label, *ax.get_yticklabels()]
+        for text in texts:
+            if not text.get_text() or not text.get_visible():
+                continue
+            extent = text.get_window_extent(renderer)
+            assert -1 <= extent.x0 and extent.x1 <= width + 1, text.get_text()
 
 
 @pytest.mark.slow

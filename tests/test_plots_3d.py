@@ -120,3 +120,21 @@ def test_plot_sequence_3d(out3d: Path, tmp_path: Path):
     assert image.std() > 0.05
     red = (image[..., 0] > 0.8) & (image[..., 1] < 0.2) & (image[..., 2] < 0.2)
     assert red.sum() > 50  # the break's line
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_plot_coherent_yz_keeps_its_axis_labels(out3d: Path, tmp_path: Path, monkeypatch):
+    """The yz view of the dam break cut the z label and its ticks off (the figure's left)."""
+    import matplotlib.pyplot as plt
+    from test_plot_cosmetics import assert_labels_inside
+
+    from dsph_post.plots import plot_coherent
+
+    figs = []
+    monkeypatch.setattr(plt, "close", lambda fig=None: figs.append(fig))
+    plot_coherent(out3d, 20, tmp_path / "yz.png", plane="yz")
+    monkeypatch.undo()
+    (fig,) = figs  # as saved (drawing it again lets the layout settle differently)
+    assert [ax.get_ylabel() for ax in fig.axes[:3]] == ["z [m]"] * 3
+    assert_labels_inside(fig)
