@@ -437,7 +437,10 @@ def plot_tracks(
         values = ever[col].to_numpy()
         top = int(values.max()) if values.size else 1
         ax.hist(values, bins=np.arange(0.5, top + 1.5), color="tab:blue", edgecolor="white")
-        ax.set_yscale("log")
+        if values.size:  # a log scale of no bars warns on stderr
+            ax.set_yscale("log")
+        else:
+            ax.text(0.5, 0.5, "none flagged in any part", ha="center", transform=ax.transAxes)
         ax.set_xlabel(label)
         ax.set_ylabel(kind)
         ax.set_xlim(0.5, top + 0.5)

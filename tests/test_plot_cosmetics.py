@@ -110,3 +110,17 @@ def test_movement_title_says_parts(folders, monkeypatch):
     fig = _figure(monkeypatch, lambda: plots.plot_movement(folder, None, folder / "m.png"))
     assert "part(s)" not in fig.axes[0].get_title()
     assert " parts " in fig.axes[0].get_title() or " part " in fig.axes[0].get_title()
+
+
+@pytest.mark.slow
+def test_tracks_without_flags_warns_nothing(tmp_path: Path, monkeypatch):
+    """No flagged particle (the step method on this small scene): no log-scale warning."""
+    import warnings
+
+    run = write_run(scene_sloshing(dp=0.02, parts=1, seed=1), tmp_path / "run", formats=("bi4",))
+    dp.run(run, tmp_path / "out", stages=["discontinuities"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig = _figure(monkeypatch, lambda: plots.plot_tracks(tmp_path / "out", tmp_path / "t.png"))
+    assert fig.axes[0].get_title().startswith("0 of ")
+    assert fig.axes[0].get_yscale() == "linear"
