@@ -42,23 +42,27 @@ def _row_lists(ctx, c: int):
     return one.indices, one.displacements
 
 
-def step_profile(seq, disp, fluid, spike, fit: str = "linear", kmin: int = 3) -> dict:
+def step_profile(
+    seq, disp, fluid, spike, fit: str = "linear", kmin: int = 3, level: float = 0.01
+) -> dict:
     """What ``method = "step"`` tests on one sequence (METHOD.md 3.1), for the figure.
 
     The residuals of the least-squares fit ``s ~ a + b . r`` (``quadratic``: ``+ c |r|^2``)
-    over the fluid neighbours but the spikes, in rank order, and the standardised
-    Mann-Whitney CUSUM of their mid-ranks against the split ``k`` (kept neighbours before
-    it), as :mod:`dsph_post.detector.step` defines them; ``spike`` is the detector's own
-    per-entry spike mask. A test pins the profile's maximum to the detector's ``disc_stat``.
+    over the fluid neighbours but the spikes, in rank order, and the standardised CUSUM of
+    the kept residuals ``|sum_(j<=k) d_j| / sqrt(k (L' - k) / L')`` divided by their standard
+    deviation, against the split ``k`` (kept neighbours before it), as
+    :mod:`dsph_post.detector.step` defines them; ``spike`` is the detector's own per-entry
+    spike mask. A test pins the profile's maximum to the detector's ``disc_stat``. The
+    detector's null is sequential (no critical value); for the figure, ``critical`` is the
+    ``1 - level`` quantile of the maximum over 999 random orders of the same residuals.
 
     Returns
     -------
     dict
         ``residual`` (L,), ``kept`` (positions of the kept entries), ``split`` (the full
-        sequence's ``b``, neighbours before each split), ``stat`` (the statistic per split).
+        sequence's ``b``, neighbours before each split), ``stat`` (the statistic per split),
+        ``critical`` (float).
     """
-    from scipy.stats import rankdata
-
     seq = np.asarray(seq, dtype=np.float64)
     r = np.asarray(disp, dtype=np.float64)
     cols = [r[:, 0], r[:, 1], r[:, 2]] + ([(r**2).sum(axis=1)] if fit == "quadratic" else [])
@@ -75,17 +79,19 @@ def step_profile(seq, disp, fluid, spike, fit: str = "linear", kmin: int = 3) ->
         coef[keep_col] = np.linalg.lstsq(xc[use][:, keep_col], yc[use], rcond=None)[0]
     residual = yc - xc @ coef
     kept = np.flatnonzero(~np.asarray(spike, bool))
-    ek = residual[kept]
-    m = ek.size
-    ranks = rankdata(ek)  # mid-ranks
+    d = residual[kept] - residual[kept].mean()
+    m = d.size
     ks = np.arange(kmin, m - kmin + 1)
-    csum = np.cumsum(ranks)
-    if ks.size == 0:
-        return dict(residual=residual, kept=kept, split=ks, stat=np.zeros(0))
-    u = np.abs(2.0 * csum[ks - 1] - ks * (m + 1.0))
-    stat = u / np.sqrt(ks * (m - ks) * (m + 1.0) / 3.0)
+    sd = np.sqrt(np.sum(d * d) / (m - 1.0)) if m > 1 else 0.0
+    if ks.size == 0 or not sd > 0:
+        return dict(residual=residual, kept=kept, split=ks, stat=np.zeros(0), critical=np.nan)
+    wts = 1.0 / (np.sqrt(ks * (m - ks) / m) * sd)
+    stat = np.abs(np.cumsum(d)[ks - 1]) * wts
+    orders = np.argsort(np.random.default_rng(0).random((999, m)), axis=1)
+    null = (np.abs(np.cumsum(d[orders], axis=1)[:, ks - 1]) * wts).max(axis=1)
     split = np.where(ks < m, kept[np.minimum(ks, m - 1)], seq.size)
-    return dict(residual=residual, kept=kept, split=split, stat=stat)
+    critical = float(np.quantile(null, 1.0 - level))
+    return dict(residual=residual, kept=kept, split=split, stat=stat, critical=critical)
 
 
 def _sequence_method(folder, part: int, settings) -> str:
@@ -228,7 +234,7 @@ def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
     fluid = ctx.frame.ptype[indices] == FLUID
     start = int(np.sum(res.seq_len[:c]))
     spike = np.asarray(res.spike[start : start + length], bool)
-    prof = step_profile(seq, disp, fluid, spike, fit=opts.fit)
+    prof = step_profile(seq, disp, fluid, spike, fit=opts.fit, level=opts.level)
     e = prof["residual"]
     k_idx = np.arange(1, length + 1)
     flagged = bool(res.disc_count[c])
@@ -270,7 +276,7 @@ def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
         fontsize=10,
     )
     ax2.legend(fontsize=8, loc="best")
-    crit = float(res.disc_threshold[c])
+    crit = float(prof["critical"])
     pvalue = float(res.disc_pvalue[c])
     ax3.plot(
         prof["split"] + 0.5,
@@ -278,7 +284,7 @@ def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
         "-",
         color="tab:blue",
         lw=1.2,
-        label="standardised rank CUSUM $T_k$",
+        label="standardised CUSUM of the residuals $T_k$",
     )
     if np.isfinite(crit):
         ax3.axhline(
@@ -286,7 +292,8 @@ def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
             color="red",
             ls="--",
             lw=1,
-            label=f"critical value at level {opts.level:g}: {crit:.3g}",
+            label=f"critical value at level {opts.level:g} (999 orders of these residuals): "
+            f"{crit:.3g}",
         )
     if prof["stat"].size:
         best = int(np.argmax(prof["stat"]))

@@ -1,4 +1,4 @@
-"""Why the lone v5.2 3D part (``v5.2-pydsphtools-files/Part_0000.bi4``) flags 41% under step.
+"""Why the lone v5.2 3D part (``v5.2-pydsphtools-files/Part_0000.bi4``) flags 30-41% under step.
 
 It is GenCase's state at t = 0 of a hydrostatic box: the constants taken from the part are
 right (dp 0.05, h = 1.2 sqrt(3) dp, rho0 1000, massfluid rho0 dp^3, and the fluid's pressure
@@ -6,9 +6,11 @@ is hydrostatic under the assumed |g| = 9.81 to 1e-5), and every flag is in regio
 The boundary particles sit at rho0, so p = 0, beside fluid at up to 8.8 kPa: the sequences of
 the fluid within 2h of a wall change level where the wall neighbours begin in rank order,
 dozens of them, not a spike. Control: the same part with the boundary given the hydrostatic
-pressure and density flags nothing. So the flags are structure of the data, not wrong
-constants (the order null on the part, ``python -m benchmarks validate_detector``: wall
-0.59%, against 52.6% on the real order).
+pressure and density flags almost nothing. So the flags are structure of the data, not
+wrong constants. Measured with the rank statistic (main before the detector merge): 40.9%
+(wall 52.6%), control 0.0%, order null on the part (``python -m benchmarks
+validate_detector``) wall 0.59%; with the values CUSUM and floor factor 0.01 now: 30.2%
+(wall 38.7%, interior and surface 0.0%), control 1.6% (wall 2.0%).
 """
 
 from __future__ import annotations
@@ -44,13 +46,13 @@ def test_flags_are_the_walls_at_rest_density_not_the_constants(dsph_data: Path):
     assert np.all(frame.press[~fluid] == 0.0) and np.all(frame.rho[~fluid] == c.rho0)
 
     got = _stats(frame, c)
-    assert 35.0 < got["pct_disc"] < 47.0  # measured 40.9
+    assert 25.0 < got["pct_disc"] < 47.0  # measured 30.2 (40.9 with the rank statistic)
     assert got["pct_disc_interior"] == 0.0 and got["pct_disc_surface"] == 0.0
-    assert got["pct_disc_wall"] > 45.0  # measured 52.6
+    assert got["pct_disc_wall"] > 33.0  # measured 38.7 (52.6)
 
     wall = ~fluid  # control: the boundary at the hydrostatic pressure it does not have
     press, rho = frame.press.copy(), frame.rho.copy()
     press[wall] = c.rho0 * np.linalg.norm(c.gravity) * np.clip(top - frame.pos[wall, 2], 0, None)
     rho[wall] = c.rho0 * (press[wall] / c.b + 1.0) ** (1.0 / c.gamma)
     control = _stats(dataclasses.replace(frame, press=press, rho=rho), c)
-    assert control["pct_disc"] < 0.5  # measured 0.0
+    assert control["pct_disc"] < 0.15 * got["pct_disc"]  # measured 1.6 (0.0)

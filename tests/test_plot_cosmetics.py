@@ -114,11 +114,11 @@ def test_movement_title_says_parts(folders, monkeypatch):
 
 @pytest.mark.slow
 def test_tracks_without_flags_warns_nothing(tmp_path: Path, monkeypatch):
-    """No flagged particle (the step method on this small scene): no log-scale warning."""
+    """No flagged particle (a floor no step reaches): no log-scale warning."""
     import warnings
 
     run = write_run(scene_sloshing(dp=0.02, parts=1, seed=1), tmp_path / "run", formats=("bi4",))
-    dp.run(run, tmp_path / "out", stages=["discontinuities"])
+    dp.run(run, tmp_path / "out", stages=["discontinuities"], discontinuities={"floor_factor": 1e6})
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         fig = _figure(monkeypatch, lambda: plots.plot_tracks(tmp_path / "out", tmp_path / "t.png"))
