@@ -10,7 +10,7 @@ pressure and density flags almost nothing. So the flags are structure of the dat
 wrong constants. Measured with the rank statistic (main before the detector merge): 40.9%
 (wall 52.6%), control 0.0%, order null on the part (``python -m benchmarks
 validate_detector``) wall 0.59%; with the values CUSUM and floor factor 0.01 now: 30.2%
-(wall 38.7%, interior and surface 0.0%), control 1.6% (wall 2.0%).
+(wall 38.7%, interior and surface 0.0%), control 1.6% (wall 2.0%), order null wall 0.95%.
 """
 
 from __future__ import annotations
