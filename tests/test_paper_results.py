@@ -60,6 +60,8 @@ def test_the_closing_line_gives_one_movement_median_per_dt():
     assert "20% of the step's movement at dt 0.01 s (3 parts; lower/upper 1.50/1.10" in line
     assert "400% of the step's movement at dt 0.1 s (2 parts; lower/upper n/a/n/a" in line
     assert "420%" not in line and line.count("movement change") == 2  # never the pooled 4.0/0.2
+    lone = _closing_medians([{"movement_dt": 0.1, "movement_rel_median": 4.0}])
+    assert "(1 part; lower/upper" in lone
 
 
 @pytest.fixture(scope="module")

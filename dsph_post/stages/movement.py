@@ -661,7 +661,8 @@ def _closing(rows: list[dict]) -> list[str]:
         ratio = "/".join("n/a" if not math.isfinite(v) else f"{v:.2f}" for v in ratios)
         phrases.append(
             f"movement change {value:.0%} of the step's movement at dt {dt:.4g} s "
-            f"({len(mine)} parts; lower/upper {ratio} x the control's)"
+            f"({len(mine)} part{'' if len(mine) == 1 else 's'}; lower/upper {ratio} x the "
+            "control's)"
         )
     return phrases
 
