@@ -87,6 +87,7 @@ def test_scripts_and_pngs_are_named_by_array_and_component(tmp_path: Path):
     assert vel.is_file() and mag.is_file() and flagged.is_file(), "one does not replace another"
 
 
+@pytest.mark.slow
 def test_an_unknown_colour_map_is_rejected(tmp_path: Path, pvbatch):  # noqa: F811
     out = make_output(tmp_path / "o")
     with pytest.raises(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 pytest_plugins = ["pytester"]
 
 CONFTEST = Path(__file__).with_name("conftest.py").read_text()
@@ -21,12 +23,14 @@ def _run(pytester, monkeypatch, ci: str | None):
     return pytester.runpytest_subprocess("-q")
 
 
+@pytest.mark.slow
 def test_missing_data_fails_in_ci(pytester, monkeypatch):
     result = _run(pytester, monkeypatch, "true")
     result.assert_outcomes(failed=0, errors=1)  # a fixture failure is reported as an error
     result.stdout.fnmatch_lines(["*real DualSPHysics data not found*"])
 
 
+@pytest.mark.slow
 def test_missing_data_skips_on_a_developer_machine(pytester, monkeypatch):
     result = _run(pytester, monkeypatch, None)
     result.assert_outcomes(skipped=1)

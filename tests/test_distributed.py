@@ -53,6 +53,7 @@ def worker_pids(address: str) -> set[int]:
         return set(client.run(os.getpid).values())
 
 
+@pytest.mark.slow
 def test_a_local_cluster_gives_the_outputs_of_the_serial_run(
     small_run: Path, tmp_path: Path, cluster
 ):
@@ -75,6 +76,7 @@ def test_a_local_cluster_gives_the_outputs_of_the_serial_run(
     assert again.counts()["skipped"] == 3
 
 
+@pytest.mark.slow
 def test_scheduler_local_from_the_cli(small_run: Path, tmp_path: Path):
     out = tmp_path / "out"
     environ = dict(os.environ)
@@ -102,6 +104,7 @@ def test_scheduler_local_from_the_cli(small_run: Path, tmp_path: Path):
     assert os.getpid() not in {p["worker"]["pid"] for p in manifest["parts"]}
 
 
+@pytest.mark.slow
 def test_local_cluster_workers_run_numba_on_one_thread():
     """--scheduler local: like a --jobs worker, each runs its kernels on one thread."""
     import numba

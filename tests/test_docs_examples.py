@@ -69,6 +69,7 @@ def test_markdown_examples_run(page: Path, tmp_path: Path):
 @pytest.mark.parametrize(
     "script", sorted((ROOT / "docs").glob("*.py")), ids=lambda p: p.relative_to(ROOT).as_posix()
 )
+@pytest.mark.slow
 def test_docs_scripts_run(script: Path, tmp_path: Path):
     _run(script.read_text(encoding="utf-8"), tmp_path, script.name)
     if script.name == "notebook.py":

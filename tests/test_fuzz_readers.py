@@ -755,6 +755,7 @@ def test_every_format_has_seeds_that_parse_unmutated(seeds: list[Seed], tmp_path
             assert seed.text_fields.size or seed.bin_fields.size, (seed.label, "no fields")
 
 
+@pytest.mark.slow
 def test_fuzz_every_reader(seeds: list[Seed], tmp_path: Path):
     """At least 10,000 mutated files: each parses into a valid object or names the file."""
     out = fuzz(seeds, tmp_path)

@@ -90,6 +90,7 @@ def wait_for_the_lock(proc: subprocess.Popen, out: Path, timeout: float = 120) -
     pytest.fail("the batch took no lock in time")
 
 
+@pytest.mark.slow
 def test_a_second_batch_is_refused_while_the_first_runs(run_all: Path, tmp_path: Path):
     out = tmp_path / "out"
     q05 = tmp_path / "q05.toml"
@@ -118,6 +119,7 @@ def test_a_second_batch_is_refused_while_the_first_runs(run_all: Path, tmp_path:
     assert not (out / LOCK_NAME).exists()
 
 
+@pytest.mark.slow
 def test_a_killed_batch_leaves_a_stale_lock_that_is_taken_over(run12: Path, tmp_path: Path):
     out = tmp_path / "out"
     proc = start(["run", run12, "-o", out, *slow_settings(tmp_path)], tmp_path)

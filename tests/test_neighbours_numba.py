@@ -209,6 +209,7 @@ def numba_threads():
     numba.set_num_threads(before)
 
 
+@pytest.mark.slow
 def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threads):
     from dsph_post.sph import _compiled, _numba, neighbours
 

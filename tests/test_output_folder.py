@@ -228,6 +228,7 @@ def slow_settings(folder: Path) -> list[str]:
 @pytest.mark.parametrize(
     ("signum", "code", "jobs"), [(signal.SIGINT, EXIT_SIGINT, 1), (signal.SIGTERM, EXIT_SIGTERM, 2)]
 )
+@pytest.mark.slow
 def test_an_interrupted_batch_saves_what_it_finished(
     run12: Path, tmp_path: Path, signum, code, jobs
 ):

@@ -288,6 +288,7 @@ def test_run_view_script_without_pvbatch_says_so(out2d: Path, monkeypatch, tmp_p
 # --- in ParaView (pvbatch, paraview) ----------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_pvbatch_renders_one_png_per_step(out2d: Path, tmp_path: Path, pvbatch):
     script = pv.write_view_script(out2d)
     pngs = pv.run_view_script(script, tmp_path / "png")
@@ -297,6 +298,7 @@ def test_pvbatch_renders_one_png_per_step(out2d: Path, tmp_path: Path, pvbatch):
         assert fraction > 0.05 and colours >= 5, (png, fraction, colours)
 
 
+@pytest.mark.slow
 def test_pvbatch_threshold_3d_png_dir_from_script(tmp_path: Path, pvbatch):
     out = make_output(tmp_path / "o", dim=3, coherent=True, times=(0.0, 0.5))
     png_dir = tmp_path / "frames"
@@ -315,6 +317,7 @@ def _pvcheck(out: Path, pvbatch: list[str], *args: str) -> subprocess.CompletedP
     return pv.run_pvbatch([*pvbatch, str(PVCHECK), str(out), *args], timeout=300)
 
 
+@pytest.mark.slow
 def test_pvcheck_accepts_a_good_output(out2d: Path, tmp_path: Path, pvbatch):
     png = tmp_path / "check.png"
     proc = _pvcheck(out2d, pvbatch, "--png", str(png))
@@ -325,6 +328,7 @@ def test_pvcheck_accepts_a_good_output(out2d: Path, tmp_path: Path, pvbatch):
 
 
 @pytest.mark.parametrize("fault", ["time", "array", "series"])
+@pytest.mark.slow
 def test_pvcheck_rejects_a_broken_output(out2d: Path, pvbatch, fault: str):
     manifest = json.loads((out2d / "manifest.json").read_text())
     if fault == "time":  # manifest and .pvd disagree on a part's physical time
@@ -345,6 +349,7 @@ def test_pvcheck_rejects_a_broken_output(out2d: Path, pvbatch, fault: str):
     assert "pvcheck: FAIL" in proc.stderr and expect in proc.stderr, proc.stderr[-2000:]
 
 
+@pytest.mark.slow
 def test_paraview_gui_runs_the_script(out2d: Path, tmp_path: Path, pvbatch):
     """``paraview --script=view.py`` sets the view up; a wrapper saves it and quits."""
     gui = shutil.which("paraview")
@@ -407,6 +412,7 @@ def test_coherent_arrays_colour_rules(tmp_path: Path):
     assert thr["THRESHOLD"] == ["coherent", 1.0, 1.0]
 
 
+@pytest.mark.slow
 def test_pvcheck_renders_vorticity_and_the_coherent_threshold(tmp_path: Path, pvbatch):
     out = make_output(tmp_path / "o", coherent=True)
     png = tmp_path / "check.png"
@@ -424,6 +430,7 @@ def test_pvcheck_renders_vorticity_and_the_coherent_threshold(tmp_path: Path, pv
         assert fraction > 0.005 and colours >= 5, (suffix, fraction, colours)
 
 
+@pytest.mark.slow
 def test_pvcheck_rejects_a_code_array_with_other_values(tmp_path: Path, pvbatch):
     out = make_output(tmp_path / "o", coherent=True, times=(0.0,))
     from vtkmodules.util.numpy_support import numpy_to_vtk
@@ -449,6 +456,7 @@ def test_pvcheck_rejects_a_code_array_with_other_values(tmp_path: Path, pvbatch)
 
 
 @pytest.mark.realdata
+@pytest.mark.slow
 def test_coherent_threshold_on_a_real_run(run2d: Path, tmp_path: Path, pvbatch):
     """The real 2D run through every stage: the view script and pvcheck in ParaView."""
     from dsph_post.batch import run_pipeline

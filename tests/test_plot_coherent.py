@@ -52,6 +52,7 @@ def _image(path: Path) -> np.ndarray:
 
 
 @pytest.mark.realdata
+@pytest.mark.slow
 def test_plot_coherent_writes_a_non_blank_png(coherent_out: Path):
     result = invoke("plot", "coherent", coherent_out, "--part", "5")
     assert result.exit_code == 0, result.output

@@ -182,6 +182,7 @@ OPTS = st.sampled_from(
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(SEQ, min_size=1, max_size=25), OPTS)
+@pytest.mark.slow
 def test_fast_reference_and_independent_detector_agree(specs, opts):
     seqs = [make_seq(*s) for s in specs]
     values, offsets = csr(seqs)

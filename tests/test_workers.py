@@ -110,6 +110,7 @@ def assert_workers_end(workers: list[int]) -> None:
 
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM without handler"])
+@pytest.mark.slow
 def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how: str):
     out = tmp_path / "out"
     if how == "SIGKILL":
@@ -135,6 +136,7 @@ def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how:
     assert not list(out.rglob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(run_all: Path, tmp_path: Path):
     out = tmp_path / "out"
     proc = start_batch(["run", run_all, "-o", out, "-j", "2", *slow_settings(tmp_path)], tmp_path)
