@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 #: Long reports on the real runs: run only when named.
-REPORTS = ("paper_table", "first_run")
+REPORTS = ("paper_table", "first_run", "fuzz_output")
 
 
 def available() -> list[str]:

@@ -38,6 +38,24 @@ MANIFEST = "manifest.json"
 SUMMARY = "summary.csv"
 
 
+def read_table(path: Path, columns: tuple[str, ...] = ()) -> pd.DataFrame:
+    """A CSV table of an output folder; InputError naming the file when it is damaged.
+
+    ``columns``: those it must have (a hand-cut or bit-flipped header loses them).
+    """
+    import pandas as pd
+
+    try:
+        table = pd.read_csv(path)
+    except (OSError, UnicodeDecodeError, ValueError) as exc:  # ParserError, EmptyDataError
+        problem = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(path, f"not a readable CSV table (damaged?): {problem}") from None
+    missing = [c for c in columns if c not in table.columns]
+    if missing:
+        raise InputError(path, f"damaged table: no column {', '.join(missing)}")
+    return table
+
+
 def series_file(out_dir: str | Path, case: str) -> Path:
     """The ParaView collection ``OUT/<case>.pvd``."""
     return Path(out_dir) / f"{case}.pvd"
@@ -264,12 +282,10 @@ class OutputFolder:
 
     def summary(self) -> pd.DataFrame:
         """``summary.csv`` as a DataFrame, one row per part (docs/outputs.md)."""
-        import pandas as pd
-
         path = self.out_dir / SUMMARY
         if not path.is_file():
             raise InputError(path, "no summary.csv in the output folder")
-        return pd.read_csv(path)
+        return read_table(path, ("part",))
 
     def arrays(self, part: int | dict) -> dict[str, np.ndarray]:
         """A part's point arrays from its ``.vtp``: ``Pos`` first, then every array."""
@@ -280,14 +296,12 @@ class OutputFolder:
 
     def table(self, part: int | dict, name: str) -> pd.DataFrame:
         """A per-part table (``parts/<case>_NNNN_<name>.csv``) as a DataFrame."""
-        import pandas as pd
-
         rec = self.record(part)
         outputs = rec.get("outputs") or {}
         if name not in outputs or name == "vtp":
             have = ", ".join(k for k in outputs if k != "vtp") or "none"
             raise InputError(self.manifest, f"part {rec['part']} has no table {name!r} ({have})")
-        return pd.read_csv(self.out_dir / outputs[name])
+        return read_table(self.out_dir / outputs[name])
 
     def check_series(self) -> OutputFolder:
         """Check the ``.pvd`` and every finished part's ``.vtp`` are there; returns self.

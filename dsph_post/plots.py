@@ -12,7 +12,7 @@ from .errors import InputError, SettingsError
 from .frame import FLUID
 from .io.atomic import atomic_path
 from .io.discover import discover, in_parts, parse_parts
-from .outputs import open_output
+from .outputs import open_output, read_table
 from .stages import plan
 from .wavelets.fdr import STATUS_NAMES, WAVELET, inside_range, support_start
 
@@ -412,7 +412,6 @@ def plot_tracks(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import pandas as pd
 
     from .io.vtp import read_vtp
     from .tracks import TRACKS
@@ -424,7 +423,7 @@ def plot_tracks(
         raise InputError(
             out_dir, f"no {TRACKS}: run 'dsph-post run' with the discontinuities stage into it"
         )
-    table = pd.read_csv(path)
+    table = read_table(path, ("disc_parts", "longest_disc_run"))
     done = [p for p in _done_parts(manifest) if p.get("vtp")]
     n_parts = len(_done_parts(manifest))
     last = max(done, key=lambda p: p["part"]) if done else None

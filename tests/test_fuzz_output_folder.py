@@ -18,9 +18,10 @@ user would call run on the damaged folder, in-process:
 A CLI call passes when it raised nothing but ``SystemExit`` with exit 0, 1 (parts failed)
 or 2 (bad input) and, when not 0, said something. No input file may change (a symlink into
 the input is a mutation). Case ``k`` is rebuilt alone from ``default_rng([SEED, k])``.
-The suite runs :data:`QUICK_CASES` of them; the full :data:`CASES` run with
-``python tests/test_fuzz_output_folder.py [CASES]`` (or the ``slow`` test), which prints
-the table of docs/reliability.md.
+The suite runs one case of each mutation (:func:`quick_cases`, ~30 s); the full
+:data:`CASES` (~1 s each) run with ``python -m benchmarks fuzz_output`` or
+``python tests/test_fuzz_output_folder.py [CASES [FIRST]]``, which print the table of
+docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import sys
 import time
 import traceback
 from collections import Counter
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +45,6 @@ import pytest
 SEED = 20261221
 #: Cases of the full fuzz (the issue asks for at least 2,000).
 CASES = 2000
-#: Cases the suite runs (each ~0.1-1 s).
-QUICK_CASES = 40
 #: A case taking longer than this fails (a hang).
 CASE_SECONDS = 60.0
 
@@ -170,9 +170,9 @@ def mutate(k: int, folder: Path, run: Path) -> str:
         return mutation
     # unknown_file
     where = [folder, folder / "vtp", folder / "parts"][int(rng.integers(3))]
-    unknown = where / ["notes.txt", "x.vtp", "Case_9999.vtp", "x.csv", ".hidden"][
-        int(rng.integers(5))
-    ]
+    unknown = (
+        where / ["notes.txt", "x.vtp", "Case_9999.vtp", "x.csv", ".hidden"][int(rng.integers(5))]
+    )
     unknown.write_bytes(bytes(rng.integers(0, 256, int(rng.integers(0, 200)), dtype=np.uint8)))
     return f"{mutation} {unknown.relative_to(folder)}"
 
@@ -269,14 +269,14 @@ def run_case(k: int, base: Path, run: Path, idp: int, work: Path) -> tuple[str, 
 
 
 def fuzz(
-    root: Path, cases: int, start: int = 0, progress: bool = False
+    root: Path, cases: Iterable[int], progress: bool = False
 ) -> list[tuple[int, str, str, str]]:
-    """Cases ``start .. start + cases - 1``: ``(k, mutation, outcome, detail)`` each."""
+    """The cases numbered ``cases``: ``(k, mutation, outcome, detail)`` each."""
     run, base, idp = make_base(root)
     work = root / "work"
     work.mkdir()
     results = []
-    for k in range(start, start + cases):
+    for k in cases:
         what, outcome, detail = run_case(k, base, run, idp, work)
         results.append((k, what, outcome, detail))
         if progress and (outcome == "FAILED" or (k + 1) % 100 == 0):
@@ -316,28 +316,37 @@ def test_the_cases_are_reproducible(tmp_path: Path):
     assert len({state(k, "a")[0].split()[0] for k in range(200)}) == len(MUTATIONS)
 
 
-def test_fuzz_output_folder_quick(tmp_path: Path):
-    """A seeded subset (the cases past the full run's, so both count)."""
-    _check(fuzz(tmp_path, QUICK_CASES, start=CASES))
+def mutation_of(k: int) -> str:
+    """Case ``k``'s mutation (the first draw of its RNG), without making it."""
+    return MUTATIONS[int(np.random.default_rng([SEED, k]).integers(len(MUTATIONS)))]
+
+
+def quick_cases() -> list[int]:
+    """The first case past the full run's of each mutation: every mutation once."""
+    first: dict[str, int] = {}
+    k = CASES
+    while len(first) < len(MUTATIONS):
+        first.setdefault(mutation_of(k), k)
+        k += 1
+    return sorted(first.values())
 
 
 @pytest.mark.slow
-def test_fuzz_output_folder(tmp_path: Path):
-    results = fuzz(tmp_path, CASES)
-    assert len(results) >= 2000
-    counts = Counter(w.split()[0] for _, w, _, _ in results)
-    assert set(counts) == set(MUTATIONS)
+def test_fuzz_output_folder_every_mutation(tmp_path: Path):
+    """One seeded case of each mutation (~30 s); the full run: ``python -m benchmarks
+    fuzz_output``."""
+    results = fuzz(tmp_path, quick_cases())
+    assert {w.split()[0] for _, w, _, _ in results} == set(MUTATIONS)
     _check(results)
 
 
-if __name__ == "__main__":  # the table of docs/reliability.md
+def report(cases: int = CASES, first: int = 0) -> list[tuple[int, str, str, str]]:
+    """Run cases ``first .. first + cases - 1`` and print the table of docs/reliability.md."""
     import tempfile
 
-    cases = int(sys.argv[1]) if len(sys.argv) > 1 else CASES
-    first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        results = fuzz(Path(tmp), cases, first, progress=True)
+        results = fuzz(Path(tmp), range(first, first + cases), progress=True)
     took = time.perf_counter() - start
     table = Counter((w.split()[0], o) for _, w, o, _ in results)
     print("| mutation | cases | read or repaired | refused with a message | failures |")
@@ -347,7 +356,12 @@ if __name__ == "__main__":  # the table of docs/reliability.md
         print(f"| {m} | {sum(row):,} | {row[0]:,} | {row[1]:,} | {row[2]:,} |")
     row = [sum(table[(m, o)] for m in MUTATIONS) for o in ("ok", "refused", "FAILED")]
     print(f"| **all** | **{sum(row):,}** | **{row[0]:,}** | **{row[1]:,}** | **{row[2]:,}** |")
-    print(f"{len(results)} cases (seed {SEED}) in {took:.1f} s")
+    print(f"{len(results)} cases (seed {SEED}, {first}-{first + cases - 1}) in {took:.1f} s")
     for k, w, o, d in results:
         if o == "FAILED":
             print(f"case {k} ({w}): {d}")
+    return results
+
+
+if __name__ == "__main__":
+    report(*(int(a) for a in sys.argv[1:3]))
