@@ -331,11 +331,33 @@ def quick_cases() -> list[int]:
     return sorted(first.values())
 
 
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> tuple[Path, Path, int]:
+    return make_base(tmp_path_factory.mktemp("fuzz_output"))
+
+
 @pytest.mark.slow
-def test_fuzz_output_folder_every_mutation(tmp_path: Path):
+def test_a_damaged_table_is_named(made, tmp_path: Path):
+    """Found by the fuzz: an empty summary.csv, a tracks.csv without its columns."""
+    import dsph_post as dp
+    from dsph_post.errors import InputError
+
+    _, base, _ = made
+    out = tmp_path / "out"
+    shutil.copytree(base, out)
+    (out / "summary.csv").write_bytes(b"")
+    with pytest.raises(InputError, match="summary.csv: not a readable CSV table"):
+        dp.open_output(out).summary()
+    (out / "tracks.csv").write_text("x,y\n1,2\n")
+    code, said = _cli(["plot", "tracks", str(out), "--png", str(tmp_path / "t.png")])
+    assert code == 2 and "tracks.csv: damaged table: no column disc_parts" in said, said
+
+
+@pytest.mark.slow
+def test_fuzz_output_folder_every_mutation(made, tmp_path: Path):
     """One seeded case of each mutation (~30 s); the full run: ``python -m benchmarks
     fuzz_output``."""
-    results = fuzz(tmp_path, quick_cases())
+    results = fuzz(tmp_path, quick_cases(), made=made)
     assert {w.split()[0] for _, w, _, _ in results} == set(MUTATIONS)
     _check(results)
 
