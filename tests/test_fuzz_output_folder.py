@@ -269,12 +269,18 @@ def run_case(k: int, base: Path, run: Path, idp: int, work: Path) -> tuple[str, 
 
 
 def fuzz(
-    root: Path, cases: Iterable[int], progress: bool = False
+    root: Path,
+    cases: Iterable[int],
+    progress: bool = False,
+    made: tuple[Path, Path, int] | None = None,
 ) -> list[tuple[int, str, str, str]]:
-    """The cases numbered ``cases``: ``(k, mutation, outcome, detail)`` each."""
-    run, base, idp = make_base(root)
+    """The cases numbered ``cases``: ``(k, mutation, outcome, detail)`` each.
+
+    ``made``: what :func:`make_base` returned (made under ``root`` when None).
+    """
+    run, base, idp = made or make_base(root)
     work = root / "work"
-    work.mkdir()
+    work.mkdir(exist_ok=True)
     results = []
     for k in cases:
         what, outcome, detail = run_case(k, base, run, idp, work)
