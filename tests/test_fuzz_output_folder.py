@@ -20,12 +20,13 @@ or 2 (bad input) and, when not 0, said something. No input file may change (a sy
 the input is a mutation). Case ``k`` is rebuilt alone from ``default_rng([SEED, k])``.
 The suite runs one case of each mutation (:func:`quick_cases`, ~30 s); the full
 :data:`CASES` (~1 s each) run with ``python -m benchmarks fuzz_output`` or
-``python tests/test_fuzz_output_folder.py [CASES [FIRST]]``, which print the table of
-docs/reliability.md.
+``python tests/test_fuzz_output_folder.py [CASES [FIRST]] [--no-draw]``, which print the
+table of docs/reliability.md (``--no-draw``: the plots' figures are made but not rendered).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -37,6 +38,7 @@ import traceback
 from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -177,6 +179,10 @@ def mutate(k: int, folder: Path, run: Path) -> str:
     return f"{mutation} {unknown.relative_to(folder)}"
 
 
+def _undrawn(fig, fname, *args, **kwargs) -> None:
+    Path(fname).write_bytes(b"\x89PNG\r\n\x1a\n")
+
+
 class _Timeout(Exception):
     pass
 
@@ -273,17 +279,23 @@ def fuzz(
     cases: Iterable[int],
     progress: bool = False,
     made: tuple[Path, Path, int] | None = None,
+    draw: bool = True,
 ) -> list[tuple[int, str, str, str]]:
     """The cases numbered ``cases``: ``(k, mutation, outcome, detail)`` each.
 
-    ``made``: what :func:`make_base` returned (made under ``root`` when None).
+    ``made``: what :func:`make_base` returned (made under ``root`` when None). ``draw``
+    False: a plot's figure is made from the folder as always, but not rendered (its PNG is
+    a stub): 4-5 times faster, as rendering is most of a case's time.
     """
     run, base, idp = made or make_base(root)
     work = root / "work"
     work.mkdir(exist_ok=True)
     results = []
     for k in cases:
-        what, outcome, detail = run_case(k, base, run, idp, work)
+        with contextlib.ExitStack() as stack:
+            if not draw:
+                stack.enter_context(mock.patch("matplotlib.figure.Figure.savefig", _undrawn))
+            what, outcome, detail = run_case(k, base, run, idp, work)
         results.append((k, what, outcome, detail))
         if progress and (outcome == "FAILED" or (k + 1) % 100 == 0):
             print(f"case {k}: {outcome} ({what}) {detail}", file=sys.stderr, flush=True)
@@ -368,13 +380,15 @@ def test_fuzz_output_folder_every_mutation(made, tmp_path: Path):
     _check(results)
 
 
-def report(cases: int = CASES, first: int = 0) -> list[tuple[int, str, str, str]]:
+def report(
+    cases: int = CASES, first: int = 0, draw: bool = True
+) -> list[tuple[int, str, str, str]]:
     """Run cases ``first .. first + cases - 1`` and print the table of docs/reliability.md."""
     import tempfile
 
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        results = fuzz(Path(tmp), range(first, first + cases), progress=True)
+        results = fuzz(Path(tmp), range(first, first + cases), progress=True, draw=draw)
     took = time.perf_counter() - start
     table = Counter((w.split()[0], o) for _, w, o, _ in results)
     print("| mutation | cases | read or repaired | refused with a message | failures |")
@@ -384,7 +398,10 @@ def report(cases: int = CASES, first: int = 0) -> list[tuple[int, str, str, str]
         print(f"| {m} | {sum(row):,} | {row[0]:,} | {row[1]:,} | {row[2]:,} |")
     row = [sum(table[(m, o)] for m in MUTATIONS) for o in ("ok", "refused", "FAILED")]
     print(f"| **all** | **{sum(row):,}** | **{row[0]:,}** | **{row[1]:,}** | **{row[2]:,}** |")
-    print(f"{len(results)} cases (seed {SEED}, {first}-{first + cases - 1}) in {took:.1f} s")
+    drawn = "plots drawn" if draw else "plots not drawn"
+    print(
+        f"{len(results)} cases (seed {SEED}, {first}-{first + cases - 1}, {drawn}) in {took:.1f} s"
+    )
     for k, w, o, d in results:
         if o == "FAILED":
             print(f"case {k} ({w}): {d}")
@@ -392,4 +409,6 @@ def report(cases: int = CASES, first: int = 0) -> list[tuple[int, str, str, str]
 
 
 if __name__ == "__main__":
-    report(*(int(a) for a in sys.argv[1:3]))
+    # python tests/test_fuzz_output_folder.py [CASES [FIRST]] [--no-draw]
+    numbers = [int(a) for a in sys.argv[1:] if not a.startswith("--")]
+    report(*numbers[:2], draw="--no-draw" not in sys.argv)
