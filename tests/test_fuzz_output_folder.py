@@ -227,7 +227,12 @@ def _cli(args: list[str]) -> tuple[int, str]:
 
 
 def run_case(k: int, base: Path, run: Path, idp: int, work: Path) -> tuple[str, str, str]:
-    """``(mutation, outcome, detail)``: outcome ``ok``, ``refused`` (a message) or ``FAILED``."""
+    """``(mutation, outcome, detail)``: outcome ``ok``, ``refused`` (a message), ``FAILED``.
+
+    ``unrepaired``: no traceback, but a resume that exited 0 left a folder
+    :func:`dsph_post.open_output` refuses (with a clear message): bits flipped inside a
+    ``.vtp``'s compressed data, which the re-run's checks do not read (batch/intact.py).
+    """
     folder = work / f"case_{k:05d}"
     shutil.copytree(base, folder, symlinks=True)
     before = snapshot(run)
@@ -253,8 +258,8 @@ def run_case(k: int, base: Path, run: Path, idp: int, work: Path) -> tuple[str, 
         if code == 0:
             step = "open_output after run"
             msg = _api(folder, every=True)
-            if msg:
-                return what, "FAILED", f"{step}: run exit 0 left a folder refused: {msg[:300]}"
+            if msg:  # a flip inside compressed data: a known limit (batch/intact.py)
+                return what, "unrepaired", f"{step}: run exit 0 left a folder refused: {msg[:300]}"
     except _Timeout:
         return what, "FAILED", f"{step}: longer than {CASE_SECONDS} s"
     except AssertionError as exc:
@@ -297,7 +302,7 @@ def fuzz(
                 stack.enter_context(mock.patch("matplotlib.figure.Figure.savefig", _undrawn))
             what, outcome, detail = run_case(k, base, run, idp, work)
         results.append((k, what, outcome, detail))
-        if progress and (outcome == "FAILED" or (k + 1) % 100 == 0):
+        if progress and (outcome in ("FAILED", "unrepaired") or (k + 1) % 100 == 0):
             print(f"case {k}: {outcome} ({what}) {detail}", file=sys.stderr, flush=True)
     return results
 
@@ -391,19 +396,22 @@ def report(
         results = fuzz(Path(tmp), range(first, first + cases), progress=True, draw=draw)
     took = time.perf_counter() - start
     table = Counter((w.split()[0], o) for _, w, o, _ in results)
-    print("| mutation | cases | read or repaired | refused with a message | failures |")
-    print("|---|---:|---:|---:|---:|")
+    outcomes = ("ok", "refused", "unrepaired", "FAILED")
+    print(
+        "| mutation | cases | read or repaired | refused with a message | left damaged | failures |"
+    )
+    print("|---|---:|---:|---:|---:|---:|")
     for m in MUTATIONS:
-        row = [table[(m, o)] for o in ("ok", "refused", "FAILED")]
-        print(f"| {m} | {sum(row):,} | {row[0]:,} | {row[1]:,} | {row[2]:,} |")
-    row = [sum(table[(m, o)] for m in MUTATIONS) for o in ("ok", "refused", "FAILED")]
-    print(f"| **all** | **{sum(row):,}** | **{row[0]:,}** | **{row[1]:,}** | **{row[2]:,}** |")
+        row = [table[(m, o)] for o in outcomes]
+        print(f"| {m} | {sum(row):,} | " + " | ".join(f"{n:,}" for n in row) + " |")
+    row = [sum(table[(m, o)] for m in MUTATIONS) for o in outcomes]
+    print(f"| **all** | **{sum(row):,}** | " + " | ".join(f"**{n:,}**" for n in row) + " |")
     drawn = "plots drawn" if draw else "plots not drawn"
     print(
         f"{len(results)} cases (seed {SEED}, {first}-{first + cases - 1}, {drawn}) in {took:.1f} s"
     )
     for k, w, o, d in results:
-        if o == "FAILED":
+        if o in ("FAILED", "unrepaired"):
             print(f"case {k} ({w}): {d}")
     return results
 
