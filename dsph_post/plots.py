@@ -423,7 +423,7 @@ def plot_tracks(
         raise InputError(
             out_dir, f"no {TRACKS}: run 'dsph-post run' with the discontinuities stage into it"
         )
-    table = read_table(path, ("disc_parts", "longest_disc_run"))
+    table = read_table(path, ("idp", "disc_parts", "longest_disc_run"))
     done = [p for p in _done_parts(manifest) if p.get("vtp")]
     n_parts = len(_done_parts(manifest))
     last = max(done, key=lambda p: p["part"]) if done else None

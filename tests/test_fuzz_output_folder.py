@@ -371,7 +371,7 @@ def test_a_damaged_table_is_named(made, tmp_path: Path):
     (out / "summary.csv").write_bytes(b"")
     with pytest.raises(InputError, match="summary.csv: not a readable CSV table"):
         dp.open_output(out).summary()
-    (out / "tracks.csv").write_text("x,y\n1,2\n")
+    (out / "tracks.csv").write_text("idp,x\n1,2\n")
     code, said = _cli(["plot", "tracks", str(out), "--png", str(tmp_path / "t.png")])
     assert code == 2 and "tracks.csv: damaged table: no column disc_parts" in said, said
 
