@@ -47,51 +47,29 @@ def step_profile(
 ) -> dict:
     """What ``method = "step"`` tests on one sequence (METHOD.md 3.1), for the figure.
 
-    The residuals of the least-squares fit ``s ~ a + b . r`` (``quadratic``: ``+ c |r|^2``)
-    over the fluid neighbours but the spikes, in rank order, and the standardised CUSUM of
-    the kept residuals ``|sum_(j<=k) d_j| / sqrt(k (L' - k) / L')`` divided by their standard
-    deviation, against the split ``k`` (kept neighbours before it), as
-    :mod:`dsph_post.detector.step` defines them; ``spike`` is the detector's own per-entry
-    spike mask. A test pins the profile's maximum to the detector's ``disc_stat``. The
-    detector's null is sequential (no critical value); for the figure, ``critical`` is the
-    ``1 - level`` quantile of the maximum over 999 random orders of the same residuals.
+    The detector's own :func:`~dsph_post.detector.step.profile` (the residuals without the
+    spikes, in rank order, and the standardised CUSUM against the split ``k``) plus, for
+    the figure, ``critical``: the detector's null is sequential (no critical value), so it
+    is the ``1 - level`` quantile of the maximum over 999 random orders of the same
+    residuals. A test pins the profile's maximum to the detector's ``disc_stat``.
 
     Returns
     -------
     dict
         ``residual`` (L,), ``kept`` (positions of the kept entries), ``split`` (the full
-        sequence's ``b``, neighbours before each split), ``stat`` (the statistic per split),
+        sequence's neighbours before each split), ``stat`` (the statistic per split),
         ``critical`` (float).
     """
-    seq = np.asarray(seq, dtype=np.float64)
-    r = np.asarray(disp, dtype=np.float64)
-    cols = [r[:, 0], r[:, 1], r[:, 2]] + ([(r**2).sum(axis=1)] if fit == "quadratic" else [])
-    x = np.stack(cols, axis=1)
-    use = np.asarray(fluid, bool) if np.count_nonzero(fluid) >= x.shape[1] + 3 else None
-    use = np.ones(seq.size, bool) if use is None else use.copy()
-    use &= ~np.asarray(spike, bool)
-    xc = x - x[use].mean(axis=0)
-    yc = seq - seq[use].mean()
-    var = (xc[use] ** 2).sum(axis=0)
-    keep_col = var > 1e-12 * var[:3].max() if var[:3].max() > 0 else np.zeros(var.size, bool)
-    coef = np.zeros(x.shape[1])
-    if keep_col.any():
-        coef[keep_col] = np.linalg.lstsq(xc[use][:, keep_col], yc[use], rcond=None)[0]
-    residual = yc - xc @ coef
-    kept = np.flatnonzero(~np.asarray(spike, bool))
-    d = residual[kept] - residual[kept].mean()
-    m = d.size
-    ks = np.arange(kmin, m - kmin + 1)
-    sd = np.sqrt(np.sum(d * d) / (m - 1.0)) if m > 1 else 0.0
-    if ks.size == 0 or not sd > 0:
-        return dict(residual=residual, kept=kept, split=ks, stat=np.zeros(0), critical=np.nan)
-    wts = 1.0 / (np.sqrt(ks * (m - ks) / m) * sd)
-    stat = np.abs(np.cumsum(d)[ks - 1]) * wts
-    orders = np.argsort(np.random.default_rng(0).random((999, m)), axis=1)
+    from .detector.step import profile
+
+    prof = profile(seq, disp, fluid, spike, fit=fit, kmin=kmin)
+    d, wts = prof.pop("centred"), prof.pop("weights")
+    if prof["stat"].size == 0:
+        return dict(prof, critical=np.nan)
+    ks = np.arange(kmin, d.size - kmin + 1)
+    orders = np.argsort(np.random.default_rng(0).random((999, d.size)), axis=1)
     null = (np.abs(np.cumsum(d[orders], axis=1)[:, ks - 1]) * wts).max(axis=1)
-    split = np.where(ks < m, kept[np.minimum(ks, m - 1)], seq.size)
-    critical = float(np.quantile(null, 1.0 - level))
-    return dict(residual=residual, kept=kept, split=split, stat=stat, critical=critical)
+    return dict(prof, critical=float(np.quantile(null, 1.0 - level)))
 
 
 def _sequence_method(folder, part: int, settings) -> str:

@@ -64,6 +64,7 @@ __all__ = [
     "detect_reference",
     "physical_floor",
     "data_floor",
+    "profile",
     "LEVEL",
     "PERMUTATIONS",
     "FLOOR_FACTOR",
@@ -349,6 +350,83 @@ def _reference_seed(m):
     return state ^ z
 
 
+def _design(r, fit):
+    """The fit's columns: the displacement (and ``|r|^2`` for the quadratic fit)."""
+    cols = [r[:, 0], r[:, 1], r[:, 2]]
+    if fit == "quadratic":
+        cols.append((r**2).sum(axis=1))
+    return np.stack(cols, axis=1)
+
+
+def _fit_rows(fl, x):
+    """The entries the fit uses: the fluid neighbours, or all when too few are fluid."""
+    return fl.copy() if fl.sum() >= x.shape[1] + 3 else np.ones(fl.size, bool)
+
+
+def _fit(s, x, use):
+    """Least squares of ``s`` on the columns ``x`` over ``use``: the residuals and coefficients."""
+    xc = x - x[use].mean(axis=0)
+    yc = s - s[use].mean()
+    var = (xc[use] ** 2).sum(axis=0)
+    big = var[:3].max()
+    keepcol = var > COLUMN_RTOL * big
+    coef = np.zeros(x.shape[1])
+    coef[keepcol] = np.linalg.lstsq(xc[use][:, keepcol], yc[use], rcond=None)[0]
+    return yc - xc @ coef, coef
+
+
+def _cusum_curve(ek, kmin):
+    """The statistic's curve over the kept residuals ``ek``.
+
+    Returns ``d`` (``ek`` centred, summed in order as the kernel does), ``sum d^2``, the
+    splits ``k`` in ``[kmin, m - kmin]`` and ``|sum_(j<=k) d_j| / sqrt(k (m - k) / m)``.
+    """
+    m = ek.size
+    total = 0.0
+    for v in ek:
+        total += v
+    d = ek - total / m
+    ss = 0.0
+    for v in d:
+        ss += v * v
+    ks = np.arange(kmin, m - kmin + 1)
+    wts = 1.0 / np.sqrt(ks * (m - ks) / m)
+    t = np.abs(np.cumsum(d)[ks - 1]) * wts
+    return d, ss, ks, t
+
+
+def profile(values, displacements, fluid, spike, *, fit="linear", kmin=KMIN) -> dict:
+    """What the test sees on one sequence, for figures (``dsph-post plot sequence``).
+
+    ``spike`` is the detector's per-entry spike mask of the sequence. The residuals of the
+    fit without the spikes, in rank order, and the statistic against the split, computed as
+    :func:`detect_reference` computes them (its maximum is the detector's ``disc_stat``).
+
+    Returns
+    -------
+    dict
+        ``residual`` (L,); ``kept`` (positions of the kept entries); ``split`` (neighbours
+        of the whole sequence before each split); ``stat`` (the statistic per split, over
+        the residuals' standard deviation); ``centred`` (the kept residuals less their
+        mean) and ``weights``, with ``stat = |cumsum(centred)[k - 1]| x weights``.
+    """
+    s = np.asarray(values, dtype=np.float64)
+    r = np.asarray(displacements, dtype=np.float64)
+    spike = np.asarray(spike, bool)
+    x = _design(r, fit)
+    residual, _ = _fit(s, x, _fit_rows(np.asarray(fluid, bool), x) & ~spike)
+    kept = np.flatnonzero(~spike)
+    d, ss, ks, t = _cusum_curve(residual[kept], kmin)
+    m = kept.size
+    if ks.size == 0 or not ss > 0:
+        empty = np.zeros(0)
+        return dict(residual=residual, kept=kept, split=ks, stat=empty, centred=d, weights=empty)
+    sd = np.sqrt(ss / (m - 1.0))
+    split = np.where(ks < m, kept[np.minimum(ks, m - 1)], s.size)
+    weights = 1.0 / (np.sqrt(ks * (m - ks) / m) * sd)
+    return dict(residual=residual, kept=kept, split=split, stat=t / sd, centred=d, weights=weights)
+
+
 def _reference_row(s, r, fl, opts):
     """One sequence the obvious way (numpy per particle); the kernel's tuple."""
     L = s.size
@@ -356,30 +434,16 @@ def _reference_row(s, r, fl, opts):
         return ISOLATED, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0, np.zeros(0, bool)
     if L < MIN_LENGTH:
         return TOO_SHORT, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0, np.zeros(L, bool)
-    cols = [r[:, 0], r[:, 1], r[:, 2]]
-    if opts["fit"] == "quadratic":
-        cols.append((r**2).sum(axis=1))
-    x = np.stack(cols, axis=1)
-    use = fl.copy() if fl.sum() >= x.shape[1] + 3 else np.ones(L, bool)
-
-    def fit(use):
-        xc = x - x[use].mean(axis=0)
-        yc = s - s[use].mean()
-        var = (xc[use] ** 2).sum(axis=0)
-        big = var[:3].max()
-        keepcol = var > COLUMN_RTOL * big
-        coef = np.zeros(x.shape[1])
-        coef[keepcol] = np.linalg.lstsq(xc[use][:, keepcol], yc[use], rcond=None)[0]
-        return yc - xc @ coef, coef
-
-    e, coef = fit(use)
+    x = _design(r, opts["fit"])
+    use = _fit_rows(fl, x)
+    e, coef = _fit(s, x, use)
     med = np.median(e)
     scale = MAD_SCALE * np.median(np.abs(e - med))
     out = np.abs(e - med) > opts["spike_k"] * scale
     spike = np.zeros(L, bool)
     if 1 <= out.sum() <= opts["max_spikes"] and scale > 0:
         spike = out
-        e, coef = fit(use & ~spike)
+        e, coef = _fit(s, x, use & ~spike)
     kept_pos = np.flatnonzero(~spike)
     ek = e[kept_pos]
     m = ek.size
@@ -391,21 +455,10 @@ def _reference_row(s, r, fl, opts):
     none = (np.nan, 0)
     if m < 2 * opts["kmin"] or not spread > DEGENERATE_RTOL * np.median(np.abs(s)):
         return DEGENERATE, np.nan, 0, 0, sigma, np.nan, ns, grad, *none, spike
-    total = 0.0
-    for v in ek:  # summed in order, as the kernel does
-        total += v
-    d = ek - total / m
-    ss = 0.0
-    for v in d:
-        ss += v * v
+    kmin = opts["kmin"]
+    d, ss, ks, t = _cusum_curve(ek, kmin)
     if not ss > 0:
         return DEGENERATE, np.nan, 0, 0, sigma, np.nan, ns, grad, *none, spike
-    kmin = opts["kmin"]
-    ks = np.arange(kmin, m - kmin + 1)
-    wts = 1.0 / np.sqrt(ks * (m - ks) / m)
-
-    cum = np.cumsum(d)[ks - 1]
-    t = np.abs(cum) * wts
     arg = int(ks[np.argmax(t)])
     best = float(t.max())
     step = ek[arg:].mean() - ek[:arg].mean()
