@@ -68,11 +68,11 @@ start=$SECONDS
 # Xvfb -noreset: by default Xvfb resets when its last client leaves, and pvbatch leaves
 # after probing OpenGL and connects again to render; a connection during the reset fails
 # ("bad X server connection", SIGABRT, exit 134: the CI run of 2026-12-21 died so, twice in
-# a row; here 4 of 10 starts without it, 0 of 12 with it). The same as pv.XVFB_ARGS.
+# a row; here 4 of 10 starts without it, 0 of 12 with it): taken from pv.XVFB_ARGS.
 # A DISPLAY with no X server behind it counts as none (dsph_post.paraview.display_usable).
-XVFB_ARGS="-screen 0 1280x1024x24 -noreset"
 PYTHON="$(dirname "$DSPH_POST")/python"
 [ -x "$PYTHON" ] || PYTHON=python3
+XVFB_ARGS="$("$PYTHON" -c 'from dsph_post.paraview import XVFB_ARGS; print(XVFB_ARGS)')"
 run_pvbatch=(xvfb-run -a -s "$XVFB_ARGS" pvbatch)
 if [ -n "${DISPLAY:-}" ]; then
   if "$PYTHON" -c 'import os, sys; from dsph_post.paraview import display_usable as d
