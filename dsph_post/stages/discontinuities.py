@@ -26,7 +26,15 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
-from ..detector.step import PERMUTATIONS, StepResult, physical_floor
+from ..detector.step import (
+    FLOOR_FACTOR,
+    LEVEL,
+    MAX_SPIKES,
+    PERMUTATIONS,
+    SPIKE_K,
+    StepResult,
+    physical_floor,
+)
 from ..detector.step import detect as detect_step
 from ..errors import SettingsError
 from ..frame import FLUID
@@ -90,11 +98,11 @@ class DiscontinuityOptions:
     """
 
     method: str = "step"
-    level: float = 0.01
+    level: float = LEVEL
     fit: str = "linear"
-    floor_factor: float = 0.01
-    spike_k: float = 6.0
-    max_spikes: int = 2
+    floor_factor: float = FLOOR_FACTOR
+    spike_k: float = SPIKE_K
+    max_spikes: int = MAX_SPIKES
     q: float = 0.025
     sigma: str = "particle"
     fdr_quantile: str = "normal"
