@@ -185,3 +185,54 @@ def test_parts_computed_at_once_share_the_default_limit():
     assert alone == default_memory_limit() and shared == alone / 4
     opts.memory_limit_gib = 2.0
     assert _budget(opts, 1000, sharing=4)[0] == 2 * 2**30
+
+
+def _seq_sum(ctx, lists, rows):
+    """One block's rows, their sequences' sums and how many blocks were seen (a list)."""
+    seq = ctx.of_block("sequences", lists)
+    sums = np.add.reduceat(seq, lists.offsets[:-1]) if seq.size else np.zeros(0)
+    return rows, np.where(np.diff(lists.offsets) > 0, sums, 0.0)
+
+
+def _summing(ctx):
+    from dsph_post.stages import StageOutput
+
+    parts = ctx.blocks(lambda lists, rows: _seq_sum(ctx, lists, rows))
+    rows = [p[0] for p in parts]
+    assert rows[0].start == 0 and rows[-1].stop == ctx.results["neighbours"].n_centres
+    assert all(a.stop == b.start for a, b in zip(rows, rows[1:], strict=False))
+    sums = np.concatenate([p[1] for p in parts])
+    return StageOutput(result=(len(parts), sums))
+
+
+def _whole_only(settings):
+    return "seqsum.everything"
+
+
+def test_the_runner_hands_a_stage_its_blocks_and_refuses_what_needs_them_whole(periodic_tank):
+    """A stage reads lists and sequences from the runner (``ctx.blocks``, ``ctx.of_block``):
+    one block when held whole, many in blocks, the same numbers; a stage's ``whole``
+    option is refused in blocks only, with the budget's message."""
+    from dsph_post.stages import Stage, register, unregister
+
+    register(Stage("seqsum", ("sequences",), (), _summing))
+    try:
+        whole = _run(periodic_tank, stages=["seqsum"])
+        chunked = _run(periodic_tank, neighbours={"chunk_entries": 900}, stages=["seqsum"])
+    finally:
+        unregister("seqsum")
+    (n_whole, s_whole), (n_chunked, s_chunked) = whole.results["seqsum"], chunked.results["seqsum"]
+    assert n_whole == 1 and n_chunked > 20
+    assert chunked.results["sequences"] is None and whole.results["sequences"] is not None
+    assert s_whole.size == periodic_tank.frames[0].fluid.sum() and np.any(s_whole != 0)
+    assert _same_bits(s_whole, s_chunked)
+
+    register(Stage("seqsum", ("sequences",), (), _summing, whole=_whole_only))
+    try:
+        assert _run(periodic_tank, stages=["seqsum"]).results["seqsum"][0] == 1
+        with pytest.raises(SettingsError, match="seqsum.everything needs every sequence"):
+            _run(periodic_tank, neighbours={"chunk_entries": 900}, stages=["seqsum"])
+    finally:
+        unregister("seqsum")
+    with pytest.raises(SettingsError, match="a run or a block function"):
+        Stage("neither", (), ())

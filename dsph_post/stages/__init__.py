@@ -95,6 +95,30 @@ class PartContext:
     tables: dict[str, Any] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
 
+    def blocks(self, func: Callable[[Any, slice], Any]) -> list:
+        """``[func(lists, rows)]`` over the blocks of the part's neighbour lists, in order.
+
+        The runner's, and the one way a stage reads the lists: ``lists`` is the
+        :class:`~dsph_post.sph.neighbours.Neighbours` of the centre rows ``rows`` (a slice
+        of ``0..n_centres``). Lists held whole are one block, the part's own; lists too
+        large for the memory budget are built a block at a time, used and dropped before
+        the next (docs/performance.md, "Memory budget"). A stage does not ask which: its
+        per-row results are the same bit for bit either way.
+        """
+        from .neighbours import each_block
+
+        return each_block(self.results["neighbours"], func)
+
+    def of_block(self, name: str, lists: Any) -> Any:
+        """Stage ``name``'s per-block value (:attr:`Stage.block`) for one block's ``lists``.
+
+        Its held result when ``lists`` are the part's own lists held whole, else computed
+        for this block (the sequences of a part in blocks are never held whole).
+        """
+        if lists is self.results.get("neighbours") and self.results.get(name) is not None:
+            return self.results[name]
+        return registry()[name].block(self, lists)
+
 
 @dataclass(frozen=True)
 class TrackField:
@@ -151,7 +175,8 @@ class Stage:
     arrays : tuple of str
         The per-particle arrays it returns (checked by :func:`run_stages`).
     run : callable
-        ``run(ctx) -> StageOutput``.
+        ``run(ctx) -> StageOutput``. A stage that reads the neighbour lists reads them
+        through ``ctx.blocks(func)``, whether the part's lists are held whole or in blocks.
     doc : str
         One line for ``--help`` and the docs.
     options : type, optional
@@ -177,12 +202,23 @@ class Stage:
         the movement's, one per dt). :func:`median_over_parts` helps.
     track : tuple of TrackField
         What it adds to the particles followed across parts (dsph_post/tracks.py).
+    block : callable, optional
+        ``block(ctx, lists) -> value``, instead of ``run``: a result that is a function of
+        one block's neighbour lists alone, as large as the lists (the sequences). The
+        runner holds it as the stage's result when the part's lists are held whole, and
+        holds nothing (None) when they are in blocks; later stages read it for a block with
+        ``ctx.of_block(name, lists)``, which computes it then.
+    whole : callable, optional
+        ``whole(settings) -> str``: the option of the stage that needs every list of the
+        part at once ("": none), e.g. one noise level pooled over every sequence. For a
+        part whose lists are in blocks the runner refuses it, with a message naming it,
+        before the stage runs.
     """
 
     name: str
     needs: tuple[str, ...]
     arrays: tuple[str, ...]
-    run: Callable[[PartContext], StageOutput]
+    run: Callable[[PartContext], StageOutput] | None = None
     doc: str = ""
     options: type | None = None
     stats: tuple[str, ...] = ()
@@ -191,6 +227,12 @@ class Stage:
     labels: tuple[tuple[str, int, str, tuple[float, float, float]], ...] = ()
     closing: tuple[tuple[str, str] | Callable[[list[dict]], list[str]], ...] = ()
     track: tuple[TrackField, ...] = ()
+    block: Callable[[PartContext, Any], Any] | None = None
+    whole: Callable[[Settings], str] | None = None
+
+    def __post_init__(self) -> None:
+        if (self.run is None) == (self.block is None):
+            raise SettingsError(f"stage {self.name}: give it a run or a block function, one")
 
 
 _REGISTRY: dict[str, Stage] = {}
@@ -314,7 +356,8 @@ def run_stages(ctx: PartContext, stages: list[Stage]) -> PartContext:
     """Run ``stages`` in order on one part, timing each."""
     for stage in stages:
         start = time.perf_counter()
-        out = stage.run(ctx)
+        _refuse_in_blocks(ctx, stage)
+        out = stage.run(ctx) if stage.run is not None else _held_block(ctx, stage)
         ctx.seconds[stage.name] = time.perf_counter() - start
         _check_output(stage, out, ctx.frame.n)
         ctx.results[stage.name] = out.result
@@ -322,6 +365,34 @@ def run_stages(ctx: PartContext, stages: list[Stage]) -> PartContext:
         ctx.stats.update(out.stats)
         ctx.tables.update(out.tables)
     return ctx
+
+
+def _lists_in_blocks(ctx: PartContext) -> Any:
+    """The part's :class:`~dsph_post.stages.neighbours.NeighbourBlocks`, or None (whole)."""
+    from .neighbours import NeighbourBlocks
+
+    neigh = ctx.results.get("neighbours")
+    return neigh if isinstance(neigh, NeighbourBlocks) else None
+
+
+def _refuse_in_blocks(ctx: PartContext, stage: Stage) -> None:
+    """:class:`SettingsError` when the stage's options need every list and they are in blocks."""
+    if stage.whole is None:
+        return
+    blocks = _lists_in_blocks(ctx)
+    what = stage.whole(ctx.settings) if blocks is not None else ""
+    if what:
+        raise blocks.refuse(what)
+
+
+def _held_block(ctx: PartContext, stage: Stage) -> StageOutput:
+    """A :attr:`Stage.block` stage's output: its value over the lists held whole, or None.
+
+    In blocks nothing is held: a later stage computes a block's with ``ctx.of_block``.
+    """
+    if _lists_in_blocks(ctx) is not None:
+        return StageOutput(result=None)
+    return StageOutput(result=stage.block(ctx, ctx.results["neighbours"]))
 
 
 def _check_output(stage: Stage, out: StageOutput, n: int) -> None:

@@ -49,8 +49,7 @@ from . import (
     median_over_parts,
     quantile_stats,
 )
-from .neighbours import NeighbourBlocks, concat_rows, each_block
-from .sequences import sequence_values
+from .neighbours import concat_rows
 
 #: ``disc_status`` of particles that are not tested (boundary particles).
 NOT_FLUID = -1
@@ -334,13 +333,12 @@ def join_step(parts: list[StepResult]) -> StepResult:
 
 def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
     """``method = "step"`` over the blocks of lists: (result, wall mask)."""
-    neigh = ctx.results["neighbours"]
     frame = ctx.frame
     floor = opts.floor_factor * physical_floor(ctx.constants)
 
     def block(lists, _rows):
         res = detect_step(
-            sequence_values(ctx, lists),
+            ctx.of_block("sequences", lists),
             lists.offsets,
             lists.displacements,
             frame.ptype[lists.indices] == FLUID,
@@ -353,25 +351,18 @@ def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
         )
         return res, near_boundary(lists, frame.ptype)
 
-    parts = each_block(neigh, block)
+    parts = ctx.blocks(block)
     return join_step([p[0] for p in parts]), concat_rows([p[1] for p in parts])
 
 
 def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
     """``method = "paper"`` (METHOD.md 3.2, unchanged): (result, wall mask)."""
-    neigh = ctx.results["neighbours"]
-    if isinstance(neigh, NeighbourBlocks):
-        # one noise level, or one fitted null, over every sequence of the part
-        if opts.sigma == "pooled":
-            raise neigh.refuse("discontinuities.sigma = 'pooled'")
-        if opts.fdr_quantile == "calibrated":
-            raise neigh.refuse("discontinuities.fdr_quantile = 'calibrated'")
     detect = BACKENDS[opts.backend]
     frame = ctx.frame
 
     def block(lists, _rows):
         res = detect(
-            sequence_values(ctx, lists),
+            ctx.of_block("sequences", lists),
             lists.offsets,
             q=opts.q,
             sigma=opts.sigma,
@@ -380,8 +371,24 @@ def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
         )
         return res, near_boundary(lists, frame.ptype)
 
-    parts = each_block(neigh, block)
+    parts = ctx.blocks(block)
     return join_results([p[0] for p in parts]), concat_rows([p[1] for p in parts])
+
+
+def needs_whole(settings) -> str:
+    """The paper method's options that need every sequence of the part at once ("": none).
+
+    One noise level, or one fitted null, over every sequence: refused for a part whose
+    lists are in blocks (:attr:`~dsph_post.stages.Stage.whole`).
+    """
+    opts = settings.discontinuities
+    if opts.method != "paper":
+        return ""
+    if opts.sigma == "pooled":
+        return "discontinuities.sigma = 'pooled'"
+    if opts.fdr_quantile == "calibrated":
+        return "discontinuities.fdr_quantile = 'calibrated'"
+    return ""
 
 
 def run(ctx: PartContext) -> StageOutput:
@@ -490,6 +497,7 @@ STAGE = Stage(
         "disc_spikes",
     ),
     run=run,
+    whole=needs_whole,
     options=DiscontinuityOptions,
     thresholds=(("flagged", "disc_count", 1.0, None),),
     labels=tuple(

@@ -52,7 +52,7 @@ from . import (
     median_over_parts,
     quantile_stats,
 )
-from .neighbours import concat_rows, each_block
+from .neighbours import concat_rows
 
 #: ``region`` codes.
 LOWER, UPPER, NOT_SELECTED = 0, 1, -1
@@ -552,7 +552,7 @@ def run(ctx: PartContext) -> StageOutput:
         )
         return acceleration(lists, h=const.h, **common), a1
 
-    acc, a1_all = concat_rows(each_block(neigh, block))
+    acc, a1_all = concat_rows(ctx.blocks(block))
     is_sel = chosen[np.flatnonzero(computed)]
     a1, a1_control = a1_all[is_sel], a1_all[~is_sel]  # control rows in increasing order
     control = np.flatnonzero(computed & ~chosen)

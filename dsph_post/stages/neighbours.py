@@ -5,8 +5,9 @@ whole part, with what the later stages derive from them, fit the budget, the res
 :class:`~dsph_post.sph.neighbours.Neighbours`; otherwise it is a
 :class:`NeighbourBlocks`, the fluid particles in consecutive blocks whose lists are built
 one at a time. The stages that read the lists (sequences, discontinuities, vorticity,
-movement) go through :func:`each_block` either way, so a chunked part gives the same
-numbers, bit for bit, as a whole one (``tests/test_chunking.py``).
+movement) get them from the runner (:meth:`~dsph_post.stages.PartContext.blocks`, over
+:func:`each_block`) either way, so a chunked part gives the same numbers, bit for bit, as
+a whole one (``tests/test_chunking.py``).
 """
 
 from __future__ import annotations

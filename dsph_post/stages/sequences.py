@@ -6,37 +6,24 @@ import numpy as np
 
 from ..sph.neighbours import Neighbours
 from ..sph.sequences import sequences
-from . import PartContext, Stage, StageOutput
-from .neighbours import NeighbourBlocks
+from . import PartContext, Stage
 
 
-def sequence_values(ctx: PartContext, lists: Neighbours) -> np.ndarray:
+def block(ctx: PartContext, lists: Neighbours) -> np.ndarray:
     """The sequences of ``lists`` (the whole part's, or one block's), in their CSR layout.
 
-    The stage's result when the lists are held whole; with lists in blocks
-    (:class:`~dsph_post.stages.neighbours.NeighbourBlocks`) the result is None and the
-    detector computes each block's sequences with this function.
+    A per-block result (:attr:`~dsph_post.stages.Stage.block`): the stage's result when
+    the part's lists are held whole, None when they are in blocks; a later stage reads a
+    block's with ``ctx.of_block("sequences", lists)``.
     """
-    held = ctx.results.get("sequences")
-    if held is not None:
-        return held
     frame = ctx.frame
     return sequences(lists, frame.mass, frame.press, frame.rho)
-
-
-def run(ctx: PartContext) -> StageOutput:
-    """The per-particle smoothing sequences, in the neighbours' CSR layout (None in blocks)."""
-    neigh = ctx.results["neighbours"]
-    if isinstance(neigh, NeighbourBlocks):
-        return StageOutput(result=None)
-    frame = ctx.frame
-    return StageOutput(result=sequences(neigh, frame.mass, frame.press, frame.rho))
 
 
 STAGE = Stage(
     name="sequences",
     needs=("neighbours",),
     arrays=(),
-    run=run,
+    block=block,
     doc="paper eqn 3 over the sorted neighbours; neighbour index 1 is the closest",
 )

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..settings import choice
 from ..sph.operators import VOLUMES, vorticity
 from . import PartContext, Stage, StageOutput, fluid_fill
-from .neighbours import concat_rows, each_block
+from .neighbours import concat_rows
 
 
 @dataclass
@@ -70,8 +70,7 @@ def run(ctx: PartContext) -> StageOutput:
         vor = np.asarray(frame.extra["Vor"], dtype=np.float64).reshape(frame.n, -1)[centres]
     else:
         vor, fallback = concat_rows(
-            each_block(
-                neigh,
+            ctx.blocks(
                 lambda lists, _rows: vorticity(
                     lists,
                     frame.vel,
