@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .checks import choice, in_range, shown
 from .errors import SettingsError
 
 #: Sections of the batch itself (every other section belongs to a stage).
@@ -230,81 +231,31 @@ def _typed(current: Any, value: Any, name: str, origin: str) -> Any:
     """
     if isinstance(current, bool):
         if not isinstance(value, bool):
-            raise SettingsError(f"{origin}: {name} must be true or false, got {_shown(value)}")
+            raise SettingsError(f"{origin}: {name} must be true or false, got {shown(value)}")
     elif isinstance(current, float):
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise SettingsError(f"{origin}: {name} must be a number, got {_shown(value)}")
+            raise SettingsError(f"{origin}: {name} must be a number, got {shown(value)}")
         try:
             value = float(value)
         except OverflowError:
             raise SettingsError(
-                f"{origin}: {name} = {_shown(value)} is beyond the range of a float"
+                f"{origin}: {name} = {shown(value)} is beyond the range of a float"
             ) from None
         if not math.isfinite(value):
             raise SettingsError(f"{origin}: {name} must be a finite number, got {value}")
     elif isinstance(current, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise SettingsError(f"{origin}: {name} must be a whole number, got {_shown(value)}")
+            raise SettingsError(f"{origin}: {name} must be a whole number, got {shown(value)}")
         if not INT_RANGE[0] <= value <= INT_RANGE[1]:
             raise SettingsError(
-                f"{origin}: {name} = {_shown(value)} is beyond the range of a 64-bit integer"
+                f"{origin}: {name} = {shown(value)} is beyond the range of a 64-bit integer"
             )
     elif isinstance(current, str):
         if not isinstance(value, str):
-            raise SettingsError(f"{origin}: {name} must be a string, got {_shown(value)}")
+            raise SettingsError(f"{origin}: {name} must be a string, got {shown(value)}")
         if "\0" in value:
             raise SettingsError(f"{origin}: {name} holds a NUL character")
     return value
-
-
-def _shown(value: Any, limit: int = 40) -> str:
-    """``value`` as a message shows it: its repr, shortened (a 400-digit integer)."""
-    if isinstance(value, int) and not isinstance(value, bool):
-        text = str(value)  # Python refuses str() beyond 4300 digits
-        text = text if len(text) <= limit else f"{text[:12]}... ({len(text.lstrip('-'))} digits)"
-        return text
-    text = repr(value)
-    if len(text) > limit:
-        text = f"{text[: limit - 3]}..."
-    kind = {list: "an array", dict: "a table"}.get(type(value))
-    return f"{kind} {text}" if kind else text
-
-
-def in_range(
-    name: str,
-    value: float,
-    low: float | None = None,
-    high: float | None = None,
-    *,
-    open_low: bool = False,
-    open_high: bool = False,
-    why: str = "",
-) -> None:
-    """Raise :class:`SettingsError` unless ``value`` is finite and within ``[low, high]``.
-
-    ``open_low`` / ``open_high`` exclude the ends; ``why`` follows the message (what the
-    bound protects). The message names the key, ``name`` (``section.key``).
-    """
-    if isinstance(value, float) and not math.isfinite(value):
-        raise SettingsError(f"{name} must be a finite number, got {value}")
-    below = low is not None and (value <= low if open_low else value < low)
-    above = high is not None and (value >= high if open_high else value > high)
-    if below or above:
-        if low == 0 and open_low and high is None:
-            bounds = "positive"
-        elif high is None:
-            bounds = f"{'>' if open_low else '>='} {low:g}"
-        elif low is None:
-            bounds = f"{'<' if open_high else '<='} {high:g}"
-        else:
-            bounds = f"in {'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
-        raise SettingsError(f"{name} must be {bounds}, got {_shown(value)}{why}")
-
-
-def choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
-    """Raise :class:`SettingsError` unless ``value`` is one of ``allowed``."""
-    if value not in allowed:
-        raise SettingsError(f"{name} must be one of {', '.join(allowed)}; got {_shown(value)}")
 
 
 def load_settings(path: str | Path | None = None) -> Settings:

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import choice, in_range
 from ..errors import SettingsError
-from ..settings import choice, in_range
 from ..wavelets.threshold import coherent_vorticity
 from . import PartContext, Stage, StageOutput, TrackField, fluid_fill
 

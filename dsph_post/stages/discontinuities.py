@@ -26,6 +26,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
+from ..checks import choice, in_range
 from ..detector.step import (
     FLOOR_FACTOR,
     LEVEL,
@@ -38,7 +39,6 @@ from ..detector.step import (
 from ..detector.step import detect as detect_step
 from ..errors import SettingsError
 from ..frame import FLUID
-from ..settings import choice, in_range
 from ..wavelets.fdr import BACKENDS, STATUS_NAMES, DiscontinuityResult
 from . import (
     PartContext,

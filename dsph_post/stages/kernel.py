@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..settings import choice
+from ..checks import choice
 from ..sph.kernels import CONSTANTS, KERNELS, get_kernel, kernel_of_case
 from . import PartContext, Stage, StageOutput
 

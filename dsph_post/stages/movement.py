@@ -38,10 +38,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from ..checks import choice, in_range
 from ..detector.step import segment_lists
 from ..errors import InputError
 from ..frame import FLUID, local_origin
-from ..settings import choice, in_range
 from ..sph.operators import SEGMENT_NORMS, acceleration, segment_acceleration
 from . import (
     PartContext,

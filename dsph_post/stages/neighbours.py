@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import in_range
 from ..errors import SettingsError
-from ..settings import in_range
 from ..sph.neighbours import (
     NUMBA_BYTES_PER_ENTRY,
     BudgetError,

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import choice
 from ..errors import InputError
-from ..settings import choice
 from ..sph.operators import VOLUMES, vorticity
 from . import PartContext, Stage, StageOutput, fluid_fill
 from .neighbours import concat_rows
