@@ -10,8 +10,8 @@ support's edge and q = 0 included). No fastmath, so no contraction into fused
 multiply-adds.
 
 The loops index with unsigned integers: numba adds a negative-index wrap-around to every
-load through a signed one (measured on the 22k part's vorticity, 406,528 entries: 1.6
-against 0.9 ms, CPU minimum of 100 interleaved calls, load 5; docs/performance.md).
+load through a signed one (what it costs: docs/performance.md, "Why the compiled kernels
+are written as they are").
 
 A loop over the rows, each summed in list order (single-threaded: docs/performance.md).
 The numpy versions in :mod:`dsph_post.sph.operators` are the reference: the vorticity
@@ -125,8 +125,8 @@ def momentum_sum(
     ``mu_ij = h v_ij . r_ij / (r_ij^2 + eps h^2)``; ``alpha_ij = alpha visco_bound_factor``
     for a boundary neighbour.
 
-    Without a branch on the sign of ``v_ij . r_ij`` (half the pairs approach, at random:
-    the mispredictions cost 4.5 against 2.6 ms on the 22k part's 406,528 entries), the
+    Without a branch on the sign of ``v_ij . r_ij`` (half the pairs approach, at random,
+    so the branch is mispredicted; docs/performance.md), the
     viscous term is ``Pi_ij`` of ``min(v_ij . r_ij, 0)``, exactly 0 for receding pairs, in
     one division: ``alpha_ij cs0 h min(.) / ((r^2 + eps h^2) rho_bar)``.
     """

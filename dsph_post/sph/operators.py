@@ -201,7 +201,7 @@ def _entries(starts: np.ndarray, lengths: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def _gather(arr: np.ndarray, index: np.ndarray) -> np.ndarray:
-    """``arr[index]`` of a 1D array (a contiguous copy first: 10x faster than rows of (N, 3))."""
+    """``arr[index]`` of a 1D array, a contiguous copy (not (N, 3) rows: docs/performance.md)."""
     return np.ascontiguousarray(arr)[index]
 
 
@@ -501,7 +501,7 @@ def _momentum_sum(
     """``sum_j m_j [(p_i + p_j)/(rho_i rho_j) + Pi_ij (+ R_ij)] F_ij r_ij`` per row.
 
     ``idx`` selects the CSR entries (None: all), ``i`` is each entry's centre particle and
-    ``local`` its output row. Component-wise 1D gathers: (N, 3) row gathers are ~10x slower.
+    ``local`` its output row. Component-wise 1D gathers, not (N, 3) rows (docs/performance.md).
     """
 
     def take(arr):
@@ -664,7 +664,7 @@ def acceleration(
             rows, neigh.offsets[rows + 1], neigh, vel, press, mass, rho, boundary, kernel,
             h_rows, scalar, cs0, alpha, visco_bound_factor,
         )  # fmt: skip
-        return np.subtract(gravity, total, out=total)  # in place: a new array took 0.1 ms
+        return np.subtract(gravity, total, out=total)  # in place, no new array
     rows, idx, local = _select(neigh, rows)
     _, he = _entry_h(h, neigh, local, rows)
     centre = neigh.centres[rows][local]

@@ -188,8 +188,8 @@ def near_boundary(neigh, ptype: np.ndarray) -> np.ndarray:
     """Mask of the centres with at least one non-fluid neighbour within 2h (region ``wall``).
 
     One ``logical_or.reduceat`` over the rows that have neighbours (a row without any is
-    not ``wall``): on scene 6 (1.6 M entries, load about 3) 6-8 ms where a row-index
-    ``repeat`` and a weighted ``bincount`` of int64 copies took about 50 ms (14 ms quiet).
+    not ``wall``), not a row-index ``repeat`` and a weighted ``bincount`` (the two timed:
+    docs/performance.md).
     """
     offsets = np.asarray(neigh.offsets)
     other = np.asarray(ptype)[neigh.indices] != FLUID

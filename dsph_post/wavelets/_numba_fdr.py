@@ -18,13 +18,14 @@ vectorised numpy path (:func:`dsph_post.wavelets.fdr.detect_numpy`) bit for bit:
   ``sig * z_k``); the two middle order statistics come from a selection
   (:func:`_median`), which gives the same values as a sort.
 - the robust scale ``median |s|`` is found only when ``sig <= rtol * max |s|``: the
-  median is at most the max, so any other sequence passes the degenerate test without it
-  (this halved the kernel on scene 6).
+  median is at most the max, so any other sequence passes the degenerate test without it.
 - for the FDR step only the ``|d| >= sigma min_k z_k`` are sorted (descending, ties by
   coefficient index: a stable insertion sort, a stable merge sort beyond
   :data:`INSERTION_MAX`): every threshold is at least ``sigma min_k z_k``, so no other
   coefficient can pass, and those are the top of the numpy path's stable argsort.
-  (3D dam break: kernel 32 -> 19 ms CPU against a full sort of the ~75 coefficients.)
+
+What each choice saves: docs/performance.md, "Why the compiled kernels are written as they
+are".
 
 Each sequence's result depends on that sequence alone, so the rows can be split over
 threads (:func:`detect_rows_parallel`, ``prange`` over blocks of :data:`BLOCK` rows) with

@@ -15,8 +15,8 @@ sorted along that axis; its widest axis is the largest ``last - first`` coordina
 range (the lowest axis on ties, as ``argmax``), its first ``ceil(m/2)`` particles along it
 go left, and every other axis order is partitioned stably by that flag (branch-free, the
 left count known in advance), so each child is again a sorted range of every order. These
-loops index with unsigned integers: numba then drops its negative-index wrap-around, which
-made the top-down pass 17% faster (6.7 against 8.1 ms on scene 6, measured).
+loops index with unsigned integers: numba then drops its negative-index wrap-around
+(what it saves: docs/performance.md).
 
 **Bottom-up**, nodes in reverse order (children before parents): the weights ``W = W_a +
 W_b``, the weighted centroids ``(W_a c_a + W_b c_b) / W`` a coordinate at a time and the

@@ -208,8 +208,8 @@ def inside_range(length: np.ndarray | int, filter_len: int) -> tuple:
 def norm_isf(p):
     """Upper standard-normal quantile, ``scipy.stats.norm.isf(p)`` bit for bit (0 < p < 1).
 
-    From :mod:`scipy.special` (what ``scipy.stats`` computes it with): importing
-    ``scipy.stats`` took 0.25 s of every ``dsph-post run``.
+    From :mod:`scipy.special` (what ``scipy.stats`` computes it with), so that a run does
+    not import ``scipy.stats`` (its cost: docs/performance.md).
     """
     return -ndtri(p) + 0.0  # + 0.0: as scipy.stats' loc, so -0.0 is 0.0
 

@@ -159,10 +159,8 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
     orders stably (``O(n)`` per depth, no sort), and bottom-up one pass over the nodes for
     the weights, centroids and representatives, with the arithmetic of
     :func:`build_tree_reference`, whose tree it is bit for bit. Here the flat node arrays
-    are cut into the per-depth tables of :class:`HaarTree`. Scene 6 (82,708 particles,
-    ``python -m benchmarks coherent``, the two run alternately): 0.013 s against 0.187 s
-    for the numpy build it replaced (one lexsort per axis, then numpy passes per depth) at
-    load 2-3; 0.032-0.100 s against 0.157-0.299 s at load 4-6.
+    are cut into the per-depth tables of :class:`HaarTree`. It replaced a numpy build (one
+    lexsort per axis, then numpy passes per depth); the two timed: docs/performance.md.
     """
     from ..sph._compiled import call
     from ._numba_tree import build_kd
@@ -170,7 +168,7 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
     pos, weights = _check(pos, weights)
     n, dim = pos.shape
     pos = np.ascontiguousarray(pos)
-    # int32 orders when they fit: the per-depth passes ran 15-20% faster than with int64
+    # int32 orders when they fit: faster per-depth passes than int64 (docs/performance.md)
     index = np.int32 if n < 2**31 else np.int64
     orders = np.stack([np.argsort(pos[:, a]).astype(index) for a in range(dim)])
     depth_off, int_off, leaf, leaf_particle, w, w_a, w_b, det_particle, root_rep = call(
