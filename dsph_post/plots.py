@@ -84,11 +84,45 @@ def _sequence_method(folder, part: int, settings) -> str:
     return settings.discontinuities.method  # the manifest's settings (an older folder)
 
 
+def recompute_part(folder, part: int, method: str):
+    """The one recomputation a plot makes: part ``part`` of ``folder``'s run, to its detector.
+
+    ``plot sequence`` draws one particle's curves: its sequence (one value per neighbour),
+    the spikes set apart and the residuals (per neighbour too), and the step statistic per
+    split. The output folder holds per-particle results only (the ``.vtp`` arrays, the
+    ``flagged`` table's breaks), not these per-neighbour values, which are as many as the
+    neighbour lists' entries; so the part is re-read from the run recorded in the manifest
+    and its stages up to ``discontinuities`` run again with the manifest's settings and the
+    part's own ``method`` (docs/outputs.md, "What the plots read"). Every other plot reads
+    the folder only (:func:`~dsph_post.outputs.open_output`).
+
+    Returns
+    -------
+    tuple
+        ``(PartContext, settings)``.
+    """
+    if not folder.input:
+        raise InputError(folder.manifest, "not a dsph-post manifest (no 'input' run directory)")
+    settings = folder.settings()
+    settings.discontinuities.method = method
+    run = discover(
+        folder.input,
+        source=settings.input.source or None,
+        merge_extra=settings.input.merge_extra,
+        case=settings.input.case or None,
+    )
+    entries = [p for p in run.parts if p.number == part]
+    if not entries:
+        raise SettingsError(f"part {part} is not in {run.root}")
+    return process_part(run, entries[0], settings, plan(["discontinuities"])), settings
+
+
 def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | None = None) -> Path:
     """Draw particle ``idp``'s sequence (paper eqn 3), its break and what the detector tested.
 
     The part is re-read from the run recorded in ``out_dir``'s manifest and processed with
-    the same settings, so the figure shows exactly what the run computed. The lower panels
+    the same settings (:func:`recompute_part`: the folder does not hold one particle's
+    per-neighbour values), so the figure shows exactly what the run computed. The lower panels
     follow the run's method (the part's ``disc_method``): ``step`` (METHOD.md 3.1), the
     residuals in rank order with the spikes marked, and the standardised statistic against
     the split with its critical value, the break and the p-value; ``paper`` (3.2), the coif1
@@ -108,19 +142,8 @@ def plot_sequence(out_dir: str | Path, part: int, idp: int, png: str | Path | No
     folder = open_output(out_dir)
     if not folder.input:
         raise InputError(folder.manifest, "not a dsph-post manifest (no 'input' run directory)")
-    settings = folder.settings()
-    method = _sequence_method(folder, part, settings)
-    settings.discontinuities.method = method
-    run = discover(
-        folder.input,
-        source=settings.input.source or None,
-        merge_extra=settings.input.merge_extra,
-        case=settings.input.case or None,
-    )
-    entries = [p for p in run.parts if p.number == part]
-    if not entries:
-        raise SettingsError(f"part {part} is not in {run.root}")
-    ctx = process_part(run, entries[0], settings, plan(["discontinuities"]))
+    method = _sequence_method(folder, part, folder.settings())
+    ctx, settings = recompute_part(folder, part, method)
     frame = ctx.frame
     i = int(np.searchsorted(frame.idp, idp))
     if i >= frame.n or frame.idp[i] != idp:
@@ -300,11 +323,6 @@ def _draw_step(ax2, ax3, ctx, res, c: int, seq: np.ndarray, opts) -> None:
 # --- particles followed across parts, and the movement change (issue 10) -------------------
 
 
-def _run_manifest(out_dir: Path) -> dict:
-    """The manifest of a ``dsph-post run`` output folder (:func:`open_output` checks it)."""
-    return open_output(out_dir).data
-
-
 def _no_movement_why(manifest: dict) -> str:
     """Why a folder has no movement histograms: the stage did not run, wrote none, or had none."""
     arrays = manifest.get("arrays") if isinstance(manifest.get("arrays"), dict) else {}
@@ -322,14 +340,6 @@ def _no_movement_why(manifest: dict) -> str:
         "the movement stage ran but computed no movement in any part (it needs the time "
         "to the next part: a run of one part, or parts without a usable time, have none)"
     )
-
-
-def _done_parts(manifest: dict) -> list[dict]:
-    return [
-        p
-        for p in manifest["parts"]
-        if isinstance(p, dict) and p.get("status") == "done" and isinstance(p.get("part"), int)
-    ]
 
 
 def _chosen_parts(spec: str | None, have: list[int], out_dir: Path) -> list[int]:
@@ -391,25 +401,24 @@ def plot_tracks(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .io.vtp import read_vtp
     from .tracks import TRACKS
 
     out_dir = Path(out_dir)
-    manifest = _run_manifest(out_dir)
+    folder = open_output(out_dir)
     path = out_dir / TRACKS
     if not path.is_file():
         raise InputError(
             out_dir, f"no {TRACKS}: run 'dsph-post run' with the discontinuities stage into it"
         )
     table = read_table(path, ("idp", "disc_parts", "longest_disc_run"))
-    done = [p for p in _done_parts(manifest) if p.get("vtp")]
-    n_parts = len(_done_parts(manifest))
+    done = [p for p in folder.parts if p.get("vtp")]
+    n_parts = len(folder.parts)
     last = max(done, key=lambda p: p["part"]) if done else None
-    vtp = read_vtp(out_dir / last["vtp"]) if last else None
+    vtp = folder.arrays(last) if last else None
     # tracks.csv holds every particle; only the fluid is tested (the .vtp's Type says which)
     kind = "particles"
-    if vtp is not None and "Type" in vtp[1] and "Idp" in vtp[1]:
-        fluid_idp = np.asarray(vtp[1]["Idp"])[np.asarray(vtp[1]["Type"]) == FLUID]
+    if vtp is not None and "Type" in vtp and "Idp" in vtp:
+        fluid_idp = np.asarray(vtp["Idp"])[np.asarray(vtp["Type"]) == FLUID]
         table = table[np.isin(table["idp"].to_numpy(), fluid_idp)]
         kind = "fluid particles"
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), constrained_layout=True)
@@ -437,10 +446,10 @@ def plot_tracks(
     axes[1].set_title(f"median run {np.median(ever['longest_disc_run']) if len(ever) else 0:g}")
     ax = axes[2]
     if vtp is not None:
-        points, arrays, _ = vtp
-        if manifest.get("dim") != 3:
+        points, arrays = vtp["Pos"], vtp
+        if folder.dim != 3:
             plane, slice_at = "xz", None
-        dp = (manifest.get("constants") or {}).get("dp")
+        dp = (folder.data.get("constants") or {}).get("dp")
         spacing = float(dp) if isinstance(dp, int | float) and dp > 0 else _spacing(points)
         u, w, keep, view = plane_view(points, plane, slice_at, spacing)
         fluid = arrays["Type"] == FLUID if "Type" in arrays else np.ones(points.shape[0], bool)
@@ -468,7 +477,7 @@ def plot_tracks(
             pad = 0.15 * max(hi - lo, 1e-9)
             ax.set_ylim(lo - pad, hi + pad)
         i, j, _ = PLANES[plane]
-        caption = f" ({view})" if manifest.get("dim") == 3 else ""
+        caption = f" ({view})" if folder.dim == 3 else ""
         ax.set_xlabel(f"{_AXIS[i]} [m]{caption}")
         ax.set_ylabel(f"{_AXIS[j]} [m]")
         ax.set_title(f"part {last['part']:04d}")
@@ -510,7 +519,7 @@ def plot_movement(
     manifest = folder.data
     rows = {
         p["part"]: p["summary"]
-        for p in _done_parts(manifest)
+        for p in folder.parts
         if isinstance(p.get("summary"), dict)
         and isinstance(p.get("outputs"), dict)
         and p["outputs"].get("movement_hist")
@@ -706,10 +715,9 @@ def plot_coherent(
     SettingsError
         When the run did not produce the coherent arrays, or ``part`` is not in it.
     """
-    from .io.vtp import read_vtp
-
     out_dir = Path(out_dir)
-    manifest = _run_manifest(out_dir)
+    folder = open_output(out_dir)
+    manifest = folder.data
     arrays = manifest.get("arrays") if isinstance(manifest.get("arrays"), dict) else {}
     produced = {a for names in arrays.values() if isinstance(names, list) for a in names}
     missing = [a for a in COHERENT_PLOT_ARRAYS if a not in produced]
@@ -729,7 +737,8 @@ def plot_coherent(
         listed = f"{have[0]}..{have[-1]}" if have else "none"
         raise SettingsError(f"{out_dir}: part {part} is not in this output (parts: {listed})")
     entry = entries[0]
-    points, values, _ = read_vtp(out_dir / entry["vtp"])
+    values = folder.arrays(entry)
+    points = values["Pos"]
     for name in COHERENT_PLOT_ARRAYS:
         if name not in values:
             raise InputError(out_dir / entry["vtp"], f"no point array {name!r}")
@@ -1024,9 +1033,7 @@ def plot_grid(out_dir: str | Path, part: int, png: str | Path | None = None) -> 
     arrays = folder.arrays(part)
     if "coherent" not in arrays:
         raise InputError(path, "no point array 'coherent'")
-    from .io.vtp import read_vtp
-
-    points = read_vtp(path)[0].astype(np.float64)
+    points = np.asarray(arrays["Pos"], dtype=np.float64)
     label = np.asarray(arrays["coherent"])
     fluid = np.asarray(arrays["Type"]) == FLUID if "Type" in arrays else label != -1
     col = 2 if np.ptp(points[:, 2]) > 0 else 1
