@@ -9,25 +9,10 @@ it; the CLI would then exit 1 with a traceback instead of saving the finished pa
 from __future__ import annotations
 
 import threading
-from functools import cache
 
 #: Set while a serial batch's writer thread writes a part beside the stages
 #: (``batch.executors.write_beside``): the kernels then take their serial paths (:func:`threads`).
 WRITER_BUSY = threading.Event()
-
-
-@cache
-def has_numba() -> bool:
-    """Whether numba imports (a dependency).
-
-    Only the detector (``wavelets/fdr.py``) still asks; the neighbour search, the SPH sums
-    and the sequences no longer fall back to numpy.
-    """
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return False
-    return True
 
 
 #: ``{"write": callable}`` once :func:`announce_compiles` registered its listener.

@@ -556,10 +556,8 @@ def detect(
     :func:`detect_numpy` for the rest; both give the same result bit for bit. Same
     parameters, returns and errors as :func:`detect_numpy`.
     """
-    from ..sph._compiled import has_numba
-
     values, offsets, q = _check_options(values, offsets, q, sigma, fdr_quantile, coefficients)
-    if sigma in COMPILED_SIGMA and fdr_quantile in COMPILED_QUANTILE and has_numba():
+    if sigma in COMPILED_SIGMA and fdr_quantile in COMPILED_QUANTILE:
         return _detect_compiled(values, offsets, q, fdr_quantile, coefficients, None)
     return _detect_numpy(values, offsets, q, sigma, fdr_quantile, coefficients)
 
