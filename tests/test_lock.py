@@ -91,11 +91,11 @@ def wait_for_the_lock(proc: subprocess.Popen, out: Path, timeout: float = 120) -
 
 
 @pytest.mark.slow
-def test_a_second_batch_is_refused_while_the_first_runs(run_all: Path, tmp_path: Path):
+def test_a_second_batch_is_refused_while_the_first_runs(run_all: Path, tmp_path: Path, monkeypatch):
     out = tmp_path / "out"
     q05 = tmp_path / "q05.toml"
     q05.write_text("[discontinuities]\nq = 0.05\n")
-    first = start(["run", run_all, "-o", out, *slow_settings(tmp_path)], tmp_path)
+    first = start(["run", run_all, "-o", out, *slow_settings(monkeypatch)], tmp_path)
     try:
         wait_for_the_lock(first, out)
         t0 = time.monotonic()
@@ -120,9 +120,11 @@ def test_a_second_batch_is_refused_while_the_first_runs(run_all: Path, tmp_path:
 
 
 @pytest.mark.slow
-def test_a_killed_batch_leaves_a_stale_lock_that_is_taken_over(run12: Path, tmp_path: Path):
+def test_a_killed_batch_leaves_a_stale_lock_that_is_taken_over(
+    run12: Path, tmp_path: Path, monkeypatch
+):
     out = tmp_path / "out"
-    proc = start(["run", run12, "-o", out, *slow_settings(tmp_path)], tmp_path)
+    proc = start(["run", run12, "-o", out, *slow_settings(monkeypatch)], tmp_path)
     try:
         wait_for_a_done_part(proc, out)
         proc.kill()
@@ -136,7 +138,7 @@ def test_a_killed_batch_leaves_a_stale_lock_that_is_taken_over(run12: Path, tmp_
     stale.write_bytes(b"half")
     other = out / f".summary.csv.~{proc.pid}@another-host~abc123.tmp"
     other.write_bytes(b"half")
-    res = invoke("run", run12, "-o", out, *slow_settings(tmp_path))
+    res = invoke("run", run12, "-o", out, *slow_settings(monkeypatch))
     assert res.exit_code == 0, res.output
     assert "took over the stale lock of a dsph-post run" in res.output
     assert f"PID {proc.pid} on host {socket.gethostname()}" in res.output
@@ -163,9 +165,9 @@ def test_stale_temporaries_only_of_dead_processes(tmp_path: Path):
     assert {p.name for p in tmp_path.iterdir()} == {n for n, keep in names.items() if keep}
 
 
-def test_a_sigterm_run_releases_the_lock(run12: Path, tmp_path: Path):
+def test_a_sigterm_run_releases_the_lock(run12: Path, tmp_path: Path, monkeypatch):
     out = tmp_path / "out"
-    proc = start(["run", run12, "-o", out, *slow_settings(tmp_path)], tmp_path)
+    proc = start(["run", run12, "-o", out, *slow_settings(monkeypatch)], tmp_path)
     try:
         wait_for_a_done_part(proc, out)
         proc.send_signal(signal.SIGTERM)

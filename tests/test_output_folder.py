@@ -213,16 +213,19 @@ def run12(run2d: Path, tmp_path: Path) -> Path:
 N_SLOW = 12
 
 
-def slow_settings(folder: Path) -> list[str]:
-    """``--settings`` of a file choosing the reference detector (the per-particle loop).
+def slow_settings(monkeypatch) -> list[str]:
+    """Slow parts for this test (the extra CLI arguments: none): each takes 0.5 s more.
 
-    It takes about 1 s a part of the real 2D run, against 0.03 s for the compiled stages,
-    so a batch of these parts lasts long enough for a signal or a second batch to land
-    while it runs (with the compiled stages the whole batch could end first).
+    The runner's test-only delay (``dsph_post.batch.part.TEST_DELAY_ENV``, an environment
+    variable that the batches this test starts inherit, in process or not; not a setting),
+    against about 0.03 s a part of the real 2D run for the compiled stages: a batch of these
+    parts lasts long enough for a signal or a second batch to land while it runs (with the
+    compiled stages alone the whole batch could end first).
     """
-    path = folder / "slow.toml"
-    path.write_text('[discontinuities]\nbackend = "reference"\n')
-    return ["--settings", str(path)]
+    from dsph_post.batch.part import TEST_DELAY_ENV
+
+    monkeypatch.setenv(TEST_DELAY_ENV, "0.5")
+    return []
 
 
 @pytest.mark.parametrize(
@@ -230,10 +233,10 @@ def slow_settings(folder: Path) -> list[str]:
 )
 @pytest.mark.slow
 def test_an_interrupted_batch_saves_what_it_finished(
-    run12: Path, tmp_path: Path, signum, code, jobs
+    run12: Path, tmp_path: Path, signum, code, jobs, monkeypatch
 ):
     out = tmp_path / "out"
-    args = ["run", run12, "-o", out, "-j", jobs, *slow_settings(tmp_path)]
+    args = ["run", run12, "-o", out, "-j", jobs, *slow_settings(monkeypatch)]
     proc = start(args, tmp_path)
     wait_for_a_done_part(proc, out)
     proc.send_signal(signum)
@@ -255,7 +258,7 @@ def test_an_interrupted_batch_saves_what_it_finished(
     assert again.returncode == 0, err
     assert f"{N_SLOW - len(saved)} part(s) processed, {len(saved)} unchanged" in err + _
     whole = tmp_path / "whole"
-    assert invoke("run", run12, "-o", whole, *slow_settings(tmp_path)).exit_code == 0
+    assert invoke("run", run12, "-o", whole, *slow_settings(monkeypatch)).exit_code == 0
     assert_consistent(out, list(range(N_SLOW)))
     assert (out / f"{CASE}.pvd").read_bytes() == (whole / f"{CASE}.pvd").read_bytes()
     for rel in vtp_files(whole):

@@ -421,16 +421,28 @@ def test_only_requested_stages_run(small_run: Path, tmp_path: Path):
     assert "disc_count" not in arrays
 
 
-def test_reference_backend_gives_identical_outputs(small_run: Path, tmp_path: Path):
-    fast = run_pipeline(small_run, tmp_path / "fast", parts="3")
-    settings = Settings()
-    settings.discontinuities.backend = "reference"
+def test_reference_backend_gives_identical_outputs(small_run: Path, tmp_path: Path, monkeypatch):
+    from dsph_post.stages import discontinuities
+    from dsph_post.wavelets.fdr import detect_reference
+
+    settings = Settings().update({"discontinuities": {"method": "paper"}})
+    fast = run_pipeline(small_run, tmp_path / "fast", parts="3", settings=settings)
+    # the per-particle reference, by the test-only hook (not a setting)
+    monkeypatch.setattr(discontinuities, "PAPER_DETECTOR", detect_reference)
     ref = run_pipeline(small_run, tmp_path / "ref", parts="3", settings=settings)
     _, a, _ = read_vtp(tmp_path / "fast" / "vtp" / "CaseOpenFtMove_0003.vtp")
     _, b, _ = read_vtp(tmp_path / "ref" / "vtp" / "CaseOpenFtMove_0003.vtp")
     for name in DISC_ARRAYS:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
     assert fast.outcomes[0].row["n_disc"] == ref.outcomes[0].row["n_disc"]
+
+
+def test_the_removed_detector_backend_is_refused_with_its_reason(tmp_path: Path):
+    old = tmp_path / "old.toml"
+    old.write_text('[discontinuities]\nmethod = "paper"\nbackend = "reference"\n')
+    with pytest.raises(SettingsError, match=r"old.toml: discontinuities.backend was removed: "):
+        load_settings(old)
+    assert not hasattr(Settings().discontinuities, "backend")
 
 
 def test_settings_file(tmp_path: Path):
@@ -461,12 +473,14 @@ def _scene_ctx(name: str, settings: Settings | None = None, **params):
     return scene, run_stages(ctx, plan(["discontinuities"]))
 
 
-def test_fast_equals_reference_on_the_sloshing_scene():
-    paper = {"discontinuities": {"method": "paper"}}  # backend is the paper method's option
+def test_fast_equals_reference_on_the_sloshing_scene(monkeypatch):
+    paper = {"discontinuities": {"method": "paper"}}  # the reference is the paper method's
     _, ctx = _scene_ctx("sloshing", Settings().update(paper), dp=0.004, parts=1, seed=3)
     settings = Settings().update(paper)
-    settings.discontinuities.backend = "reference"
-    from dsph_post.stages import run_stages
+    from dsph_post.stages import discontinuities, run_stages
+    from dsph_post.wavelets.fdr import detect_reference
+
+    monkeypatch.setattr(discontinuities, "PAPER_DETECTOR", detect_reference)
 
     ref = run_stages(
         type(ctx)(ctx.frame, ctx.constants, settings), plan(["discontinuities"])

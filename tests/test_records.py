@@ -33,9 +33,11 @@ def run3(run2d: Path, tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
-def test_a_batch_killed_outright_resumes_with_the_same_command(run3: Path, tmp_path: Path):
+def test_a_batch_killed_outright_resumes_with_the_same_command(
+    run3: Path, tmp_path: Path, monkeypatch
+):
     out = tmp_path / "out"
-    args = ["run", run3, "-o", out, *slow_settings(tmp_path)]
+    args = ["run", run3, "-o", out, *slow_settings(monkeypatch)]
     proc = start(args, tmp_path)
     first = out / RECORDS / "0000.json"
     try:

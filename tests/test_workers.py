@@ -69,7 +69,6 @@ def start_batch(args: list, cwd: Path, handler: bool = True) -> subprocess.Popen
             "from dsph_post.batch import run_pipeline\n"
             "from dsph_post.settings import Settings\n"
             "s = Settings(); s.run.jobs = 2\n"
-            's.discontinuities.backend = "reference"\n'  # as slow_settings: a long batch
             "run_pipeline(sys.argv[1], sys.argv[2], s)\n"
         )
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -111,10 +110,10 @@ def assert_workers_end(workers: list[int]) -> None:
 
 @pytest.mark.parametrize("how", ["SIGKILL", "SIGTERM without handler"])
 @pytest.mark.slow
-def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how: str):
+def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how: str, monkeypatch):
     out = tmp_path / "out"
     if how == "SIGKILL":
-        args = ["run", run_all, "-o", out, "-j", "2", *slow_settings(tmp_path)]
+        args = ["run", run_all, "-o", out, "-j", "2", *slow_settings(monkeypatch)]
         proc = start_batch(args, tmp_path)
     else:
         proc = start_batch([run_all, out], tmp_path, handler=False)
@@ -137,9 +136,13 @@ def test_workers_exit_when_their_parent_dies(run_all: Path, tmp_path: Path, how:
 
 
 @pytest.mark.slow
-def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(run_all: Path, tmp_path: Path):
+def test_the_cli_sigterm_keeps_running_parts_then_ends_the_workers(
+    run_all: Path, tmp_path: Path, monkeypatch
+):
     out = tmp_path / "out"
-    proc = start_batch(["run", run_all, "-o", out, "-j", "2", *slow_settings(tmp_path)], tmp_path)
+    proc = start_batch(
+        ["run", run_all, "-o", out, "-j", "2", *slow_settings(monkeypatch)], tmp_path
+    )
     try:
         workers = wait_for_workers_and_a_part(proc, out)
         proc.send_signal(signal.SIGTERM)

@@ -93,6 +93,12 @@ def require_constants(run: RunDir) -> None:
         )
 
 
+#: Test-only: seconds each part sleeps after its stages, so that a batch lasts long enough
+#: for a signal or a second batch to land while it runs (tests/test_output_folder.py,
+#: ``slow_parts``). Not a setting: nothing but the tests sets it.
+TEST_DELAY_ENV = "DSPH_POST_TEST_PART_DELAY"
+
+
 def process_part(
     run: RunDir,
     entry: PartEntry,
@@ -120,7 +126,10 @@ def process_part(
     if not np.any(frame.ptype == FLUID):
         ctx.stats["note"] = "no fluid particles"
         frame.notes.append(f"{entry.path.name}: no fluid particles, nothing to analyse")
-    return run_stages(ctx, stages)
+    ctx = run_stages(ctx, stages)
+    if os.environ.get(TEST_DELAY_ENV):
+        time.sleep(float(os.environ[TEST_DELAY_ENV]))
+    return ctx
 
 
 def summary_row(ctx: PartContext, entry: PartEntry) -> dict[str, Any]:

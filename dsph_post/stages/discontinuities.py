@@ -39,7 +39,7 @@ from ..detector.step import (
 from ..detector.step import detect as detect_step
 from ..errors import SettingsError
 from ..frame import FLUID
-from ..wavelets.fdr import BACKENDS, STATUS_NAMES, DiscontinuityResult
+from ..wavelets.fdr import STATUS_NAMES, DiscontinuityResult, detect
 from . import (
     PartContext,
     Stage,
@@ -51,6 +51,9 @@ from . import (
 )
 from .neighbours import concat_rows
 
+#: The paper method's detector. Not a setting: a test swaps in the per-particle reference
+#: (``wavelets.fdr.detect_reference``, by monkeypatch) to compare the two.
+PAPER_DETECTOR = detect
 #: ``disc_status`` of particles that are not tested (boundary particles).
 NOT_FLUID = -1
 #: The detectors of ``[discontinuities] method``.
@@ -67,7 +70,7 @@ class DiscontinuityOptions:
     ----------
     method : {"step", "paper"}
         The permutation test for a step (METHOD.md 3.1, the default) or the paper's coiflet DWT
-        + FDR (METHOD.md 3.2; the options ``q`` to ``backend`` are its own).
+        + FDR (METHOD.md 3.2; the options ``q`` to ``coefficients`` are its own).
     level : float
         ``step``: the per-particle test level (the false-alarm rate of one sequence
         without a break, before the floor). The permutation test draws at most 99
@@ -92,8 +95,6 @@ class DiscontinuityOptions:
     coefficients : {"inside", "all"}
         Only details whose support lies inside the real samples, or all (the paper's
         literal reading; see METHOD.md 3.3).
-    backend : {"fast", "reference"}
-        The vectorised detector or the per-particle loop the tests compare with.
     """
 
     method: str = "step"
@@ -106,12 +107,19 @@ class DiscontinuityOptions:
     sigma: str = "particle"
     fdr_quantile: str = "normal"
     coefficients: str = "inside"
-    backend: str = "fast"
 
     #: The options only one method reads (``method`` itself is the only one both read).
     METHOD_KEYS: ClassVar[dict[str, tuple[str, ...]]] = {
         "step": ("level", "fit", "floor_factor", "spike_k", "max_spikes"),
-        "paper": ("q", "sigma", "fdr_quantile", "coefficients", "backend"),
+        "paper": ("q", "sigma", "fdr_quantile", "coefficients"),
+    }
+
+    #: Keys of earlier versions, with why they went (a settings file that has one is
+    #: refused with this message, not as an unknown key).
+    REMOVED: ClassVar[dict[str, str]] = {
+        "backend": "the paper method's detector is always the compiled one (the per-particle "
+        "reference gave the same results bit for bit and only the tests use it); delete the "
+        "line",
     }
 
     def unused(self, given: set[str]) -> list[str]:
@@ -163,7 +171,6 @@ class DiscontinuityOptions:
                 "discontinuities.fdr_quantile 'calibrated' needs coefficients 'inside' "
                 f"(it models the inside coefficients only); got '{self.coefficients}'"
             )
-        choice("discontinuities.backend", self.backend, ("fast", "reference"))
 
 
 #: The per-part quantiles of sigma, threshold and sequence length in the summary.
@@ -357,7 +364,7 @@ def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
 
 def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
     """``method = "paper"`` (METHOD.md 3.2, unchanged): (result, wall mask)."""
-    detect = BACKENDS[opts.backend]
+    detect = PAPER_DETECTOR
     frame = ctx.frame
 
     def block(lists, _rows):
