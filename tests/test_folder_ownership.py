@@ -255,3 +255,21 @@ def test_a_signal_before_the_batch_starts_gives_one_line_and_its_code(
     assert res.exit_code == code, res.output
     assert res.output.strip() == f"dsph-post: interrupted ({signame})"
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_a_folder_made_with_a_removed_key_is_this_batch_s():
+    """A manifest that still has ``discontinuities.backend`` (removed, it changed no output)
+    differs from this batch by nothing; a key that changed is still named."""
+    from dsph_post.batch.folder import differences
+    from dsph_post.settings import Settings
+
+    settings = Settings()
+    stages = ["neighbours", "sequences", "discontinuities"]
+    new = {"version": "v", "input": "i", "source_series": "s", "stages": stages}
+    new["settings_fingerprint"] = settings.fingerprint(stages)
+    old_settings = settings.to_dict()
+    old_settings["discontinuities"]["backend"] = "fast"
+    old = dict(new, settings=old_settings, settings_fingerprint="0123456789abcdef")
+    assert differences(old, new, settings) == []
+    old_settings["discontinuities"]["q"] = 0.05
+    assert differences(old, new, settings) == ["discontinuities.q 0.05 -> 0.025"]

@@ -111,14 +111,22 @@ def differences(old: dict[str, Any], new: dict[str, Any], settings: Settings) ->
         keep = set(BATCH_SECTIONS) - {"run"} | set(new["stages"]) | set(old.get("stages") or [])
         was = _flatten({k: v for k, v in (old.get("settings") or {}).items() if k in keep})
         now = _flatten({k: v for k, v in settings.to_dict().items() if k in keep})
+        # a key of an earlier version (a section's REMOVED) changed no output: a folder
+        # made with it is this batch's (the fingerprint differs by the key alone)
+        removed = {
+            f"{name}.{key}"
+            for name, section in settings.sections().items()
+            for key in getattr(section, "REMOVED", {})
+        }
+        gone = {k for k in set(was) - set(now) if k in removed}
         changed = [
             f"{k} {was.get(k, '(unset)')!r} -> {now.get(k, '(unset)')!r}"
             for k in sorted(set(was) | set(now))
-            if was.get(k) != now.get(k)
+            if was.get(k) != now.get(k) and k not in gone
         ]
         if changed:
             out.extend(changed)
-        elif old.get("stages") == new["stages"]:  # a stage change explains the fingerprint
+        elif old.get("stages") == new["stages"] and not gone:  # a stage change explains it
             out.append("settings")
     return out
 
