@@ -20,22 +20,15 @@ Writes ``out/bench/solver_steps.csv``.
 
 ``python -m benchmarks solver_steps``.
 
-``python -m benchmarks.bench_solver_steps workers``: the CPU seconds of the batch, serial,
-``-j 2`` and ``--scheduler local`` (two workers), each a ``dsph-post run`` of the same parts
-into a fresh folder, from ``resource.getrusage(RUSAGE_CHILDREN)`` (user + system) of this
-process around it: the command, its workers and their imports, so the parallel overhead
-is a figure (issue 24's aim: at most 15% over the serial batch). ``DSPH_BENCH_WORKERS_RUN``
-and ``DSPH_BENCH_WORKERS_PARTS`` choose the run (default the dp 0.002 tank, parts 0-70).
+The workers' CPU seconds against the serial batch: ``python -m benchmarks workers``
+(``benchmarks/bench_workers.py``).
 """
 
 from __future__ import annotations
 
 import csv
 import os
-import resource
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -153,32 +146,5 @@ def main() -> None:
         writer.writerows(rows)
 
 
-def _children_cpu() -> float:
-    use = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return use.ru_utime + use.ru_stime
-
-
-def workers() -> None:
-    """CPU seconds of the serial batch, ``-j 2`` and ``--scheduler local`` (module docstring)."""
-    run_dir = DATA / os.environ.get("DSPH_BENCH_WORKERS_RUN", CASES[1][1])
-    parts = os.environ.get("DSPH_BENCH_WORKERS_PARTS", "0-70")
-    exe = [str(Path(sys.executable).parent / "dsph-post")]
-    modes = {"serial": [], "-j 2": ["-j", "2"], "local": ["--scheduler", "local", "-j", "2"]}
-    rows = []
-    for name, extra in modes.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            cpu, t = _children_cpu(), time.perf_counter()
-            cmd = exe + ["run", str(run_dir), "-o", str(Path(tmp) / "out"), "--parts", parts]
-            subprocess.run(cmd + extra, check=True, capture_output=True)
-            rows.append((name, time.perf_counter() - t, _children_cpu() - cpu))
-    serial = rows[0][2]
-    print(f"{run_dir.name} parts {parts}; load average {os.getloadavg()[0]:.1f}")
-    for name, wall, cpu in rows:
-        print(f"  {name:8s} wall {wall:7.1f} s  CPU {cpu:7.1f} s  CPU / serial {cpu / serial:.2f}")
-
-
 if __name__ == "__main__":
-    if sys.argv[1:] == ["workers"]:
-        workers()
-    else:
-        main()
+    main()
