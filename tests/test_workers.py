@@ -183,3 +183,36 @@ def test_a_worker_whose_stop_was_lost_in_a_finaliser_still_exits():
     proc.start()
     proc.join(30)
     assert proc.exitcode == 128 + signal.SIGTERM
+
+
+PRELOADED = r"""
+import sys
+
+from dsph_post.batch.executors import PRELOAD, part_executor
+
+WANTED = [*PRELOAD, "numba.np.arraymath"]  # the last: imported by numba's target set-up
+
+
+def loaded():
+    return [name for name in WANTED if name in sys.modules]
+
+
+assert not [name for name in PRELOAD if name in sys.modules], "imported before the pool"
+with part_executor("", 1) as (executor, task, _):
+    print(executor.submit(task, loaded).result() == WANTED)
+"""
+
+
+@pytest.mark.slow
+def test_forked_workers_inherit_the_kernels_modules_and_numbas_target():
+    """A ``--jobs`` worker does not import the kernels' modules or set up numba's target
+    on its first part (about 1.3 s of CPU a worker): the main process did before forking.
+
+    A fresh interpreter, since this one has them all already (``warm_kernels``).
+    """
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        [sys.executable, "-c", PRELOADED], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "True"

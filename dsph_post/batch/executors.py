@@ -228,7 +228,10 @@ def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callabl
 
     # A forked worker's parent is this process; a spawned or forkserver one's is its own
     # parent, which it records at start (0).
-    parent = os.getpid() if multiprocessing.get_start_method() == "fork" else 0
+    forked = multiprocessing.get_start_method() == "fork"
+    parent = os.getpid() if forked else 0
+    if forked:
+        preload()
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init, initargs=(parent,))
 
     def stop(futures: list[Future]) -> None:
@@ -242,6 +245,41 @@ def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callabl
 
 
 # -- the process pool's workers ------------------------------------------------------------
+
+#: What a part's stages and writer import where they are used (the compiled kernels'
+#: modules, which import numba; scipy's functions; the .vtp compressor): :func:`preload`.
+PRELOAD = (
+    "dsph_post.sph._numba",
+    "dsph_post.sph._numba_sums",
+    "dsph_post.detector._numba_step",
+    "dsph_post.wavelets._numba_tree",
+    "dsph_post.wavelets.lifting",
+    "dsph_post.io._numba_csv",
+    "lz4.block",
+)
+
+
+def preload() -> None:
+    """Import :data:`PRELOAD` and set up numba's CPU target here, before workers are forked.
+
+    Each forked worker then inherits them instead of paying for them on its first part:
+    about 1.3 s of CPU a worker, of which 0.9 s is numba's target set-up (its first
+    compile or cache load in a process: ``target_context.refresh``) and 0.4 s the imports
+    (docs/performance.md, "Workers"). This process pays them once, as a serial batch
+    does (its CSV writer loads kernels at the end anyway). A module that cannot be
+    imported is left to the worker, which then reports the error on its part.
+    """
+    import importlib
+
+    for name in PRELOAD:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # pragma: no cover - the worker's own import names it
+            continue
+    from numba.core.registry import cpu_target
+
+    cpu_target.target_context.refresh()
+
 
 #: In a worker: the batch's main process, whether a part is being computed, and whether
 #: the worker was told to stop (by a SIGTERM while it was).
