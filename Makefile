@@ -14,6 +14,10 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,distributed]'
+	@# numba compiles the kernels once, here rather than in the first `make demo` or test
+	@# (cached beside the modules; docs/performance.md, "First run")
+	$(BIN)/dsph-post run $(SAMPLE) --parts 0-1 -o $(VENV)/kernels-first-run
+	rm -rf $(VENV)/kernels-first-run
 	touch $(STAMP)
 
 demo: $(STAMP)
