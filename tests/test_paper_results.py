@@ -37,6 +37,27 @@ def test_dt_groups_never_mix_two_dt():
     )
 
 
+def test_dt_groups_and_the_closing_line_do_not_depend_on_the_order_of_the_parts():
+    """A -j 2 batch hands its rows over in the order its parts finish: the same groups, keys
+    and closing line (the key was the first row's dt: 0.01006 against 0.009965 s on the 3D
+    dam break, serial against -j 2)."""
+    import random
+
+    dts = [0.009965, 0.01006, 0.0100, 0.00998, 0.1, 0.1004, 0.09995]
+    rows = [{"movement_dt": dt, "movement_rel_median": 0.1 * (i + 1)} for i, dt in enumerate(dts)]
+    lines, keys = set(), set()
+    for seed in range(8):
+        order = list(range(len(rows)))
+        random.Random(seed).shuffle(order)
+        shuffled = {i: rows[i] for i in order}
+        keys.add(tuple(dt_groups(shuffled)))
+        assert [sorted(g) for g in dt_groups(shuffled).values()] == [[0, 1, 2, 3], [4, 5, 6]]
+        lines.add(_closing_medians([rows[i] for i in order]))
+    assert len(keys) == 1 and len(lines) == 1
+    assert keys.pop() == pytest.approx((0.00999, 0.1))  # the medians of the two groups
+    assert "at dt 0.00999 s (4 parts" in lines.pop()
+
+
 def test_dt_groups_keep_one_series_of_a_real_run_together(run2d):
     """CaseOpenFtMove's intervals jitter by up to two solver steps (1.7%): one dt group."""
     from dsph_post.io.discover import discover

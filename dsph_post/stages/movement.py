@@ -362,23 +362,26 @@ def dt_groups(rows: dict[int, dict]) -> dict[float, list[int]]:
     """Parts grouped by their movement dt (``movement_dt`` of the summary row), each sorted.
 
     Parts whose dt differ are never pooled (METHOD.md section 6: delta grows with dt^2 and
-    D with dt); dts within ``DT_RTOL`` (5%) of a group's first are that group: DualSPHysics
-    writes a part at the first solver step past each output time, so the intervals of one
-    output series differ by up to a step (0.099994-0.100012 s on the dp 0.002 tank), while
-    two series differ by a factor (0.02 and 0.2 s). A part without a finite dt is left out.
+    D with dt); dts within ``DT_RTOL`` (5%) of a group's smallest are that group:
+    DualSPHysics writes a part at the first solver step past each output time, so the
+    intervals of one output series differ by up to a step (0.099994-0.100012 s on the dp
+    0.002 tank), while two series differ by a factor (0.02 and 0.2 s). A part without a
+    finite dt is left out. The groups, in increasing dt, are keyed by their median dt, and
+    neither they nor their keys depend on the order of ``rows`` (a ``-j 2`` batch's parts
+    come in the order they finish).
     """
-    groups: dict[float, list[int]] = {}
-    for n in sorted(rows):
-        dt = rows[n].get("movement_dt")
-        if not isinstance(dt, int | float) or not math.isfinite(dt) or dt <= 0:
-            continue
-        for key in groups:
-            if abs(dt - key) <= DT_RTOL * key:
-                groups[key].append(n)
-                break
+    dts = {}
+    for n, row in rows.items():
+        dt = row.get("movement_dt")
+        if isinstance(dt, int | float) and math.isfinite(dt) and dt > 0:
+            dts[n] = float(dt)
+    groups: list[list[int]] = []
+    for n in sorted(dts, key=lambda k: (dts[k], k)):
+        if groups and dts[n] - dts[groups[-1][0]] <= DT_RTOL * dts[groups[-1][0]]:
+            groups[-1].append(n)
         else:
-            groups[float(dt)] = [n]
-    return groups
+            groups.append([n])
+    return {float(np.median([dts[n] for n in g])): sorted(g) for g in groups}
 
 
 def _median(values: np.ndarray) -> float:
