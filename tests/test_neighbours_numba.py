@@ -373,4 +373,5 @@ def test_compiles_are_announced_and_cache_loads_are_not():
     if first:
         assert lines[0] == "compiling kernels, first run only (cached for the next runs)"
     assert lines[-1].startswith("compiled kernel ") and "(doubled)" in lines[-1]
-    assert len([x for x in lines if "(doubled)" in x]) == 1
+    said = [x for x in lines if "(doubled)" in x]
+    assert len(said) == 2 and said[0].startswith("compiling kernel ")  # as it starts, then ends

@@ -23,10 +23,10 @@ def announce_compiles(write) -> None:
     """Say on ``write`` (one line a call) when numba compiles a kernel, with a running count.
 
     The first compile writes ``compiling kernels, first run only``, then every kernel
-    compiled (not the functions compiled inside it) one line with its name and the seconds
-    since the first. numba's ``numba:compile`` event fires only when machine code is
-    compiled, never when it is loaded from the on-disk cache (``cache=True``), so a run
-    with its kernels cached says nothing. The listener is registered once a process (the
+    compiled (not the functions compiled inside it) a line as it starts, with its name, and
+    one as it ends, with the seconds since the first. numba's ``numba:compile`` event fires
+    only when machine code is compiled, never when it is loaded from the on-disk cache
+    (``cache=True``), so a run with its kernels cached says nothing. The listener is registered once a process (the
     CLI's ``run``; forked ``--jobs`` workers inherit it); a later call replaces ``write``.
     """
     first = not _ANNOUNCE
@@ -44,12 +44,16 @@ def announce_compiles(write) -> None:
     class _Announce(event.Listener):
         def on_start(self, ev):
             local.depth = getattr(local, "depth", 0) + 1
+            if local.depth > 1:
+                return
             with lock:
                 if state["start"] is None:
                     state["start"] = time.perf_counter()
                     _ANNOUNCE["write"](
                         "compiling kernels, first run only (cached for the next runs)"
                     )
+                # said as it starts: the longest compile runs for minutes on a loaded box
+                _ANNOUNCE["write"](f"compiling kernel {state['done'] + 1} ({_name(ev)}) ...")
 
         def on_end(self, ev):
             local.depth -= 1
@@ -57,12 +61,16 @@ def announce_compiles(write) -> None:
                 return
             with lock:
                 state["done"] += 1
-                func = getattr(ev.data.get("dispatcher"), "py_func", None)
-                name = getattr(func, "__name__", "?")
                 secs = time.perf_counter() - state["start"]
-                _ANNOUNCE["write"](f"compiled kernel {state['done']} ({name}), {secs:.0f} s")
+                _ANNOUNCE["write"](f"compiled kernel {state['done']} ({_name(ev)}), {secs:.0f} s")
 
     event.register("numba:compile", _Announce())
+
+
+def _name(ev) -> str:
+    """The Python name of the kernel a ``numba:compile`` event is about."""
+    func = getattr(ev.data.get("dispatcher"), "py_func", None)
+    return getattr(func, "__name__", "?")
 
 
 def call(fn, *args):
