@@ -26,8 +26,9 @@ def announce_compiles(write) -> None:
     compiled (not the functions compiled inside it) a line as it starts, with its name, and
     one as it ends, with the seconds since the first. numba's ``numba:compile`` event fires
     only when machine code is compiled, never when it is loaded from the on-disk cache
-    (``cache=True``), so a run with its kernels cached says nothing. The listener is registered once a process (the
-    CLI's ``run``; forked ``--jobs`` workers inherit it); a later call replaces ``write``.
+    (``cache=True``), so a run with its kernels cached says nothing. The listener is
+    registered once a process (the CLI's ``run``; forked ``--jobs`` workers inherit it); a
+    later call replaces ``write``.
     """
     first = not _ANNOUNCE
     _ANNOUNCE["write"] = write
