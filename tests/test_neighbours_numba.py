@@ -234,13 +234,16 @@ def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threa
     for pos, support, kw in _cases():
         numba.set_num_threads(1)  # the serial kernels
         serial, kernels = search(pos, support, kw)
-        assert {_numba.count_pairs, _numba.fill_pairs} <= kernels
-        assert (_numba.compact_rows in kernels) == (kw["dim"] == 3)  # the short period
+        # one pass, no count (its rows deduped in place, nothing to compact)
+        assert _numba.search_rows in kernels
+        assert not {_numba.count_pairs, _numba.compact_rows} & kernels
         assert_bit_identical(serial, BACKENDS["kdtree"](pos, support, **kw))
         numba.set_num_threads(most)  # numba's threads, one run of rows each
         lists, kernels = search(pos, support, kw)
         assert_bit_identical(lists, serial)
         assert (_numba.fill_pairs_parallel in kernels) == (most > 1)
+        if most > 1:
+            assert (_numba.compact_rows in kernels) == (kw["dim"] == 3)  # the short period
         for chunks in (2, 3, 7):  # more runs of rows than threads, uneven
             lists, kernels = search(pos, support, kw, chunks)
             assert_bit_identical(lists, serial)
@@ -375,3 +378,39 @@ def test_compiles_are_announced_and_cache_loads_are_not():
     assert lines[-1].startswith("compiled kernel ") and "(doubled)" in lines[-1]
     said = [x for x in lines if "(doubled)" in x]
     assert len(said) == 2 and said[0].startswith("compiling kernel ")  # as it starts, then ends
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_one_pass_lists_grow_from_a_small_guess(monkeypatch, dim):
+    """The serial search writes its rows in one pass into lists of a guessed size: a guess
+    far too small grows them (several times, the rows written so far copied), the same
+    bits; periods shorter than two supports included (rows deduped in place)."""
+    from dsph_post.sph import _compiled, _numba, neighbours
+
+    pos, support, kw = _cases()[dim - 2]
+    whole = BACKENDS["numba"](pos, support, **kw)
+    monkeypatch.setattr(neighbours, "GUESS_MARGIN", 1e-3)
+    calls, real_call = [], _compiled.call
+    monkeypatch.setattr(_compiled, "call", lambda fn, *a: calls.append(fn) or real_call(fn, *a))
+    grown = BACKENDS["numba"](pos, support, **kw)
+    assert calls.count(_numba.search_rows) > 2  # resumed after each growth
+    assert_bit_identical(grown, whole)
+    assert_bit_identical(grown, BACKENDS["kdtree"](pos, support, **kw))
+
+
+def test_one_pass_over_the_budget_is_refused_with_the_exact_count(monkeypatch):
+    """Lists that outgrow a small guess up to the memory budget stop the one pass; the
+    error then gives the count pass's exact entries, as a guess near the budget does
+    before anything is built."""
+    from dsph_post.sph import neighbours
+    from dsph_post.sph.neighbours import NUMBA_BYTES_PER_ENTRY, BudgetError
+
+    pos, support, kw = _cases()[1]
+    kw = {k: v for k, v in kw.items() if k != "periodic"}
+    nnz = BACKENDS["numba"](pos, support, **kw).indices.size
+    limit = 0.5 * nnz * NUMBA_BYTES_PER_ENTRY
+    for margin in (1e-3, 1.15):  # grown to the budget / counted first
+        monkeypatch.setattr(neighbours, "GUESS_MARGIN", margin)
+        with pytest.raises(BudgetError) as err:
+            BACKENDS["numba"](pos, support, memory_limit=limit, **kw)
+        assert err.value.entries == nnz

@@ -21,11 +21,22 @@ it, far above the rounding that can put a particle in the cell beside its own, s
 particle within the support is missed. Period images are searched by scanning around
 ``pos_i - shift`` for every shift.
 
-Two passes. :data:`count_pairs` counts the entries of every row (O(N) memory; the memory
-budget is checked after it). It decides on ``r^2`` alone, which is exact away from the
+Serial: one pass, :func:`search_rows`. Each row, in centre order, gathers its runs of
+cells, then its candidates with ``r^2 <= support^2 (1 + RSQ_MARGIN)`` (a branch-free
+append), keeps those with ``sqrt(r^2) <= support`` while it puts each in a bucket by
+``r^D`` (branch-free too), and is written once, right after the row before, into lists
+of a guessed size that the caller grows when a row does not fit: each hit at its place
+in the buckets' order, then an insertion sort by ``(r, Idp)`` of the written row (rows of
+at most :data:`RANK_MAX` hits: each hit at its rank). No count pass: the distances are
+computed once. Rows with hits through several period images (rare) take the fill pass's
+path (:func:`_order_row`, a dedupe within the row). Same entries, order and bits as the
+two passes below (the same candidates in the same order, the same expressions).
+
+Threads: two passes. :data:`count_pairs` counts the entries of every row (O(N) memory;
+the memory budget is checked after it). It decides on ``r^2`` alone, which is exact away from the
 support (:data:`RSQ_MARGIN`), in a branch-free loop that the compiler vectorises; only a
 row with a candidate in the thin band around ``support^2`` is recounted with the exact
-``sqrt(r^2) <= support``. :data:`fill_pairs` gathers each row's candidates with
+``sqrt(r^2) <= support``. :data:`fill_pairs_parallel` gathers each row's candidates with
 ``r^2 <= support^2 (1 + RSQ_MARGIN)`` into a small scratch (a branch-free append), keeps
 those with ``sqrt(r^2) <= support``, orders them by ``(r_ij, Idp_j)`` without a general sort
 (:func:`_order_row`: buckets of ``r^D``, then an insertion sort within them), drops a particle
@@ -35,19 +46,19 @@ scratch is sized once from the count pass's most candidates of a row (growing it
 the loop kept numba from holding the buffers in registers and cost 3 ms of 8, measured).
 
 Threads. Every row depends on the inputs alone, so both passes are one loop over the
-centres (``prange``), compiled twice from one body: serial (:data:`count_pairs`,
-:data:`fill_pairs`; ``prange`` is ``range``) and threaded (:data:`count_pairs_parallel`,
-:data:`fill_pairs_parallel`). The lists are the same bits either way and for any thread
-count: nothing is shared between rows (the dedupe of period images is a check within the
-row, where the previous kernel marked the particles in one array a whole pass), each
-run of centres of the fill has its own scratch, and a parallel function has no array
-operation outside its loop (each would be a parallel region of its own). The caller
+centres (``prange``): the count compiled serial (:data:`count_pairs`, ``prange`` is
+``range``: the memory budget's exact count) and threaded (:data:`count_pairs_parallel`),
+the fill threaded (:data:`fill_pairs_parallel`). The lists are the same bits either way
+and for any thread count: nothing is shared between rows (the dedupe of period images is a
+check within the row, where the previous kernel marked the particles in one array a whole
+pass), each run of centres of the fill has its own scratch, and a parallel function has no
+array operation outside its loop (each would be a parallel region of its own). The caller
 (:func:`dsph_post.sph.neighbours.find_neighbours_numba`) picks the serial kernels when
 :func:`dsph_post.sph._compiled.threads` is 1 (numba's thread count of the main thread;
 always 1 off it, since numba's ``workqueue`` layer aborts the process when two threads
-enter parallel code at once). Importing this module asks numba for its fork-safe
-threading layer (:func:`~dsph_post.sph._compiled.forksafe_layer`): its default here, GNU
-OpenMP, kills a forked ``--jobs`` worker that enters parallel code.
+enter parallel code at once). Importing this module asks numba for its fork-safe threading
+layer (:func:`~dsph_post.sph._compiled.forksafe_layer`): its default here, GNU OpenMP,
+kills a forked ``--jobs`` worker that enters parallel code.
 
 The run loops index the sorted arrays with unsigned integers: with signed ones numba adds a
 negative-index wrap-around to every load, which turned the vectorised loads into gathers
@@ -244,8 +255,8 @@ def _run(x0, g2, reach, pad, lo0, cell, nc0, start, base, prune):
 # The run loops compute r^2 of the image q = p_j + t with t = 0 for shift 0: adding 0.0
 # turns a -0.0 into +0.0, which changes the sign of a zero difference but never its square,
 # so r^2 has the bits of the reference's. The displacements, where the sign of a zero
-# counts, are computed without it (fill_pairs). The inner loops are written out in the
-# passes and index the sorted arrays with unsigned integers.
+# counts, are computed without it (the fill and the one pass). The inner loops are
+# written out in the passes and index the sorted arrays with unsigned integers.
 
 
 @njit(cache=True, nogil=True)
@@ -580,6 +591,271 @@ def _fill_rows(
 
 
 @njit(cache=True, nogil=True)
+def search_rows(
+    ps, order, start, lo, cell, ncell, shifts, support, rowpos, ids, ids_of, col1, k0, w0,
+    out_j, out_d, out_r, offsets,
+):  # fmt: skip
+    """Rows ``k0, k0 + 1, ...`` in one pass, each written once after the one before.
+
+    The serial search (:func:`dsph_post.sph.neighbours.find_neighbours_numba`): no count
+    pass. Row ``k`` (centre row order; ``rowpos[k]`` its sorted position) is written from
+    ``offsets[k]`` (``w0`` for ``k0``) into ``out_j``, ``out_d``, ``out_r``, the same
+    entries, order and bits as :func:`_fill_rows` gives it (same candidates in the same
+    order, same exact test, same ordering, same displacement expressions, the dedupe of
+    period images within the row). Returns the first row not written: ``m`` when all
+    are, else the row that did not fit in the lists' capacity (``offsets[k]`` is set;
+    the caller grows the lists and calls again from there).
+
+    The scratch of a row (its candidates) grows when a row has more candidates than any
+    before; the cells scanned are gathered first as runs ``[a0, a1)``, with their shift,
+    so that the candidates are known before they are read.
+    """
+    m = rowpos.shape[0]
+    d = ps.shape[0]
+    three = d == 3
+    p0 = ps[0]
+    p1 = ps[1]
+    p2 = ps[d - 1]
+    hi2 = support * support * (1.0 + RSQ_MARGIN)
+    pad = cell * PAD
+    reach = support + pad
+    scale = 1.0 / (support * support * support) if three else 1.0 / (support * support)
+    ns = shifts.shape[0]
+    span = np.int64(2.0 * reach / cell) + 3  # cells a span can cover along an axis
+    most = span * (span if three else 1) * ns
+    run_a0 = np.empty(most, dtype=np.uint64)
+    run_a1 = np.empty(most, dtype=np.uint64)
+    run_s = np.empty(most, dtype=np.int64)
+    cap = np.int64(64)
+    buf_a = np.empty(cap, dtype=np.uint64)
+    buf_acc = np.empty(cap)
+    buf_s = np.empty(cap, dtype=np.int64)
+    key_r = np.empty(cap)
+    key_id = np.empty(cap, dtype=np.int64)
+    perm = np.empty(cap, dtype=np.int64)
+    bucket = np.empty(cap, dtype=np.int64)
+    first = np.empty(cap + 1, dtype=np.int64)
+    size = out_j.shape[0]
+    w = w0
+    for k in range(k0, m):
+        offsets[k] = w
+        ai = rowpos[k]
+        i = order[ai]
+        x0 = p0[ai]
+        x1 = p1[ai]
+        x2 = p2[ai] if three else 0.0
+        # 1. the runs of cells to scan, and their candidates
+        nr = 0
+        n_cand = np.int64(0)
+        for s in range(ns):
+            t0 = shifts[s, 0]
+            t1 = shifts[s, 1]
+            t2 = shifts[s, 2] if three else 0.0
+            l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
+            l2, h2 = 0, 0
+            if three:
+                l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
+            for c2 in range(l2, h2 + 1):
+                gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
+                for c1 in range(l1, h1 + 1):
+                    gy = _gap(x1 - t1, lo[1], cell, c1, pad)
+                    base = (c2 * ncell[1] + c1) * ncell[0]
+                    a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell,
+                                  ncell[0], start, base, three)  # fmt: skip
+                    if a1 > a0:
+                        run_a0[nr] = a0
+                        run_a1[nr] = a1
+                        run_s[nr] = s
+                        nr += 1
+                        n_cand += np.int64(a1 - a0)
+        if n_cand + 1 > cap:  # every candidate may be written (one spare slot)
+            cap = 2 * (n_cand + 1)
+            buf_a = np.empty(cap, dtype=np.uint64)
+            buf_acc = np.empty(cap)
+            buf_s = np.empty(cap, dtype=np.int64)
+            key_r = np.empty(cap)
+            key_id = np.empty(cap, dtype=np.int64)
+            perm = np.empty(cap, dtype=np.int64)
+            bucket = np.empty(cap, dtype=np.int64)
+            first = np.empty(cap + 1, dtype=np.int64)
+        # 2. candidates with r^2 <= hi2 into the scratch (branch-free append)
+        nh = np.uint64(0)
+        hit_s = -1  # the shift of the hits so far; multi: hits through several shifts
+        multi = False
+        for r in range(nr):
+            s = run_s[r]
+            t0 = shifts[s, 0]
+            t1 = shifts[s, 1]
+            t2 = shifts[s, 2] if three else 0.0
+            before = nh
+            if three:
+                for a in range(run_a0[r], run_a1[r]):
+                    e0 = (p0[a] + t0) - x0
+                    e1 = (p1[a] + t1) - x1
+                    e2 = (p2[a] + t2) - x2
+                    acc = e0 * e0 + e1 * e1 + e2 * e2
+                    buf_acc[nh] = acc
+                    buf_a[nh] = a
+                    nh += np.uint64(acc <= hi2)
+            else:
+                for a in range(run_a0[r], run_a1[r]):
+                    e0 = (p0[a] + t0) - x0
+                    e1 = (p1[a] + t1) - x1
+                    acc = e0 * e0 + e1 * e1
+                    buf_acc[nh] = acc
+                    buf_a[nh] = a
+                    nh += np.uint64(acc <= hi2)
+            if nh > before:
+                for t in range(before, nh):
+                    buf_s[t] = s
+                if hit_s >= 0 and hit_s != s:
+                    multi = True
+                hit_s = s
+        if not multi:
+            # 3. the exact r <= support, without the particle itself; each hit's bucket
+            # by r^D / support^D among nh (>= the hits) and the buckets' sizes
+            nb = np.int64(nh)
+            for b in range(nb + 1):
+                first[b] = 0
+            nk = 0
+            for t in range(nh):  # branch-free: every hit written at nk, which moves on if kept
+                rr = np.sqrt(buf_acc[t])
+                v = rr * rr * scale
+                if three:
+                    v = v * rr
+                b = min(np.int64(v * nb), nb - 1)  # r <= support: v <= 1 (to round-off)
+                keep = np.int64(rr <= support) & np.int64(buf_a[t] != ai)
+                bucket[nk] = b
+                first[b + 1] += keep
+                buf_a[nk] = buf_a[t]
+                key_r[nk] = rr
+                nk += keep
+            if w + nk > size:
+                return k  # the lists are full: the caller grows them
+            if nk <= RANK_MAX:
+                # 4. each hit's place in (r, Idp) order (distinct ids), written there
+                for k2 in range(nk):
+                    key_id[k2] = ids[buf_a[k2]]
+                for k2 in range(nk):
+                    rk = key_r[k2]
+                    ik = key_id[k2]
+                    place = 0
+                    for t in range(nk):
+                        rt = key_r[t]
+                        place += np.int64(rt < rk) | (np.int64(rt == rk) & np.int64(key_id[t] < ik))
+                    perm[k2] = place
+            else:
+                # 4. a counting sort by bucket (in r order: r^D is non-decreasing in r)
+                for b in range(nb):
+                    first[b + 1] += first[b]
+                for k2 in range(nk):
+                    b = bucket[k2]
+                    perm[k2] = first[b]
+                    first[b] += 1
+            # 5. the row written, each hit at its place
+            for k2 in range(nk):
+                e = w + perm[k2]
+                a = buf_a[k2]
+                j = order[a]
+                q0 = p0[a]
+                q1 = p1[a]
+                out_j[e] = j
+                out_d[e] = key_r[k2]
+                # -(q - p_i), or p_i - q (the sign of a zero differs); selected
+                flip = i < j
+                out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
+                out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
+                if three:
+                    q2 = p2[a]
+                    out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
+                else:
+                    out_r[e, 1] = 0.0
+            if nk > RANK_MAX:
+                # 6. an insertion sort by (r, Idp) of the written row: a hit moves only
+                # within its bucket (equal r share one), so O(nk); ties by Idp
+                for t in range(w + 1, w + nk):
+                    rk = out_d[t]
+                    rw = out_d[t - 1]
+                    if rw < rk:
+                        continue  # in place already (most hits)
+                    jk = out_j[t]
+                    ik = ids_of[jk]
+                    if rw == rk and ids_of[out_j[t - 1]] < ik:
+                        continue
+                    d0 = out_r[t, 0]
+                    d1 = out_r[t, 1]
+                    d2 = out_r[t, 2]
+                    u = t - 1
+                    while u >= w:
+                        rw = out_d[u]
+                        if rw < rk or (rw == rk and ids_of[out_j[u]] < ik):
+                            break
+                        out_d[u + 1] = rw
+                        out_j[u + 1] = out_j[u]
+                        out_r[u + 1, 0] = out_r[u, 0]
+                        out_r[u + 1, 1] = out_r[u, 1]
+                        out_r[u + 1, 2] = out_r[u, 2]
+                        u -= 1
+                    out_d[u + 1] = rk
+                    out_j[u + 1] = jk
+                    out_r[u + 1, 0] = d0
+                    out_r[u + 1, 1] = d1
+                    out_r[u + 1, 2] = d2
+            w += nk
+            continue
+        # rows with hits through several period images (rare): 3. the exact r <= support,
+        # without the particle itself
+        nk = 0
+        for t in range(nh):
+            rr = np.sqrt(buf_acc[t])
+            if rr > support or (buf_a[t] == ai and buf_s[t] == 0):
+                continue
+            buf_a[nk] = buf_a[t]
+            buf_s[nk] = buf_s[t]
+            key_r[nk] = rr
+            key_id[nk] = ids[buf_a[t]]
+            nk += 1
+        if w + nk > size:
+            return k  # the lists are full: the caller grows them
+        # 4. order by (r, Idp), 5. write the row, each particle once (its first copy)
+        _order_row(nk, key_r, key_id, perm, bucket, first, scale, three)
+        e = w
+        for t in range(nk):
+            k2 = perm[t]
+            a = buf_a[k2]
+            s = buf_s[k2]
+            j = order[a]
+            again = False
+            for u in range(w, e):
+                if out_j[u] == j:
+                    again = True
+            if again:
+                continue
+            out_j[e] = j
+            out_d[e] = key_r[k2]
+            q0 = p0[a]
+            q1 = p1[a]
+            q2 = p2[a] if three else 0.0
+            if s != 0:
+                q0 = q0 + shifts[s, 0]
+                q1 = q1 + shifts[s, 1]
+                if three:
+                    q2 = q2 + shifts[s, 2]
+            # -(q - p_i), or p_i - q (the sign of a zero differs); selected
+            flip = (s != 0) | (i < j)
+            out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
+            out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
+            if three:
+                out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
+            else:
+                out_r[e, 1] = 0.0
+            e += 1
+        w = e
+    offsets[m] = w
+    return m
+
+
+@njit(cache=True, nogil=True)
 def compact_rows(offsets, kept, out_j, out_d, out_r):
     """Move the rows down over the entries the dedupe dropped; the new offsets and size.
 
@@ -619,6 +895,5 @@ def _parallel_copy(fn):
 #: :func:`_count_rows` compiled serial (``prange`` is ``range``) and with threads.
 count_pairs = njit(cache=True, nogil=True)(_count_rows)
 count_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_count_rows))
-#: :func:`_fill_rows` compiled serial and with threads.
-fill_pairs = njit(cache=True, nogil=True)(_fill_rows)
+#: :func:`_fill_rows` compiled with threads (the serial search is :func:`search_rows`).
 fill_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_fill_rows))

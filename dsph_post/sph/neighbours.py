@@ -521,14 +521,14 @@ def find_neighbours_numba(
 ) -> Neighbours | np.ndarray:
     """The compiled backend ``numba``: a cell-linked list (:mod:`dsph_post.sph._numba`).
 
-    Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. The first
-    pass counts the entries exactly, then the memory budget is checked with
-    :data:`NUMBA_BYTES_PER_ENTRY`, then the second pass fills and sorts the rows, in place
-    into lists allocated here. Both passes run on
-    :func:`~dsph_post.sph._compiled.threads` threads (their parallel versions) from
-    :data:`PARALLEL_MIN_CENTRES` centres on, else serial: the same bits either way.
-    ``counts_only``: return the first pass's count of each centre instead (int64, O(N)
-    memory; :func:`count_neighbours`).
+    Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. Serial
+    (below :data:`PARALLEL_MIN_CENTRES` centres, or one thread): one pass that writes each
+    row once after the one before (:func:`_one_pass`). On
+    :func:`~dsph_post.sph._compiled.threads` threads: a first pass counts the entries
+    exactly, then the memory budget is checked with :data:`NUMBA_BYTES_PER_ENTRY`, then
+    the second pass fills and sorts the rows in place at the counted offsets, into lists
+    allocated here. The same bits either way. ``counts_only``: return the count pass's
+    count of each centre instead (int64, O(N) memory; :func:`count_neighbours`).
     """
     from . import _compiled, _numba
 
@@ -555,10 +555,15 @@ def find_neighbours_numba(
     threads = _compiled.threads() if centres.size >= PARALLEL_MIN_CENTRES else 1
     par = threads > 1
     args = (ps, start, lo, cell, ncell, shifts, float(support), csort, crow)
+    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
+    if not par and not counts_only:
+        grid = (lo, cell, ncell, order, start, ps, csort, crow)
+        return _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, args)
     count = _numba.count_pairs_parallel if par else _numba.count_pairs
     raw, cand = _compiled.call(count, *args)
     if counts_only:
         return np.asarray(raw, dtype=np.int64)
+    # threads: the count pass, then the fill at the counted offsets
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     nnz = int(offsets[-1])
@@ -569,11 +574,9 @@ def find_neighbours_numba(
     out_d = np.empty(nnz)
     disp = np.empty((nnz, 3))
     kept = np.empty(centres.size, dtype=np.int64)
-    fill = _numba.fill_pairs_parallel if par else _numba.fill_pairs
-    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
     _compiled.call(
-        fill, ps, order, start, lo, cell, ncell, shifts, float(support), csort, crow,
-        idp[order], offsets, int(cand.max()), col1, threads, out_j, out_d, disp, kept,
+        _numba.fill_pairs_parallel, ps, order, start, lo, cell, ncell, shifts, float(support),
+        csort, crow, idp[order], offsets, int(cand.max()), col1, threads, out_j, out_d, disp, kept,
     )  # fmt: skip
     if np.any(kept < 0):
         raise RuntimeError("neighbour search: the fill pass disagrees with the count")
@@ -582,6 +585,79 @@ def find_neighbours_numba(
         w = int(offsets[-1])
         out_j, out_d, disp = out_j[:w].copy(), out_d[:w].copy(), disp[:w].copy()
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
+
+
+def _guess_entries(n: int, m: int, dim: int, support: float, cell: float, start) -> int:
+    """A first size of the lists of the one-pass search (:func:`_one_pass`).
+
+    The mean particles of an occupied cell, times the cells of the support sphere, times
+    the centres, times :data:`GUESS_MARGIN`. Only a size to start from (:func:`_one_pass`
+    grows the lists when a row does not fit); the memory of the part of it never written
+    is never touched.
+    """
+    occupied = max(int(np.count_nonzero(start[1:] != start[:-1])), 1)
+    reach = support / cell
+    cells = 4.0 / 3.0 * np.pi * reach**3 if dim == 3 else np.pi * reach**2
+    return int(m * (n / occupied) * cells * GUESS_MARGIN) + 64
+
+
+#: The one-pass search's first size of the lists over the density estimate
+#: (:func:`_guess_entries`): 1.09 and 1.15 times the entries on the 3D dam break and the
+#: dp 0.002 tank.
+GUESS_MARGIN = 1.15
+
+
+def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, args):
+    """The serial search in one pass (:func:`dsph_post.sph._numba.search_rows`).
+
+    The rows are written one after the other in centre order into lists of a guessed size
+    (:func:`_guess_entries`), grown (doubled, the rows written so far copied) when a row
+    does not fit. A guess of at least half the entries the memory budget allows is
+    checked first with the count pass (:data:`~dsph_post.sph._numba.count_pairs`, which
+    then sizes the lists exactly), so that lists over the budget are refused before they
+    are built, as before; lists that outgrow a smaller guess up to the budget stop the
+    pass, and the count pass then gives the exact entries of the :class:`BudgetError`.
+    The lists returned are views of the first ``nnz`` entries.
+    """
+    from . import _compiled, _numba
+
+    lo, cell, ncell, order, start, ps, csort, crow = grid
+    n, m = p.shape[0], centres.size
+    limit = default_memory_limit() if memory_limit is None else float(memory_limit)
+    most = limit / NUMBA_BYTES_PER_ENTRY  # entries within the budget
+    most = int(most) if np.isfinite(most) else 2**62
+    size = _guess_entries(n, m, dim, support, cell, start)
+    if 2 * size >= most:  # near the budget or over it: counted first, refused before building
+        raw, _ = _compiled.call(_numba.count_pairs, *args)
+        size = int(raw.sum())
+        check_budget(float(size), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+    rowpos = np.empty(m, dtype=np.int64)  # sorted position of each centre row
+    rowpos[crow] = csort
+    sorted_ids = idp[order]
+    offsets = np.empty(m + 1, dtype=np.int64)
+    out_j = np.empty(size, dtype=np.int64)
+    out_d = np.empty(size)
+    disp = np.empty((size, 3))
+    k = w = 0
+    while True:
+        k = _compiled.call(
+            _numba.search_rows, ps, order, start, lo, cell, ncell, shifts, float(support),
+            rowpos, sorted_ids, idp, col1, k, w, out_j, out_d, disp, offsets,
+        )  # fmt: skip
+        if k == m:
+            break
+        w = int(offsets[k])
+        if size >= most:  # over the budget: the exact count for the message
+            raw, _ = _compiled.call(_numba.count_pairs, *args)
+            check_budget(float(raw.sum()), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+            most = 2**62  # (not reached: the count is at least the entries written)
+        size = min(most, 2 * size + 64)
+        grown = np.empty(size, dtype=np.int64), np.empty(size), np.empty((size, 3))
+        for new, old in zip(grown, (out_j, out_d, disp), strict=True):
+            new[:w] = old[:w]
+        out_j, out_d, disp = grown
+    nnz = int(offsets[m])
+    return Neighbours(offsets, out_j[:nnz], out_d[:nnz], centres, float(support), disp[:nnz])
 
 
 #: The searches by name, for the tests that compare them: ``numba`` (the compiled
