@@ -414,3 +414,60 @@ def test_one_pass_over_the_budget_is_refused_with_the_exact_count(monkeypatch):
         with pytest.raises(BudgetError) as err:
             BACKENDS["numba"](pos, support, memory_limit=limit, **kw)
         assert err.value.entries == nnz
+
+
+def _candidates(pos, support, dim, box=None):
+    """Candidate pairs the count pass visits (the particles of the cells scanned), summed."""
+    from dsph_post.sph import _numba, neighbours
+
+    p, _ = neighbours._coords(pos, dim)
+    per = neighbours.CELLS_PER_SUPPORT[dim]
+    box = neighbours.grid_box(p, support, per) if box is None else box
+    centres = np.arange(p.shape[0], dtype=np.int64)
+    lo, ext, cell, ncell, order, start, ps, csort, crow = _numba.cell_sort(
+        p, float(support), centres, per, box
+    )
+    _, cand = _numba.count_pairs(
+        ps, start, lo, ext, cell, ncell, np.zeros((1, p.shape[1])), float(support), csort, crow
+    )
+    return int(cand.sum())
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_far_particles_cost_nothing_and_keep_their_neighbours(dim):
+    """Issue 27: one particle at 1e6 m made every cell 16.5 m (the box's cell cap) and the
+    search six times slower. The grid now covers the bulk (grid_box) and a far particle
+    lands in a clipped border cell: the same lists as the kd tree's, bit for bit, and
+    about the candidate pairs of the cloud alone, where the whole box's grid visits
+    hundreds of times more (the control)."""
+    from dsph_post.sph import neighbours
+
+    rng = np.random.default_rng(27)
+    side = 40 if dim == 2 else 16
+    g = np.arange(side) * 0.01
+    if dim == 2:
+        x, z = np.meshgrid(g, g, indexing="ij")
+        cloud = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], 1)
+    else:
+        cloud = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    cloud = cloud + rng.normal(0, 0.001, cloud.shape) * ([1, dim == 3, 1])
+    support = 0.025
+    # two far particles within the support of each other, and one far on the other side
+    far = np.array([[1e6, 0.0, 0.3], [1e6 + 0.01, 0.0, 0.3], [-0.2, 0.0, -5e5]])
+    pos = np.concatenate([cloud, far])
+    idp = rng.permutation(pos.shape[0])
+    nb = both(pos, support, dim=dim, idp=idp)
+    n = cloud.shape[0]
+    np.testing.assert_array_equal(nb.counts[n:], [1, 1, 0])
+    assert nb.indices[nb.offsets[n]] == n + 1
+    sub = np.r_[np.arange(0, n, 37), n, n + 1, n + 2]
+    ref = BACKENDS["reference"](pos, support, sub, dim=dim, idp=idp)
+    fast = BACKENDS["numba"](pos, support, sub, dim=dim, idp=idp)
+    for name in ("offsets", "indices", "distances"):  # (the reference's zeros have a sign)
+        np.testing.assert_array_equal(bits(getattr(fast, name)), bits(getattr(ref, name)))
+    alone = _candidates(cloud, support, dim)
+    with_far = _candidates(pos, support, dim)
+    assert with_far <= 1.1 * alone + 100, (with_far, alone)
+    p, _ = neighbours._coords(pos, dim)
+    whole = np.stack([p.min(axis=0), p.max(axis=0)])  # the grid over the whole box
+    assert _candidates(pos, support, dim, whole) > 20 * alone

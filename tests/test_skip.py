@@ -145,9 +145,9 @@ def test_2d_search_and_sums_use_two_columns(scene, monkeypatch):
 
     def call(fn, *args):
         out = real_call(fn, *args)
-        if fn is _numba.cell_sort:  # (lo, cell, ncell, ...)
+        if fn is _numba.cell_sort:  # (lo, ext, cell, ncell, ...)
             shapes["numba"] = args[0].shape
-            shapes["cells"] = tuple(int(c) for c in out[2])
+            shapes["cells"] = tuple(int(c) for c in out[3])
         return out
 
     monkeypatch.setattr(scipy.spatial, "cKDTree", tree)

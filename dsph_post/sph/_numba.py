@@ -102,9 +102,13 @@ RANK_MAX = 32
 
 
 @njit(cache=True, nogil=True)
-def cell_sort(p, support, centres, per):
+def cell_sort(p, support, centres, per, box):
     """Bin the particles by cell (stable counting sort) and prepare the arrays of both passes.
 
+    The grid covers ``box`` (``box[0]`` its lower corner, ``box[1]`` its upper; the
+    particles' bounding box, or their bulk when a far particle would make that one huge:
+    :func:`dsph_post.sph.neighbours.grid_box`); a particle outside it goes to the border
+    cell it is beyond (the border cells are clipped, infinite: :func:`_span`, :func:`_gap`).
     The cell side is ``support (1 + CELL_MARGIN) / per`` (``per`` cells a support), grown
     by 1.5 while the box would hold more than ``8 N + 64`` cells (a tiny h in a big
     domain): larger cells cost time, never correctness.
@@ -114,7 +118,10 @@ def cell_sort(p, support, centres, per):
     Returns
     -------
     lo : (d,) float64
-        The lower corner of the particles' bounding box.
+        The grid's lower corner (``box[0]``).
+    ext : (2, d) float64
+        The particles' extent along each axis: ``ext[0]`` the minimum, ``ext[1]`` the
+        maximum (the border cells reach to it).
     cell : float
         The cell side.
     ncell : (3,) int64
@@ -133,14 +140,17 @@ def cell_sort(p, support, centres, per):
     n, d = p.shape
     lo = np.empty(d)
     hi = np.empty(d)
+    ext = np.empty((2, d))
     for k in range(d):
-        lo[k] = p[0, k]
-        hi[k] = p[0, k]
+        lo[k] = box[0, k]
+        hi[k] = max(box[1, k], box[0, k])
+        ext[0, k] = p[0, k]
+        ext[1, k] = p[0, k]
     for a in range(n):
         for k in range(d):
             x = p[a, k]
-            lo[k] = min(lo[k], x)
-            hi[k] = max(hi[k], x)
+            ext[0, k] = min(ext[0, k], x)
+            ext[1, k] = max(ext[1, k], x)
     # loops, not np.ones / np.full / a slice copy: each array function cost about a
     # second of this kernel's first compile (docs/performance.md, "First run")
     ncell = np.empty(3, dtype=np.int64)
@@ -169,8 +179,9 @@ def cell_sort(p, support, centres, per):
         lin = 0
         mult = 1
         for k in range(d):
-            c = int(np.floor((p[a, k] - lo[k]) / cell))
-            c = min(max(c, 0), ncell[k] - 1)
+            v = (p[a, k] - lo[k]) / cell  # clipped before it is an integer (a far particle)
+            top = ncell[k] - 1
+            c = 0 if not v > 0.0 else (top if v >= top else int(np.floor(v)))
             lin += c * mult
             mult *= ncell[k]
         cid[a] = lin
@@ -198,38 +209,52 @@ def cell_sort(p, support, centres, per):
             csort[k] = a
             crow[k] = c
             k += 1
-    return lo, cell, ncell, order, start, ps, csort, crow
+    return lo, ext, cell, ncell, order, start, ps, csort, crow
 
 
 @njit(cache=True, nogil=True)
-def _span(x, reach, lo, cell, nc):
+def _span(x, reach, lo, cell, nc, xmin, xmax):
     """First and last cell index (clipped to the grid) of ``[x - reach, x + reach]``.
 
-    ``(1, 0)`` (empty) when the interval misses the grid: an image far outside the box.
+    ``(1, 0)`` (empty) when the interval misses the particles' extent ``[xmin, xmax]``
+    along the axis: an image far outside the box. The border cells reach to the extent
+    (the grid may cover the bulk of the particles alone, :func:`cell_sort`), so the index
+    is clipped, in floating point before it becomes an integer (no overflow for a far
+    particle).
     """
+    if x + reach < xmin or x - reach > xmax:
+        return 1, 0
     v0 = (x - reach - lo) / cell
     v1 = (x + reach - lo) / cell
-    if v1 < 0.0 or v0 >= nc:
-        return 1, 0
-    c0 = int(np.floor(v0)) if v0 > 0.0 else 0
-    c1 = int(np.floor(v1)) if v1 < nc else nc - 1
-    return c0, min(c1, nc - 1)
+    top = nc - 1
+    c0 = 0 if not v0 > 0.0 else (top if v0 >= top else int(np.floor(v0)))
+    c1 = 0 if not v1 > 0.0 else (top if v1 >= top else int(np.floor(v1)))
+    return c0, c1
 
 
 @njit(cache=True, nogil=True)
-def _gap(x, lo, cell, c, pad):
-    """Distance from ``x`` to the slab of cell ``c`` along one axis, less ``pad`` (>= 0)."""
+def _gap(x, lo, cell, c, nc, xmin, xmax, pad):
+    """Distance from ``x`` to the slab of cell ``c`` along one axis, less ``pad`` (>= 0).
+
+    The first and the last cell's slabs reach to the particles' extent ``[xmin, xmax]``
+    (the clipped border cells of :func:`cell_sort`).
+    """
     a = lo + c * cell
+    b = a + cell
+    if c == 0:
+        a = min(a, xmin)
+    if c == nc - 1:
+        b = max(b, xmax)
     g = 0.0
     if x < a:
         g = a - x
-    elif x > a + cell:
-        g = x - (a + cell)
+    elif x > b:
+        g = x - b
     return max(g - pad, 0.0)
 
 
 @njit(cache=True, nogil=True)
-def _run(x0, g2, reach, pad, lo0, cell, nc0, start, base, prune):
+def _run(x0, g2, reach, pad, lo0, xmin0, xmax0, cell, nc0, start, base, prune):
     """Sorted positions ``[a0, a1)`` of the cells of one x-row within ``reach`` of the centre.
 
     ``g2``: the squared gaps (each less ``pad``) from the centre to the row's y and z
@@ -239,14 +264,14 @@ def _run(x0, g2, reach, pad, lo0, cell, nc0, start, base, prune):
     Without ``prune`` (2D) every row's cells within ``reach`` along x.
     """
     if not prune:  # 2D: three rows of short runs, where the pruning cost more than it saved
-        l0, h0 = _span(x0, reach, lo0, cell, nc0)
+        l0, h0 = _span(x0, reach, lo0, cell, nc0, xmin0, xmax0)
         if l0 > h0:
             return np.uint64(0), np.uint64(0)
         return np.uint64(start[base + l0]), np.uint64(start[base + h0 + 1])
     rem = reach * reach - g2
     if rem < 0.0:
         return np.uint64(0), np.uint64(0)
-    l0, h0 = _span(x0, np.sqrt(rem) + pad, lo0, cell, nc0)
+    l0, h0 = _span(x0, np.sqrt(rem) + pad, lo0, cell, nc0, xmin0, xmax0)
     if l0 > h0:
         return np.uint64(0), np.uint64(0)
     return np.uint64(start[base + l0]), np.uint64(start[base + h0 + 1])
@@ -260,7 +285,7 @@ def _run(x0, g2, reach, pad, lo0, cell, nc0, start, base, prune):
 
 
 @njit(cache=True, nogil=True)
-def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three):
+def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, ext, cell, ncell, shifts, support, three):
     """Entries of one centre by the exact ``sqrt(r^2) <= support`` on every candidate.
 
     The slow path of :func:`count_pairs`, for a row with a candidate in the band around
@@ -273,17 +298,33 @@ def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support
         t0 = shifts[s, 0]
         t1 = shifts[s, 1]
         t2 = shifts[s, 2] if three else 0.0
-        l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
+        l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1], ext[0, 1], ext[1, 1])
         l2, h2 = 0, 0
         if three:
-            l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
+            l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2], ext[0, 2], ext[1, 2])
         for c2 in range(l2, h2 + 1):
-            gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
+            gz = (
+                _gap(x2 - t2, lo[2], cell, c2, ncell[2], ext[0, 2], ext[1, 2], pad)
+                if three
+                else 0.0
+            )
             for c1 in range(l1, h1 + 1):
-                gy = _gap(x1 - t1, lo[1], cell, c1, pad)
+                gy = _gap(x1 - t1, lo[1], cell, c1, ncell[1], ext[0, 1], ext[1, 1], pad)
                 base = (c2 * ncell[1] + c1) * ncell[0]
-                a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell, ncell[0],
-                              start, base, three)  # fmt: skip
+                a0, a1 = _run(
+                    x0 - t0,
+                    gy * gy + gz * gz,
+                    reach,
+                    pad,
+                    lo[0],
+                    ext[0, 0],
+                    ext[1, 0],
+                    cell,
+                    ncell[0],
+                    start,
+                    base,
+                    three,
+                )
                 for a in range(a0, a1):
                     e0 = (p0[a] + t0) - x0
                     e1 = (p1[a] + t1) - x1
@@ -296,7 +337,7 @@ def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support
     return count
 
 
-def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
+def _count_rows(ps, start, lo, ext, cell, ncell, shifts, support, csort, crow):
     """Entries (j, image) within ``support`` of each centre row, and each one's candidates.
 
     The body of :data:`count_pairs` (serial) and :data:`count_pairs_parallel`: one
@@ -335,17 +376,33 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
             t0 = shifts[s, 0]
             t1 = shifts[s, 1]
             t2 = shifts[s, 2] if three else 0.0
-            l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
+            l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1], ext[0, 1], ext[1, 1])
             l2, h2 = 0, 0
             if three:
-                l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
+                l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2], ext[0, 2], ext[1, 2])
             for c2 in range(l2, h2 + 1):
-                gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
+                gz = (
+                    _gap(x2 - t2, lo[2], cell, c2, ncell[2], ext[0, 2], ext[1, 2], pad)
+                    if three
+                    else 0.0
+                )
                 for c1 in range(l1, h1 + 1):
-                    gy = _gap(x1 - t1, lo[1], cell, c1, pad)
+                    gy = _gap(x1 - t1, lo[1], cell, c1, ncell[1], ext[0, 1], ext[1, 1], pad)
                     base = (c2 * ncell[1] + c1) * ncell[0]
-                    a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell,
-                                  ncell[0], start, base, three)  # fmt: skip
+                    a0, a1 = _run(
+                        x0 - t0,
+                        gy * gy + gz * gz,
+                        reach,
+                        pad,
+                        lo[0],
+                        ext[0, 0],
+                        ext[1, 0],
+                        cell,
+                        ncell[0],
+                        start,
+                        base,
+                        three,
+                    )
                     n_cand += np.int64(a1 - a0)
                     if three:
                         for a in range(a0, a1):
@@ -364,7 +421,7 @@ def _count_rows(ps, start, lo, cell, ncell, shifts, support, csort, crow):
                             n_hi += np.int64(acc <= hi2)
         if n_hi != n_in:  # rare: a candidate within RSQ_MARGIN of the support
             n_in = _count_exact(
-                x0, x1, x2, p0, p1, p2, start, lo, cell, ncell, shifts, support, three
+                x0, x1, x2, p0, p1, p2, start, lo, ext, cell, ncell, shifts, support, three
             )
         counts[crow[k]] = n_in - 1
         cand[k] = n_cand
@@ -416,7 +473,7 @@ def _order_row(nk, key_r, key_id, perm, bucket, first, scale, three):
 
 
 def _fill_rows(
-    ps, order, start, lo, cell, ncell, shifts, support, csort, crow, ids, offsets, max_cand,
+    ps, order, start, lo, ext, cell, ncell, shifts, support, csort, crow, ids, offsets, max_cand,
     col1, chunks, out_j, out_d, out_r, kept,
 ):  # fmt: skip
     """Fill every row in ``(r, Idp)`` order in place; drop repeated particles (keep the first).
@@ -476,18 +533,34 @@ def _fill_rows(
                 t0 = shifts[s, 0]
                 t1 = shifts[s, 1]
                 t2 = shifts[s, 2] if three else 0.0
-                l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
+                l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1], ext[0, 1], ext[1, 1])
                 l2, h2 = 0, 0
                 if three:
-                    l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
+                    l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2], ext[0, 2], ext[1, 2])
                 before = nh
                 for c2 in range(l2, h2 + 1):
-                    gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
+                    gz = (
+                        _gap(x2 - t2, lo[2], cell, c2, ncell[2], ext[0, 2], ext[1, 2], pad)
+                        if three
+                        else 0.0
+                    )
                     for c1 in range(l1, h1 + 1):
-                        gy = _gap(x1 - t1, lo[1], cell, c1, pad)
+                        gy = _gap(x1 - t1, lo[1], cell, c1, ncell[1], ext[0, 1], ext[1, 1], pad)
                         base = (c2 * ncell[1] + c1) * ncell[0]
-                        a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell,
-                                      ncell[0], start, base, three)  # fmt: skip
+                        a0, a1 = _run(
+                            x0 - t0,
+                            gy * gy + gz * gz,
+                            reach,
+                            pad,
+                            lo[0],
+                            ext[0, 0],
+                            ext[1, 0],
+                            cell,
+                            ncell[0],
+                            start,
+                            base,
+                            three,
+                        )
                         # branch-free append: every candidate is written at nh, which
                         # moves on only for r^2 <= hi2 (hence the one spare slot)
                         if three:
@@ -592,7 +665,7 @@ def _fill_rows(
 
 @njit(cache=True, nogil=True)
 def search_rows(
-    ps, order, start, lo, cell, ncell, shifts, support, rowpos, ids, ids_of, col1, k0, w0,
+    ps, order, start, lo, ext, cell, ncell, shifts, support, rowpos, ids, ids_of, col1, k0, w0,
     out_j, out_d, out_r, offsets,
 ):  # fmt: skip
     """Rows ``k0, k0 + 1, ...`` in one pass, each written once after the one before.
@@ -651,17 +724,33 @@ def search_rows(
             t0 = shifts[s, 0]
             t1 = shifts[s, 1]
             t2 = shifts[s, 2] if three else 0.0
-            l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1])
+            l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1], ext[0, 1], ext[1, 1])
             l2, h2 = 0, 0
             if three:
-                l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2])
+                l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2], ext[0, 2], ext[1, 2])
             for c2 in range(l2, h2 + 1):
-                gz = _gap(x2 - t2, lo[2], cell, c2, pad) if three else 0.0
+                gz = (
+                    _gap(x2 - t2, lo[2], cell, c2, ncell[2], ext[0, 2], ext[1, 2], pad)
+                    if three
+                    else 0.0
+                )
                 for c1 in range(l1, h1 + 1):
-                    gy = _gap(x1 - t1, lo[1], cell, c1, pad)
+                    gy = _gap(x1 - t1, lo[1], cell, c1, ncell[1], ext[0, 1], ext[1, 1], pad)
                     base = (c2 * ncell[1] + c1) * ncell[0]
-                    a0, a1 = _run(x0 - t0, gy * gy + gz * gz, reach, pad, lo[0], cell,
-                                  ncell[0], start, base, three)  # fmt: skip
+                    a0, a1 = _run(
+                        x0 - t0,
+                        gy * gy + gz * gz,
+                        reach,
+                        pad,
+                        lo[0],
+                        ext[0, 0],
+                        ext[1, 0],
+                        cell,
+                        ncell[0],
+                        start,
+                        base,
+                        three,
+                    )
                     if a1 > a0:
                         run_a0[nr] = a0
                         run_a1[nr] = a1

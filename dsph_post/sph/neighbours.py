@@ -548,16 +548,17 @@ def find_neighbours_numba(
             float(support),
             np.zeros((0, 3)),
         )
-    lo, cell, ncell, order, start, ps, csort, crow = _compiled.call(
-        _numba.cell_sort, p, float(support), centres, CELLS_PER_SUPPORT[dim]
+    box = grid_box(p, support, CELLS_PER_SUPPORT[dim])
+    lo, ext, cell, ncell, order, start, ps, csort, crow = _compiled.call(
+        _numba.cell_sort, p, float(support), centres, CELLS_PER_SUPPORT[dim], box
     )
     # threads when there are enough rows to share (the serial kernels otherwise)
     threads = _compiled.threads() if centres.size >= PARALLEL_MIN_CENTRES else 1
     par = threads > 1
-    args = (ps, start, lo, cell, ncell, shifts, float(support), csort, crow)
+    args = (ps, start, lo, ext, cell, ncell, shifts, float(support), csort, crow)
     col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
     if not par and not counts_only:
-        grid = (lo, cell, ncell, order, start, ps, csort, crow)
+        grid = (lo, ext, cell, ncell, order, start, ps, csort, crow)
         return _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, args)
     count = _numba.count_pairs_parallel if par else _numba.count_pairs
     raw, cand = _compiled.call(count, *args)
@@ -575,7 +576,7 @@ def find_neighbours_numba(
     disp = np.empty((nnz, 3))
     kept = np.empty(centres.size, dtype=np.int64)
     _compiled.call(
-        _numba.fill_pairs_parallel, ps, order, start, lo, cell, ncell, shifts, float(support),
+        _numba.fill_pairs_parallel, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
         csort, crow, idp[order], offsets, int(cand.max()), col1, threads, out_j, out_d, disp, kept,
     )  # fmt: skip
     if np.any(kept < 0):
@@ -585,6 +586,42 @@ def find_neighbours_numba(
         w = int(offsets[-1])
         out_j, out_d, disp = out_j[:w].copy(), out_d[:w].copy(), disp[:w].copy()
     return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
+
+
+#: Percentiles of each coordinate that bound the grid's bulk box (:func:`grid_box`), tried
+#: in turn: the grid covers the particles between the ``q`` and the ``100 - q`` percentile
+#: of the first ``q`` whose box holds few enough cells.
+BULK_PERCENTILES = (0.1, 1.0, 5.0)
+
+
+def grid_box(p: np.ndarray, support: float, per: int) -> np.ndarray:
+    """The box the search's grid covers, ``(2, d)``: lower corner, upper corner.
+
+    The particles' bounding box, unless it would hold more than ``8 N + 64`` cells of
+    ``support / per`` (the cap of :func:`dsph_post.sph._numba.cell_sort`): then the box of
+    the bulk, each coordinate's ``q`` to ``100 - q`` percentile for the first ``q`` of
+    :data:`BULK_PERCENTILES` whose box is under the cap (else the last), so that a few
+    particles far from the others (issue 27: one at 1e6 m made the cells 16.5 m and the
+    search six times slower) land in clipped border cells instead of stretching every
+    cell. The lists do not depend on the box, only the time.
+    """
+    n = p.shape[0]
+    cell = support * (1 + _CELL_MARGIN) / per
+
+    def cells(lo, hi):
+        with np.errstate(over="ignore"):
+            return float(np.prod(np.floor((hi - lo) / cell) + 1.0))
+
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    for q in BULK_PERCENTILES:
+        if cells(lo, hi) <= 8 * n + 64:
+            break
+        lo, hi = np.percentile(p, [q, 100 - q], axis=0)
+    return np.ascontiguousarray(np.stack([lo, hi]), dtype=np.float64)
+
+
+#: ``_numba.CELL_MARGIN`` (the cell side over ``support / per``), here without importing numba.
+_CELL_MARGIN = 1e-6
 
 
 def _guess_entries(n: int, m: int, dim: int, support: float, cell: float, start) -> int:
@@ -621,7 +658,7 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, a
     """
     from . import _compiled, _numba
 
-    lo, cell, ncell, order, start, ps, csort, crow = grid
+    lo, ext, cell, ncell, order, start, ps, csort, crow = grid
     n, m = p.shape[0], centres.size
     limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     most = limit / NUMBA_BYTES_PER_ENTRY  # entries within the budget
@@ -641,7 +678,7 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, a
     k = w = 0
     while True:
         k = _compiled.call(
-            _numba.search_rows, ps, order, start, lo, cell, ncell, shifts, float(support),
+            _numba.search_rows, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
             rowpos, sorted_ids, idp, col1, k, w, out_j, out_d, disp, offsets,
         )  # fmt: skip
         if k == m:
