@@ -235,7 +235,7 @@ def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threa
         numba.set_num_threads(1)  # the serial kernels
         serial, kernels = search(pos, support, kw)
         # one pass, no count (its rows deduped in place, nothing to compact)
-        assert _numba.search_rows in kernels
+        assert (_numba.search_rows_3d if kw["dim"] == 3 else _numba.search_rows_2d) in kernels
         assert not {_numba.count_pairs, _numba.compact_rows} & kernels
         assert_bit_identical(serial, BACKENDS["kdtree"](pos, support, **kw))
         numba.set_num_threads(most)  # numba's threads, one run of rows each
@@ -393,7 +393,8 @@ def test_one_pass_lists_grow_from_a_small_guess(monkeypatch, dim):
     calls, real_call = [], _compiled.call
     monkeypatch.setattr(_compiled, "call", lambda fn, *a: calls.append(fn) or real_call(fn, *a))
     grown = BACKENDS["numba"](pos, support, **kw)
-    assert calls.count(_numba.search_rows) > 2  # resumed after each growth
+    kernel = _numba.search_rows_3d if dim == 3 else _numba.search_rows_2d
+    assert calls.count(kernel) > 2  # resumed after each growth
     assert_bit_identical(grown, whole)
     assert_bit_identical(grown, BACKENDS["kdtree"](pos, support, **kw))
 

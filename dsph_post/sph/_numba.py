@@ -21,7 +21,8 @@ it, far above the rounding that can put a particle in the cell beside its own, s
 particle within the support is missed. Period images are searched by scanning around
 ``pos_i - shift`` for every shift.
 
-Serial: one pass, :func:`search_rows`. Each row, in centre order, gathers its runs of
+Serial: one pass, :func:`_search_rows` (compiled once a dimension: :data:`search_rows_2d`,
+:data:`search_rows_3d`). Each row, in centre order, gathers its runs of
 cells, then its candidates with ``r^2 <= support^2 (1 + RSQ_MARGIN)`` (a branch-free
 append), keeps those with ``sqrt(r^2) <= support`` while it puts each in a bucket by
 ``r^D`` (branch-free too), and is written once, right after the row before, into lists
@@ -663,8 +664,7 @@ def _fill_rows(
             kept[c] = e - e0
 
 
-@njit(cache=True, nogil=True)
-def search_rows(
+def _search_rows(
     ps, order, start, lo, ext, cell, ncell, shifts, support, rowpos, ids, ids_of, col1, k0, w0,
     out_j, out_d, out_r, offsets,
 ):  # fmt: skip
@@ -685,7 +685,7 @@ def search_rows(
     """
     m = rowpos.shape[0]
     d = ps.shape[0]
-    three = d == 3
+    three = THREE  # a constant of each copy: numba prunes the other dimension's code
     p0 = ps[0]
     p1 = ps[1]
     p2 = ps[d - 1]
@@ -981,8 +981,32 @@ def _parallel_copy(fn):
     return copy
 
 
+#: The dimension of a copy of :func:`_search_rows` (``True``: 3D), set in each copy's own
+#: globals by :func:`_dim_copy`; this module's value is never compiled.
+THREE = True
+
+
+def _dim_copy(fn, three):
+    """A compiled copy of ``fn`` named ``<name>_3d`` or ``_2d``, its global ``THREE`` ``three``.
+
+    numba freezes globals as constants and prunes the branches on them, so each copy
+    compiles one dimension's loops (a first run compiles only the one it uses), and its
+    own name gives it its own on-disk cache entry (as :func:`_parallel_copy`).
+    """
+    env = dict(fn.__globals__, THREE=three)
+    name = fn.__name__.lstrip("_") + ("_3d" if three else "_2d")
+    copy = types.FunctionType(fn.__code__, env, name, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = fn.__doc__
+    return njit(cache=True, nogil=True)(copy)
+
+
+#: :func:`_search_rows` compiled for 2D and for 3D (:func:`_dim_copy`).
+search_rows_2d = _dim_copy(_search_rows, False)
+search_rows_3d = _dim_copy(_search_rows, True)
+
 #: :func:`_count_rows` compiled serial (``prange`` is ``range``) and with threads.
 count_pairs = njit(cache=True, nogil=True)(_count_rows)
 count_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_count_rows))
-#: :func:`_fill_rows` compiled with threads (the serial search is :func:`search_rows`).
+#: :func:`_fill_rows` compiled with threads (the serial search is :func:`_search_rows`).
 fill_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_fill_rows))

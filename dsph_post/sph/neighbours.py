@@ -645,7 +645,7 @@ GUESS_MARGIN = 1.15
 
 
 def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, args):
-    """The serial search in one pass (:func:`dsph_post.sph._numba.search_rows`).
+    """The serial search in one pass (:func:`dsph_post.sph._numba._search_rows`).
 
     The rows are written one after the other in centre order into lists of a guessed size
     (:func:`_guess_entries`), grown (doubled, the rows written so far copied) when a row
@@ -675,10 +675,11 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, a
     out_j = np.empty(size, dtype=np.int64)
     out_d = np.empty(size)
     disp = np.empty((size, 3))
+    kernel = _numba.search_rows_3d if dim == 3 else _numba.search_rows_2d
     k = w = 0
     while True:
         k = _compiled.call(
-            _numba.search_rows, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
+            kernel, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
             rowpos, sorted_ids, idp, col1, k, w, out_j, out_d, disp, offsets,
         )  # fmt: skip
         if k == m:
