@@ -42,48 +42,79 @@ DEGENERATE_RTOL = 1e-12
 #: A permutation's statistic within this relative distance below the observed one counts as
 #: reaching it (ties of a quantised sequence: conservative, and proof against round-off).
 TIE_RTOL = 1e-9
+_LOW = np.uint64(0xFFFFFFFF)
+_SHIFT = np.uint64(32)
 
 
 @njit(cache=True, nogil=True)
-def _fit(values, disp, use, lo, hi, quadratic, coef, mean):
-    """Least squares of ``values`` on the centred columns over the entries ``use[j - lo]``.
+def _fit(values, disp, fluid, spike, lo, hi, everyone, quadratic, a, coef, mean):
+    """Least squares of ``values`` on the centred columns over the row's used entries.
 
+    The used entries: the fluid ones (every one with ``everyone``), less the spikes.
     ``coef`` gets the slopes (0 for a column left out), ``mean`` the column means (index
-    0: of the values). One pass of sums, taken about the row's first value (so the large
-    common level of ``s`` does not cancel), then Gaussian elimination with partial
-    pivoting on the centred normal equations.
+    0: of the values). One pass of sums in scalars, taken about the row's first value
+    (so the large common level of ``s`` does not cancel), then Gaussian elimination with
+    partial pivoting on the centred normal equations in the scratch ``a`` (4 x 5).
     """
     p = 4 if quadratic else 3
     shift = values[lo]
-    sx = np.zeros(5)  # sums of the columns (0: value - shift)
-    sxx = np.zeros((4, 5))  # column r times column c (c = 4: the value)
-    x = np.empty(4)
     n = 0
+    s0 = s1 = s2 = s3 = s4 = 0.0  # sums of the value - shift and of the columns
+    x00 = x01 = x02 = x03 = x11 = x12 = x13 = x22 = x23 = x33 = 0.0
+    y0 = y1 = y2 = y3 = 0.0  # column times value
     for j in range(lo, hi):
-        if not use[j - lo]:
+        if not (everyone or fluid[j]) or spike[j]:
             continue
         n += 1
-        x[0] = disp[j, 0]
-        x[1] = disp[j, 1]
-        x[2] = disp[j, 2]
-        if quadratic:
-            x[3] = x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
+        r0 = disp[j, 0]
+        r1 = disp[j, 1]
+        r2 = disp[j, 2]
         y = values[j] - shift
-        sx[0] += y
-        for r in range(p):
-            sx[r + 1] += x[r]
-            for c in range(r, p):
-                sxx[r, c] += x[r] * x[c]
-            sxx[r, 4] += x[r] * y
-    mean[0] = sx[0] / n + shift
+        s0 += y
+        s1 += r0
+        x00 += r0 * r0
+        x01 += r0 * r1
+        x02 += r0 * r2
+        y0 += r0 * y
+        s2 += r1
+        x11 += r1 * r1
+        x12 += r1 * r2
+        y1 += r1 * y
+        s3 += r2
+        x22 += r2 * r2
+        y2 += r2 * y
+        if quadratic:
+            r3 = r0 * r0 + r1 * r1 + r2 * r2
+            x03 += r0 * r3
+            x13 += r1 * r3
+            x23 += r2 * r3
+            s4 += r3
+            x33 += r3 * r3
+            y3 += r3 * y
+    mean[0] = s0 / n + shift
+    mean[1] = s1 / n
+    mean[2] = s2 / n
+    mean[3] = s3 / n
+    mean[4] = s4 / n
+    a[0, 0] = x00 - n * mean[1] * mean[1]
+    a[0, 1] = x01 - n * mean[1] * mean[2]
+    a[0, 2] = x02 - n * mean[1] * mean[3]
+    a[1, 1] = x11 - n * mean[2] * mean[2]
+    a[1, 2] = x12 - n * mean[2] * mean[3]
+    a[2, 2] = x22 - n * mean[3] * mean[3]
+    ybar = s0 / n
+    a[0, p] = y0 - s1 * ybar
+    a[1, p] = y1 - s2 * ybar
+    a[2, p] = y2 - s3 * ybar
+    if quadratic:
+        a[0, 3] = x03 - n * mean[1] * mean[4]
+        a[1, 3] = x13 - n * mean[2] * mean[4]
+        a[2, 3] = x23 - n * mean[3] * mean[4]
+        a[3, 3] = x33 - n * mean[4] * mean[4]
+        a[3, p] = y3 - s4 * ybar
     for r in range(p):
-        mean[r + 1] = sx[r + 1] / n
-    a = np.zeros((p, p + 1))
-    for r in range(p):
-        for c in range(r, p):
-            a[r, c] = sxx[r, c] - n * mean[r + 1] * mean[c + 1]
+        for c in range(r + 1, p):
             a[c, r] = a[r, c]
-        a[r, p] = sxx[r, 4] - sx[r + 1] * (sx[0] / n)
     big = max(a[0, 0], a[1, 1], a[2, 2])
     for c in range(p):
         coef[c] = 0.0
@@ -129,15 +160,18 @@ def _residuals(values, disp, lo, hi, quadratic, coef, mean, e):
 
 
 @njit(cache=True, nogil=True)
-def _median(a, m, w):
-    """Median of ``a[:m]`` (unchanged), by selection in the scratch ``w`` (Hoare, median of 3)."""
-    for i in range(m):
-        w[i] = a[i]
-    h = m // 2
+def _select(w, h, m):
+    """The ``h``-th smallest of ``w[:m]``, moved so that ``w[:h] <= w[h] <= w[h + 1:m]``.
+
+    Quickselect with a median-of-3 pivot and a branch-free Lomuto partition (the swap and
+    the count are done whatever the comparison gives: no mispredicted branch per entry;
+    2.2 against 4.0 us for a median of 149 by the Hoare loop it replaces, measured),
+    then the entries equal to the pivot set apart, so ties end it.
+    """
     lo = 0
     hi = m - 1
     while hi > lo:
-        mid = (lo + hi) // 2
+        mid = (lo + hi) >> 1
         x, y, z = w[lo], w[mid], w[hi]
         if x > y:
             x, y = y, x
@@ -146,26 +180,34 @@ def _median(a, m, w):
             if x > y:
                 y = x
         pivot = y
-        i = lo
-        j = hi
-        while i <= j:
-            while w[i] < pivot:
-                i += 1
-            while w[j] > pivot:
-                j -= 1
-            if i <= j:
-                t = w[i]
-                w[i] = w[j]
-                w[j] = t
-                i += 1
-                j -= 1
-        if h <= j:
-            hi = j
-        elif h >= i:
-            lo = i
-        else:
-            break
-    upper = w[h]
+        s = lo
+        for i in range(lo, hi + 1):  # w[lo:s] < pivot <= w[s:i + 1]
+            t = w[i]
+            w[i] = w[s]
+            w[s] = t
+            s += t < pivot
+        if h < s:
+            hi = s - 1
+            continue
+        e = s
+        for i in range(s, hi + 1):  # w[s:e] == pivot < w[e:i + 1]
+            t = w[i]
+            w[i] = w[e]
+            w[e] = t
+            e += t == pivot
+        if h < e:
+            return pivot
+        lo = e
+    return w[h]
+
+
+@njit(cache=True, nogil=True)
+def _median(a, m, w):
+    """Median of ``a[:m]`` (unchanged), by selection in the scratch ``w`` (:func:`_select`)."""
+    for i in range(m):
+        w[i] = a[i]
+    h = m // 2
+    upper = _select(w, h, m)
     if m % 2:
         return upper
     lower = w[0]
@@ -200,8 +242,11 @@ def _row_seed(length, seed):
 
 
 @njit(cache=True, nogil=True)
-def _cusum(d, m, kmin, wts):
-    """``(T, k)``: ``max_k |sum_(j<k) d_j| wts[k]`` over ``k in [kmin, m - kmin]``, first argmax."""
+def _cusum(d, m, kmin, root):
+    """``(T, k)``: ``max_k |sum_(j<k) d_j| / root[k]`` over ``k in [kmin, m - kmin]``, first argmax.
+
+    ``root[k] = sqrt(k (m - k) / m)``; the statistic is ``|C_k|`` times ``1 / root[k]``.
+    """
     best = -1.0
     arg = 0
     cum = 0.0
@@ -209,7 +254,7 @@ def _cusum(d, m, kmin, wts):
         cum += d[k - 1]
         if k < kmin:
             continue
-        t = abs(cum) * wts[k]
+        t = abs(cum) * (1.0 / root[k])
         if t > best:
             best = t
             arg = k
@@ -222,34 +267,55 @@ def _permutation_test(d, m, kmin, lim, draws, stop, state):
 
     Each draw is a forward Fisher-Yates shuffle of ``d`` in place, its CUSUM accumulated as
     the prefix is drawn; the draw exceeds as soon as a ``|C_k| >= lim[k]`` (the rest of
-    the permutation cannot undo that, so it is not drawn); ``lim[k] = thr / wts[k]``.
+    the permutation cannot undo that, so it is not drawn); ``lim[k] = thr root[k]`` for
+    ``k >= kmin`` and ``+inf`` below (never reached, so no test of ``k`` per step).
     Drawing stops at ``stop`` exceedances (p = stop / draws made) or after ``draws``
-    (p = (1 + exceedances) / (draws + 1)).
+    (p = (1 + exceedances) / (draws + 1)). Each 64 random bits give two 32-bit draws,
+    the high half first, the low half next (carried over to the next permutation when a
+    permutation ends on a high half): the steps come in pairs per generator call.
     """
     g = 0
     made = 0
+    n = m - kmin
     z = np.uint64(0)
-    spare = False  # each 64 random bits give two 32-bit draws
+    spare = False  # the low half of z is still unused
     while made < draws:
         made += 1
         cum = 0.0
-        for i in range(m - kmin):
-            if spare:
-                r = z & np.uint64(0xFFFFFFFF)
-            else:
-                state, z = _splitmix(state)
-                r = z >> np.uint64(32)
-            spare = not spare
-            j = i + np.int64((r * np.uint64(m - i)) >> np.uint64(32))
-            t = d[i]
-            d[i] = d[j]
-            d[j] = t
-            cum += d[i]
-            if i + 1 >= kmin and abs(cum) >= lim[i + 1]:
-                g += 1
+        i = 0
+        hit = False
+        if spare:
+            j = np.int64(((z & _LOW) * np.uint64(m)) >> _SHIFT)
+            dj = d[j]
+            d[j] = d[0]
+            d[0] = dj
+            cum += dj
+            spare = False
+            i = 1
+            hit = abs(cum) >= lim[1]
+        while not hit and i < n:
+            state, z = _splitmix(state)
+            j = i + np.int64(((z >> _SHIFT) * np.uint64(m - i)) >> _SHIFT)
+            dj = d[j]
+            d[j] = d[i]
+            d[i] = dj
+            cum += dj
+            i += 1
+            if abs(cum) >= lim[i] or i == n:
+                hit = abs(cum) >= lim[i]
+                spare = True
                 break
-        if g >= stop:
-            return stop / made, made
+            j = i + np.int64(((z & _LOW) * np.uint64(m - i)) >> _SHIFT)
+            dj = d[j]
+            d[j] = d[i]
+            d[i] = dj
+            cum += dj
+            i += 1
+            hit = abs(cum) >= lim[i]
+        if hit:
+            g += 1
+            if g >= stop:
+                return stop / made, made
     return (g + 1.0) / (draws + 1.0), made
 
 
@@ -269,12 +335,12 @@ def _one_row(
     stop,
     seed,
     e,
-    keep,
     order,
     kept,
     buf,
     work,
-    wts,
+    root,
+    a,
     coef,
     mean,
     spike,
@@ -288,11 +354,9 @@ def _one_row(
     p = 4 if quadratic else 3
     nf = 0
     for j in range(lo, hi):
-        if fluid[j]:
-            nf += 1
-    for j in range(lo, hi):
-        keep[j - lo] = fluid[j] if nf >= p + 3 else True
-    _fit(values, disp, keep, lo, hi, quadratic, coef, mean)
+        nf += fluid[j]
+    everyone = nf < p + 3  # too few fluid neighbours: the fit uses them all
+    _fit(values, disp, fluid, spike, lo, hi, everyone, quadratic, a, coef, mean)
     _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
     med = _median(e, L, work)
     for j in range(L):
@@ -302,8 +366,7 @@ def _one_row(
     limit = spike_k * scale
     n_out = 0
     for j in range(L):
-        if buf[j] > limit:
-            n_out += 1
+        n_out += buf[j] > limit
     n_spikes = 0
     m = L
     if 1 <= n_out <= max_spikes and scale > 0.0:
@@ -311,8 +374,7 @@ def _one_row(
             if buf[j] > limit:
                 spike[lo + j] = True
                 n_spikes += 1
-                keep[j] = False
-        _fit(values, disp, keep, lo, hi, quadratic, coef, mean)
+        _fit(values, disp, fluid, spike, lo, hi, everyone, quadratic, a, coef, mean)
         _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
         m = 0
         for j in range(L):
@@ -320,15 +382,14 @@ def _one_row(
                 order[m] = j  # original rank of kept entry m
                 kept[m] = e[j]
                 m += 1
-    else:
-        for j in range(L):
-            order[j] = j
-            kept[j] = e[j]
-    if n_spikes:
         med = _median(kept, m, work)
         for j in range(m):
             buf[j] = abs(kept[j] - med)
         scale = MAD_SCALE * _median(buf, m, work)
+    else:
+        for j in range(L):
+            order[j] = j
+            kept[j] = e[j]
     spread = 0.0
     for j in range(m):
         spread = max(spread, buf[j])
@@ -356,8 +417,8 @@ def _one_row(
     if not ss > 0.0:
         return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad, np.nan, 0
     for k in range(kmin, m - kmin + 1):
-        wts[k] = 1.0 / np.sqrt(k * (m - k) / m)
-    best, k = _cusum(buf, m, kmin, wts)
+        root[k] = np.sqrt(k * (m - k) / m)
+    best, k = _cusum(buf, m, kmin, root)
     before = 0.0
     for t in range(k):
         before += kept[t]
@@ -367,14 +428,102 @@ def _one_row(
     step = after / (m - k) - before / k
     state = _row_seed(m, seed)
     thr = best * (1.0 - TIE_RTOL)
+    for t in range(1, kmin):
+        root[t] = np.inf  # now the limits of |C_t|: none below kmin
     for t in range(kmin, m - kmin + 1):
-        wts[t] = thr * np.sqrt(t * (m - t) / m)  # now the limits of |C_t|
-    pval, made = _permutation_test(buf, m, kmin, wts, draws, stop, state)
+        root[t] = thr * root[t]
+    pval, made = _permutation_test(buf, m, kmin, root, draws, stop, state)
     stat = best / np.sqrt(ss / (m - 1.0))
     return _OK, stat, k, order[k], scale, step, n_spikes, grad, pval, made
 
 
-@njit(cache=True, nogil=True, parallel=True)
+#: Rows per block of the threaded driver (and per allocation of the scratch arrays).
+BLOCK = 256
+
+
+@njit(cache=True, nogil=True)
+def _block(
+    values,
+    disp,
+    fluid,
+    offsets,
+    quadratic,
+    spike_k,
+    max_spikes,
+    kmin,
+    min_length,
+    draws,
+    stop,
+    seed,
+    longest,
+    c0,
+    c1,
+    out_i,
+    out_f,
+    spike,
+):
+    """The rows ``c0 .. c1 - 1``, with their own scratch arrays.
+
+    ``out_i[:, c]``: status, kept, first, n_spikes, draws; ``out_f[:, c]``: stat, sigma,
+    step, |b|, p.
+    """
+    e = np.empty(longest)
+    order = np.empty(longest, dtype=np.int64)
+    kept = np.empty(longest)
+    buf = np.empty(longest)
+    work = np.empty(longest)
+    root = np.empty(longest + 1)
+    a = np.empty((4, 5))
+    coef = np.zeros(4)
+    mean = np.zeros(5)
+    for c in range(c0, c1):
+        lo, hi = offsets[c], offsets[c + 1]
+        st, t, k, f, sg, sp, ns, g, pv, md = _one_row(
+            values,
+            disp,
+            fluid,
+            lo,
+            hi,
+            quadratic,
+            spike_k,
+            max_spikes,
+            kmin,
+            min_length,
+            draws,
+            stop,
+            seed,
+            e,
+            order,
+            kept,
+            buf,
+            work,
+            root,
+            a,
+            coef,
+            mean,
+            spike,
+        )
+        out_i[0, c] = st
+        out_i[1, c] = (hi - lo) - ns
+        out_i[2, c] = f
+        out_i[3, c] = ns
+        out_i[4, c] = md
+        out_f[0, c] = t
+        out_f[1, c] = sg
+        out_f[2, c] = sp
+        out_f[3, c] = g
+        out_f[4, c] = pv
+
+
+@njit(cache=True, nogil=True)
+def _longest(offsets):
+    longest = 1
+    for c in range(offsets.size - 1):
+        longest = max(longest, offsets[c + 1] - offsets[c])
+    return longest
+
+
+@njit(cache=True, nogil=True)
 def step_rows(
     values,
     disp,
@@ -389,76 +538,57 @@ def step_rows(
     stop,
     seed,
 ):
-    """The test on every row of a CSR block (see the module docstring).
+    """The test on every row of a CSR block (see the module docstring), on one thread.
 
     Returns
     -------
-    status (int8), stat (T, NaN untested), kept (L' the tested length), first (the
-    number of neighbours before the first kept entry after the break; 0 untested),
-    sigma (robust scale of the kept residuals), step, n_spikes, grad (|b| of the fit),
-    spike (bool per entry), pvalue, made (permutations drawn).
+    out_i (int64, 5 x n): status, kept (L' the tested length), first (the number of
+    neighbours before the first kept entry after the break; 0 untested), n_spikes,
+    made (permutations drawn); out_f (float64, 5 x n): stat (T, NaN untested), sigma
+    (robust scale of the kept residuals), step, grad (|b| of the fit), pvalue; spike
+    (bool per entry).
     """
     n = offsets.size - 1
-    status = np.empty(n, dtype=np.int8)
-    stat = np.empty(n)
-    kept_len = np.zeros(n, dtype=np.int64)
-    first = np.zeros(n, dtype=np.int64)
-    sigma = np.empty(n)
-    step = np.empty(n)
-    n_spikes = np.zeros(n, dtype=np.int64)
-    grad = np.empty(n)
-    pvalue = np.empty(n)
-    made = np.zeros(n, dtype=np.int64)
+    out_i = np.zeros((5, n), dtype=np.int64)
+    out_f = np.empty((5, n))
     spike = np.zeros(values.size, dtype=np.bool_)
-    longest = 1
-    for c in range(n):
-        longest = max(longest, offsets[c + 1] - offsets[c])
-    nblocks = (n + 255) // 256
+    longest = _longest(offsets)
+    _block(
+        values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length,
+        draws, stop, seed, longest, 0, n, out_i, out_f, spike,
+    )  # fmt: skip
+    return out_i, out_f, spike
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def step_rows_parallel(
+    values,
+    disp,
+    fluid,
+    offsets,
+    quadratic,
+    spike_k,
+    max_spikes,
+    kmin,
+    min_length,
+    draws,
+    stop,
+    seed,
+):
+    """:func:`step_rows` over numba's threads (``prange`` over blocks of :data:`BLOCK` rows).
+
+    Each row's result depends on that row alone: the same result for any thread count.
+    """
+    n = offsets.size - 1
+    out_i = np.zeros((5, n), dtype=np.int64)
+    out_f = np.empty((5, n))
+    spike = np.zeros(values.size, dtype=np.bool_)
+    longest = _longest(offsets)
+    nblocks = (n + BLOCK - 1) // BLOCK
     for blk in prange(nblocks):
-        e = np.empty(longest)
-        keep = np.empty(longest, dtype=np.bool_)
-        order = np.empty(longest, dtype=np.int64)
-        kept = np.empty(longest)
-        buf = np.empty(longest)
-        work = np.empty(longest)
-        wts = np.empty(longest + 1)
-        coef = np.zeros(4)
-        mean = np.zeros(5)
-        for c in range(blk * 256, min(n, (blk + 1) * 256)):
-            lo, hi = offsets[c], offsets[c + 1]
-            st, t, k, f, sg, sp, ns, g, pv, md = _one_row(
-                values,
-                disp,
-                fluid,
-                lo,
-                hi,
-                quadratic,
-                spike_k,
-                max_spikes,
-                kmin,
-                min_length,
-                draws,
-                stop,
-                seed,
-                e,
-                keep,
-                order,
-                kept,
-                buf,
-                work,
-                wts,
-                coef,
-                mean,
-                spike,
-            )
-            status[c] = st
-            stat[c] = t
-            kept_len[c] = (hi - lo) - ns
-            first[c] = f
-            sigma[c] = sg
-            step[c] = sp
-            n_spikes[c] = ns
-            grad[c] = g
-            pvalue[c] = pv
-            made[c] = md
-    return status, stat, kept_len, first, sigma, step, n_spikes, grad, spike, pvalue, made
+        _block(
+            values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length,
+            draws, stop, seed, longest, blk * BLOCK, min(n, (blk + 1) * BLOCK), out_i,
+            out_f, spike,
+        )  # fmt: skip
+    return out_i, out_f, spike

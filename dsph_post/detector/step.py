@@ -317,14 +317,36 @@ def detect(
     """
     opts = _options(level, fit, kmin, spike_k, max_spikes, permutations)
     values, offsets, disp, fluid = _check(values, offsets, displacements, fluid)
+    return _finish(
+        _compiled(values, offsets, disp, fluid, opts),
+        values,
+        offsets,
+        disp,
+        opts,
+        floor,
+        floor_factor,
+    )
+
+
+def _compiled(values, offsets, disp, fluid, opts, parallel=None):
+    """The kernel's outputs as :func:`_finish` takes them.
+
+    ``parallel``: the threaded kernel; None: :func:`_use_threads`.
+    """
+    from ..sph._compiled import call, forksafe_layer
     from . import _numba_step as k
 
-    raw = k.step_rows(
+    if parallel is None:
+        parallel = _use_threads(offsets.size - 1)
+    if parallel:
+        forksafe_layer()  # before numba starts its threads
+    out_i, out_f, spike = call(
+        k.step_rows_parallel if parallel else k.step_rows,
         values,
         disp,
         fluid,
         offsets,
-        fit == "quadratic",
+        opts["fit"] == "quadratic",
         opts["spike_k"],
         opts["max_spikes"],
         opts["kmin"],
@@ -333,7 +355,37 @@ def detect(
         opts["stop"],
         SEED,
     )
-    return _finish(raw, values, offsets, disp, opts, floor, floor_factor)
+    status, kept, first, n_spikes, made = out_i
+    stat, sigma, step, grad, pvalue = out_f
+    return (
+        status.astype(np.int8),
+        stat,
+        kept,
+        first,
+        sigma,
+        step,
+        n_spikes,
+        grad,
+        spike,
+        pvalue,
+        made,
+    )
+
+
+#: Fewest rows for which :func:`detect` splits the rows over numba's threads.
+PARALLEL_MIN_ROWS = 2048
+
+
+def _use_threads(rows: int) -> bool:
+    """Threads for ``rows`` sequences: :func:`dsph_post.sph._compiled.threads` > 1 and enough rows.
+
+    The rule of the other threaded kernels: the main thread only, not beside the serial
+    batch's writer, numba's fork-safe threading layer. The threaded kernel is compiled
+    only where it is used (a first run that never takes it does not pay its compile).
+    """
+    from ..sph._compiled import threads
+
+    return rows >= PARALLEL_MIN_ROWS and threads() > 1
 
 
 def _splitmix(state):
