@@ -1,8 +1,9 @@
 """Compiled (numba) kernels of the ``step`` detector (METHOD.md 3.1; :mod:`.step`).
 
-:func:`step_rows` runs the per-sequence test on every row of a CSR block in one compiled
-pass (``prange`` over rows: each row's result depends on that row alone, so the result is
-the same for any thread count and any split into blocks). :mod:`dsph_post.detector.step`
+:func:`step_block` runs the per-sequence test on the rows of a CSR block in one compiled
+pass, :func:`step_rows_parallel` the same over numba's threads (``prange`` over blocks of
+rows: each row's result depends on that row alone, so the result is the same for any
+thread count and any split into blocks). :mod:`dsph_post.detector.step`
 holds the plain per-particle reference (:func:`~dsph_post.detector.step.detect_reference`)
 the tests compare this kernel with, number for number.
 
@@ -356,27 +357,14 @@ def _one_row(
     for j in range(lo, hi):
         nf += fluid[j]
     everyone = nf < p + 3  # too few fluid neighbours: the fit uses them all
-    _fit(values, disp, fluid, spike, lo, hi, everyone, quadratic, a, coef, mean)
-    _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
-    med = _median(e, L, work)
-    for j in range(L):
-        buf[j] = abs(e[j] - med)
-    scale = MAD_SCALE * _median(buf, L, work)
-    # spikes: the few entries far off the others (their values only, not their order)
-    limit = spike_k * scale
-    n_out = 0
-    for j in range(L):
-        n_out += buf[j] > limit
+    # the fit, its residuals and their robust scale; once more without the spikes, if any
+    # (one call site each: the kernel compiles in less time)
     n_spikes = 0
     m = L
-    if 1 <= n_out <= max_spikes and scale > 0.0:
-        for j in range(L):
-            if buf[j] > limit:
-                spike[lo + j] = True
-                n_spikes += 1
+    for again in range(2):
         _fit(values, disp, fluid, spike, lo, hi, everyone, quadratic, a, coef, mean)
         _residuals(values, disp, lo, hi, quadratic, coef, mean, e)
-        m = 0
+        m = L - L  # int64, not the literal 0 (which compiles _median a second time)
         for j in range(L):
             if not spike[lo + j]:
                 order[m] = j  # original rank of kept entry m
@@ -386,10 +374,19 @@ def _one_row(
         for j in range(m):
             buf[j] = abs(kept[j] - med)
         scale = MAD_SCALE * _median(buf, m, work)
-    else:
+        if again:
+            break
+        # spikes: the few entries far off the others (their values only, not their order)
+        limit = spike_k * scale
+        n_out = 0
         for j in range(L):
-            order[j] = j
-            kept[j] = e[j]
+            n_out += buf[j] > limit
+        if not (1 <= n_out <= max_spikes and scale > 0.0):
+            break
+        for j in range(L):
+            if buf[j] > limit:
+                spike[lo + j] = True
+                n_spikes += 1
     spread = 0.0
     for j in range(m):
         spread = max(spread, buf[j])
@@ -442,7 +439,7 @@ BLOCK = 256
 
 
 @njit(cache=True, nogil=True)
-def _block(
+def step_block(
     values,
     disp,
     fluid,
@@ -462,10 +459,14 @@ def _block(
     out_f,
     spike,
 ):
-    """The rows ``c0 .. c1 - 1``, with their own scratch arrays.
+    """The test on the rows ``c0 .. c1 - 1`` of a CSR block, on one thread, in place.
 
-    ``out_i[:, c]``: status, kept, first, n_spikes, draws; ``out_f[:, c]``: stat, sigma,
-    step, |b|, p.
+    ``longest``: at least the longest row. Writes ``out_i[:, c]`` (int64): status, kept
+    (L' the tested length), first (the number of neighbours before the first kept entry
+    after the break; 0 untested), n_spikes, made (permutations drawn); ``out_f[:, c]``
+    (float64): stat (T, NaN untested), sigma (robust scale of the kept residuals), step,
+    grad (|b| of the fit), pvalue; ``spike`` (bool per entry, False on entry) of the
+    rows' entries. The serial kernel (``c0 = 0``, ``c1 = n``) and the threaded one's block.
     """
     e = np.empty(longest)
     order = np.empty(longest, dtype=np.int64)
@@ -515,51 +516,6 @@ def _block(
         out_f[4, c] = pv
 
 
-@njit(cache=True, nogil=True)
-def _longest(offsets):
-    longest = 1
-    for c in range(offsets.size - 1):
-        longest = max(longest, offsets[c + 1] - offsets[c])
-    return longest
-
-
-@njit(cache=True, nogil=True)
-def step_rows(
-    values,
-    disp,
-    fluid,
-    offsets,
-    quadratic,
-    spike_k,
-    max_spikes,
-    kmin,
-    min_length,
-    draws,
-    stop,
-    seed,
-):
-    """The test on every row of a CSR block (see the module docstring), on one thread.
-
-    Returns
-    -------
-    out_i (int64, 5 x n): status, kept (L' the tested length), first (the number of
-    neighbours before the first kept entry after the break; 0 untested), n_spikes,
-    made (permutations drawn); out_f (float64, 5 x n): stat (T, NaN untested), sigma
-    (robust scale of the kept residuals), step, grad (|b| of the fit), pvalue; spike
-    (bool per entry).
-    """
-    n = offsets.size - 1
-    out_i = np.zeros((5, n), dtype=np.int64)
-    out_f = np.empty((5, n))
-    spike = np.zeros(values.size, dtype=np.bool_)
-    longest = _longest(offsets)
-    _block(
-        values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length,
-        draws, stop, seed, longest, 0, n, out_i, out_f, spike,
-    )  # fmt: skip
-    return out_i, out_f, spike
-
-
 @njit(cache=True, nogil=True, parallel=True)
 def step_rows_parallel(
     values,
@@ -574,21 +530,21 @@ def step_rows_parallel(
     draws,
     stop,
     seed,
+    longest,
+    out_i,
+    out_f,
+    spike,
 ):
-    """:func:`step_rows` over numba's threads (``prange`` over blocks of :data:`BLOCK` rows).
+    """:func:`step_block` on every row, over numba's threads.
 
-    Each row's result depends on that row alone: the same result for any thread count.
+    ``prange`` over blocks of :data:`BLOCK` rows; each row's result depends on that row
+    alone: the same result for any thread count.
     """
     n = offsets.size - 1
-    out_i = np.zeros((5, n), dtype=np.int64)
-    out_f = np.empty((5, n))
-    spike = np.zeros(values.size, dtype=np.bool_)
-    longest = _longest(offsets)
     nblocks = (n + BLOCK - 1) // BLOCK
     for blk in prange(nblocks):
-        _block(
+        step_block(
             values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length,
             draws, stop, seed, longest, blk * BLOCK, min(n, (blk + 1) * BLOCK), out_i,
             out_f, spike,
         )  # fmt: skip
-    return out_i, out_f, spike

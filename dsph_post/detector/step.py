@@ -340,8 +340,12 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
         parallel = _use_threads(offsets.size - 1)
     if parallel:
         forksafe_layer()  # before numba starts its threads
-    out_i, out_f, spike = call(
-        k.step_rows_parallel if parallel else k.step_rows,
+    n = offsets.size - 1
+    out_i = np.zeros((5, n), dtype=np.int64)
+    out_f = np.empty((5, n))
+    spike = np.zeros(values.size, dtype=bool)
+    longest = max(1, int(np.diff(offsets).max())) if n else 1
+    common = (
         values,
         disp,
         fluid,
@@ -354,7 +358,12 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
         opts["permutations"],
         opts["stop"],
         SEED,
+        longest,
     )
+    if parallel:
+        call(k.step_rows_parallel, *common, out_i, out_f, spike)
+    else:
+        call(k.step_block, *common, 0, n, out_i, out_f, spike)
     status, kept, first, n_spikes, made = out_i
     stat, sigma, step, grad, pvalue = out_f
     return (
