@@ -106,6 +106,15 @@ def test_compiled_equals_reference_on_a_real_part(part10):
         for name in ("disc_stat", "disc_step", "disc_sigma", "gradient"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9)
         assert (a.disc_status == 0).sum() > 600 and a.disc_spikes.any()
+        # the threaded kernel (blocks of rows over numba's threads) gives the same bits
+        c = step.detect(*args, fit=fit, floor=0.0, parallel=True)
+        d = step.detect(*args, fit=fit, floor=0.0, parallel=False)
+        for name in ("disc_count", "disc_first", "disc_status", "disc_spikes", "spike", "draws"):
+            np.testing.assert_array_equal(getattr(c, name), getattr(a, name), err_msg=name)
+            np.testing.assert_array_equal(getattr(d, name), getattr(a, name), err_msg=name)
+        for name in ("disc_stat", "disc_step", "disc_sigma", "disc_pvalue", "gradient"):
+            np.testing.assert_array_equal(getattr(c, name), getattr(a, name), err_msg=name)
+            np.testing.assert_array_equal(getattr(d, name), getattr(a, name), err_msg=name)
 
 
 def _scene(n_rows, length, rng, step_at=None, size=0.0, spike_at=None, spike=0.0):

@@ -288,6 +288,7 @@ def detect(
     spike_k: float = SPIKE_K,
     max_spikes: int = MAX_SPIKES,
     permutations: int = PERMUTATIONS,
+    parallel: bool | None = None,
 ) -> StepResult:
     """Test every sequence of a CSR block for a step (module docstring; compiled).
 
@@ -314,18 +315,14 @@ def detect(
         Module docstring.
     permutations : int
         Largest number of permutations drawn per sequence (at least ``1 / level - 1``).
+    parallel : bool, optional
+        Split the rows over numba's threads; None: :func:`_use_threads`. The result is the
+        same either way.
     """
     opts = _options(level, fit, kmin, spike_k, max_spikes, permutations)
     values, offsets, disp, fluid = _check(values, offsets, displacements, fluid)
-    return _finish(
-        _compiled(values, offsets, disp, fluid, opts),
-        values,
-        offsets,
-        disp,
-        opts,
-        floor,
-        floor_factor,
-    )
+    raw = _compiled(values, offsets, disp, fluid, opts, parallel)
+    return _finish(raw, values, offsets, disp, opts, floor, floor_factor)
 
 
 def _compiled(values, offsets, disp, fluid, opts, parallel=None):
