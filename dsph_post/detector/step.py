@@ -378,16 +378,20 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
     )
 
 
-#: Fewest rows for which :func:`detect` splits the rows over numba's threads.
-PARALLEL_MIN_ROWS = 2048
+#: Fewest rows for which :func:`detect` splits the rows over numba's threads: the neighbour
+#: search's threshold (``PARALLEL_MIN_CENTRES``). Below it the serial kernel alone runs, so a
+#: first run on parts of that size compiles only it (the threaded one costs about 14 s more
+#: of first compile, measured, for at most 0.1 s a part on the 3D dam break's 9,600 rows,
+#: docs/detector.md), and a serial batch does not compile both (its first part has no
+#: writer beside it, the later ones do).
+PARALLEL_MIN_ROWS = 200_000
 
 
 def _use_threads(rows: int) -> bool:
     """Threads for ``rows`` sequences: :func:`dsph_post.sph._compiled.threads` > 1 and enough rows.
 
     The rule of the other threaded kernels: the main thread only, not beside the serial
-    batch's writer, numba's fork-safe threading layer. The threaded kernel is compiled
-    only where it is used (a first run that never takes it does not pay its compile).
+    batch's writer, numba's fork-safe threading layer; and :data:`PARALLEL_MIN_ROWS`.
     """
     from ..sph._compiled import threads
 
