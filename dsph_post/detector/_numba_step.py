@@ -17,7 +17,9 @@ Per row (``L`` entries in rank order, values ``s``, displacements ``r``, a fluid
    of them: they leave the fit (refitted without them) and the test;
 3. the kept residuals centred, ``d_j = e_j - mean``; the standardised CUSUM
    ``T = max_k |sum_(j<=k) d_j| / sqrt(k (L' - k) / L')`` over ``k in [kmin, L' - kmin]``,
-   the break at the first argmax; the step ``mean(e after) - mean(e before)``;
+   the break at the first argmax; the step ``mean(e after) - mean(e before)`` (with
+   ``huber > 0`` the CUSUM is of the scores ``clip((e - median) / (huber x scale), -1,
+   1)`` instead of the residuals themselves; the step stays the residuals');
 4. the p-value of ``T`` under the row's own permutation null (the kept residuals in a
    uniformly random order), by sequential Monte Carlo (Besag & Clifford 1991) with a
    splitmix64 generator seeded by the number of kept residuals.
@@ -345,6 +347,7 @@ def _one_row(
     coef,
     mean,
     spike,
+    huber,
 ):
     """The test on one row: (status, T, k, first, sigma, step, n_spikes, |b|, p, draws)."""
     L = hi - lo
@@ -403,13 +406,23 @@ def _one_row(
     if m < 2 * kmin:
         return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad, np.nan, 0
     # the standardised CUSUM of the centred kept residuals
+    # the values tested: the kept residuals, or with ``huber`` their Huber-clipped scores
+    # clip((e - median) / (huber x scale), -1, 1) (a function of the values alone: the
+    # permutation null stays exact)
+    if huber > 0.0 and scale > 0.0:
+        cs = huber * scale
+        for j in range(m):
+            work[j] = min(max((kept[j] - med) / cs, -1.0), 1.0)
+    else:
+        for j in range(m):
+            work[j] = kept[j]
     total = 0.0
     for j in range(m):
-        total += kept[j]
+        total += work[j]
     centre = total / m
     ss = 0.0
     for j in range(m):
-        buf[j] = kept[j] - centre
+        buf[j] = work[j] - centre
         ss += buf[j] * buf[j]
     if not ss > 0.0:
         return _DEGENERATE, np.nan, 0, 0, scale, np.nan, n_spikes, grad, np.nan, 0
@@ -452,6 +465,7 @@ def step_block(
     draws,
     stop,
     seed,
+    huber,
     longest,
     c0,
     c1,
@@ -461,7 +475,8 @@ def step_block(
 ):
     """The test on the rows ``c0 .. c1 - 1`` of a CSR block, on one thread, in place.
 
-    ``longest``: at least the longest row. Writes ``out_i[:, c]`` (int64): status, kept
+    ``huber``: 0 tests the kept residuals, else their Huber-clipped scores (module
+    docstring). ``longest``: at least the longest row. Writes ``out_i[:, c]`` (int64): status, kept
     (L' the tested length), first (the number of neighbours before the first kept entry
     after the break; 0 untested), n_spikes, made (permutations drawn); ``out_f[:, c]``
     (float64): stat (T, NaN untested), sigma (robust scale of the kept residuals), step,
@@ -503,6 +518,7 @@ def step_block(
             coef,
             mean,
             spike,
+            huber,
         )
         out_i[0, c] = st
         out_i[1, c] = (hi - lo) - ns
@@ -530,6 +546,7 @@ def step_rows_parallel(
     draws,
     stop,
     seed,
+    huber,
     longest,
     out_i,
     out_f,
@@ -545,6 +562,6 @@ def step_rows_parallel(
     for blk in prange(nblocks):
         step_block(
             values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length,
-            draws, stop, seed, longest, blk * BLOCK, min(n, (blk + 1) * BLOCK), out_i,
+            draws, stop, seed, huber, longest, blk * BLOCK, min(n, (blk + 1) * BLOCK), out_i,
             out_f, spike,
         )  # fmt: skip

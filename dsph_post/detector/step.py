@@ -82,6 +82,10 @@ SEED = 2024
 KMIN = 3
 #: Shortest sequence tested (as the paper method).
 MIN_LENGTH = 8
+#: The CUSUM of the residuals themselves (0), or of their Huber-clipped scores
+#: ``clip((e - median) / (HUBER x scale), -1, 1)`` (an option, off: docs/detector.md has
+#: its measured recall).
+HUBER = 0.0
 #: Spike rule: farther than SPIKE_K robust scales from the median, at most MAX_SPIKES.
 SPIKE_K = 6.0
 MAX_SPIKES = 2
@@ -217,7 +221,9 @@ def _check(values, offsets, displacements, fluid):
     return values, offsets, disp, fluid
 
 
-def _options(level, fit, kmin, spike_k, max_spikes, permutations) -> dict:
+def _options(level, fit, kmin, spike_k, max_spikes, permutations, huber=HUBER) -> dict:
+    if not huber >= 0:
+        raise SettingsError(f"huber must be >= 0 (0: off), got {huber}")
     if not 0 < level < 1:
         raise SettingsError(f"level must be in (0, 1), got {level}")
     if fit not in ("linear", "quadratic"):
@@ -242,6 +248,7 @@ def _options(level, fit, kmin, spike_k, max_spikes, permutations) -> dict:
         max_spikes=int(max_spikes),
         permutations=permutations,
         stop=allowed + 1,
+        huber=float(huber),
     )
 
 
@@ -288,6 +295,7 @@ def detect(
     spike_k: float = SPIKE_K,
     max_spikes: int = MAX_SPIKES,
     permutations: int = PERMUTATIONS,
+    huber: float = HUBER,
     parallel: bool | None = None,
 ) -> StepResult:
     """Test every sequence of a CSR block for a step (module docstring; compiled).
@@ -315,11 +323,15 @@ def detect(
         Module docstring.
     permutations : int
         Largest number of permutations drawn per sequence (at least ``1 / level - 1``).
+    huber : float
+        0: the CUSUM of the kept residuals; else of their Huber-clipped scores
+        ``clip((e - median) / (huber x scale), -1, 1)`` (the null stays exact: a function
+        of the values alone).
     parallel : bool, optional
         Split the rows over numba's threads; None: :func:`_use_threads`. The result is the
         same either way.
     """
-    opts = _options(level, fit, kmin, spike_k, max_spikes, permutations)
+    opts = _options(level, fit, kmin, spike_k, max_spikes, permutations, huber)
     values, offsets, disp, fluid = _check(values, offsets, displacements, fluid)
     raw = _compiled(values, offsets, disp, fluid, opts, parallel)
     return _finish(raw, values, offsets, disp, opts, floor, floor_factor)
@@ -355,6 +367,7 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
         opts["permutations"],
         opts["stop"],
         SEED,
+        opts["huber"],
         longest,
     )
     if parallel:
@@ -457,7 +470,14 @@ def _cusum_curve(ek, kmin):
     return d, ss, ks, t
 
 
-def profile(values, displacements, fluid, spike, *, fit="linear", kmin=KMIN) -> dict:
+def _scores(ek, med, sigma, huber):
+    """The values the CUSUM tests: ``ek``, or with ``huber > 0`` its Huber-clipped scores."""
+    if huber > 0 and sigma > 0:
+        return np.minimum(np.maximum((ek - med) / (huber * sigma), -1.0), 1.0)
+    return ek
+
+
+def profile(values, displacements, fluid, spike, *, fit="linear", kmin=KMIN, huber=HUBER) -> dict:
     """What the test sees on one sequence, for figures (``dsph-post plot sequence``).
 
     ``spike`` is the detector's per-entry spike mask of the sequence. The residuals of the
@@ -478,7 +498,10 @@ def profile(values, displacements, fluid, spike, *, fit="linear", kmin=KMIN) -> 
     x = _design(r, fit)
     residual, _ = _fit(s, x, _fit_rows(np.asarray(fluid, bool), x) & ~spike)
     kept = np.flatnonzero(~spike)
-    d, ss, ks, t = _cusum_curve(residual[kept], kmin)
+    ek = residual[kept]
+    med = np.median(ek) if ek.size else 0.0
+    sigma = MAD_SCALE * np.median(np.abs(ek - med)) if ek.size else 0.0
+    d, ss, ks, t = _cusum_curve(_scores(ek, med, sigma, huber), kmin)
     m = kept.size
     if ks.size == 0 or not ss > 0:
         empty = np.zeros(0)
@@ -518,7 +541,7 @@ def _reference_row(s, r, fl, opts):
     if m < 2 * opts["kmin"] or not spread > DEGENERATE_RTOL * np.median(np.abs(s)):
         return DEGENERATE, np.nan, 0, 0, sigma, np.nan, ns, grad, *none, spike
     kmin = opts["kmin"]
-    d, ss, ks, t = _cusum_curve(ek, kmin)
+    d, ss, ks, t = _cusum_curve(_scores(ek, med, sigma, opts["huber"]), kmin)
     if not ss > 0:
         return DEGENERATE, np.nan, 0, 0, sigma, np.nan, ns, grad, *none, spike
     arg = int(ks[np.argmax(t)])
@@ -571,9 +594,10 @@ def detect_reference(
     spike_k: float = SPIKE_K,
     max_spikes: int = MAX_SPIKES,
     permutations: int = PERMUTATIONS,
+    huber: float = HUBER,
 ) -> StepResult:
     """:func:`detect` one particle at a time in plain numpy (tests only)."""
-    opts = _options(level, fit, kmin, spike_k, max_spikes, permutations)
+    opts = _options(level, fit, kmin, spike_k, max_spikes, permutations, huber)
     values, offsets, disp, fluid = _check(values, offsets, displacements, fluid)
     n = offsets.size - 1
     cols = [[] for _ in range(10)]
