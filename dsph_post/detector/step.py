@@ -393,10 +393,10 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
 
 #: Fewest rows for which :func:`detect` splits the rows over numba's threads: the neighbour
 #: search's threshold (``PARALLEL_MIN_CENTRES``). Below it the serial kernel alone runs, so a
-#: first run on parts of that size compiles only it (the threaded one costs about 14 s more
-#: of first compile, measured, for at most 0.1 s a part on the 3D dam break's 9,600 rows,
-#: docs/detector.md), and a serial batch does not compile both (its first part has no
-#: writer beside it, the later ones do).
+#: first run on parts of that size compiles only it (the threaded one took 15-16 s more of
+#: first compile, docs/detector.md, and saved 0.01-0.12 s of wall time a part on the 3D dam
+#: break's 9,600 rows, load 8-10), and a serial batch does not compile both (its first
+#: part has no writer beside it, the later ones do).
 PARALLEL_MIN_ROWS = 200_000
 
 
