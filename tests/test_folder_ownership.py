@@ -144,6 +144,55 @@ def test_damaged_outputs_are_found_recomputed_and_named(run3, tmp_path):
     assert "(damaged?)" not in res.output and "recomputed" not in res.output
 
 
+def _flip_in_compressed_data(vtp: Path) -> None:
+    """One bit flipped in the middle of the appended (LZ4-compressed) data, same size."""
+    from dsph_post.batch.intact import vtp_problem
+
+    data = bytearray(vtp.read_bytes())
+    start = data.index(b'<AppendedData encoding="raw">') + 40
+    data[(start + len(data)) // 2] ^= 0x10
+    vtp.write_bytes(bytes(data))
+    assert vtp_problem(vtp) == "", "the flip keeps the layout (what the CRC is for)"
+
+
+def test_a_bit_flipped_in_a_vtp_compressed_data_is_found_and_recomputed(run3, tmp_path):
+    """Issue 27, defect 9's limit: LZ4 blocks carry no checksum; the record's CRC-32 does."""
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES).exit_code == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert all(len(p["vtp_crc32"]) == 8 for p in manifest["parts"])
+    fresh = {p.name: p.read_bytes() for p in (out / "vtp").iterdir()}
+    vtp = out / "vtp" / f"{CASE}_0001.vtp"
+    _flip_in_compressed_data(vtp)
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert res.exit_code == 0, res.output
+    assert f"part 0001 recomputed: its output vtp/{CASE}_0001.vtp: its bytes changed" in res.output
+    assert "1 part(s) processed, 2 unchanged" in res.output
+    assert {p.name: p.read_bytes() for p in (out / "vtp").iterdir()} == fresh
+    # a part not selected with such a flip is dropped, said
+    _flip_in_compressed_data(out / "vtp" / f"{CASE}_0002.vtp")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", "0")
+    assert res.exit_code == 0, res.output
+    assert "part 0002 dropped: its output vtp/" in res.output
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert "1 part(s) processed, 2 unchanged" in res.output
+    assert {p.name: p.read_bytes() for p in (out / "vtp").iterdir()} == fresh
+
+
+def test_the_vtp_crc_follows_the_track_arrays_rewrite(run3, tmp_path):
+    """A --parts run before the others: the later ones rewrite its track arrays, and CRC."""
+    from dsph_post.batch.intact import file_crc32
+
+    out = tmp_path / "out"
+    for parts in ("2", "0", "1"):  # part 2's track sums change as 0 and 1 join
+        assert invoke("run", run3, "-o", out, "--stages", STAGES, "--parts", parts).exit_code == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    for p in manifest["parts"]:
+        assert p["vtp_crc32"] == file_crc32(out / p["vtp"]), p["part"]
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert "0 part(s) processed, 3 unchanged" in res.output, res.output
+
+
 def test_a_damaged_output_of_a_part_not_selected_is_dropped_and_said(run3, tmp_path):
     out = tmp_path / "out"
     assert invoke("run", run3, "-o", out, "--stages", STAGES).exit_code == 0

@@ -230,8 +230,8 @@ def run_case(k: int, base: Path, run: Path, idp: int, work: Path) -> tuple[str, 
     """``(mutation, outcome, detail)``: outcome ``ok``, ``refused`` (a message), ``FAILED``.
 
     ``unrepaired``: no traceback, but a resume that exited 0 left a folder
-    :func:`dsph_post.open_output` refuses (with a clear message): bits flipped inside a
-    ``.vtp``'s compressed data, which the re-run's checks do not read (batch/intact.py).
+    :func:`dsph_post.open_output` refuses (with a clear message): before the record kept
+    each ``.vtp``'s CRC-32, bits flipped inside its compressed data (batch/intact.py).
     """
     folder = work / f"case_{k:05d}"
     shutil.copytree(base, folder, symlinks=True)
@@ -258,7 +258,7 @@ def run_case(k: int, base: Path, run: Path, idp: int, work: Path) -> tuple[str, 
         if code == 0:
             step = "open_output after run"
             msg = _api(folder, every=True)
-            if msg:  # a flip inside compressed data: a known limit (batch/intact.py)
+            if msg:  # what a re-run should have repaired (batch/intact.py)
                 return what, "unrepaired", f"{step}: run exit 0 left a folder refused: {msg[:300]}"
     except _Timeout:
         return what, "FAILED", f"{step}: longer than {CASE_SECONDS} s"

@@ -3,17 +3,22 @@
 A re-run skips a part whose inputs are unchanged only when its files are intact: each
 table and track sidecar has the size its record says (:attr:`PartRecord.sizes`) and the
 sidecar reads back (its zip CRCs); the ``.vtp`` (rewritten when its track arrays change,
-so it has no recorded size) has the layout :func:`~dsph_post.io.vtp.write_vtp` gives:
-its XML head, every array's block header where the offsets put it, and the closing tags
-right after the last block, at the end of the file. A truncated or cut file fails these
-checks; a byte flipped inside compressed data may not (only a digest of every output
-would see it, at the cost of reading them all on every re-run). A part that fails them
-is recomputed, and the run's warnings say which file and why.
+so it has no recorded size) has the layout :func:`~dsph_post.io.vtp.write_vtp` gives
+(its XML head, every array's block header where the offsets put it, and the closing tags
+right after the last block, at the end of the file) and the CRC-32 of its bytes as last
+written (:attr:`PartRecord.vtp_crc32`: a bit flipped inside LZ4 or zlib blocks, which
+carry no checksum, passes the layout). A truncated or cut file fails these checks. A part
+that fails them is recomputed, and the run's warnings say which file and why.
+
+The CRC costs a read of every kept ``.vtp`` on a re-run: 0.5 s a GB here (zlib.crc32 on
+64 MiB in memory; SHA-256 took 1.0 s, BLAKE2b 2.4 s), damage rather than an attacker
+being what it looks for.
 """
 
 from __future__ import annotations
 
 import re
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +32,15 @@ _CLOSE = b"\n  </AppendedData>\n</VTKFile>\n"
 _OFFSET = re.compile(rb'<DataArray [^>]*offset="(\d+)"')
 #: Bytes of the XML head read to find the arrays (a head is a few kB: one line an array).
 _HEAD_BYTES = 1 << 20
+
+
+def file_crc32(path: Path) -> str:
+    """The CRC-32 of a file's bytes, as 8 hex digits (:attr:`PartRecord.vtp_crc32`)."""
+    crc = 0
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            crc = zlib.crc32(block, crc)
+    return f"{crc:08x}"
 
 
 def vtp_problem(path: Path) -> str:
@@ -80,6 +94,16 @@ def damage(out_dir: Path, record: PartRecord) -> str:
             return f"{rel}: missing"
         if key == "vtp":
             problem = vtp_problem(path)
+            if not problem and record.vtp_crc32 is not None:
+                try:
+                    crc = file_crc32(path)
+                except OSError as exc:
+                    crc, problem = "", f"cannot be read ({exc.strerror or exc})"
+                if crc and crc != record.vtp_crc32:
+                    problem = (
+                        f"its bytes changed since written (CRC-32 {crc}, written "
+                        f"{record.vtp_crc32}): damaged"
+                    )
         else:
             want = record.sizes.get(key)
             got = path.stat().st_size

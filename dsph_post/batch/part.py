@@ -26,6 +26,7 @@ from ..settings import Settings
 from ..stages import PartContext, Stage, run_stages
 from ..timeline import RunTimeline
 from ..tracks import SIDECAR_KEY, sidecar_arrays, track_digest_of, write_sidecar
+from .intact import file_crc32
 from .records import PartRecord
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -245,6 +246,7 @@ def write_part(
         inputs=inputs,
         outputs=written,
         sizes={k: (out_dir / rel).stat().st_size for k, rel in written.items() if k != "vtp"},
+        vtp_crc32=file_crc32(out_dir / written["vtp"]) if "vtp" in written else None,
         summary=summary_row(ctx, entry),
         notes=list(ctx.frame.notes),
         worker=worker_memory(),

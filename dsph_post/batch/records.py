@@ -38,6 +38,9 @@ class PartRecord:
     ``worker``: the process that made it and its peak memory
     (:func:`~dsph_post.batch.part.worker_memory`). ``track_digest``: the digest of the
     track arrays its ``.vtp`` holds (:func:`~dsph_post.tracks.rebuild_tracks`), once known.
+    ``vtp_crc32``: the CRC-32 of the ``.vtp``'s bytes as last written (by the part, then
+    wherever its track arrays rewrite it), so a re-run sees a bit flipped inside its
+    compressed data (:mod:`.intact`), which carries no checksum of its own.
     """
 
     part: int
@@ -55,9 +58,10 @@ class PartRecord:
     #: Bytes of each output but the ``.vtp`` (which the track arrays may rewrite), as
     #: written: a re-run recomputes a part whose file is not that size (:mod:`.intact`).
     sizes: dict[str, int] = field(default_factory=dict)
-    #: The record's JSON line once encoded, with the digest it was encoded with (a record
-    #: is made whole at once; only ``track_digest`` is given later).
-    _line: tuple[str | None, str] | None = field(
+    vtp_crc32: str | None = None
+    #: The record's JSON line once encoded, with the digests it was encoded with (a record
+    #: is made whole at once; only ``track_digest`` and ``vtp_crc32`` are given later).
+    _line: tuple[tuple[str | None, str | None], str] | None = field(
         default=None, init=False, repr=False, compare=False
     )
 
@@ -86,6 +90,7 @@ class PartRecord:
             "inputs": self.inputs,
             "outputs": self.outputs,
             **({"sizes": self.sizes} if self.sizes else {}),  # none: kept before they were
+            **({"vtp_crc32": self.vtp_crc32} if self.vtp_crc32 else {}),
             "summary": self.summary,
             "notes": self.notes,
             "worker": self.worker,
@@ -115,6 +120,7 @@ class PartRecord:
             notes=list(data.get("notes") or []),
             track_digest=data.get("track_digest"),
             sizes=data.get("sizes") or {},
+            vtp_crc32=data["vtp_crc32"] if isinstance(data.get("vtp_crc32"), str) else None,
         )
 
     def warnings(self) -> list[str]:
@@ -142,8 +148,9 @@ def json_safe(value: Any) -> Any:
 
 def record_line(record: PartRecord) -> str:
     """One record as the manifest's line (and a record file's content), encoded once."""
-    if record._line is None or record._line[0] != record.track_digest:
-        record._line = (record.track_digest, json.dumps(json_safe(record.as_dict())))
+    key = (record.track_digest, record.vtp_crc32)
+    if record._line is None or record._line[0] != key:
+        record._line = (key, json.dumps(json_safe(record.as_dict())))
     return record._line[1]
 
 

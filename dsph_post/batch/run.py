@@ -39,7 +39,7 @@ from .folder import (
     sweep,
     write_series,
 )
-from .intact import damage
+from .intact import damage, file_crc32
 from .part import inputs_of, require_constants
 from .records import RECORDS, PartRecord, RecordLog, load_state, save_manifest
 from .track_order import TrackOrder
@@ -296,7 +296,11 @@ class Batch:
             # each .vtp gets its track arrays as soon as the parts before it are done
             numbers = [e.number for e, _ in todo]
             self.work.tracks = TrackOrder(
-                self.out_dir, self.records, numbers, self.work.settings.output.vtp
+                self.out_dir,
+                self.records,
+                numbers,
+                self.work.settings.output.vtp,
+                on_change=self.log.write,
             )
             if jobs == 1 and not self.work.settings.run.scheduler:
                 executors.run_serial(self.work, todo, self._done_with)
@@ -483,7 +487,9 @@ class Batch:
             if r.done and SIDECAR_KEY in r.outputs
         }
         for n, digest in rebuild_tracks(out_dir, parts, settings.output.compressor).items():
-            self.records[n].track_digest = digest
+            record = self.records[n]
+            record.track_digest = digest
+            record.vtp_crc32 = file_crc32(out_dir / record.vtp)  # what it holds now
         self._save()
         self.log.clear()  # the manifest holds every record now
         return pvd, summary

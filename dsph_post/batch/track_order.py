@@ -14,6 +14,7 @@ it would otherwise do for every part: a read and a rewrite of each ``.vtp``
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from ..errors import InputError
 from ..io.atomic import atomic_path
 from ..io.npz import write_npz
 from ..tracks import SIDECAR_KEY, _fields, _sorted_unique, read_sidecar
+from .intact import file_crc32
 from .records import PartRecord
 
 
@@ -203,6 +205,8 @@ class TrackOrder:
         The parts this batch computes, in part order.
     enabled : bool
         False: no track arrays go to the ``.vtp`` files (``output.vtp`` off).
+    on_change : callable, optional
+        Called with a record :meth:`finished` updated.
     """
 
     def __init__(
@@ -211,9 +215,11 @@ class TrackOrder:
         records: dict[int, PartRecord],
         numbers: list[int],
         enabled: bool = True,
+        on_change: Callable[[PartRecord], None] | None = None,
     ) -> None:
         import uuid
 
+        self.on_change = on_change
         self.out_dir, self.records, self.numbers = out_dir, records, list(numbers)
         self.prefix: TrackPrefix | None = TrackPrefix() if enabled else None
         self.added: list[int] = []
@@ -269,6 +275,15 @@ class TrackOrder:
         return jobs
 
     def finished(self, number: int, digest: str | None) -> None:
-        """The track arrays were added to part ``number``'s ``.vtp`` (None: not done)."""
+        """The track arrays were added to part ``number``'s ``.vtp`` (None: not done).
+
+        Its record gets the digest and the CRC of the file now, and goes to ``on_change``
+        (the batch's record file, so a batch killed later keeps the part).
+        """
         if digest is not None:
-            self.records[number].track_digest = digest
+            record = self.records[number]
+            record.track_digest = digest
+            path = self.out_dir / record.vtp if record.vtp else None
+            record.vtp_crc32 = file_crc32(path) if path is not None and path.is_file() else None
+            if self.on_change is not None:
+                self.on_change(record)
