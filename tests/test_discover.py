@@ -62,7 +62,7 @@ def test_a_large_part_number_costs_no_memory(tmp_path: Path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("big", [123_456_789, 30_000_000_000_000])
+@pytest.mark.parametrize("big", [123_456_789, 2**31 - 1])
 def test_a_huge_part_number_costs_neither_time_nor_memory(tmp_path: Path, big: int):
     """Issue 27, defect 2: the gaps were found by building the whole range of numbers.
 
@@ -82,6 +82,24 @@ def test_a_huge_part_number_costs_neither_time_nor_memory(tmp_path: Path, big: i
     assert out["parts"] == [0, 1, big]
     assert out["gaps"] == big - 2
     assert f"{big - 2} part(s) missing from the numbering: 2-{big - 1}" in out["warnings"]
+
+
+@pytest.mark.parametrize("big", [2**31, 3_000_000_000, 10**20 - 1])
+def test_a_part_number_beyond_int32_is_left_out_with_a_warning(tmp_path: Path, big: int):
+    """A ``.vtp`` holds its part number as Int32: ``PartFluid_3000000000.vtk`` crashed
+    ``run`` with numpy's OverflowError, ``Part_99999999999999999999.bi4`` ``info`` (a
+    ``len()`` over 2^63) before; DualSPHysics numbers its parts with a C int."""
+    from dsph_post.errors import InputError
+
+    run = _tiny_run(tmp_path / "run", [0, 1, big])
+    rd = discover(run)
+    assert [p.number for p in rd.parts] == [0, 1]
+    assert any(
+        f"PartFluid_{big}.vtk: the file name's part number {big} is beyond 2147483647" in w
+        for w in rd.warnings
+    ), rd.warnings
+    with pytest.raises(InputError, match="is beyond 2147483647"):
+        discover(run / f"PartFluid_{big}.vtk")
 
 
 def test_gaps_are_the_missing_numbers_as_a_sequence(tmp_path: Path):

@@ -57,6 +57,10 @@ log = logging.getLogger(__name__)
 
 PART_NAME = re.compile(r"^(?P<prefix>.*?)_?(?P<num>\d{4,})$")
 #: Files that look like parts by name but are not.
+#: The largest part number a file name may give: a ``.vtp`` holds its part in an Int32
+#: field (``PartNumber``), and DualSPHysics numbers its parts far below it.
+MAX_PART = 2**31 - 1
+
 NOT_PARTS = re.compile(r"^(Part_Head|PartInfo|PartOut_\d+|Run|RunPARTs|CfgInit_.*)$", re.I)
 #: Series prefixes of DualSPHysics outputs that are numbered like parts but hold no
 #: particle parts, with what they are.
@@ -424,6 +428,11 @@ def _file_kind(path: Path) -> str:
     return next((what for test, what in kinds if test(mode)), "not a regular file")
 
 
+def _too_large(digits: str) -> str:
+    shown = digits if len(digits) <= 24 else f"{digits[:12]}... ({len(digits)} digits)"
+    return f"the file name's part number {shown} is beyond {MAX_PART} (the largest a part may have)"
+
+
 def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     groups: dict[tuple[str, str], dict[int, Path]] = {}
     for path in sorted(folder.iterdir()):
@@ -439,6 +448,9 @@ def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
             continue
         if not path.is_file():  # never opened: a FIFO would block the read
             warnings.append(f"{path}: named like a part but {_file_kind(path)}, left out")
+            continue
+        if int(m.group("num")) > MAX_PART:
+            warnings.append(f"{path}: {_too_large(m.group('num'))}, left out")
             continue
         groups.setdefault((m.group("prefix"), fmt), {})[int(m.group("num"))] = path
     series = [Series(folder, prefix, fmt, files) for (prefix, fmt), files in groups.items()]
@@ -710,6 +722,8 @@ def discover(
         root = path.parent
         m = PART_NAME.match(path.stem)
         num = int(m.group("num")) if m else 0
+        if num > MAX_PART:
+            raise InputError(path, _too_large(m.group("num")))
         fmt = (format_for_suffix(path.suffix) or reader_for(path)).name
         series = [Series(root, m.group("prefix") if m else path.stem, fmt, {num: path})]
         folders = [root, root.parent]
