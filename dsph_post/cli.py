@@ -259,7 +259,10 @@ def run(
         total=None, unit="part", file=sys.stderr, disable=not sys.stderr.isatty(), desc="dsph-post"
     )
 
+    started: list[int] = []
+
     def on_start(total: int) -> None:
+        started.append(total)
         bar.total = total
         bar.refresh()
 
@@ -312,12 +315,20 @@ def run(
         sys.exit(EXIT_SIGINT if stop.signal_name == "SIGINT" else EXIT_SIGTERM)
     except (KeyboardInterrupt, Terminated, SystemError) as stop:
         # outside the batch's parts (discovery, the lock, the claim): nothing of this batch
-        # written; numba wraps a signal raised in compiled code in SystemError
+        # written; or after it (its folder finished, the lock being released); numba wraps
+        # a signal raised in compiled code in SystemError
         name = signal_name(stop)
         if name is None:
             raise
         bar.close()
-        click.echo(f"dsph-post: interrupted ({name}) before any part was processed", err=True)
+        if started:  # as the batch ended (it wrote the folder of what it finished)
+            click.echo(
+                f"dsph-post: interrupted ({name}) as the batch ended: the parts it finished "
+                f"are saved; the same command resumes -> {out_dir}",
+                err=True,
+            )
+        else:
+            click.echo(f"dsph-post: interrupted ({name}) before any part was processed", err=True)
         sys.exit(EXIT_SIGINT if name == "SIGINT" else EXIT_SIGTERM)
     finally:
         bar.close()

@@ -143,25 +143,37 @@ def signal_name(exc: BaseException) -> str | None:
 
 @contextmanager
 def signals_deferred():
-    """SIGINT and SIGTERM held back (main thread, POSIX) until the block ends, then raised.
+    """SIGINT and SIGTERM held back (main thread) until the block ends, then raised.
 
     Around the writes that make the folder consistent (:meth:`Batch._finish`): a signal
-    there waited for them instead of leaving ``summary.csv`` behind the manifest.
+    there waits for them instead of leaving ``summary.csv`` behind the manifest. The
+    handlers are swapped for one that notes the signal (a mask of the main thread would
+    not do: the kernel then delivers the signal to another thread, numba's or tqdm's, and
+    Python runs its handler on the main thread all the same); at the end the handlers
+    are put back and the first signal noted is raised again (:func:`signal.raise_signal`:
+    a handler's exception, or the default action).
     """
     import signal
     import threading
 
-    held = {signal.SIGINT, signal.SIGTERM}
-    if threading.current_thread() is not threading.main_thread() or not hasattr(
-        signal, "pthread_sigmask"
-    ):
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    held: list[int] = []
+
+    def hold(signum, frame) -> None:
+        held.append(signum)
+
+    before = {}
     try:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            before[signum] = signal.signal(signum, hold)
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a pending signal is raised here
+        for signum, handler in before.items():
+            signal.signal(signum, handler)
+        if held:
+            signal.raise_signal(held[0])
 
 
 def usable_cores() -> int:
@@ -312,17 +324,16 @@ class Batch:
                 raise
             PENDING.clear()
         finally:
-            if interrupted:
-                self._count_unreported(set(kept))
             series: list = []
-            try:
-                with signals_deferred():
-                    series.extend(self._finish())
-            except (KeyboardInterrupt, Terminated) as exc:  # came while finishing: held till done
-                if len(series) != 2:
-                    raise
-                interrupted = interrupted or signal_name(exc)
-                PENDING.clear()
+            while not series:  # a signal before the deferral began: the folder is finished
+                try:
+                    with signals_deferred():
+                        if interrupted:
+                            self._count_unreported(set(kept))
+                        series.extend(self._finish())
+                except (KeyboardInterrupt, Terminated) as exc:  # held till the folder was done
+                    interrupted = interrupted or signal_name(exc)
+                    PENDING.clear()
             pvd, summary = series
         result = RunResult(
             out_dir=out_dir,
@@ -596,4 +607,5 @@ def run_pipeline(
         with sidecar_cache():  # the sidecars it writes are read back from memory
             return batch.run(start)
     finally:
-        lock.release()
+        with signals_deferred():  # the lock file goes whatever comes
+            lock.release()
