@@ -139,6 +139,9 @@ def _check_manifest(path: Path, data: dict[str, Any], batch: bool = False) -> No
         for key in ("outputs", "inputs"):
             if not all(isinstance(v, str) for v in rec.get(key, {}).values()):
                 raise bad(f"parts[{i}] {key!r} holds a file name that is not text")
+        for key, value in rec.get("summary", {}).items():
+            if value is not None and not isinstance(value, str | int | float):
+                raise bad(f"parts[{i}] summary {key!r} is a {type(value).__name__}, not a value")
         sizes = rec.get("sizes", {}).values()
         if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in sizes):
             raise bad(f"parts[{i}] 'sizes' holds a size that is not a whole number")

@@ -58,6 +58,9 @@ MUTATIONS = {
     "vtp outside the folder": _record(lambda r: r.__setitem__("vtp", "/etc/passwd")),
     "case a path": _top("case", "../../x"),
     "a record twice": _twice,
+    # found re-testing the issue: run's summary.csv ended in pandas' "unhashable type"
+    "a summary value a table": _record(lambda r: r["summary"].__setitem__("flagged", {"a": 1})),
+    "a summary value a list": _record(lambda r: r["summary"].__setitem__("flagged", [1])),
 }
 
 
