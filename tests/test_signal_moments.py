@@ -47,6 +47,7 @@ CLI = "from dsph_post.cli import main; main()"
 CODES = {"SIGINT": 130, "SIGTERM": 143}
 #: The configurations a moment is drawn for: (signal, --jobs).
 CONFIGS = [(s, j) for j in (1, 2) for s in ("SIGINT", "SIGTERM")]
+STALE_LOCK = "took over the stale lock of a dsph-post run"
 EVENTS = ("start", "first vtp", "last record")
 #: Seconds one command may take (a loaded machine: the real run takes 10-25 s here).
 TIMEOUT = 300
@@ -96,6 +97,8 @@ def moment(k: int, wall: float) -> tuple[str, float]:
 def _seen(out: Path, event: str) -> bool:
     if event == "start":
         return True
+    if event == "computing":  # the manifest of the batch's start, no part recorded yet
+        return (out / "manifest.json").is_file()
     if event == "first vtp":
         return (out / "vtp").is_dir() and any((out / "vtp").iterdir())
     records = out / ".records"
@@ -106,8 +109,8 @@ def comparable(out: Path) -> dict[str, bytes]:
     """The folder's files by name, byte for byte, but the parts that differ run to run.
 
     ``summary.csv`` without its ``seconds_*`` columns (the other cells as written);
-    ``manifest.json`` without each record's ``worker`` (PID, host, memory) and the
-    summaries' ``seconds_*``.
+    ``manifest.json`` without each record's ``worker`` (PID, host, memory), the
+    summaries' ``seconds_*`` and the warning of a stale lock taken over.
     """
     files: dict[str, bytes] = {}
     for path in sorted(out.rglob("*")):
@@ -124,6 +127,8 @@ def comparable(out: Path) -> dict[str, bytes]:
             )
         elif rel == "manifest.json":
             manifest = json.loads(data)
+            # the resume of a batch killed outright says it took over its lock (only then)
+            manifest["warnings"] = [w for w in manifest["warnings"] if STALE_LOCK not in w]
             for record in manifest["parts"]:
                 record.pop("worker", None)
                 for key in [k for k in record.get("summary", {}) if k.startswith("seconds_")]:
@@ -165,11 +170,24 @@ def folder_problem(out: Path) -> str:
     return ""
 
 
-def trial(run: Path, work: Path, k: int, name: str, jobs: int, wall: float, ref: Path) -> dict:
-    """One interrupted batch and its resume; what happened (``problem`` "" when all held)."""
+def trial(
+    run: Path,
+    work: Path,
+    k: int,
+    name: str,
+    jobs: int,
+    wall: float,
+    ref: Path,
+    at: tuple[str, float] | None = None,
+) -> dict:
+    """One interrupted batch and its resume; what happened (``problem`` "" when all held).
+
+    ``at``: the moment (default :func:`moment`). ``name`` ``"SIGKILL"``: only the resume
+    is checked (a batch killed outright leaves its records and lock for the next one).
+    """
     out = work / f"moment_{k:04d}"
     shutil.rmtree(out, ignore_errors=True)
-    event, delay = moment(k, wall)
+    event, delay = at or moment(k, wall)
     args = command(run, out, jobs)
     proc = start(args, work)
     t0 = time.perf_counter()
@@ -187,7 +205,11 @@ def trial(run: Path, work: Path, k: int, name: str, jobs: int, wall: float, ref:
     code = proc.returncode
     result = {"k": k, "signal": name, "jobs": jobs, "event": event, "at": at, "code": code}
     problem = ""
-    if not sent or code == 0:
+    if name == "SIGKILL":
+        result["outcome"] = "killed" if code == -signal.SIGKILL else f"exit {code}"
+        if code != -signal.SIGKILL:
+            problem = f"exit {code}: not killed in time: {err[-300:]}"
+    elif not sent or code == 0:
         result["outcome"] = "finished first"
         if sent and locked:
             problem = f"exit 0 though the signal came while the batch held its lock: {err[-300:]}"
@@ -203,7 +225,7 @@ def trial(run: Path, work: Path, k: int, name: str, jobs: int, wall: float, ref:
     else:
         result["outcome"] = f"exit {code}"
         problem = f"exit {code}, expected {CODES[name]}: {err[-800:]}"
-    if not problem:
+    if not problem and name != "SIGKILL":
         problem = folder_problem(out)
     if not problem:
         again = start(args, work)
@@ -289,6 +311,16 @@ def test_a_signal_during_the_final_writes_waits_for_them_in_any_thread(
     assert "Traceback" not in res.output
     assert folder_problem(out) == ""
     assert len(pd.read_csv(out / "summary.csv")) == PARTS
+
+
+@pytest.mark.slow
+def test_a_first_part_killed_outright_resumes_to_the_same_outputs(run2d, tmp_path):
+    """kill -9 while part 0 of a fresh serial batch computes: the resume is whole."""
+    run = make_run(tmp_path / f"{CASE}_out", run2d)
+    ref = tmp_path / "whole"
+    wall = uninterrupted(run, ref, 1)
+    result = trial(run, tmp_path, 0, "SIGKILL", 1, wall, ref, at=("computing", 0.0))
+    assert result["outcome"] == "killed" and result["problem"] == "", result
 
 
 def test_the_moments_are_seeded_and_cover_every_event():
