@@ -659,6 +659,8 @@ def run(
     from .batch import run_pipeline
 
     if isinstance(parts, Integral) and not isinstance(parts, bool):
+        if parts < 0:  # str(-1) is the selection "-1", parts 0-1
+            raise SettingsError(f"{ORIGIN}.run: parts={int(parts)} is not a part number (>= 0)")
         parts = str(int(parts))  # parts=3: the part 3
     elif parts is not None and not isinstance(parts, str):
         raise SettingsError(

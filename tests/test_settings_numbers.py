@@ -117,6 +117,9 @@ def test_a_part_number_given_as_text_says_so():
 def test_run_takes_one_part_number_and_refuses_an_empty_out(tmp_path: Path):
     with pytest.raises(SettingsError, match=r"parts must be a selection such as"):
         dp.run(SAMPLE, tmp_path / "o", parts=[3], stages="neighbours")
+    # found re-testing: parts=-1 ran parts 0-1 (str(-1) is the selection "-1")
+    with pytest.raises(SettingsError, match=r"parts=-1 is not a part number"):
+        dp.run(SAMPLE, tmp_path / "o", parts=-1, stages="neighbours")
     here = os.getcwd()
     os.chdir(tmp_path)
     try:
