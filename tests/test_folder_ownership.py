@@ -96,6 +96,27 @@ def test_the_sweep_removes_only_files_dsph_post_wrote(run3, tmp_path):
     ]
 
 
+def test_published_track_sums_an_interrupted_batch_left_are_swept(run3, tmp_path):
+    """Found by tests/test_signal_moments.py (a SIGTERM to a -j 2 batch after its first
+    .vtp): the sums published for a part still running stayed in parts/, so the resumed
+    folder held a file an uninterrupted run's does not, and every run named it as a
+    user's file. The sweep now removes them (a batch killed outright leaves them too)."""
+    from dsph_post.batch.folder import PUBLISHED_NAME
+    from dsph_post.batch.track_order import TrackOrder
+
+    out = tmp_path / "out"
+    assert invoke("run", run3, "-o", out, "--stages", STAGES).exit_code == 0
+    order = TrackOrder(out, {}, [0, 1])
+    published = order.before(1)  # not the next part: its sums are to be published
+    assert PUBLISHED_NAME.fullmatch(published.path.name), published.path.name
+    left = out / "parts" / published.path.name
+    left.write_bytes(b"PK")
+    res = invoke("run", run3, "-o", out, "--stages", STAGES)
+    assert res.exit_code == 0, res.output
+    assert not left.exists()
+    assert "not written by dsph-post" not in res.output
+
+
 def test_only_user_files_in_vtp_is_not_a_folder_of_outputs(run3, tmp_path):
     out = tmp_path / "out"
     (out / "vtp").mkdir(parents=True)

@@ -139,6 +139,12 @@ _PART_NAMES = {
 }
 
 
+#: The track sums a batch publishes in ``parts/`` for a part still running
+#: (:class:`~.track_order.PublishedPrefix`: the batch's token and the part), removed once
+#: read; those an interrupted or killed batch left are the sweep's.
+PUBLISHED_NAME = re.compile(r"\.prefix-[0-9a-f]{12}-\d{4,}\.npz")
+
+
 def part_file_name(folder: str, name: str, cases: Iterable[str] | None = None) -> bool:
     """``name`` in ``vtp/`` or ``parts/`` is what a part of one of ``cases`` writes (None: any)."""
     m = re.fullmatch(_PART_NAMES[folder], name)
@@ -246,7 +252,11 @@ def sweep(out_dir: Path, records: dict[int, PartRecord], case: str, listed: set[
         for path in sorted(folder.iterdir()):
             if TEMPORARY_NAME.match(path.name) or path.resolve() in keep:
                 continue
-            ours = f"{name}/{path.name}" in listed or part_file_name(name, path.name, [case])
+            ours = (
+                f"{name}/{path.name}" in listed
+                or part_file_name(name, path.name, [case])
+                or (name == "parts" and PUBLISHED_NAME.fullmatch(path.name) is not None)
+            )
             if ours and path.is_file() and not path.is_symlink():
                 path.unlink()
             else:
