@@ -201,8 +201,9 @@ def trial(
     if sent:
         proc.send_signal(getattr(signal, name))
     at = time.perf_counter() - t0
-    _, err = proc.communicate(timeout=TIMEOUT)
+    said, err = proc.communicate(timeout=TIMEOUT)
     code = proc.returncode
+    ended = "part(s) processed" in said  # the closing line (stdout): the batch was over
     result = {"k": k, "signal": name, "jobs": jobs, "event": event, "at": at, "code": code}
     problem = ""
     if name == "SIGKILL":
@@ -219,8 +220,10 @@ def trial(
         if "Traceback" in err or len(lines) != 1:
             problem = f"exit {code} but said: {err[-500:]}"
     elif code == -getattr(signal, name):
-        result["outcome"] = "killed by the signal"  # before Python ran any of dsph-post
-        if err.strip():
+        # the default action (exit 128 + n to a shell) before Python ran any of dsph-post,
+        # or once the command was over (Python ending, its handlers put back)
+        result["outcome"] = "killed by the signal " + ("as Python ended" if ended else "at start")
+        if not ended and (err.strip() or said.strip()):
             problem = f"killed by {name} (exit {128 - code}) and said: {err[-500:]}"
     else:
         result["outcome"] = f"exit {code}"
