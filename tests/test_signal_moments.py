@@ -16,9 +16,10 @@ seen in the folder: the first ``.vtp`` (or its temporary) in ``vtp/`` (a part's 
 the next part's computation) or the last part's record in ``.records/`` (the final
 writes: the series, the summary, the tracks, the manifest).
 
-The suite runs one moment for each signal and ``--jobs`` (about 2 minutes); the full run
-is ``PYTHONPATH=$PWD python tests/test_signal_moments.py [MOMENTS [FIRST]]``, which prints
-the table of docs/reliability.md (issue 27, "Signals at many moments").
+The suite runs one moment for each signal and ``--jobs`` (4.5 minutes at a load average
+of 8); the full run is ``PYTHONPATH=$PWD python tests/test_signal_moments.py [MOMENTS
+[FIRST]]``, which prints the table of docs/reliability.md (issue 27, "Signals at many
+moments").
 """
 
 from __future__ import annotations
