@@ -160,7 +160,8 @@ def folder_problem(out: Path) -> str:
     done = [p["part"] for p in parts if p["status"] == "done"]
     names = [f"vtp/{CASE}_{k:04d}.vtp" for k in done]
     pvd = out / f"{CASE}.pvd"
-    listed = re.findall(r'file="([^"]*)"', pvd.read_text()) if pvd.is_file() else None
+    # no .pvd: no part saved (the batch writes none then)
+    listed = re.findall(r'file="([^"]*)"', pvd.read_text()) if pvd.is_file() else []
     vtps = (
         sorted(f"vtp/{p.name}" for p in (out / "vtp").iterdir()) if (out / "vtp").is_dir() else []
     )
