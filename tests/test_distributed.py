@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from test_pipeline import assert_same_outputs
-from test_pipeline import small_run as small_run  # the fixture: 4 parts of the real 2D run
+from test_batch_run import assert_same_outputs
+from test_batch_run import small_run as small_run  # the fixture: 4 parts of the real 2D run
 
 from dsph_post.batch import DISTRIBUTED_MISSING, run_pipeline
 from dsph_post.cli import main

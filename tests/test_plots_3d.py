@@ -127,7 +127,7 @@ def test_plot_sequence_3d(out3d: Path, tmp_path: Path):
 def test_plot_coherent_yz_keeps_its_axis_labels(out3d: Path, tmp_path: Path, monkeypatch):
     """The yz view of the dam break cut the z label and its ticks off (the figure's left)."""
     import matplotlib.pyplot as plt
-    from test_plot_cosmetics import assert_labels_inside
+    from test_plots_cosmetics import assert_labels_inside
 
     from dsph_post.plots import plot_coherent
 

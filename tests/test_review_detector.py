@@ -15,7 +15,7 @@ import pywt
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy import stats
-from test_detector import FIELDS
+from test_wavelets_fdr import FIELDS
 
 from dsph_post.frame import CaseConstants, Frame
 from dsph_post.settings import Settings

@@ -42,7 +42,7 @@ NAN_OK = {
 
 class Timeline:
     """Two parts: the frame, then the same particles moved by ``v dt`` (what the pipeline
-    provides for a run; see tests/test_stage_movement.py)."""
+    provides for a run; see tests/test_stages_movement.py)."""
 
     def __init__(self, frame: Frame):
         self.frames = [frame, dataclasses.replace(frame, pos=frame.pos + frame.vel * DT)]

@@ -5,7 +5,7 @@ A table's text is built from texts and codes: each column is a list of distinct 
 :func:`assemble` joins them into the CSV's bytes. Integers get their decimal texts here
 (:func:`int_texts`, as Python's ``str``); float and string texts are made in Python,
 once per distinct value. The reference is pandas' own writer (``DataFrame.to_csv``),
-which tests/test_csv_text.py compares the text with.
+which tests/test_io_atomic.py compares the text with.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ The kernel factor ``F_ij`` is evaluated in the loop, from ``q = r_ij / h`` and t
 ``Kernel.grad_scale(h)`` (``b_D / h^(D+2)``, taken from numpy: ``pow`` there, which
 numba's integer power does not round the same way), by :func:`grad_factor`: the same
 operations in the same order as the vectorised :meth:`dsph_post.sph.kernels.Kernel.grad_factor`,
-which stays the one definition of every kernel; ``tests/test_operators_numba.py`` pins the
+which stays the one definition of every kernel; ``tests/test_sph_operators_numba.py`` pins the
 two equal bit for bit for every kernel, dimension and set of constants (int64 views, the
 support's edge and q = 0 included). No fastmath, so no contraction into fused
 multiply-adds.

@@ -38,7 +38,7 @@ def sequences(
     backend : {"fast", "numpy"}
         ``fast``: one compiled pass over the lists (``_numba_sums.sequence_values``);
         ``numpy``: gathers of the entries, the reference. The same
-        expression in the same order: the same bits (``tests/test_sequences.py``).
+        expression in the same order: the same bits (``tests/test_sph_sequences.py``).
 
     Returns
     -------

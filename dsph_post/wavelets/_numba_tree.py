@@ -23,7 +23,7 @@ W_b``, the weighted centroids ``(W_a c_a + W_b c_b) / W`` a coordinate at a time
 representatives (child ``a``'s when ``|p_a - c|^2 <= |p_b - c|^2``, the squares summed in
 coordinate order): the floating-point expressions of the numpy build and of
 :func:`lifting.build_tree_reference` in the same order, so every weight, centroid and
-representative is bit-identical to theirs (``tests/test_lifting.py`` compares int64 views).
+representative is bit-identical to theirs (``tests/test_wavelets_lifting.py`` compares int64 views).
 
 Importing this module compiles nothing; :func:`build_kd` is compiled on first call and
 cached on disk (``cache=True``).

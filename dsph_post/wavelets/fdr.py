@@ -188,7 +188,7 @@ def support_start(k: np.ndarray | int, filter_len: int) -> np.ndarray | int:
 
     ``d_k`` of a filter of length ``F`` combines the samples ``2k + 1 - F/2`` to
     ``2k + F/2`` (modulo the padded length ``n``); pinned by the impulse test in
-    ``tests/test_detector.py``.
+    ``tests/test_wavelets_fdr.py``.
     """
     return 2 * np.asarray(k) + 1 - filter_len // 2
 

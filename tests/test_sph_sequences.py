@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_neighbours import H_2D, PERIOD_2D, read_vtk
+from test_sph_neighbours import H_2D, PERIOD_2D, read_vtk
 
 from dsph_post.errors import SettingsError
 from dsph_post.sph.neighbours import find_neighbours

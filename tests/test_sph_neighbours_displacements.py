@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_neighbours import H_2D, PERIOD_2D, read_vtk
+from test_sph_neighbours import H_2D, PERIOD_2D, read_vtk
 
 from dsph_post.sph.neighbours import find_neighbours, reference_neighbours
 

@@ -77,7 +77,7 @@ def test_vorticity_from_the_file():
 
 def test_coherent_stage_arrays_and_stats():
     # 28,441 fluid particles, noise 0.25 1/s: the resolution where the threshold (c = 2/3)
-    # recovers the vortices at 0.95 (tests/test_threshold.py has the sweep)
+    # recovers the vortices at 0.95 (tests/test_wavelets_threshold.py has the sweep)
     scene = SCENES["coherent-noise"](dp=0.0025, parts=1, seed=0, noise_sigma=0.25)
     settings = Settings().update({"vorticity": {"source": "file"}})
     ctx = _run(scene, ["coherent", "discontinuities"], settings)

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 import pytest
 import pywt
-from test_detector import FIELDS, csr
+from test_wavelets_fdr import FIELDS, csr
 
 from dsph_post.batch import process_part
 from dsph_post.errors import SettingsError

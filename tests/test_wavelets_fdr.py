@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import pywt
-from test_neighbours import H_2D, PERIOD_2D, read_vtk
+from test_sph_neighbours import H_2D, PERIOD_2D, read_vtk
 
 from dsph_post.errors import InputError, SettingsError
 from dsph_post.sph.neighbours import find_neighbours
