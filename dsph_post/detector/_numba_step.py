@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-# status codes, as in dsph_post.wavelets.fdr (OK, TOO_SHORT, DEGENERATE, ISOLATED)
+# status codes, as in dsph_post.detector (OK, TOO_SHORT, DEGENERATE, ISOLATED)
 _OK, _TOO_SHORT, _DEGENERATE, _ISOLATED = 0, 1, 2, 3
 #: 1 / Phi^-1(3/4): MAD -> standard deviation of a normal variable.
 MAD_SCALE = 1.4826

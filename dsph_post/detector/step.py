@@ -158,13 +158,6 @@ class StepResult(FlagCounts):
         """Return the breaks of particle (row) ``c`` (none or one)."""
         return self.disc_first[c : c + 1] if self.disc_count[c] else self.disc_first[:0]
 
-    def status_counts(self) -> dict[str, int]:
-        """Count the particles per status name."""
-        from ..wavelets.fdr import STATUS_NAMES
-
-        counts = np.bincount(self.disc_status, minlength=len(STATUS_NAMES))
-        return {name: int(counts[code]) for code, name in STATUS_NAMES.items()}
-
 
 def physical_floor(constants) -> float:
     """``massfluid |g| dp / rho0``: ``rho0 |g| dp`` of pressure in the units of ``s_ij``.

@@ -52,7 +52,7 @@ import numpy as np
 import pywt
 from scipy.special import ndtri, stdtrit
 
-from ..detector import FlagCounts
+from ..detector import DEGENERATE, ISOLATED, OK, STATUS, STATUS_NAMES, TOO_SHORT, FlagCounts
 from ..errors import InputError, SettingsError
 
 __all__ = [
@@ -78,12 +78,6 @@ __all__ = [
     "BACKENDS",
 ]
 
-#: ``disc_status`` codes.
-OK, TOO_SHORT, DEGENERATE, ISOLATED = 0, 1, 2, 3
-#: Code -> name of ``disc_status``.
-STATUS_NAMES = {OK: "ok", TOO_SHORT: "too_short", DEGENERATE: "degenerate", ISOLATED: "isolated"}
-#: Name -> code of ``disc_status``.
-STATUS = {name: code for code, name in STATUS_NAMES.items()}
 
 #: The wavelet of the detector (coiflet, 2 vanishing moments, 6 taps).
 WAVELET = "coif1"
@@ -160,11 +154,6 @@ class DiscontinuityResult(FlagCounts):
     def breaks_of(self, c: int) -> np.ndarray:
         """Return the breaks of particle (row) ``c``."""
         return self.breaks[self.break_offsets[c] : self.break_offsets[c + 1]]
-
-    def status_counts(self) -> dict[str, int]:
-        """Count the particles per status name."""
-        counts = np.bincount(self.disc_status, minlength=len(STATUS_NAMES))
-        return {name: int(counts[code]) for code, name in STATUS_NAMES.items()}
 
     def break_table(self) -> dict[str, np.ndarray]:
         """One row per break: ``row`` (particle row) and ``break`` (for the flagged CSV)."""
