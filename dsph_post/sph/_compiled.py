@@ -116,8 +116,8 @@ def threads() -> int:
     when two threads enter parallel code at once (measured: SIGABRT, "Concurrent access
     has been detected"). 1 too while :data:`WRITER_BUSY`: the second core is the
     writer's, and numba splits a loop into equal shares, so the share beside the writer
-    finished last (a serial batch of the v5.4 tank's 101 parts took 10-25 % longer with
-    two threads than with one; docs/performance.md, "Threads"). Else, on the main
+    finishes last (docs/performance.md, "Why the compiled kernels are written as they
+    are"). Else, on the main
     thread, numba's ``get_num_threads()``, after :func:`forksafe_layer`.
     """
     if threading.current_thread() is not threading.main_thread() or WRITER_BUSY.is_set():
@@ -135,8 +135,8 @@ def one_thread() -> None:
     worker computes one part of several at once, and numba's default, a thread per core
     in every worker, would run N x cores threads on the cores. numba's count is per
     thread: a ``--jobs`` worker runs its tasks in the thread of its initialiser, a dask
-    worker in a pool thread, so each dask task sets it (2 us a call once numba's threads
-    are started, measured). ``set_num_threads`` starts numba's threads, so the fork-safe
+    worker in a pool thread, so each dask task sets it (cheap once numba's threads are
+    started: docs/performance.md). ``set_num_threads`` starts numba's threads, so the fork-safe
     layer is asked for first (:func:`forksafe_layer`).
     """
     import numba
