@@ -74,6 +74,14 @@ def test_chunked_run_is_bit_identical_to_the_whole_lists(periodic_tank, method):
     assert chunked.tables.keys() == whole.tables.keys()
     for name, table in whole.tables.items():
         assert table.equals(chunked.tables[name]), name
+    # one search of every block for all the stages (vorticity, discontinuities, movement's
+    # full acceleration share one pass), then only the rows of the segmentwise acceleration:
+    # not one search of every block a stage (issue 24: 3 x the lists at a million particles)
+    computed = chunked.stats["n_selected"] + chunked.stats["n_control"]
+    assert computed > 0
+    assert blocks.rows_searched == blocks.n_centres + computed
+    # the time of a stage's own functions in the shared pass is its own
+    assert chunked.seconds["discontinuities"] > 0 and chunked.seconds["vorticity"] > 0
     # the detector's per-particle result too (breaks and their offsets)
     a, b = whole.results["discontinuities"], chunked.results["discontinuities"]
     if method == "step":  # a smooth synthetic flow: spikes, about no steps

@@ -94,8 +94,11 @@ class PartContext:
     stats: dict[str, Any] = field(default_factory=dict)
     tables: dict[str, Any] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
+    #: Per-block results of the runner's shared pass (:func:`run_stages`), by stage name:
+    #: ``(results, seconds)``, taken by the stage's ``ctx.blocks(func, name)``.
+    passed: dict[str, tuple[list, float]] = field(default_factory=dict)
 
-    def blocks(self, func: Callable[[Any, slice], Any]) -> list:
+    def blocks(self, func: Callable[[Any, slice], Any], name: str | None = None) -> list:
         """``[func(lists, rows)]`` over the blocks of the part's neighbour lists, in order.
 
         The runner's, and the one way a stage reads the lists: ``lists`` is the
@@ -104,9 +107,16 @@ class PartContext:
         large for the memory budget are built a block at a time, used and dropped before
         the next (docs/performance.md, "Memory budget"). A stage does not ask which: its
         per-row results are the same bit for bit either way.
+
+        ``name``: the calling stage's, when ``func`` is what its :attr:`Stage.block_pass`
+        makes: the runner may then have computed ``func`` already, in the one pass over the
+        blocks that it shares between stages (one search a block, not one a stage), and its
+        results are returned.
         """
         from .neighbours import each_block
 
+        if name is not None and name in self.passed:
+            return self.passed.pop(name)[0]
         return each_block(self.results["neighbours"], func)
 
     def of_block(self, name: str, lists: Any) -> Any:
@@ -213,6 +223,17 @@ class Stage:
         part at once ("": none), e.g. one noise level pooled over every sequence. For a
         part whose lists are in blocks the runner refuses it, with a message naming it,
         before the stage runs.
+    block_pass : callable, optional
+        ``block_pass(ctx) -> func`` (or None: nothing to compute): the per-block function
+        ``func(lists, rows)`` that the stage's ``run`` hands to ``ctx.blocks(func, name)``,
+        made from the results of ``block_needs`` alone and with no side effect. For a part
+        whose lists are in blocks, the runner computes the ``func`` of every stage of the
+        plan whose ``block_needs`` are done in one pass over the blocks when the first of
+        them runs: the search of a block, most of a stage's time, is then done once for
+        all of them instead of once a stage (the same functions of the same lists: the
+        same bits).
+    block_needs : tuple of str, optional
+        The stages whose results ``block_pass`` reads (None: ``needs``).
     """
 
     name: str
@@ -229,6 +250,8 @@ class Stage:
     track: tuple[TrackField, ...] = ()
     block: Callable[[PartContext, Any], Any] | None = None
     whole: Callable[[Settings], str] | None = None
+    block_pass: Callable[[PartContext], Callable[[Any, slice], Any] | None] | None = None
+    block_needs: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         if (self.run is None) == (self.block is None):
@@ -353,18 +376,64 @@ def plan(requests: Iterable[str] | None = None) -> list[Stage]:
 
 
 def run_stages(ctx: PartContext, stages: list[Stage]) -> PartContext:
-    """Run ``stages`` in order on one part, timing each."""
-    for stage in stages:
+    """Run ``stages`` in order on one part, timing each.
+
+    A stage's time includes the search of the blocks of a shared pass that it started
+    (:attr:`Stage.block_pass`); the other stages of the pass get the time of their own
+    functions in it.
+    """
+    for k, stage in enumerate(stages):
         start = time.perf_counter()
         _refuse_in_blocks(ctx, stage)
+        carried = _shared_pass(ctx, stage, stages[k:])
+        if stage.name in ctx.passed:
+            carried += ctx.passed[stage.name][1]
         out = stage.run(ctx) if stage.run is not None else _held_block(ctx, stage)
-        ctx.seconds[stage.name] = time.perf_counter() - start
+        ctx.passed.pop(stage.name, None)
+        ctx.seconds[stage.name] = time.perf_counter() - start + carried
         _check_output(stage, out, ctx.frame.n)
         ctx.results[stage.name] = out.result
         ctx.arrays.update(out.arrays)
         ctx.stats.update(out.stats)
         ctx.tables.update(out.tables)
     return ctx
+
+
+def _shared_pass(ctx: PartContext, stage: Stage, rest: list[Stage]) -> float:
+    """The one pass over a part's blocks for ``stage`` and the stages after it that can share it.
+
+    Only for lists in blocks (held whole, every stage reads the one block as it is), when
+    ``stage`` has a :attr:`Stage.block_pass` not yet computed and at least one later stage
+    of ``rest`` shares the pass (its ``block_needs`` done). Fills ``ctx.passed``; returns
+    minus the seconds of the other stages' functions (``stage`` is charged the rest).
+    """
+    if stage.block_pass is None or stage.name in ctx.passed or _lists_in_blocks(ctx) is None:
+        return 0.0
+    funcs = {}
+    for other in rest:
+        needs = other.needs if other.block_needs is None else other.block_needs
+        if other.block_pass is None or not all(n in ctx.results for n in needs):
+            continue
+        _refuse_in_blocks(ctx, other)
+        func = other.block_pass(ctx)
+        if func is not None:
+            funcs[other.name] = func
+    if stage.name not in funcs or len(funcs) < 2:
+        return 0.0
+    seconds = dict.fromkeys(funcs, 0.0)
+
+    def every(lists, rows):
+        out = {}
+        for name, func in funcs.items():
+            start = time.perf_counter()
+            out[name] = func(lists, rows)
+            seconds[name] += time.perf_counter() - start
+        return out
+
+    parts = ctx.blocks(every)
+    for name in funcs:
+        ctx.passed[name] = ([p[name] for p in parts], 0.0 if name == stage.name else seconds[name])
+    return -sum(s for name, s in seconds.items() if name != stage.name)
 
 
 def _lists_in_blocks(ctx: PartContext) -> Any:

@@ -338,36 +338,32 @@ def join_step(parts: list[StepResult]) -> StepResult:
     return StepResult(**joined, floor=parts[0].floor, options=parts[0].options)
 
 
-def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
-    """``method = "step"`` over the blocks of lists: (result, wall mask)."""
+def block_pass(ctx: PartContext):
+    """The per-block function of the chosen method: ``(result, wall mask)`` of the block's rows."""
+    opts = ctx.settings.discontinuities
     frame = ctx.frame
-    floor = opts.floor_factor * physical_floor(ctx.constants)
+    if opts.method == "step":
+        floor = opts.floor_factor * physical_floor(ctx.constants)
 
-    def block(lists, _rows):
-        res = detect_step(
-            ctx.of_block("sequences", lists),
-            lists.offsets,
-            lists.displacements,
-            frame.ptype[lists.indices] == FLUID,
-            level=opts.level,
-            fit=opts.fit,
-            floor=floor,
-            spike_k=opts.spike_k,
-            max_spikes=opts.max_spikes,
-            permutations=max(PERMUTATIONS, int(np.ceil(1.0 / opts.level - 1e-9)) - 1),
-        )
-        return res, near_boundary(lists, frame.ptype)
+        def step_block(lists, _rows):
+            res = detect_step(
+                ctx.of_block("sequences", lists),
+                lists.offsets,
+                lists.displacements,
+                frame.ptype[lists.indices] == FLUID,
+                level=opts.level,
+                fit=opts.fit,
+                floor=floor,
+                spike_k=opts.spike_k,
+                max_spikes=opts.max_spikes,
+                permutations=max(PERMUTATIONS, int(np.ceil(1.0 / opts.level - 1e-9)) - 1),
+            )
+            return res, near_boundary(lists, frame.ptype)
 
-    parts = ctx.blocks(block)
-    return join_step([p[0] for p in parts]), concat_rows([p[1] for p in parts])
-
-
-def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
-    """``method = "paper"`` (METHOD.md 3.2, unchanged): (result, wall mask)."""
+        return step_block
     detect = PAPER_DETECTOR
-    frame = ctx.frame
 
-    def block(lists, _rows):
+    def paper_block(lists, _rows):
         res = detect(
             ctx.of_block("sequences", lists),
             lists.offsets,
@@ -378,7 +374,18 @@ def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
         )
         return res, near_boundary(lists, frame.ptype)
 
-    parts = ctx.blocks(block)
+    return paper_block
+
+
+def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
+    """``method = "step"`` over the blocks of lists: (result, wall mask)."""
+    parts = ctx.blocks(block_pass(ctx), "discontinuities")
+    return join_step([p[0] for p in parts]), concat_rows([p[1] for p in parts])
+
+
+def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
+    """``method = "paper"`` (METHOD.md 3.2, unchanged): (result, wall mask)."""
+    parts = ctx.blocks(block_pass(ctx), "discontinuities")
     return join_results([p[0] for p in parts]), concat_rows([p[1] for p in parts])
 
 
@@ -504,6 +511,7 @@ STAGE = Stage(
         "disc_spikes",
     ),
     run=run,
+    block_pass=block_pass,
     whole=needs_whole,
     options=DiscontinuityOptions,
     thresholds=(("flagged", "disc_count", 1.0, None),),

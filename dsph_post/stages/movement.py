@@ -52,7 +52,7 @@ from . import (
     median_over_parts,
     quantile_stats,
 )
-from .neighbours import concat_rows
+from .neighbours import NeighbourBlocks, concat_rows, each_block
 
 #: ``region`` codes.
 LOWER, UPPER, NOT_SELECTED = 0, 1, -1
@@ -473,31 +473,56 @@ def momentum_inputs(ctx: PartContext, opts: MovementOptions | None = None) -> di
     )
 
 
-def _computed_rows(lists, disc, part: slice, mine: np.ndarray):
-    """The lists of the block's rows ``mine`` alone and the detector's result on them.
+def _computed_lists(neigh, rows: np.ndarray):
+    """The lists of the centre rows ``rows`` alone: taken from lists held whole, else searched.
 
-    ``lists``: the neighbour lists of the centre rows ``part`` (a block), ``disc`` the
-    part's detector result. The result holds what :func:`segment_lists` reads of a part's
-    result, for a part made of these rows alone (``seq_len``, ``disc_first``, the
-    entries' ``spike``), so the spike-free segment lists are built for the rows whose
-    segmentwise acceleration is computed, not the whole block (the same rows, entries and
+    Lists in blocks are searched for these rows only (in blocks of the budget), not the
+    part's every block again: the computed rows are a few percent of them.
+    """
+    if isinstance(neigh, NeighbourBlocks):
+        return neigh.rows(rows)
+    return neigh.take_rows(rows)[0]
+
+
+def _rows_result(disc, rows: np.ndarray, lists):
+    """The detector's result on the centre rows ``rows`` alone, whose lists are ``lists``.
+
+    What :func:`segment_lists` reads of a part's result, for a part made of these rows
+    alone (``seq_len``, ``disc_first``, the entries' ``spike``, found from the rows' offsets
+    in the part's sequences), so the spike-free segment lists are built for the rows whose
+    segmentwise acceleration is computed, not the whole part (the same rows, entries and
     bits: every row is summed on its own).
     """
-    sub, entry = lists.take_rows(mine)
-    rows = np.arange(part.start, part.start + lists.n_centres)[mine]
     spike = getattr(disc, "spike", None)
     if spike is not None:
-        spike = spike[int(np.sum(disc.seq_len[: part.start])) + entry]
-    result = SimpleNamespace(
+        starts = np.zeros(disc.seq_len.size + 1, dtype=np.int64)
+        np.cumsum(disc.seq_len, out=starts[1:])
+        counts = lists.counts
+        entry = np.arange(int(counts.sum()), dtype=np.int64)
+        entry += np.repeat(starts[rows] - lists.offsets[:-1], counts)
+        spike = spike[entry]
+    return SimpleNamespace(
         seq_len=disc.seq_len[rows], disc_first=disc.disc_first[rows], spike=spike
     )
-    return sub, result
+
+
+def block_pass(ctx: PartContext):
+    """The per-block function of the full acceleration of every row (None: no next part)."""
+    if ctx.timeline is None:
+        return None
+    common = momentum_inputs(ctx, ctx.settings.movement)
+    h = ctx.constants.h
+
+    def block(lists, _rows):
+        return acceleration(lists, h=h, **common)
+
+    return block
 
 
 def run(ctx: PartContext) -> StageOutput:
     """Full and segmentwise accelerations, the movement change and its statistics."""
     opts = ctx.settings.movement
-    frame, const = ctx.frame, ctx.constants
+    frame = ctx.frame
     neigh = ctx.results["neighbours"]
     disc = ctx.results["discontinuities"]
     centres = neigh.centres
@@ -542,20 +567,23 @@ def run(ctx: PartContext) -> StageOutput:
     computed = chosen.copy()
     computed[control] = True
 
-    def block(lists, part: slice):
-        """The full acceleration of a block's rows and the segmentwise one of its computed."""
-        mine = np.flatnonzero(computed[part])
-        # only the computed rows' lists (a few percent of the block's entries), with their
-        # detector result, lose their spikes (segment 1 never holds one)
-        sub, sub_disc = _computed_rows(lists, disc, part, mine)
-        seg, cut1 = segment_lists(sub, sub_disc, slice(0, mine.size), first[part][mine])
+    acc = concat_rows(ctx.blocks(block_pass(ctx), "movement"))
+    every_computed = np.flatnonzero(computed)
+
+    def segment_block(lists, part: slice):
+        """The segmentwise acceleration of the computed rows ``every_computed[part]``."""
+        mine = every_computed[part]
+        # only the computed rows' lists (a few percent of the entries), with their detector
+        # result, lose their spikes (segment 1 never holds one)
+        sub_disc = _rows_result(disc, mine, lists)
+        seg, cut1 = segment_lists(lists, sub_disc, slice(0, mine.size), first[mine])
         every = np.arange(mine.size, dtype=np.int64)
         a1, _ = segment_acceleration(
             seg, cut1, rows=every, segment_norm=opts.segment_norm, **common
         )
-        return acceleration(lists, h=const.h, **common), a1
+        return a1
 
-    acc, a1_all = concat_rows(ctx.blocks(block))
+    a1_all = concat_rows(each_block(_computed_lists(neigh, every_computed), segment_block))
     is_sel = chosen[np.flatnonzero(computed)]
     a1, a1_control = a1_all[is_sel], a1_all[~is_sel]  # control rows in increasing order
     control = np.flatnonzero(computed & ~chosen)
@@ -675,6 +703,8 @@ STAGE = Stage(
     needs=("neighbours", "kernel", "discontinuities", "coherent"),
     arrays=("acc", "acc_segment", "movement_delta", "movement_rel", "region"),
     run=run,
+    block_pass=block_pass,
+    block_needs=("neighbours", "kernel"),
     options=MovementOptions,
     reads_adjacent=True,
     closing=(_closing,),

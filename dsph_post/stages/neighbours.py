@@ -114,6 +114,10 @@ class NeighbourBlocks:
         ``search(centres) -> Neighbours``: the lists of some centres.
     budget : float
         The entries a block may hold (for messages).
+    rows_searched : int
+        Centre rows whose lists were searched so far, over every pass over the blocks
+        (:func:`each_block`) and the searches of some rows (:meth:`rows`): what the
+        lists in blocks cost beyond the lists held whole.
     """
 
     centres: np.ndarray
@@ -122,6 +126,7 @@ class NeighbourBlocks:
     support: float
     search: Callable[[np.ndarray], Neighbours]
     budget: float
+    rows_searched: int = 0
 
     @property
     def n_centres(self) -> int:
@@ -132,6 +137,26 @@ class NeighbourBlocks:
     def n_blocks(self) -> int:
         """Number of blocks."""
         return int(self.bounds.size - 1)
+
+    def rows(self, rows: np.ndarray) -> NeighbourBlocks:
+        """The lists of the centre rows ``rows`` alone (in that order), in blocks of the budget.
+
+        Searched for these centres only (a row's list does not depend on the other
+        centres searched with it: the same bits as in the part's blocks); the rows it
+        searches are counted in this one's :attr:`rows_searched`.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        counts = self.counts[rows]
+        parent = self
+
+        def search(centres: np.ndarray) -> Neighbours:
+            parent.rows_searched += int(centres.size)
+            return parent.search(centres)
+
+        return NeighbourBlocks(
+            self.centres[rows], split_blocks(counts, self.budget), counts, self.support,
+            search, self.budget,
+        )  # fmt: skip
 
     def refuse(self, what: str) -> SettingsError:
         """The error for ``what``, which needs every list (or sequence) of the part at once."""
@@ -154,6 +179,7 @@ def each_block(neigh: Neighbours | NeighbourBlocks, func: Callable[..., Any]) ->
         return [func(neigh, slice(0, neigh.n_centres))]
     out = []
     for lo, hi in zip(neigh.bounds[:-1].tolist(), neigh.bounds[1:].tolist(), strict=True):
+        neigh.rows_searched += hi - lo
         lists = neigh.search(neigh.centres[lo:hi])
         out.append(func(lists, slice(lo, hi)))
         del lists

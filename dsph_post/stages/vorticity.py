@@ -53,6 +53,23 @@ def scalar_vorticity(vor: np.ndarray, dim: int) -> np.ndarray:
     return vor[:, 1].copy() if dim == 2 else np.sqrt(np.einsum("ij,ij->i", vor, vor))
 
 
+def block_pass(ctx: PartContext):
+    """The per-block function of ``source = "sph"``: ``(vor, fallback)`` of the block's rows."""
+    opts = ctx.settings.vorticity
+    if opts.source != "sph":
+        return None
+    frame, const = ctx.frame, ctx.constants
+    kernel = ctx.results["kernel"]
+
+    def block(lists, _rows):
+        return vorticity(
+            lists, frame.vel, frame.mass, frame.rho, kernel, const.h,
+            corrected=opts.corrected, volume=opts.volume, return_fallback=True,
+        )  # fmt: skip
+
+    return block
+
+
 def run(ctx: PartContext) -> StageOutput:
     """Vorticity of every fluid particle; per-particle arrays and per-part statistics."""
     opts = ctx.settings.vorticity
@@ -69,21 +86,7 @@ def run(ctx: PartContext) -> StageOutput:
             )
         vor = np.asarray(frame.extra["Vor"], dtype=np.float64).reshape(frame.n, -1)[centres]
     else:
-        vor, fallback = concat_rows(
-            ctx.blocks(
-                lambda lists, _rows: vorticity(
-                    lists,
-                    frame.vel,
-                    frame.mass,
-                    frame.rho,
-                    ctx.results["kernel"],
-                    const.h,
-                    corrected=opts.corrected,
-                    volume=opts.volume,
-                    return_fallback=True,
-                ),
-            )
-        )
+        vor, fallback = concat_rows(ctx.blocks(block_pass(ctx), "vorticity"))
         n_uncorrected = int(np.count_nonzero(fallback))
     scalar = scalar_vorticity(vor, const.dim)
     finite = scalar[np.isfinite(scalar)]
@@ -104,6 +107,7 @@ STAGE = Stage(
     needs=("neighbours", "kernel"),
     arrays=("Vor", "vorticity"),
     run=run,
+    block_pass=block_pass,
     options=VorticityOptions,
     stats=("vorticity_rms", "vorticity_max_abs", "n_vorticity_uncorrected"),
     doc="omega_i = sum_j V_j (v_i - v_j) x grad_i W_ij per fluid particle (PartVTK's Vor)",
