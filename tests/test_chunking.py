@@ -137,6 +137,28 @@ def test_chunk_entries_option():
         type(Settings().neighbours)(chunk_entries=-1).validate()
 
 
+def test_lists_over_the_budget_are_counted_once(periodic_tank, monkeypatch):
+    """The search's BudgetError carries its exact count, which the stage's blocks then use
+    (not a second count pass: 2.4 s of CPU at a million 3D particles, issue 24)."""
+    import dsph_post.stages.neighbours as stage
+    from dsph_post.sph.neighbours import BudgetError
+
+    calls = []
+    real = stage.count_neighbours
+    monkeypatch.setattr(stage, "count_neighbours", lambda *a, **k: calls.append(1) or real(*a, **k))
+    ctx = _run(periodic_tank, neighbours={"chunk_entries": 900}, stages=["neighbours"])
+    blocks = ctx.results["neighbours"]
+    assert isinstance(blocks, NeighbourBlocks) and blocks.n_blocks > 20 and calls == []
+    fr, c = periodic_tank.frames[0], periodic_tank.constants
+    where = dict(dim=c.dim, periodic=c.periodic, domain_min=c.domain_min, domain_max=c.domain_max)
+    centres = np.flatnonzero(fr.fluid)
+    counted = count_neighbours(fr.pos, 2 * c.h, centres, **where)
+    assert np.array_equal(blocks.counts, counted)
+    with pytest.raises(BudgetError) as err:
+        find_neighbours(fr.pos, 2 * c.h, centres, idp=fr.idp, memory_limit=1000.0, **where)
+    assert err.value.counts.dtype == np.int64 and np.array_equal(err.value.counts, counted)
+
+
 def test_period_shorter_than_two_supports(periodic_tank):
     """A particle seen directly and through an image is counted twice by the first pass."""
     frame, c = periodic_tank.frames[0], periodic_tank.constants

@@ -276,9 +276,10 @@ def test_control_particles_against_the_reference():
 def test_segment_lists_of_the_computed_rows_alone_give_the_same_bits(sloshing):
     """The stage's segment 1 from the computed rows' lists == from the whole block's lists.
 
-    ``_computed_rows`` takes the rows whose segmentwise acceleration is computed (and
-    their spikes) before the spikes are dropped; the result must be the whole block's,
-    row for row, bit for bit, for a block that starts after the first row.
+    ``_computed_lists`` takes the rows whose segmentwise acceleration is computed and
+    ``_rows_result`` their spikes (found from the part's sequences) before the spikes
+    are dropped; the result must be the whole block's, row for row, bit for bit, for a
+    block that starts after the first row.
     """
     from types import SimpleNamespace
 
@@ -302,7 +303,9 @@ def test_segment_lists_of_the_computed_rows_alone_give_the_same_bits(sloshing):
     seg, cut = segment_lists(block, disc, part, first[part])
     a_all, h_all = operators.segment_acceleration(seg, cut, rows=mine, **common)
     # now: the computed rows alone
-    sub, sub_disc = movement._computed_rows(block, disc, part, mine)
+    rows = part.start + mine
+    sub = movement._computed_lists(neigh, rows)
+    sub_disc = movement._rows_result(disc, rows, sub)
     seg1, cut1 = segment_lists(sub, sub_disc, slice(0, mine.size), first[part][mine])
     every = np.arange(mine.size)
     a_sub, h_sub = operators.segment_acceleration(seg1, cut1, rows=every, **common)

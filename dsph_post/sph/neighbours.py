@@ -473,14 +473,21 @@ class BudgetError(SettingsError):
     ----------
     entries : float
         The list entries (or their estimate) that did not fit.
+    counts : ndarray of int64 or None
+        The exact count of each centre's entries when the compiled search counted them
+        (its count pass, as :func:`count_neighbours` returns it), so that a caller
+        splitting the centres into blocks need not count them again; None for an estimate.
     """
 
-    def __init__(self, message: str, entries: float = float("nan")):
+    def __init__(self, message: str, entries: float = float("nan"), counts=None):
         super().__init__(message)
         self.entries = entries
+        self.counts = counts
 
 
-def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | None, n: int):
+def check_budget(
+    entries: float, bytes_per_entry: float, memory_limit: float | None, n: int, counts=None
+):
     """Raise :class:`SettingsError` when the lists would need more than ``memory_limit``.
 
     Parameters
@@ -493,6 +500,8 @@ def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | N
         Bytes allowed; None for :func:`default_memory_limit`, ``inf`` for no check.
     n : int
         Particle count, for the message.
+    counts : ndarray, optional
+        The exact count of each centre's entries, carried by the :class:`BudgetError`.
     """
     limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     need = entries * bytes_per_entry
@@ -504,6 +513,7 @@ def check_budget(entries: float, bytes_per_entry: float, memory_limit: float | N
             "smoothing length h far too large for the particle spacing? (raise the limit "
             "with the neighbours stage's memory_limit_gib option)",
             entries,
+            None if counts is None else np.asarray(counts, dtype=np.int64),
         )
 
 
@@ -568,7 +578,7 @@ def find_neighbours_numba(
     offsets = np.zeros(centres.size + 1, dtype=np.int64)
     np.cumsum(raw, out=offsets[1:])
     nnz = int(offsets[-1])
-    check_budget(float(nnz), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+    check_budget(float(nnz), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
     # the lists are allocated here, by numpy, which asks for huge pages (Linux): a first
     # write of 65 MB (scene 6's lists) took 6.7 ms there, 24 ms into numba's allocation
     out_j = np.empty(nnz, dtype=np.int64)
@@ -667,7 +677,7 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, a
     if 2 * size >= most:  # near the budget or over it: counted first, refused before building
         raw, _ = _compiled.call(_numba.count_pairs, *args)
         size = int(raw.sum())
-        check_budget(float(size), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+        check_budget(float(size), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
     rowpos = np.empty(m, dtype=np.int64)  # sorted position of each centre row
     rowpos[crow] = csort
     sorted_ids = idp[order]
@@ -687,7 +697,7 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, a
         w = int(offsets[k])
         if size >= most:  # over the budget: the exact count for the message
             raw, _ = _compiled.call(_numba.count_pairs, *args)
-            check_budget(float(raw.sum()), NUMBA_BYTES_PER_ENTRY, memory_limit, n)
+            check_budget(float(raw.sum()), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
             most = 2**62  # (not reached: the count is at least the entries written)
         size = min(most, 2 * size + 64)
         grown = np.empty(size, dtype=np.int64), np.empty(size), np.empty((size, 3))

@@ -267,8 +267,11 @@ def run(ctx: PartContext) -> StageOutput:
     # the search's own check: its bytes an entry, the entries within the block budget
     try:
         neigh = search(centres, min(limit, budget * NUMBA_BYTES_PER_ENTRY))
-    except BudgetError:
-        counts = count_neighbours(frame.pos, 2.0 * const.h, centres, **where)
+    except BudgetError as exc:
+        # the search's own count pass when it got that far (the same counts), else counted
+        counts = exc.counts
+        if counts is None:
+            counts = count_neighbours(frame.pos, 2.0 * const.h, centres, **where)
         bounds = split_blocks(counts, budget)
         neigh = NeighbourBlocks(centres, bounds, counts, 2.0 * const.h, search, budget)
         if any(np.dot(p, p) <= (4.0 * const.h) ** 2 for p in np.asarray(where["periodic"])):
