@@ -170,6 +170,7 @@ def test_a_worker_whose_stop_was_lost_in_a_finaliser_still_exits():
 
         class Finaliser:
             def __del__(self):
+                executors._WORKER["parent"] = -1  # the main process "died" (ppid differs)
                 executors._worker_sigterm(signal.SIGTERM, None)  # raised here, then lost
 
         def part():

@@ -63,24 +63,32 @@ def make_run(dst: Path, run2d: Path) -> Path:
     return dst
 
 
-def command(run: Path, out: Path, jobs: int) -> list[str]:
+def command(run: Path, out: Path, jobs: int, extra: tuple[str, ...] = ()) -> list[str]:
     return [sys.executable, "-c", CLI, "run", str(run), "-o", str(out), "-j", str(jobs)] + [
         "--stages",
         STAGES,
+        *extra,
     ]
 
 
-def start(args: list[str], cwd: Path) -> subprocess.Popen:
+def start(args: list[str], cwd: Path, session: bool = False) -> subprocess.Popen:
+    """The command; ``session``: in a process group of its own (for :func:`os.killpg`)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen(
-        args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=cwd,
+        start_new_session=session,
     )
 
 
-def uninterrupted(run: Path, out: Path, jobs: int) -> float:
+def uninterrupted(run: Path, out: Path, jobs: int, extra: tuple[str, ...] = ()) -> float:
     """Run the batch whole; its wall time."""
     t0 = time.perf_counter()
-    proc = start(command(run, out, jobs), out.parent)
+    proc = start(command(run, out, jobs, extra), out.parent)
     _, err = proc.communicate(timeout=TIMEOUT)
     assert proc.returncode == 0, err
     return time.perf_counter() - t0
@@ -181,17 +189,23 @@ def trial(
     wall: float,
     ref: Path,
     at: tuple[str, float] | None = None,
+    group: bool = False,
+    extra: tuple[str, ...] = (),
 ) -> dict:
     """One interrupted batch and its resume; what happened (``problem`` "" when all held).
 
     ``at``: the moment (default :func:`moment`). ``name`` ``"SIGKILL"``: only the resume
     is checked (a batch killed outright leaves its records and lock for the next one).
+    ``group``: the signal goes to the command's whole process group, its workers too (as
+    Ctrl-C in a terminal, ``kill -TERM -PGID`` or a job scheduler's stop send it), not to
+    the main process alone. ``extra``: more options of the command. ``saved`` in the
+    result: the parts the interrupted batch's manifest holds as done.
     """
     out = work / f"moment_{k:04d}"
     shutil.rmtree(out, ignore_errors=True)
     event, delay = at or moment(k, wall)
-    args = command(run, out, jobs)
-    proc = start(args, work)
+    args = command(run, out, jobs, extra)
+    proc = start(args, work, session=group)
     t0 = time.perf_counter()
     while not _seen(out, event) and proc.poll() is None:
         time.sleep(0.002)
@@ -200,13 +214,19 @@ def trial(
         time.sleep(0.002)
     locked = (out / ".dsph-post.lock").exists()
     sent = proc.poll() is None
-    if sent:
+    if sent and group:
+        os.killpg(proc.pid, getattr(signal, name))
+    elif sent:
         proc.send_signal(getattr(signal, name))
     at = time.perf_counter() - t0
     said, err = proc.communicate(timeout=TIMEOUT)
     code = proc.returncode
     ended = "part(s) processed" in said  # the closing line (stdout): the batch was over
     result = {"k": k, "signal": name, "jobs": jobs, "event": event, "at": at, "code": code}
+    result["said"] = [line for line in err.splitlines() if "interrupted" in line]
+    manifest = out / "manifest.json"
+    parts = json.loads(manifest.read_text())["parts"] if manifest.is_file() else []
+    result["saved"] = sum(p["status"] == "done" for p in parts)
     problem = ""
     if name == "SIGKILL":
         result["outcome"] = "killed" if code == -signal.SIGKILL else f"exit {code}"
@@ -277,6 +297,25 @@ def run_moments(root: Path, run2d: Path, moments: range, progress: bool = False)
 def test_a_signal_at_one_moment_of_each_kind_resumes_to_the_same_outputs(run2d, tmp_path):
     results = run_moments(tmp_path, run2d, range(len(CONFIGS)))
     assert [r["problem"] for r in results] == [""] * len(CONFIGS), results
+
+
+@pytest.mark.slow
+def test_a_signal_to_the_process_group_keeps_the_finished_parts(run2d, tmp_path):
+    """Ctrl-C in a terminal, ``kill -TERM -PGID`` and a job scheduler's stop signal the
+    batch's workers with it. After the first ``.vtp`` of a -j 2 batch: a SIGTERM to the
+    group made the workers quit at once, and 0 of 3 parts were saved (exit 143, the
+    folder consistent); the workers now leave the stop to the main process."""
+    run = make_run(tmp_path / f"{CASE}_out", run2d)
+    ref = tmp_path / "whole"
+    wall = uninterrupted(run, ref, 2)
+    for k, name in enumerate(["SIGINT", "SIGTERM"]):
+        result = trial(run, tmp_path, k, name, 2, wall, ref, at=("first vtp", 0.0), group=True)
+        assert result["outcome"] == "interrupted" and result["problem"] == "", result
+        assert result["code"] == CODES[name]
+        assert result["saved"] >= 1, result
+        assert (
+            f"interrupted ({name}): {result['saved']} of {PARTS} parts saved" in (result["said"][0])
+        )
 
 
 @pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])

@@ -291,12 +291,18 @@ class _ParentGone(BaseException):
 
 
 def _worker_sigterm(signum, frame) -> None:
-    """Worker SIGTERM (sent by the kernel when the parent dies, or by anyone): exit.
+    """Worker SIGTERM: exit if the main process died (the kernel's signal), else nothing.
 
-    A part being computed is abandoned by an exception, so its temporary files are
-    removed; an idle worker exits at once. (A SIGTERM to the main process alone stops
-    the batch there: the parts running in workers finish and are kept.)
+    Sent by the kernel when the main process dies (``PR_SET_PDEATHSIG``): a part being
+    computed is abandoned by an exception, so its temporary files are removed; an idle
+    worker exits at once. While the main process lives, a SIGTERM came to the whole
+    process group (``kill -TERM -PGID``, a job scheduler's stop) or to this worker alone,
+    and the batch is the main process's to stop: on its own SIGTERM it lets the parts
+    running here finish and be kept, then ends the workers. A worker that quit on the
+    group's SIGTERM lost its part: "0 of 3 parts saved" (docs/reliability.md, issue 27).
     """
+    if os.getppid() == _WORKER["parent"]:
+        return
     if _WORKER["busy"]:
         # Should the exception be lost (raised in a finaliser, ``__del__``, whose
         # exceptions Python prints and ignores), the part's end exits all the same
@@ -307,11 +313,12 @@ def _worker_sigterm(signum, frame) -> None:
 
 
 def _worker_init(parent: int) -> None:
-    """Worker initialiser: Ctrl-C is the main process's; die with it; one numba thread.
+    """Worker initialiser: SIGINT / SIGTERM are the main process's; die with it; one thread.
 
     ``parent`` is the main process's PID (0: the parent this worker has at start).
 
-    Ctrl-C reaches the whole process group, so workers ignore SIGINT. On Linux the kernel
+    Ctrl-C reaches the whole process group, so workers ignore SIGINT; a SIGTERM to the
+    group too, while the main process lives (:func:`_worker_sigterm`). On Linux the kernel
     sends SIGTERM to the worker when its parent dies (``prctl(PR_SET_PDEATHSIG)``): after a
     ``kill -9`` of the batch its workers stopped writing and blocked, but lived on.
     """
