@@ -318,6 +318,29 @@ def test_a_signal_to_the_process_group_keeps_the_finished_parts(run2d, tmp_path)
         )
 
 
+@pytest.mark.slow
+def test_a_sigterm_to_the_process_group_of_a_local_dask_cluster_keeps_the_finished_parts(
+    run2d, tmp_path
+):
+    """The same with ``--scheduler local``: its worker processes died of the group's
+    SIGTERM, and 0 of 3 parts were saved; they now leave the stop to the main process."""
+    from importlib.util import find_spec
+
+    if find_spec("distributed") is None:
+        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+            pytest.fail("dask.distributed is not installed (CI has it)")
+        pytest.skip("dask.distributed is not installed")
+    extra = ("--scheduler", "local")
+    run = make_run(tmp_path / f"{CASE}_out", run2d)
+    ref = tmp_path / "whole"
+    wall = uninterrupted(run, ref, 2, extra)
+    at = ("first vtp", 0.0)
+    result = trial(run, tmp_path, 0, "SIGTERM", 2, wall, ref, at=at, group=True, extra=extra)
+    assert result["outcome"] == "interrupted" and result["problem"] == "", result
+    assert result["code"] == CODES["SIGTERM"]
+    assert result["saved"] >= 1, result
+
+
 @pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])
 def test_a_signal_during_the_final_writes_waits_for_them_in_any_thread(
     run2d, tmp_path, monkeypatch, name

@@ -436,8 +436,24 @@ def _local_cluster(distributed, jobs: int):
 
 
 def _local_worker_init() -> None:
-    """On each worker of a ``local`` cluster: Ctrl-C is the main process's (as for --jobs)."""
+    """On each worker of a ``local`` cluster: SIGINT / SIGTERM are the main process's.
+
+    As for ``--jobs`` (:func:`_worker_init`): Ctrl-C or a SIGTERM to the whole process
+    group stops the batch in the main process, which lets the running parts finish; a
+    worker that died of the group's SIGTERM lost its part (0 of 3 parts saved). A worker
+    whose parent is gone still dies of a SIGTERM (:func:`_local_worker_sigterm`).
+    """
+    _WORKER["parent"] = os.getppid()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _local_worker_sigterm)
+
+
+def _local_worker_sigterm(signum, frame) -> None:
+    """A ``local`` cluster worker's SIGTERM: nothing while its parent lives, else death."""
+    if os.getppid() == _WORKER["parent"]:
+        return
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
 
 
 def _on_cluster(stopped: str, fn: Callable, *args) -> Any:
