@@ -302,9 +302,11 @@ def test_a_signal_at_one_moment_of_each_kind_resumes_to_the_same_outputs(run2d, 
 @pytest.mark.slow
 def test_a_signal_to_the_process_group_keeps_the_finished_parts(run2d, tmp_path):
     """Ctrl-C in a terminal, ``kill -TERM -PGID`` and a job scheduler's stop signal the
-    batch's workers with it. After the first ``.vtp`` of a -j 2 batch: a SIGTERM to the
-    group made the workers quit at once, and 0 of 3 parts were saved (exit 143, the
-    folder consistent); the workers now leave the stop to the main process."""
+    batch's workers with it. After the first ``.vtp`` of a -j 2 batch, parts 0 and 1
+    running: a SIGTERM to the group made the workers quit at once, and 0 of 3 parts were
+    saved (exit 143, the folder consistent); the workers now leave the stop to the main
+    process. Both running parts are kept: the signal raised again as the first was
+    recorded had dropped the second (1 of 3 saved, SIGINT too)."""
     run = make_run(tmp_path / f"{CASE}_out", run2d)
     ref = tmp_path / "whole"
     wall = uninterrupted(run, ref, 2)
@@ -312,7 +314,7 @@ def test_a_signal_to_the_process_group_keeps_the_finished_parts(run2d, tmp_path)
         result = trial(run, tmp_path, k, name, 2, wall, ref, at=("first vtp", 0.0), group=True)
         assert result["outcome"] == "interrupted" and result["problem"] == "", result
         assert result["code"] == CODES[name]
-        assert result["saved"] >= 1, result
+        assert result["saved"] >= 2, result  # parts 0 and 1 ran
         assert (
             f"interrupted ({name}): {result['saved']} of {PARTS} parts saved" in (result["said"][0])
         )
@@ -338,7 +340,7 @@ def test_a_sigterm_to_the_process_group_of_a_local_dask_cluster_keeps_the_finish
     result = trial(run, tmp_path, 0, "SIGTERM", 2, wall, ref, at=at, group=True, extra=extra)
     assert result["outcome"] == "interrupted" and result["problem"] == "", result
     assert result["code"] == CODES["SIGTERM"]
-    assert result["saved"] >= 1, result
+    assert result["saved"] >= 2, result  # parts 0 and 1 ran
 
 
 @pytest.mark.parametrize("name", ["SIGINT", "SIGTERM"])

@@ -171,8 +171,26 @@ def run_in_pool(work: Work, jobs: int, todo: list[Todo], done_with: DoneWith) ->
                     if future in finishing:
                         tracks.finished(finishing[future], future.result())
                     else:
-                        collect(future, done_with)  # done_with skips one collected already
+                        collect_stopping(future, done_with)
             raise
+
+
+def collect_stopping(future: Future, done_with: DoneWith) -> None:
+    """:func:`collect` as the batch stops on a signal: the signal raised again is dropped.
+
+    ``done_with`` records the part, then raises the exception of a signal whose handler
+    ran (:func:`~.run.raise_pending`: one lost in a finaliser stops the batch there); as
+    the batch stops on that very signal, it came after the part was saved, and stopped
+    the collecting of the parts after it: a part that had finished in a worker was lost,
+    and 1 of 3 parts were saved of a -j 2 batch stopped after its first ``.vtp``
+    (docs/reliability.md, issue 27). ``done_with`` skips a part collected already.
+    """
+    from .run import Terminated
+
+    try:
+        collect(future, done_with)
+    except (KeyboardInterrupt, Terminated):
+        pass  # the part is recorded; the batch's own exception goes on
 
 
 def collect(future: Future, done_with: DoneWith) -> None:
