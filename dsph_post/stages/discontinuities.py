@@ -377,16 +377,11 @@ def block_pass(ctx: PartContext):
     return paper_block
 
 
-def _detect_step(ctx: PartContext, opts: DiscontinuityOptions):
-    """``method = "step"`` over the blocks of lists: (result, wall mask)."""
+def _detect(ctx: PartContext, step: bool):
+    """The chosen method over the blocks of lists (:func:`block_pass`): (result, wall mask)."""
     parts = ctx.blocks(block_pass(ctx), "discontinuities")
-    return join_step([p[0] for p in parts]), concat_rows([p[1] for p in parts])
-
-
-def _detect_paper(ctx: PartContext, opts: DiscontinuityOptions):
-    """``method = "paper"`` (METHOD.md 3.2, unchanged): (result, wall mask)."""
-    parts = ctx.blocks(block_pass(ctx), "discontinuities")
-    return join_results([p[0] for p in parts]), concat_rows([p[1] for p in parts])
+    join = join_step if step else join_results
+    return join([p[0] for p in parts]), concat_rows([p[1] for p in parts])
 
 
 def needs_whole(settings) -> str:
@@ -410,7 +405,7 @@ def run(ctx: PartContext) -> StageOutput:
     opts = ctx.settings.discontinuities
     neigh = ctx.results["neighbours"]
     step = opts.method == "step"
-    res, wall = (_detect_step if step else _detect_paper)(ctx, opts)
+    res, wall = _detect(ctx, step)
     frame = ctx.frame
     centres = neigh.centres
     n = frame.n

@@ -584,7 +584,7 @@ def run(ctx: PartContext) -> StageOutput:
         return a1
 
     a1_all = concat_rows(each_block(_computed_lists(neigh, every_computed), segment_block))
-    is_sel = chosen[np.flatnonzero(computed)]
+    is_sel = chosen[every_computed]
     a1, a1_control = a1_all[is_sel], a1_all[~is_sel]  # control rows in increasing order
     control = np.flatnonzero(computed & ~chosen)
     undefined = int(np.count_nonzero(np.isnan(a1[:, 0])))
