@@ -175,48 +175,114 @@ def reference_movement(ctx: PartContext, centres: np.ndarray, dt: float, nxt) ->
     return np.where(found, out, speed)
 
 
-#: The largest plausible median of ``D / (|v| dt + |g| dt^2 / 2 + h)`` over a part's fluid
-#: matched by Idp in the next part (:func:`next_part_note`). Measured on the shared real
-#: runs (three parts each of CaseOpenFtMove, CaseSloshingMotion dp 0.004, CaseDambreak3D):
-#: 0.002-0.125 as written, 1.2-34 with the next part's Idp shuffled.
-NEXT_PART_RATIO = 0.5
+#: A next part is said not to follow this part's particles when both statistics of
+#: :func:`next_part_misfit` are above these: the median misfit ``|d - v dt|`` over
+#: ``|g| dt^2 / 2 + h`` (:data:`NEXT_PART_MISFIT`), and that misfit over the same for a random
+#: matching of the same particles (:data:`NEXT_PART_RANDOM`). Measured on every pair of
+#: consecutive parts of every shared real run and source (``python -m
+#: benchmarks.next_part_check``; the table is in :func:`next_part_note`).
+NEXT_PART_MISFIT = 0.5
+NEXT_PART_RANDOM = 0.7
+#: Fewer matched fluid particles than this: no check (the medians would be noise).
+NEXT_PART_MIN_MATCHED = 10
+
+
+def next_part_misfit(frame, const, dt: float, idp_next, pos_next) -> tuple[float, float] | None:
+    """``(misfit, against_random)`` of a next part matched by Idp, or None (too few matched).
+
+    ``d`` is a matched fluid particle's displacement to the next part (y ignored in 2D,
+    folded through a periodic domain), ``v`` its velocity in this part. Honest parts move
+    about ``v dt``, so ``r = |d - v dt|`` is what the acceleration and the solver's
+    shifting add: ``misfit`` is ``median(r) / (|g| dt^2 / 2 + h)``, and ``against_random``
+    ``median(r)`` over the same median with the next positions given to the same particles
+    in a seeded random order. A next part whose Idp name other particles (permuted,
+    relabelled, another run's) is itself a random matching, so ``against_random`` is near
+    1; an honest one is far closer than a random matching. ``idp_next`` must be sorted.
+    """
+    fluid = np.flatnonzero(frame.fluid)
+    if idp_next.size == 0 or fluid.size == 0:
+        return None
+    where = np.minimum(np.searchsorted(idp_next, frame.idp[fluid]), idp_next.size - 1)
+    found = idp_next[where] == frame.idp[fluid]
+    if np.count_nonzero(found) < NEXT_PART_MIN_MATCHED:
+        return None
+    rows = fluid[found]
+    moved = frame.vel[rows].astype(np.float64) * dt
+    at = pos_next[where[found]]
+    shuffled = at[np.random.default_rng(0).permutation(rows.size)]
+
+    def median_misfit(pos: np.ndarray) -> float:
+        d = pos - frame.pos[rows]
+        if const.dim == 2:
+            d[:, 1] = 0.0  # a 2D run lives in the x-z plane: y is ignored
+        r = _min_image(d, const.periodic, const.dim) - moved
+        if const.dim == 2:
+            r[:, 1] = 0.0
+        return float(np.median(np.sqrt(np.einsum("ij,ij->i", r, r))))
+
+    misfit = median_misfit(at)
+    scale = 0.5 * float(np.linalg.norm(const.gravity)) * dt * dt + const.h
+    random = median_misfit(shuffled)
+    return misfit / scale, (misfit / random if random > 0 else 0.0)
 
 
 def next_part_note(ctx: PartContext, dt: float, nxt, next_part: int | None) -> str:
     """A note when the next part's particles do not follow this part's by Idp ("" if they do).
 
-    A particle moves about ``|v| dt`` (plus ``|g| dt^2 / 2`` if it falls, plus ``h``)
-    between parts; when the median of the matched fluid particles' displacement over that
-    is above :data:`NEXT_PART_RATIO`, the next part's Idp do not name the same particles
-    (a permuted or relabelled part, another run's), and its reference movement ``D`` means
-    nothing: said, since the result would otherwise be silently wrong.
+    The next part's Idp do not name the same particles (a permuted or relabelled part,
+    another run's) when the matched fluid particles are far from where their velocity
+    takes them, both against what gravity and the smoothing length explain and against a
+    random matching (:func:`next_part_misfit`, above :data:`NEXT_PART_MISFIT` and
+    :data:`NEXT_PART_RANDOM`); the reference movement ``D`` then means nothing: said,
+    since the result would otherwise be silently wrong. A next part too far in time for
+    the test (a misfit within ``|g| dt^2 / 2``) is not said.
+
+    Measured on every pair of a part and the next part ``movement`` reads for it (both
+    ``next_part`` modes) of every shared real run, under every source it offers (``python
+    -m benchmarks.next_part_check``, 17 s). "wrong": the next part's positions permuted,
+    reversed or rotated by half over its Idp; "other": another case's part of the same
+    dimension instead (the pendulum's and the v5.2 part for 3D). Honest maximum, wrong and
+    other minimum:
+
+    ============================  ==============  =====  ======  =====  =====  =======  =====  =====
+    run                           source          pairs  misfit               random
+    ----------------------------  --------------  -----  --------------------  ---------------------
+    ..                            ..              ..     honest  wrong  other  honest   wrong  other
+    ============================  ==============  =====  ======  =====  =====  =======  =====  =====
+    v5.0 CaseOpenFtMove (period)  bi4             20     0.0044  30.2   33.6   0.00014  0.994  1.02
+    v5.0 CaseOpenFtMove (period)  partvtk         20     0.0044  29.7   33.6   0.00014  0.961  1.02
+    v5.4 CaseDambreak3D           bi4             3      0.217   1.76   3.42   0.160    0.978  0.943
+    v5.4 Sloshing dp 0.002        bi4             7      0.101   5.23   41     0.020    0.980  1.00
+    v5.4 Sloshing dp 0.004        bi4 (default)   20     0.141   1.19   5.62   0.085    0.970  0.959
+    v5.4 Sloshing dp 0.004        partvtk         100    0.141   30.7   161    0.0038   0.967  0.963
+    v5.4 Sloshing dp 0.004        partcsv         4      0.141   0.054  0.264  0.622    0.971  0.988
+    ============================  ==============  =====  ======  =====  =====  =======  =====  =====
+
+    So no honest pair is said (at most 0.23 times a threshold, the 3D part 0 whose fluid
+    starts to fall), and every wrong or other one is (at least 1.35 times both), but for
+    the partcsv parts 0, 50 and 100 of the dp 0.004 tank: 1 s apart, a particle can be
+    anywhere in the tank, and no test can tell (8 of their 16 wrong pairs not said). The
+    shared runs have no solver VTK or CSV series (``-sv:vtk``); their PartVTK CSV is the
+    partcsv row. The test before (median ``|d| / (|v| dt + |g| dt^2/2 + h)`` above 0.5)
+    said honest parts: 0.502-0.527 on PartVTK parts 67-76 of the dp 0.004 tank, 0.524 on
+    its bi4 part 70 (particles moving about their velocity make it approach 1), against
+    1.03 on a wrong bi4 pair.
     """
     frame, const = ctx.frame, ctx.constants
     if nxt is None or not (math.isfinite(dt) and dt > 0):
         return ""
-    idp_next, pos_next = nxt
-    fluid = np.flatnonzero(frame.fluid)
-    if idp_next.size == 0 or fluid.size == 0:
+    stats = next_part_misfit(frame, const, dt, *nxt)
+    if stats is None:
         return ""
-    where = np.minimum(np.searchsorted(idp_next, frame.idp[fluid]), idp_next.size - 1)
-    found = idp_next[where] == frame.idp[fluid]
-    if np.count_nonzero(found) < 10:
-        return ""
-    rows = fluid[found]
-    d = pos_next[where[found]] - frame.pos[rows]
-    if const.dim == 2:
-        d[:, 1] = 0.0
-    d = _min_image(d, const.periodic, const.dim)
-    speed = np.sqrt(np.einsum("ij,ij->i", frame.vel[rows], frame.vel[rows]))
-    allowed = speed * dt + 0.5 * float(np.linalg.norm(const.gravity)) * dt * dt + const.h
-    ratio = float(np.median(np.sqrt(np.einsum("ij,ij->i", d, d)) / allowed))
-    if ratio <= NEXT_PART_RATIO:
+    misfit, random = stats
+    if misfit <= NEXT_PART_MISFIT or random <= NEXT_PART_RANDOM:
         return ""
     return (
         f"movement of part {frame.part}: the particles of next part {next_part} are not where "
-        f"this part's move them (median displacement {ratio:.3g} x (|v| dt + |g| dt^2/2 + h), "
-        f"at most {NEXT_PART_RATIO} in a run): its Idp do not follow the particles (a "
-        "permuted or relabelled part, or another run's?), so movement_rel is meaningless"
+        f"this part's velocities take them (median |d - v dt| {misfit:.3g} x (|g| dt^2/2 + h), "
+        f"{random:.2f} x a random matching's; at most {NEXT_PART_MISFIT} and "
+        f"{NEXT_PART_RANDOM} in a run): its Idp do not follow the particles (a permuted or "
+        "relabelled part, or another run's?), so movement_rel is meaningless"
     )
 
 
