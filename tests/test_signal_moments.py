@@ -392,6 +392,86 @@ def test_a_first_part_killed_outright_resumes_to_the_same_outputs(run2d, tmp_pat
     assert result["outcome"] == "killed" and result["problem"] == "", result
 
 
+@pytest.mark.slow
+def test_a_second_signal_stops_the_running_parts_and_keeps_the_finished(run2d, tmp_path):
+    """Ctrl-C twice (here SIGTERM, then SIGINT) on a -j 2 batch. The first signal lets the
+    part running finish; the second broke off that wait and lost the part all the same,
+    since the pool's shutdown still waited for it to end (8 s here). A user who signals
+    again wants out: the running part is stopped at once, the finished parts are kept,
+    the folder is consistent, the closing line says what the second signal did, and the
+    same command resumes to an uninterrupted run's outputs."""
+    run = make_run(tmp_path / f"{CASE}_out", run2d)
+    ref = tmp_path / "whole"
+    uninterrupted(run, ref, 2)
+    out = tmp_path / "twice"
+    args = command(run, out, 2)
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "DSPH_POST_TEST_PART_DELAY": "8"}
+    proc = subprocess.Popen(args, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    while not _seen(out, "first vtp") and proc.poll() is None:  # parts 0, 1 done; 2 runs
+        time.sleep(0.005)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    second = time.perf_counter()
+    _, err = proc.communicate(timeout=TIMEOUT)
+    took = time.perf_counter() - second
+    assert proc.returncode == CODES["SIGTERM"], err  # the signal that stopped the batch
+    lines = [line for line in err.splitlines() if "interrupted" in line]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert (
+        f"interrupted (SIGTERM): 2 of {PARTS} parts saved; then SIGINT: the 1 part(s) "
+        in (lines[0])
+    )
+    assert took < 5, f"{took:.1f} s after the second signal: the running part was waited for"
+    assert folder_problem(out) == ""
+    again = start(args, tmp_path)
+    _, err = again.communicate(timeout=TIMEOUT)
+    assert again.returncode == 0, err
+    assert comparable(out) == comparable(ref)
+
+
+@pytest.mark.parametrize("first, second", [("SIGINT", "SIGTERM"), ("SIGTERM", "SIGINT")])
+def test_a_second_signal_keeps_the_part_being_written(run2d, tmp_path, monkeypatch, first, second):
+    """A serial batch stopped while part 1 computes keeps part 0, which its writer thread
+    is writing; a second signal during that wait broke it off and lost part 0 too. The
+    writes take a moment: they are finished, and the closing line says the second signal
+    was held."""
+    import threading
+
+    from click.testing import CliRunner
+
+    import dsph_post.batch.executors as executors
+    from dsph_post.cli import main
+
+    run = make_run(tmp_path / f"{CASE}_out", run2d)
+    out = tmp_path / "out"
+    real_write, real_process = executors.write_beside, executors._part.process_part
+
+    def write_beside(*args):
+        time.sleep(1.5)  # part 0's writes, while part 1 computes
+        return real_write(*args)
+
+    def process_part(run_, entry, *args):
+        if entry.number == 1:
+            timer = threading.Timer(0.5, os.kill, (os.getpid(), getattr(signal, second)))
+            timer.start()
+            os.kill(os.getpid(), getattr(signal, first))
+            time.sleep(5)
+        return real_process(run_, entry, *args)
+
+    monkeypatch.setattr(executors, "write_beside", write_beside)
+    monkeypatch.setattr(executors._part, "process_part", process_part)
+    res = CliRunner().invoke(main, ["run", str(run), "-o", str(out), "--stages", STAGES])
+    assert res.exit_code == CODES[first], res.output
+    assert f"interrupted ({first}): 1 of {PARTS} parts saved; then {second}: held until" in (
+        res.output
+    )
+    assert "Traceback" not in res.output
+    assert folder_problem(out) == ""
+    assert list(pd.read_csv(out / "summary.csv")["part"]) == [0]
+
+
 def test_the_moments_are_seeded_and_cover_every_event():
     drawn = [moment(k, 10.0) for k in range(40)]
     assert drawn == [moment(k, 10.0) for k in range(40)]

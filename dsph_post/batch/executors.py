@@ -47,6 +47,23 @@ class Work:
     digests: dict[Path, tuple[str, str]] = field(default_factory=dict)
     #: Each part's ``.vtp`` track arrays as early as part order allows (set by the batch).
     tracks: TrackOrder | None = None
+    #: Signals that came while the batch stopped on one (:func:`stop_again`), and the parts
+    #: running that the second one stopped unsaved.
+    signals_again: list[str] = field(default_factory=list)
+    halted: int = 0
+
+
+def stop_again(work: Work):
+    """Signals deferred while a stopping batch keeps what is finished (their names noted).
+
+    The batch stops on a first SIGINT / SIGTERM; the next ones must not break off what
+    keeps the finished parts (the part being written, the records of the parts that
+    finished), so they are held and named in the closing line instead
+    (:func:`~.run.signals_deferred`).
+    """
+    from .run import signals_deferred
+
+    return signals_deferred(work.signals_again)
 
 
 def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
@@ -104,9 +121,12 @@ def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
                 writing = writer.submit(write_beside, *args)
         except BaseException:
             if writing is not None:
-                wait([writing])  # the part being written is kept (done_with skips a repeat)
-                if writing.exception() is None:
-                    collect(writing)
+                # the part being written is kept (done_with skips a repeat), a second signal
+                # or not: its writes take a moment, and it is finished
+                with stop_again(work):
+                    wait([writing])
+                    if writing.exception() is None:
+                        collect(writing)
             raise
         if writing is not None:
             collect(writing)
@@ -135,6 +155,8 @@ def run_in_pool(work: Work, jobs: int, todo: list[Todo], done_with: DoneWith) ->
     that adds a finished part's track arrays (``work.tracks``; the part finished before
     the parts ahead of it) runs next, beside the other parts, not after them all.
     """
+    from .run import Terminated
+
     tracks, compressor = work.tracks, work.settings.output.compressor
     with part_executor(work.settings.run.scheduler, jobs) as (executor, task, stop):
         queue = list(reversed(todo))
@@ -164,14 +186,27 @@ def run_in_pool(work: Work, jobs: int, todo: list[Todo], done_with: DoneWith) ->
                 submit_parts()
         except BaseException:
             futures = [*parts, *finishing]
-            stop(futures)
-            wait(futures)  # parts already running finish and are kept
-            for future in futures:
-                if future.done() and not future.cancelled() and future.exception() is None:
-                    if future in finishing:
-                        tracks.finished(finishing[future], future.result())
-                    else:
-                        collect_stopping(future, done_with)
+            try:
+                stop(futures)
+                wait(futures)  # parts already running finish and are kept
+            except (KeyboardInterrupt, Terminated):
+                # a second signal (Ctrl-C twice): the running parts are stopped now, not
+                # waited for; the finished ones are kept all the same
+                work.signals_again.append(
+                    "SIGINT" if isinstance(sys.exc_info()[1], KeyboardInterrupt) else "SIGTERM"
+                )
+                with stop_again(work):
+                    running = [f for f in parts if not f.done()]
+                    if stop(futures, now=True):
+                        work.halted = len(running)
+                    wait(futures)
+            with stop_again(work):
+                for future in futures:
+                    if future.done() and not future.cancelled() and future.exception() is None:
+                        if future in finishing:
+                            tracks.finished(finishing[future], future.result())
+                        else:
+                            collect_stopping(future, done_with)
             raise
 
 
@@ -222,7 +257,9 @@ def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callabl
     ``executor`` is a :class:`concurrent.futures.Executor`; each part is
     ``executor.submit(task, compute_part, run, entry, inputs, settings, stages, out_dir)``,
     whose result is the part's record or None for a part not begun; ``stop(futures)`` on
-    an interrupt lets no further task begin (running ones finish). The tasks run numba's
+    an interrupt lets no further task begin (running ones finish); ``stop(futures,
+    now=True)``, on a second signal, also stops the running ones where it can (the pool's
+    workers are killed; True then; a dask task runs on). The tasks run numba's
     kernels on one thread each (:func:`~dsph_post.sph._compiled.one_thread`; on any dask
     cluster too): the parts are the parallelism, and N workers of a thread per core each
     would oversubscribe the cores. Leaving the context shuts the executor down: the pool's
@@ -252,9 +289,13 @@ def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callabl
         preload()
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init, initargs=(parent,))
 
-    def stop(futures: list[Future]) -> None:
+    def stop(futures: list[Future], now: bool = False) -> bool:
         for future in futures:
             future.cancel()  # only those not yet running are cancelled
+        if now:  # the running ones too: their workers killed (they leave SIGTERM to us)
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.kill()
+        return now
 
     try:
         yield pool, _in_worker, stop
@@ -412,7 +453,8 @@ def _dask_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callab
     stopped = distributed.Event(f"dsph-post-stop-{uuid.uuid4().hex}", client=client)
     task = functools.partial(_on_cluster, stopped.name)
     try:
-        yield client.get_executor(pure=False), task, lambda futures: stopped.set()
+        # a running dask task is not stopped by a second signal either (returns False)
+        yield client.get_executor(pure=False), task, lambda futures, now=False: stopped.set()
     except distributed.KilledWorker as exc:  # a part whose workers died (memory?) 3 times
         raise SettingsError(
             f"--scheduler {scheduler}: {exc} (a worker's memory limit, dask worker "

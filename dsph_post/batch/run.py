@@ -115,12 +115,13 @@ class BatchInterrupted(Exception):
         The number of parts the batch was asked for.
     """
 
-    def __init__(self, result: RunResult, signal_name: str, total: int):
+    def __init__(self, result: RunResult, signal_name: str, total: int, again: str = "") -> None:
         self.result, self.signal_name, self.total = result, signal_name, total
         saved = sum(1 for r in result.outcomes if r.status != "failed")
-        self.saved = saved
+        self.saved, self.again = saved, again
         super().__init__(
-            f"interrupted ({signal_name}): {saved} of {total} parts saved; the same command resumes"
+            f"interrupted ({signal_name}): {saved} of {total} parts saved"
+            f"{'; ' + again if again else ''}; the same command resumes"
         )
 
 
@@ -142,7 +143,7 @@ def signal_name(exc: BaseException) -> str | None:
 
 
 @contextmanager
-def signals_deferred():
+def signals_deferred(again: list[str] | None = None):
     """SIGINT and SIGTERM held back (main thread) until the block ends, then raised.
 
     Around the writes that make the folder consistent (:meth:`Batch._finish`): a signal
@@ -152,6 +153,10 @@ def signals_deferred():
     Python runs its handler on the main thread all the same); at the end the handlers
     are put back and the first signal noted is raised again (:func:`signal.raise_signal`:
     a handler's exception, or the default action).
+
+    ``again``: the batch is stopping on a signal already: the names of those noted are
+    added to it instead (a second Ctrl-C while the finished parts are saved; said in the
+    closing line, :class:`BatchInterrupted`).
     """
     import signal
     import threading
@@ -172,7 +177,9 @@ def signals_deferred():
     finally:
         for signum, handler in before.items():
             signal.signal(signum, handler)
-        if held:
+        if held and again is not None:
+            again.extend(signal.Signals(signum).name for signum in held)
+        elif held:
             signal.raise_signal(held[0])
 
 
@@ -325,13 +332,16 @@ class Batch:
             PENDING.clear()
         finally:
             series: list = []
+            again = self.work.signals_again
             while not series:  # a signal before the deferral began: the folder is finished
                 try:
-                    with signals_deferred():
+                    with signals_deferred(again if interrupted else None):
                         if interrupted:
                             self._count_unreported(set(kept))
                         series.extend(self._finish())
                 except (KeyboardInterrupt, Terminated) as exc:  # held till the folder was done
+                    if interrupted:
+                        again.append(signal_name(exc) or "")
                     interrupted = interrupted or signal_name(exc)
                     PENDING.clear()
             pvd, summary = series
@@ -347,8 +357,19 @@ class Batch:
             peak_rss_mib=self.peaks,
         )
         if interrupted:
-            raise BatchInterrupted(result, interrupted, len(self.entries))
+            raise BatchInterrupted(result, interrupted, len(self.entries), self._again_note())
         return result
+
+    def _again_note(self) -> str:
+        """What a signal after the one that stopped the batch did ("" if none came)."""
+        names = [n for n in self.work.signals_again if n]
+        if not names:
+            return ""
+        said = "then " + " and ".join(dict.fromkeys(names))
+        halted = self.work.halted
+        if halted:
+            return f"{said}: the {halted} part(s) running stopped, not saved"
+        return f"{said}: held until the finished parts were saved"
 
     def _claim(self) -> dict[int, PartRecord]:
         """Claim the folder, set the manifest's header; the done parts of the one it holds."""
