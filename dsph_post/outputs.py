@@ -166,8 +166,9 @@ def _check_manifest(path: Path, data: dict[str, Any], batch: bool = False) -> No
 def load_manifest(out_dir: str | Path) -> dict[str, Any] | None:
     """The manifest an earlier batch left in ``out_dir``, for the batch to build on.
 
-    Returns None when there is none, and when it cannot be used (with a warning: every part
-    is then recomputed), so a damaged manifest never stops a batch.
+    Returns None when there is none, and when it cannot be used (with a warning naming the
+    damage), so a damaged manifest never ends in a traceback: the batch then refuses the
+    folder unless ``--force``, which recomputes every part.
     """
     path = Path(out_dir) / MANIFEST
     if not path.is_file():
@@ -175,7 +176,7 @@ def load_manifest(out_dir: str | Path) -> dict[str, Any] | None:
     try:
         return _parse_manifest(path, batch=True)
     except InputError as exc:
-        log.warning("%s; every part is recomputed", exc)
+        log.warning("%s; its parts are not reused", exc)
         return None
 
 

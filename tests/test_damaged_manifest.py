@@ -109,3 +109,16 @@ def test_a_deeply_nested_manifest_is_named(base: Path, tmp_path: Path):
     out = damaged(base, tmp_path, '{"parts": ' + "[" * 100_000 + "]" * 100_000 + "}")
     with pytest.raises(DsphPostError, match="JSON nested too deeply"):
         dp.open_output(out)
+
+
+def test_a_damaged_manifest_is_refused_without_a_word_of_recomputing(base: Path, tmp_path: Path):
+    # found re-testing the issue: the warning said "every part is recomputed", then the
+    # batch refused the folder ("no readable manifest.json ... Give --force")
+    data = MUTATIONS["no summary"](json.loads((base / "manifest.json").read_text()))
+    out = damaged(base, tmp_path, json.dumps(data))
+    said = no_traceback(["run", str(SAMPLE), "-o", str(out), *RUN])
+    assert "parts[0] (a finished part) has no 'summary'" in said, said
+    assert "recomputed" not in said and "a damaged manifest.json" in said, said
+    assert "Give --force" in said, said
+    said = no_traceback(["run", str(SAMPLE), "-o", str(out), *RUN, "--force"])
+    assert "2 part(s) processed" in said, said

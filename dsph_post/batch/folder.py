@@ -210,7 +210,11 @@ def claim_out_dir(
     if old is None:
         if not owned:
             return None
-        what = "no readable manifest.json" if (out_dir / MANIFEST).exists() else "no manifest.json"
+        what = (
+            "a damaged manifest.json (see the warning)"
+            if (out_dir / MANIFEST).exists()
+            else "no manifest.json"
+        )
         problem = f"holds dsph-post outputs ({len(owned)} file(s)) but {what}"
     else:
         diff = differences(old, identity, settings)
