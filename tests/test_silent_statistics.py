@@ -100,3 +100,33 @@ def test_a_damaged_case_xml_is_named_not_skipped(tmp_path: Path, damage: str, wh
         xml.mkdir()
     warnings = dp.open_run(run).warnings
     assert any(w.startswith(f"{xml}: skipped as the case XML: {why}") for w in warnings), warnings
+
+
+@pytest.mark.parametrize(
+    ("damage", "why"),
+    [("empty", "empty"), ("binary", "not a case XML (binary"), ("folder", "a folder")],
+)
+def test_a_damaged_case_xml_is_named_whatever_the_run_folder_is_called(
+    tmp_path: Path, damage: str, why: str
+):
+    # found re-testing the issue: in a run folder not named <case>_out the damaged XML was
+    # skipped without a word (the constants then came from Part_Head.ibi4)
+    run = tmp_path / "my run"
+    shutil.copytree(SAMPLE, run)
+    xml = run / "CaseSloshing.xml"
+    xml.unlink()
+    if damage == "empty":
+        xml.write_bytes(b"")
+    elif damage == "binary":
+        xml.write_bytes(bytes(range(256)) * 4)
+    else:
+        xml.mkdir()
+    warnings = dp.open_run(run).warnings
+    assert any(w.startswith(f"{xml}: skipped as the case XML: {why}") for w in warnings), warnings
+
+
+def test_another_xml_file_of_a_run_folder_is_not_named(tmp_path: Path):
+    run = tmp_path / "my run"
+    shutil.copytree(SAMPLE, run)
+    (run / "gauges.xml").write_text("<?xml version='1.0'?><gauges/>")
+    assert not any("gauges.xml" in w for w in dp.open_run(run).warnings)

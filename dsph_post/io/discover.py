@@ -459,12 +459,22 @@ def _series_in(folder: Path, warnings: list[str]) -> list[Series]:
     return series
 
 
+def _is_text(head: bytes) -> bool:
+    """Whether the start of a file reads as text (UTF-8, a character cut at the end aside)."""
+    try:
+        head.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return exc.start >= len(head) - 3  # a character cut by the 4 KiB read
+    return True
+
+
 def _find_case_xml(folders: list[Path], warnings: list[str] | None = None) -> Path | None:
     """The first ``*.xml`` holding ``<case`` in ``folders``; None when there is none.
 
-    When there is none, the XML files named like the run's case (``<name>.xml`` of a
-    ``<name>_out`` folder) that were skipped, as a folder, unreadable, empty or not a case
-    XML, are named in ``warnings``: a damaged case file is never skipped without a word.
+    When there is none, the XML files skipped as a folder, unreadable, empty or binary are
+    named in ``warnings``, and those named like the run's case (``<name>.xml`` of a
+    ``<name>_out`` folder) that are no case XML: a damaged case file is never skipped
+    without a word (another XML file of a run folder may be no case XML by right).
     """
     skipped = []
     for folder in folders:
@@ -483,11 +493,17 @@ def _find_case_xml(folders: list[Path], warnings: list[str] | None = None) -> Pa
                 continue
             if b"<case" in head:
                 return xml
-            skipped.append((xml, "empty" if not head.strip() else "not a case XML (no <case>)"))
+            if not head.strip():
+                skipped.append((xml, "empty"))
+            elif b"\0" in head or not _is_text(head):
+                skipped.append((xml, "not a case XML (binary, no <case>)"))
+            else:
+                skipped.append((xml, "not a case XML (no <case>)"))
     if warnings is not None:
         names = {f.name[: -len("_out")] for f in folders if f.name.endswith("_out")}
         for xml, why in skipped:
-            if xml.stem in names or xml.parent.name == f"{xml.stem}_out":
+            named = xml.stem in names or xml.parent.name == f"{xml.stem}_out"
+            if named or why != "not a case XML (no <case>)":
                 warnings.append(f"{xml}: skipped as the case XML: {why}")
     return None
 
