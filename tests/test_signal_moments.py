@@ -44,7 +44,7 @@ CASE = "CaseOpenFtMove"
 PARTS = 3
 STAGES = "discontinuities"
 SEED = 20261221
-CLI = "from dsph_post.cli import main; main()"
+CLI = "from dsph_post._entry import main; main()"  # the console script (pyproject.toml)
 CODES = {"SIGINT": 130, "SIGTERM": 143}
 #: The configurations a moment is drawn for: (signal, --jobs).
 CONFIGS = [(s, j) for j in (1, 2) for s in ("SIGINT", "SIGTERM")]
