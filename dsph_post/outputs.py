@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -163,6 +164,15 @@ def _check_manifest(path: Path, data: dict[str, Any], batch: bool = False) -> No
             raise bad(f"parts[{i}] 'n_particles' is {n!r}, expected a whole number")
 
 
+#: What to do about a damaged or missing output of a finished part (the readers' messages).
+REPAIR = "the same `dsph-post run` command repairs the folder (it recomputes what is damaged)"
+
+
+def _repairable(exc: InputError) -> InputError:
+    """``exc`` (a damaged output file) with what to do about it."""
+    return InputError(exc.path, f"{exc.problem}; {REPAIR}") if REPAIR not in str(exc) else exc
+
+
 def load_manifest(out_dir: str | Path) -> dict[str, Any] | None:
     """The manifest an earlier batch left in ``out_dir``, for the batch to build on.
 
@@ -288,14 +298,20 @@ class OutputFolder:
         """``summary.csv`` as a DataFrame, one row per part (docs/outputs.md)."""
         path = self.out_dir / SUMMARY
         if not path.is_file():
-            raise InputError(path, "no summary.csv in the output folder")
-        return read_table(path, ("part",))
+            raise InputError(path, f"no summary.csv in the output folder; {REPAIR}")
+        try:
+            return read_table(path, ("part",))
+        except InputError as exc:
+            raise _repairable(exc) from None
 
     def arrays(self, part: int | dict) -> dict[str, np.ndarray]:
         """A part's point arrays from its ``.vtp``: ``Pos`` first, then every array."""
         from .io.vtp import read_vtp
 
-        points, arrays, _ = read_vtp(self.vtp(part))
+        try:
+            points, arrays, _ = read_vtp(self.vtp(part))
+        except InputError as exc:
+            raise _repairable(exc) from None
         return {"Pos": points, **arrays}
 
     def table(self, part: int | dict, name: str) -> pd.DataFrame:
@@ -318,12 +334,22 @@ class OutputFolder:
         if not self.parts:
             raise InputError(self.manifest, "manifest lists no finished parts")
         if not self.pvd.is_file():
-            raise InputError(self.pvd, "the series file named by the manifest's case is missing")
+            raise InputError(
+                self.pvd, f"the series file named by the manifest's case is missing; {REPAIR}"
+            )
         for part in self.parts:
             if not self.vtp(part).is_file():
                 raise InputError(
-                    self.vtp(part), f"part {part['part']} listed in manifest is missing"
+                    self.vtp(part), f"part {part['part']} listed in manifest is missing; {REPAIR}"
                 )
+        try:
+            text = self.pvd.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            text = ""
+        listed = sorted(re.findall(r'file="([^"]*)"', text))
+        wanted = sorted(str(p["vtp"]) for p in self.parts if p.get("vtp"))
+        if listed != wanted or not text.rstrip().endswith("</VTKFile>"):
+            raise InputError(self.pvd, f"does not list the manifest's parts (damaged?); {REPAIR}")
         return self
 
     def __repr__(self) -> str:

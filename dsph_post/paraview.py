@@ -178,16 +178,21 @@ def _vtp_reader(path: Path, arrays: list[str]):
     """Return a VTK reader of ``path`` that has loaded only the point arrays ``arrays``."""
     from vtkmodules.vtkIOXML import vtkXMLPolyDataReader
 
+    from .io.vtp import vtk_quiet
+    from .outputs import REPAIR
+
     reader = vtkXMLPolyDataReader()
     reader.SetFileName(str(path))
-    reader.UpdateInformation()
-    selection = reader.GetPointDataArraySelection()
-    selection.DisableAllArrays()
-    for name in arrays:
-        selection.EnableArray(name)
-    reader.Update()
-    if reader.GetErrorCode() != 0 or reader.GetOutput() is None:
-        raise InputError(path, "VTK could not read this .vtp file")
+    with vtk_quiet():
+        reader.UpdateInformation()
+        selection = reader.GetPointDataArraySelection()
+        selection.DisableAllArrays()
+        for name in arrays:
+            selection.EnableArray(name)
+        reader.Update()
+    out = reader.GetOutput()
+    if reader.GetErrorCode() != 0 or out is None or out.GetPoints() is None:
+        raise InputError(path, f"not a readable VTK XML PolyData file (damaged?); {REPAIR}")
     return reader
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import copy
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -122,3 +124,38 @@ def test_a_damaged_manifest_is_refused_without_a_word_of_recomputing(base: Path,
     assert "Give --force" in said, said
     said = no_traceback(["run", str(SAMPLE), "-o", str(out), *RUN, "--force"])
     assert "2 part(s) processed" in said, said
+
+
+def _cli(args: list[str]) -> subprocess.CompletedProcess:
+    """The console script in a process of its own (VTK writes its errors to fd 2)."""
+    code = "from dsph_post._entry import main; main()"
+    return subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, cwd=ROOT, timeout=120
+    )
+
+
+@pytest.mark.slow
+def test_a_damaged_output_is_named_with_what_to_do_in_every_reader(base: Path, tmp_path: Path):
+    """Found re-testing the issue (deliverable 3): a cut ``.vtp`` gave ``paraview`` "point
+    array 'disc_count' missing (present in the first part)" and the other readers "not a
+    readable VTK XML PolyData file", none saying what to do, below some 20 lines of VTK's
+    own errors; a cut ``.pvd`` let ``paraview`` write a script that opens it."""
+    out = tmp_path / "out"
+    shutil.copytree(base, out)
+    vtp = out / "vtp" / "CaseSloshing_0001.vtp"
+    vtp.write_bytes(vtp.read_bytes()[:3000])
+    for args in (["paraview", str(out)], ["export", str(out), "-o", str(tmp_path / "x")]):
+        done = _cli(args)
+        assert done.returncode == EXIT_BAD_INPUT, done.stderr
+        assert done.stderr.count("\n") == 1 and "ERR|" not in done.stderr, done.stderr
+        assert f"{vtp}: not a readable VTK XML PolyData file" in done.stderr, done.stderr
+        assert "the same `dsph-post run` command repairs the folder" in done.stderr
+    with pytest.raises(DsphPostError, match="the same `dsph-post run` command repairs"):
+        dp.open_output(out).arrays(1)
+    shutil.rmtree(out)
+    shutil.copytree(base, out)
+    (out / "CaseSloshing.pvd").write_text("<?xml", encoding="utf-8")
+    done = _cli(["paraview", str(out)])
+    assert done.returncode == EXIT_BAD_INPUT, done.stderr
+    assert "CaseSloshing.pvd: does not list the manifest's parts (damaged?)" in done.stderr
+    assert not list(out.glob("view_*.py"))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -199,6 +201,23 @@ def write_vtp_reference(
             raise OSError(f"{path}: VTK failed to write the file")
 
 
+@contextmanager
+def vtk_quiet() -> Iterator[None]:
+    """VTK's own error and warning lines off (a damaged file is said by our message only).
+
+    A cut ``.vtp`` made VTK's reader print some 20 red lines (the XML parser's error, its
+    pipeline's request dump) above the one line dsph-post says about the file.
+    """
+    from vtkmodules.vtkCommonCore import vtkObject
+
+    before = vtkObject.GetGlobalWarningDisplay()
+    vtkObject.GlobalWarningDisplayOff()
+    try:
+        yield
+    finally:
+        vtkObject.SetGlobalWarningDisplay(before)
+
+
 def read_vtp(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Read a .vtp written by :func:`write_vtp`: points, point arrays, field arrays."""
     from vtkmodules.util.numpy_support import vtk_to_numpy
@@ -209,7 +228,8 @@ def read_vtp(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray], dict[
         raise InputError(path, "no such file")
     reader = vtkXMLPolyDataReader()
     reader.SetFileName(str(path))
-    reader.Update()
+    with vtk_quiet():
+        reader.Update()
     poly = reader.GetOutput()
     if poly is None or poly.GetPoints() is None:
         raise InputError(path, "not a readable VTK XML PolyData file")
