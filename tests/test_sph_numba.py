@@ -210,65 +210,66 @@ def numba_threads():
 
 
 @pytest.mark.slow
-def test_parallel_and_serial_kernels_give_the_same_bits(monkeypatch, numba_threads):
+def test_runs_of_rows_on_threads_give_the_same_bits(monkeypatch, numba_threads):
+    """From PARALLEL_MIN_CENTRES centres the rows are cut into runs, one a thread, each
+    searched by the one-pass kernel into its own region of the lists (the later runs
+    moved down at the end): the same bits as one run, for any number of runs, with the
+    lists grown from a small guess (a run then gets lists of its own) and with periods
+    shorter than two supports (rows deduped in place); no count pass."""
     from dsph_post.sph import _compiled, _numba, neighbours
 
     monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 0)
-    used = []
-    real_call, real_threads = _compiled.call, _compiled.threads
+    used, runs = [], []
+    real_call, real_on = _compiled.call, neighbours._on_threads
+    monkeypatch.setattr(_compiled, "call", lambda fn, *a: used.append(fn) or real_call(fn, *a))
+    monkeypatch.setattr(neighbours, "_on_threads", lambda fn, n: runs.append(n) or real_on(fn, n))
 
-    def call(fn, *args):
-        used.append(fn)
-        return real_call(fn, *args)
-
-    def search(pos, support, kw, chunks=None):
-        """The lists, and the kernels called; ``chunks``: runs of rows instead of threads."""
-        threads = real_threads if chunks is None else (lambda: chunks)
-        monkeypatch.setattr(_compiled, "threads", threads)
+    def search(pos, support, kw, threads):
+        monkeypatch.setattr(_compiled, "threads", lambda: threads)
         used.clear()
+        runs.clear()
         return BACKENDS["numba"](pos, support, **kw), set(used)
 
-    monkeypatch.setattr(_compiled, "call", call)
     numba = numba_threads
-    most = min(2, numba.config.NUMBA_NUM_THREADS)
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
     for pos, support, kw in _cases():
-        numba.set_num_threads(1)  # the serial kernels
-        serial, kernels = search(pos, support, kw)
-        # one pass, no count (its rows deduped in place, nothing to compact)
-        assert (_numba.search_rows_3d if kw["dim"] == 3 else _numba.search_rows_2d) in kernels
-        assert not {_numba.count_pairs, _numba.compact_rows} & kernels
-        assert_bit_identical(serial, BACKENDS["kdtree"](pos, support, **kw))
-        numba.set_num_threads(most)  # numba's threads, one run of rows each
-        lists, kernels = search(pos, support, kw)
-        assert_bit_identical(lists, serial)
-        assert (_numba.fill_pairs_parallel in kernels) == (most > 1)
-        if most > 1:
-            assert (_numba.compact_rows in kernels) == (kw["dim"] == 3)  # the short period
-        for chunks in (2, 3, 7):  # more runs of rows than threads, uneven
-            lists, kernels = search(pos, support, kw, chunks)
-            assert_bit_identical(lists, serial)
-            assert {_numba.count_pairs_parallel, _numba.fill_pairs_parallel} <= kernels
+        kernel = _numba.search_rows_3d if kw["dim"] == 3 else _numba.search_rows_2d
+        one, kernels = search(pos, support, kw, 1)
+        assert runs == [1] and kernel in kernels and _numba.count_pairs not in kernels
+        assert_bit_identical(one, BACKENDS["kdtree"](pos, support, **kw))
+        for threads in (2, 3, 7):  # more runs than cores, uneven
+            lists, kernels = search(pos, support, kw, threads)
+            assert runs == [threads] and _numba.count_pairs not in kernels
+            assert_bit_identical(lists, one)
+        monkeypatch.setattr(neighbours, "GUESS_MARGIN", 1e-3)  # every run outgrows its region
+        lists, _ = search(pos, support, kw, 3)
+        assert_bit_identical(lists, one)
+        monkeypatch.setattr(neighbours, "GUESS_MARGIN", 1.15)
+        counts = neighbours.count_neighbours(pos, support, dim=kw["dim"])  # on 3 threads
+        monkeypatch.setattr(_compiled, "threads", lambda: 1)
+        np.testing.assert_array_equal(
+            counts, neighbours.count_neighbours(pos, support, dim=kw["dim"])
+        )
 
 
-def test_parts_below_the_parallel_size_never_compile_the_parallel_kernels(monkeypatch):
-    """A part of fewer centres than PARALLEL_MIN_CENTRES takes the serial kernels whatever
-    the thread count, so a run of such parts never compiles the parallel ones (the first
-    run's compile: docs/performance.md, "First run")."""
-    from dsph_post.sph import _compiled, _numba, neighbours
+def test_parts_below_the_parallel_size_search_in_one_run(monkeypatch):
+    """A part of fewer centres than PARALLEL_MIN_CENTRES is searched in one run of rows
+    on the calling thread whatever the thread count (the serial batch's writer has the
+    second core: docs/performance.md, "Threads")."""
+    from dsph_post.sph import _compiled, neighbours
 
-    def refuse(*args):
-        raise AssertionError("parallel kernel called")
-
-    monkeypatch.setattr(_numba, "count_pairs_parallel", refuse)
-    monkeypatch.setattr(_numba, "fill_pairs_parallel", refuse)
+    runs, real_on = [], neighbours._on_threads
+    monkeypatch.setattr(neighbours, "_on_threads", lambda fn, n: runs.append(n) or real_on(fn, n))
     monkeypatch.setattr(_compiled, "threads", lambda: 2)
     assert neighbours.PARALLEL_MIN_CENTRES >= 100_000
     pos = np.random.default_rng(4).random((6000, 3))
     lists = BACKENDS["numba"](pos, 0.08, dim=3)
+    assert runs == [1]
     assert_bit_identical(lists, BACKENDS["kdtree"](pos, 0.08, dim=3))
     monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 100)  # the threads' path
-    with pytest.raises(AssertionError, match="parallel kernel"):
-        BACKENDS["numba"](pos, 0.08, dim=3)
+    runs.clear()
+    assert_bit_identical(BACKENDS["numba"](pos, 0.08, dim=3), lists)
+    assert runs == [2]
 
 
 def test_threads_only_on_the_main_thread(numba_threads):
@@ -399,22 +400,35 @@ def test_one_pass_lists_grow_from_a_small_guess(monkeypatch, dim):
     assert_bit_identical(grown, BACKENDS["kdtree"](pos, support, **kw))
 
 
-def test_one_pass_over_the_budget_is_refused_with_the_exact_count(monkeypatch):
+@pytest.mark.parametrize("threads", [1, 3])
+def test_one_pass_over_the_budget_is_refused_with_the_exact_count(monkeypatch, threads):
     """Lists that outgrow a small guess up to the memory budget stop the one pass; the
-    error then gives the count pass's exact entries, as a guess near the budget does
-    before anything is built."""
-    from dsph_post.sph import neighbours
+    error then gives the count pass's exact entries (and each centre's count), as a
+    guess near the budget does before anything is built; in runs of rows on threads
+    too, where a run that outgrows its share of a budget the whole lists fit is resumed
+    at its exact size (the same bits)."""
+    from dsph_post.sph import _compiled, neighbours
     from dsph_post.sph.neighbours import NUMBA_BYTES_PER_ENTRY, BudgetError
 
     pos, support, kw = _cases()[1]
     kw = {k: v for k, v in kw.items() if k != "periodic"}
-    nnz = BACKENDS["numba"](pos, support, **kw).indices.size
+    whole = BACKENDS["numba"](pos, support, **kw)
+    nnz = whole.indices.size
+    monkeypatch.setattr(neighbours, "PARALLEL_MIN_CENTRES", 0)
+    monkeypatch.setattr(_compiled, "threads", lambda: threads)
     limit = 0.5 * nnz * NUMBA_BYTES_PER_ENTRY
     for margin in (1e-3, 1.15):  # grown to the budget / counted first
         monkeypatch.setattr(neighbours, "GUESS_MARGIN", margin)
         with pytest.raises(BudgetError) as err:
             BACKENDS["numba"](pos, support, memory_limit=limit, **kw)
         assert err.value.entries == nnz
+        np.testing.assert_array_equal(err.value.counts, whole.counts)
+    # the rows of the first third with twice the neighbours: that run outgrows its share
+    dense = np.concatenate([pos[: pos.shape[0] // 3] * 0.7, pos[pos.shape[0] // 3 :]])
+    ref = BACKENDS["kdtree"](dense, support, **kw)
+    monkeypatch.setattr(neighbours, "GUESS_MARGIN", 1e-3)
+    limit = 1.01 * ref.indices.size * NUMBA_BYTES_PER_ENTRY
+    assert_bit_identical(BACKENDS["numba"](dense, support, memory_limit=limit, **kw), ref)
 
 
 def _candidates(pos, support, dim, box=None):

@@ -21,53 +21,38 @@ it, far above the rounding that can put a particle in the cell beside its own, s
 particle within the support is missed. Period images are searched by scanning around
 ``pos_i - shift`` for every shift.
 
-Serial: one pass, :func:`_search_rows` (compiled once a dimension: :data:`search_rows_2d`,
-:data:`search_rows_3d`). Each row, in centre order, gathers its runs of
-cells, then its candidates with ``r^2 <= support^2 (1 + RSQ_MARGIN)`` (a branch-free
-append), keeps those with ``sqrt(r^2) <= support`` while it puts each in a bucket by
+One pass, :func:`_search_rows` (compiled once a dimension: :data:`search_rows_2d`,
+:data:`search_rows_3d`), the one kernel that writes lists. Each row, in centre order,
+gathers its runs of cells, then its candidates with ``r^2 <= support^2 (1 + RSQ_MARGIN)``
+(a branch-free append), keeps those with ``sqrt(r^2) <= support`` while it puts each in a bucket by
 ``r^D`` (branch-free too), and is written once, right after the row before, into lists
 of a guessed size that the caller grows when a row does not fit: each hit at its place
 in the buckets' order, then an insertion sort by ``(r, Idp)`` of the written row (rows of
 at most :data:`RANK_MAX` hits: each hit at its rank). No count pass: the distances are
-computed once. Rows with hits through several period images (rare) take the fill pass's
-path (:func:`_order_row`, a dedupe within the row). Same entries, order and bits as the
-two passes below (the same candidates in the same order, the same expressions).
+computed once. Rows with hits through several period images (rare) are ordered by
+:func:`_order_row` and deduped within the row.
 
-Threads: two passes. :data:`count_pairs` counts the entries of every row (O(N) memory;
-the memory budget is checked after it). It decides on ``r^2`` alone, which is exact away from the
-support (:data:`RSQ_MARGIN`), in a branch-free loop that the compiler vectorises; only a
-row with a candidate in the thin band around ``support^2`` is recounted with the exact
-``sqrt(r^2) <= support``. :data:`fill_pairs_parallel` gathers each row's candidates with
-``r^2 <= support^2 (1 + RSQ_MARGIN)`` into a small scratch (a branch-free append), keeps
-those with ``sqrt(r^2) <= support``, orders them by ``(r_ij, Idp_j)`` without a general sort
-(:func:`_order_row`: buckets of ``r^D``, then an insertion sort within them), drops a particle
-reached twice through period images, and writes the row in place at the offset the count
-pass gave it, into lists the caller allocated (``displacements`` already (nnz, 3)). The
-scratch is sized once from the count pass's most candidates of a row (growing it inside
-the loop kept numba from holding the buffers in registers and cost 3 ms of 8, measured).
+Threads: the caller (:func:`dsph_post.sph.neighbours.find_neighbours_numba`) cuts the
+centre rows into runs of consecutive rows and calls the one kernel on each from its own
+Python thread (``nogil=True``), each into its own lists, then joins them. A row depends on
+the inputs alone, so the lists are the same bits for any number of runs; no kernel is
+compiled with ``parallel=True``. Importing this module still asks numba for its fork-safe
+threading layer (:func:`~dsph_post.sph._compiled.forksafe_layer`) for the kernels that
+have threads (the detector's): its default here, GNU OpenMP, kills a forked ``--jobs``
+worker that enters parallel code.
 
-Threads. Every row depends on the inputs alone, so both passes are one loop over the
-centres (``prange``): the count compiled serial (:data:`count_pairs`, ``prange`` is
-``range``: the memory budget's exact count) and threaded (:data:`count_pairs_parallel`),
-the fill threaded (:data:`fill_pairs_parallel`). The lists are the same bits either way
-and for any thread count: nothing is shared between rows (the dedupe of period images is a
-check within the row, where the previous kernel marked the particles in one array a whole
-pass), each run of centres of the fill has its own scratch, and a parallel function has no
-array operation outside its loop (each would be a parallel region of its own). The caller
-(:func:`dsph_post.sph.neighbours.find_neighbours_numba`) picks the serial kernels when
-:func:`dsph_post.sph._compiled.threads` is 1 (numba's thread count of the main thread;
-always 1 off it, since numba's ``workqueue`` layer aborts the process when two threads
-enter parallel code at once). Importing this module asks numba for its fork-safe threading
-layer (:func:`~dsph_post.sph._compiled.forksafe_layer`): its default here, GNU OpenMP,
-kills a forked ``--jobs`` worker that enters parallel code.
+:data:`count_pairs` counts the entries of every row without building them (O(N) memory:
+the memory budget's exact count, and :func:`~dsph_post.sph.neighbours.count_neighbours`).
+It decides on ``r^2`` alone, which is exact away from the support (:data:`RSQ_MARGIN`), in
+a branch-free loop that the compiler vectorises; only a row with a candidate in the thin
+band around ``support^2`` is recounted with the exact ``sqrt(r^2) <= support``.
 
 The run loops index the sorted arrays with unsigned integers: with signed ones numba adds a
 negative-index wrap-around to every load, which turned the vectorised loads into gathers
 and made the count pass three times slower (measured).
 
 Importing this module compiles nothing; the functions are compiled on first call and
-cached on disk (``cache=True``), so later processes load them: the threaded copies under
-their own names (:func:`_parallel_copy`).
+cached on disk (``cache=True``), so later processes load them.
 """
 
 from __future__ import annotations
@@ -75,7 +60,7 @@ from __future__ import annotations
 import types
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ._compiled import forksafe_layer
 
@@ -341,14 +326,12 @@ def _count_exact(x0, x1, x2, p0, p1, p2, start, lo, ext, cell, ncell, shifts, su
 def _count_rows(ps, start, lo, ext, cell, ncell, shifts, support, csort, crow):
     """Entries (j, image) within ``support`` of each centre row, and each one's candidates.
 
-    The body of :data:`count_pairs` (serial) and :data:`count_pairs_parallel`: one
-    iteration a centre (``csort``: their sorted positions, in cell order; ``crow``: their
-    rows), each writing its own row's count.
+    The body of :data:`count_pairs`: one iteration a centre (``csort``: their sorted
+    positions, ``crow``: their rows, here ``0, 1, ...`` of the run given), each writing
+    its own row's count.
 
-    The counts are before the dedupe of period images; the most candidates (particles in
-    the cells scanned) of a row size the fill pass's scratch. No array operation outside
-    the loop: with ``parallel=True`` each one (``np.zeros``, ``.max()``) is a parallel
-    region of its own, a wait for every thread. Branch-free on ``r^2``:
+    The counts are before the dedupe of period images; ``cand``: the candidates
+    (particles in the cells scanned) of each row. Branch-free on ``r^2``:
     ``r^2 < lo2`` is in, ``r^2 > hi2`` out (:data:`RSQ_MARGIN`); a row with a candidate
     between is recounted by :func:`_count_exact`. The particle itself (``r^2 = 0``, in its
     own cell, shift 0) is counted, then taken off.
@@ -365,7 +348,7 @@ def _count_rows(ps, start, lo, ext, cell, ncell, shifts, support, csort, crow):
     hi2 = support * support * (1.0 + RSQ_MARGIN)
     pad = cell * PAD
     reach = support + pad
-    for k in prange(m):
+    for k in range(m):
         ai = csort[k]
         x0 = p0[ai]
         x1 = p1[ai]
@@ -473,211 +456,20 @@ def _order_row(nk, key_r, key_id, perm, bucket, first, scale, three):
         perm[u + 1] = k
 
 
-def _fill_rows(
-    ps, order, start, lo, ext, cell, ncell, shifts, support, csort, crow, ids, offsets, max_cand,
-    col1, chunks, out_j, out_d, out_r, kept,
-):  # fmt: skip
-    """Fill every row in ``(r, Idp)`` order in place; drop repeated particles (keep the first).
-
-    The body of :data:`fill_pairs` (serial) and :data:`fill_pairs_parallel`. The centres
-    (``csort``, ``crow`` as in :func:`_count_rows`) are cut into ``chunks`` runs, one
-    iteration each with its own scratch (sized by ``max_cand``, the count pass's most
-    candidates of a row); every row is written once, at its raw offset (``offsets``, from
-    the count pass), into ``out_j``, ``out_d`` and ``out_r`` ((nnz, 3), zeros in y in 2D:
-    ``col1`` is the output column of the second used coordinate), and its length after
-    the dedupe into ``kept`` (-1: the row disagrees with the count, an internal error).
-    A row depends on nothing but the inputs, so the lists are the same bits for any
-    ``chunks`` and thread count.
-
-    The hits are ordered by :func:`_order_row`. A particle reached through several period
-    images appears once, with its smallest distance (the first copy in the sorted row):
-    a row with hits through more than one shift (``multi``; the particle itself is always
-    a hit of shift 0, so only rows within the support of a periodic boundary) checks each
-    entry against the row's earlier ones (row-local, no array shared between rows).
-
-    The displacement is ``-(q - p_i)`` when ``i`` comes first in the reference's point
-    order (``i < j``, or ``j`` reached through an image, which always comes after the
-    originals) and ``p_i - q`` otherwise, ``q = p_j`` or ``p_j + s`` for an image: the
-    same bits, zeros' signs included.
-    """
-    m = csort.shape[0]
-    d = ps.shape[0]
-    three = d == 3
-    p0 = ps[0]
-    p1 = ps[1]
-    p2 = ps[d - 1]
-    hi2 = support * support * (1.0 + RSQ_MARGIN)
-    pad = cell * PAD
-    reach = support + pad
-    scale = 1.0 / (support * support * support) if three else 1.0 / (support * support)
-    cap = max_cand + 1  # every candidate may be written (one spare slot)
-    for q in prange(chunks):
-        buf_a = np.empty(cap, dtype=np.uint64)  # sorted position of each hit
-        buf_acc = np.empty(cap)  # its r^2
-        buf_s = np.empty(cap, dtype=np.int64)  # its shift
-        key_r = np.empty(cap)
-        key_id = np.empty(cap, dtype=np.int64)
-        perm = np.empty(cap, dtype=np.int64)
-        bucket = np.empty(cap, dtype=np.int64)
-        first = np.empty(cap + 1, dtype=np.int64)
-        for k in range(q * m // chunks, (q + 1) * m // chunks):
-            ai = csort[k]
-            c = crow[k]
-            i = order[ai]
-            x0 = p0[ai]
-            x1 = p1[ai]
-            x2 = p2[ai] if three else 0.0
-            # 1. candidates with r^2 <= hi2 into the scratch
-            nh = np.uint64(0)
-            multi = False  # hits through several shifts: a particle may come twice
-            for s in range(shifts.shape[0]):
-                t0 = shifts[s, 0]
-                t1 = shifts[s, 1]
-                t2 = shifts[s, 2] if three else 0.0
-                l1, h1 = _span(x1 - t1, reach, lo[1], cell, ncell[1], ext[0, 1], ext[1, 1])
-                l2, h2 = 0, 0
-                if three:
-                    l2, h2 = _span(x2 - t2, reach, lo[2], cell, ncell[2], ext[0, 2], ext[1, 2])
-                before = nh
-                for c2 in range(l2, h2 + 1):
-                    gz = (
-                        _gap(x2 - t2, lo[2], cell, c2, ncell[2], ext[0, 2], ext[1, 2], pad)
-                        if three
-                        else 0.0
-                    )
-                    for c1 in range(l1, h1 + 1):
-                        gy = _gap(x1 - t1, lo[1], cell, c1, ncell[1], ext[0, 1], ext[1, 1], pad)
-                        base = (c2 * ncell[1] + c1) * ncell[0]
-                        a0, a1 = _run(
-                            x0 - t0,
-                            gy * gy + gz * gz,
-                            reach,
-                            pad,
-                            lo[0],
-                            ext[0, 0],
-                            ext[1, 0],
-                            cell,
-                            ncell[0],
-                            start,
-                            base,
-                            three,
-                        )
-                        # branch-free append: every candidate is written at nh, which
-                        # moves on only for r^2 <= hi2 (hence the one spare slot)
-                        if three:
-                            for a in range(a0, a1):
-                                e0 = (p0[a] + t0) - x0
-                                e1 = (p1[a] + t1) - x1
-                                e2 = (p2[a] + t2) - x2
-                                acc = e0 * e0 + e1 * e1 + e2 * e2
-                                buf_acc[nh] = acc
-                                buf_a[nh] = a
-                                nh += np.uint64(acc <= hi2)
-                        else:
-                            for a in range(a0, a1):
-                                e0 = (p0[a] + t0) - x0
-                                e1 = (p1[a] + t1) - x1
-                                acc = e0 * e0 + e1 * e1
-                                buf_acc[nh] = acc
-                                buf_a[nh] = a
-                                nh += np.uint64(acc <= hi2)
-                for t in range(before, nh):
-                    buf_s[t] = s
-                if nh > before and before > 0:
-                    multi = True
-            # 2. the exact r <= support, without the particle itself (compacted in place)
-            nk = 0
-            for t in range(nh):
-                rr = np.sqrt(buf_acc[t])
-                if rr > support or (buf_a[t] == ai and buf_s[t] == 0):
-                    continue
-                buf_a[nk] = buf_a[t]
-                buf_s[nk] = buf_s[t]
-                key_r[nk] = rr
-                key_id[nk] = ids[buf_a[t]]
-                nk += 1
-            e0 = offsets[c]
-            if nk != offsets[c + 1] - e0:
-                kept[c] = -1
-                continue
-            if not multi and nk <= RANK_MAX:
-                # 3. each hit's place in (r, Idp) order (distinct ids), written there
-                for k2 in range(nk):
-                    rk = key_r[k2]
-                    ik = key_id[k2]
-                    place = 0
-                    for t in range(nk):
-                        rt = key_r[t]
-                        place += np.int64(rt < rk) | (np.int64(rt == rk) & np.int64(key_id[t] < ik))
-                    e = e0 + place
-                    a = buf_a[k2]
-                    j = order[a]
-                    q0 = p0[a]
-                    q1 = p1[a]
-                    out_j[e] = j
-                    out_d[e] = rk
-                    # -(q - p_i), or p_i - q (the sign of a zero differs); selected
-                    flip = i < j
-                    out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
-                    out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
-                    if three:
-                        q2 = p2[a]
-                        out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
-                    else:
-                        out_r[e, 1] = 0.0
-                kept[c] = nk
-                continue
-            # 3. order by (r, Idp), 4. write the row, each particle once
-            _order_row(nk, key_r, key_id, perm, bucket, first, scale, three)
-            e = e0
-            for t in range(nk):
-                k2 = perm[t]
-                a = buf_a[k2]
-                s = buf_s[k2]
-                j = order[a]
-                if multi:
-                    again = False
-                    for u in range(e0, e):
-                        if out_j[u] == j:
-                            again = True
-                    if again:
-                        continue
-                out_j[e] = j
-                out_d[e] = key_r[k2]
-                q0 = p0[a]
-                q1 = p1[a]
-                q2 = p2[a] if three else 0.0
-                if s != 0:
-                    q0 = q0 + shifts[s, 0]
-                    q1 = q1 + shifts[s, 1]
-                    if three:
-                        q2 = q2 + shifts[s, 2]
-                # -(q - p_i), or p_i - q (the sign of a zero differs); selected
-                flip = (s != 0) | (i < j)
-                out_r[e, 0] = -(q0 - x0) if flip else x0 - q0
-                out_r[e, col1] = -(q1 - x1) if flip else x1 - q1
-                if three:
-                    out_r[e, 2] = -(q2 - x2) if flip else x2 - q2
-                else:
-                    out_r[e, 1] = 0.0
-                e += 1
-            kept[c] = e - e0
-
-
 def _search_rows(
     ps, order, start, lo, ext, cell, ncell, shifts, support, rowpos, ids, ids_of, col1, k0, w0,
     out_j, out_d, out_r, offsets,
 ):  # fmt: skip
     """Rows ``k0, k0 + 1, ...`` in one pass, each written once after the one before.
 
-    The serial search (:func:`dsph_post.sph.neighbours.find_neighbours_numba`): no count
-    pass. Row ``k`` (centre row order; ``rowpos[k]`` its sorted position) is written from
+    The search of a run of centre rows (:func:`dsph_post.sph.neighbours._one_pass`): no
+    count pass. Row ``k`` (``rowpos[k]`` its sorted position) is written from
     ``offsets[k]`` (``w0`` for ``k0``) into ``out_j``, ``out_d``, ``out_r``, the same
-    entries, order and bits as :func:`_fill_rows` gives it (same candidates in the same
-    order, same exact test, same ordering, same displacement expressions, the dedupe of
-    period images within the row). Returns the first row not written: ``m`` when all
-    are, else the row that did not fit in the lists' capacity (``offsets[k]`` is set;
-    the caller grows the lists and calls again from there).
+    entries, order and bits as the kd tree's search gives it (the same exact test and
+    distance and displacement expressions, the dedupe of period images within the row).
+    Returns the first row not written: ``m`` when all are, else the row that did not fit
+    in the lists' capacity (``offsets[k]`` is set; the caller grows the lists and calls
+    again from there).
 
     The scratch of a row (its candidates) grows when a row has more candidates than any
     before; the cells scanned are gathered first as runs ``[a0, a1)``, with their shift,
@@ -944,43 +736,6 @@ def _search_rows(
     return m
 
 
-@njit(cache=True, nogil=True)
-def compact_rows(offsets, kept, out_j, out_d, out_r):
-    """Move the rows down over the entries the dedupe dropped; the new offsets and size.
-
-    In row order each row moves down or stays, so in place is safe (serial: rare, only
-    with a period shorter than twice the support).
-    """
-    m = offsets.shape[0] - 1
-    new_offsets = np.empty(m + 1, dtype=np.int64)
-    w = 0
-    for c in range(m):
-        new_offsets[c] = w
-        for e in range(offsets[c], offsets[c] + kept[c]):
-            out_j[w] = out_j[e]
-            out_d[w] = out_d[e]
-            for k in range(3):
-                out_r[w, k] = out_r[e, k]
-            w += 1
-    new_offsets[m] = w
-    return new_offsets
-
-
-def _parallel_copy(fn):
-    """A copy of ``fn`` under the name ``<name>_parallel`` (its own on-disk cache entry).
-
-    numba's cache index is keyed by the function's name and code, not by the options it
-    was compiled with (numba issue 6845): the two compilations of one body would load
-    each other's machine code.
-    """
-    copy = types.FunctionType(
-        fn.__code__, fn.__globals__, fn.__name__ + "_parallel", fn.__defaults__, fn.__closure__
-    )
-    copy.__qualname__ = fn.__qualname__ + "_parallel"
-    copy.__doc__ = fn.__doc__
-    return copy
-
-
 #: The dimension of a copy of :func:`_search_rows` (``True``: 3D), set in each copy's own
 #: globals by :func:`_dim_copy`; this module's value is never compiled.
 THREE = True
@@ -991,7 +746,8 @@ def _dim_copy(fn, three):
 
     numba freezes globals as constants and prunes the branches on them, so each copy
     compiles one dimension's loops (a first run compiles only the one it uses), and its
-    own name gives it its own on-disk cache entry (as :func:`_parallel_copy`).
+    own name gives it its own on-disk cache entry (numba's cache index is keyed by the
+    function's name and code, not by its globals).
     """
     env = dict(fn.__globals__, THREE=three)
     name = fn.__name__.lstrip("_") + ("_3d" if three else "_2d")
@@ -1005,8 +761,5 @@ def _dim_copy(fn, three):
 search_rows_2d = _dim_copy(_search_rows, False)
 search_rows_3d = _dim_copy(_search_rows, True)
 
-#: :func:`_count_rows` compiled serial (``prange`` is ``range``) and with threads.
+#: :func:`_count_rows` compiled (the memory budget's exact count, :func:`count_neighbours`).
 count_pairs = njit(cache=True, nogil=True)(_count_rows)
-count_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_count_rows))
-#: :func:`_fill_rows` compiled with threads (the serial search is :func:`_search_rows`).
-fill_pairs_parallel = njit(cache=True, nogil=True, parallel=True)(_parallel_copy(_fill_rows))

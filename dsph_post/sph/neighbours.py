@@ -562,40 +562,14 @@ def find_neighbours_numba(
     lo, ext, cell, ncell, order, start, ps, csort, crow = _compiled.call(
         _numba.cell_sort, p, float(support), centres, CELLS_PER_SUPPORT[dim], box
     )
-    # threads when there are enough rows to share (the serial kernels otherwise)
+    # threads when there are enough rows to share (one run of rows otherwise)
     threads = _compiled.threads() if centres.size >= PARALLEL_MIN_CENTRES else 1
-    par = threads > 1
-    args = (ps, start, lo, ext, cell, ncell, shifts, float(support), csort, crow)
-    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
-    if not par and not counts_only:
-        grid = (lo, ext, cell, ncell, order, start, ps, csort, crow)
-        return _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, args)
-    count = _numba.count_pairs_parallel if par else _numba.count_pairs
-    raw, cand = _compiled.call(count, *args)
+    grid = (lo, ext, cell, ncell, order, start, ps, csort, crow)
+    rowpos = np.empty(centres.size, dtype=np.int64)  # sorted position of each centre row
+    rowpos[crow] = csort
     if counts_only:
-        return np.asarray(raw, dtype=np.int64)
-    # threads: the count pass, then the fill at the counted offsets
-    offsets = np.zeros(centres.size + 1, dtype=np.int64)
-    np.cumsum(raw, out=offsets[1:])
-    nnz = int(offsets[-1])
-    check_budget(float(nnz), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
-    # the lists are allocated here, by numpy, which asks for huge pages (Linux): a first
-    # write of 65 MB (scene 6's lists) took 6.7 ms there, 24 ms into numba's allocation
-    out_j = np.empty(nnz, dtype=np.int64)
-    out_d = np.empty(nnz)
-    disp = np.empty((nnz, 3))
-    kept = np.empty(centres.size, dtype=np.int64)
-    _compiled.call(
-        _numba.fill_pairs_parallel, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
-        csort, crow, idp[order], offsets, int(cand.max()), col1, threads, out_j, out_d, disp, kept,
-    )  # fmt: skip
-    if np.any(kept < 0):
-        raise RuntimeError("neighbour search: the fill pass disagrees with the count")
-    if not np.array_equal(kept, raw):  # particles reached twice through period images
-        offsets = _compiled.call(_numba.compact_rows, offsets, kept, out_j, out_d, disp)
-        w = int(offsets[-1])
-        out_j, out_d, disp = out_j[:w].copy(), out_d[:w].copy(), disp[:w].copy()
-    return Neighbours(offsets, out_j, out_d, centres, float(support), disp)
+        return _count(grid, shifts, support, rowpos, threads)
+    return _one_pass(p, support, centres, dim, memory_limit, shifts, idp, grid, rowpos, threads)
 
 
 #: Percentiles of each coordinate that bound the grid's bulk box (:func:`grid_box`), tried
@@ -654,17 +628,76 @@ def _guess_entries(n: int, m: int, dim: int, support: float, cell: float, start)
 GUESS_MARGIN = 1.15
 
 
-def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, args):
-    """The serial search in one pass (:func:`dsph_post.sph._numba._search_rows`).
+def _runs(m: int, threads: int) -> np.ndarray:
+    """Bounds of ``threads`` runs of consecutive centre rows of about equal length."""
+    runs = max(1, min(int(threads), m))
+    return np.asarray([m * t // runs for t in range(runs + 1)], dtype=np.int64)
 
-    The rows are written one after the other in centre order into lists of a guessed size
-    (:func:`_guess_entries`), grown (doubled, the rows written so far copied) when a row
-    does not fit. A guess of at least half the entries the memory budget allows is
-    checked first with the count pass (:data:`~dsph_post.sph._numba.count_pairs`, which
-    then sizes the lists exactly), so that lists over the budget are refused before they
-    are built, as before; lists that outgrow a smaller guess up to the budget stop the
-    pass, and the count pass then gives the exact entries of the :class:`BudgetError`.
-    The lists returned are views of the first ``nnz`` entries.
+
+def _on_threads(fn, runs: int) -> list:
+    """``[fn(0), ..., fn(runs - 1)]``, ``fn(0)`` on this thread and the others on a pool.
+
+    The kernels called by ``fn`` release the GIL (``nogil=True``), so the runs share the
+    cores without numba's threads: no ``parallel=True`` copy of a kernel to compile.
+    """
+    if runs == 1:
+        return [fn(0)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(runs - 1, thread_name_prefix="dsph-search") as pool:
+        rest = [pool.submit(fn, t) for t in range(1, runs)]
+        first = fn(0)
+        return [first] + [f.result() for f in rest]
+
+
+def _count(grid, shifts, support, rowpos, threads) -> np.ndarray:
+    """The exact entries of each centre row (:data:`~dsph_post.sph._numba.count_pairs`).
+
+    Over :func:`_runs` of rows on ``threads`` threads (:func:`_on_threads`); O(N) memory.
+    """
+    from . import _compiled, _numba
+
+    lo, ext, cell, ncell, order, start, ps, csort, crow = grid
+    bounds = _runs(rowpos.size, threads)
+
+    def run(t):
+        rows = rowpos[bounds[t] : bounds[t + 1]]
+        raw, _ = _compiled.call(
+            _numba.count_pairs, ps, start, lo, ext, cell, ncell, shifts, float(support), rows,
+            np.arange(rows.size, dtype=np.int64),
+        )  # fmt: skip
+        return raw
+
+    return np.concatenate(_on_threads(run, bounds.size - 1)).astype(np.int64, copy=False)
+
+
+def _lists(size: int, like=None, kept: int = 0):
+    """Lists of capacity ``size`` (indices, distances, displacements), ``like[:kept]`` copied."""
+    out = np.empty(size, dtype=np.int64), np.empty(size), np.empty((size, 3))
+    if like is not None:
+        for new, old in zip(out, like, strict=True):
+            new[:kept] = old[:kept]
+    return out
+
+
+def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, grid, rowpos, threads):
+    """The search in one pass (:func:`dsph_post.sph._numba._search_rows`), in runs of rows.
+
+    The centre rows are cut into ``threads`` runs of consecutive rows (:func:`_runs`; one
+    when serial), each searched on its own thread (:func:`_on_threads`) by the one kernel,
+    which writes its rows one after the other into lists of a guessed size
+    (:func:`_guess_entries`, the run's share), grown (doubled, the rows written so far
+    copied) when a row does not fit. The first run's lists have room for every run's
+    guess, and the others' rows are copied after its own at the end. Each row's entries
+    do not depend on the run it is in, so the lists are the same bits for any number of
+    runs.
+
+    The memory budget: a guess of at least half the entries the budget allows is counted
+    first (:func:`_count`, which then sizes each run exactly), so that lists over the
+    budget are refused before they are built; a run whose lists outgrow its share of the
+    budget stops, and the count then gives the exact entries of the :class:`BudgetError`
+    (or, within the budget after all, each stopped run its exact size). The lists
+    returned are views of the first ``nnz`` entries.
     """
     from . import _compiled, _numba
 
@@ -673,39 +706,104 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, col1, grid, a
     limit = default_memory_limit() if memory_limit is None else float(memory_limit)
     most = limit / NUMBA_BYTES_PER_ENTRY  # entries within the budget
     most = int(most) if np.isfinite(most) else 2**62
-    size = _guess_entries(n, m, dim, support, cell, start)
-    if 2 * size >= most:  # near the budget or over it: counted first, refused before building
-        raw, _ = _compiled.call(_numba.count_pairs, *args)
-        size = int(raw.sum())
-        check_budget(float(size), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
-    rowpos = np.empty(m, dtype=np.int64)  # sorted position of each centre row
-    rowpos[crow] = csort
+    bounds = _runs(m, threads)
+    runs = bounds.size - 1
+    lengths = np.diff(bounds)
+    guess = _guess_entries(n, m, dim, support, cell, start)
+    raw = None
+    if 2 * guess >= most:  # near the budget or over it: counted first, refused before building
+        raw = _count(grid, shifts, support, rowpos, threads)
+        check_budget(float(raw.sum()), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
+        sizes = [int(raw[a:b].sum()) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+    else:
+        sizes = [int(guess * int(k) // m) + 64 for k in lengths]
+    shares = [max(int(most * int(k) // m), 1) for k in lengths]  # each run's part of the budget
     sorted_ids = idp[order]
-    offsets = np.empty(m + 1, dtype=np.int64)
-    out_j = np.empty(size, dtype=np.int64)
-    out_d = np.empty(size)
-    disp = np.empty((size, 3))
     kernel = _numba.search_rows_3d if dim == 3 else _numba.search_rows_2d
-    k = w = 0
-    while True:
-        k = _compiled.call(
-            kernel, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
-            rowpos, sorted_ids, idp, col1, k, w, out_j, out_d, disp, offsets,
-        )  # fmt: skip
-        if k == m:
-            break
-        w = int(offsets[k])
-        if size >= most:  # over the budget: the exact count for the message
-            raw, _ = _compiled.call(_numba.count_pairs, *args)
+    col1 = 2 if dim == 2 else 1  # output column of the second used coordinate
+    # one set of lists, each run writing into its own region of it (the later runs' rows
+    # moved down over the gaps at the end); a run that outgrows its region gets lists of
+    # its own
+    places = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    whole = _lists(int(places[-1]))
+    regions = [tuple(x[places[t] : places[t + 1]] for x in whole) for t in range(runs)]
+
+    def search(t, lists, share, offsets=None, k=0):
+        """Run ``t`` from its row ``k``: ``(offsets, lists, k)``, ``k`` < its rows if stopped."""
+        rows = rowpos[bounds[t] : bounds[t + 1]]
+        if offsets is None:
+            offsets = np.empty(rows.size + 1, dtype=np.int64)
+        w = int(offsets[k]) if k else 0
+        while True:
+            k = _compiled.call(
+                kernel, ps, order, start, lo, ext, cell, ncell, shifts, float(support),
+                rows, sorted_ids, idp, col1, k, w, *lists, offsets,
+            )  # fmt: skip
+            if k == rows.size:
+                return offsets, lists, k
+            w = int(offsets[k])
+            size = lists[0].shape[0]
+            if size >= share:  # over its share of the budget: stopped (the caller counts)
+                return offsets, lists, k
+            lists = _lists(min(share, 2 * size + 64), lists, w)
+
+    def run(t):
+        share = max(shares[t], sizes[t]) if raw is None else sizes[t]
+        return search(t, regions[t], share)
+
+    done = _on_threads(run, runs)
+    for t, (offsets, lists, k) in enumerate(done):
+        if k == lengths[t]:
+            continue
+        if raw is None:  # a run outgrew its share: the exact count (refused over the budget)
+            raw = _count(grid, shifts, support, rowpos, threads)
             check_budget(float(raw.sum()), NUMBA_BYTES_PER_ENTRY, memory_limit, n, raw)
-            most = 2**62  # (not reached: the count is at least the entries written)
-        size = min(most, 2 * size + 64)
-        grown = np.empty(size, dtype=np.int64), np.empty(size), np.empty((size, 3))
-        for new, old in zip(grown, (out_j, out_d, disp), strict=True):
-            new[:w] = old[:w]
-        out_j, out_d, disp = grown
-    nnz = int(offsets[m])
+        w = int(offsets[k])
+        size = w + int(raw[bounds[t] + k : bounds[t + 1]].sum())
+        if size > lists[0].shape[0]:
+            lists = _lists(size, lists, w)
+        offsets, lists, k = search(t, lists, size, offsets, k)
+        if k != lengths[t]:
+            raise RuntimeError("neighbour search: the rows disagree with the count")
+        done[t] = offsets, lists, k
+    counts = [int(offsets[-1]) for offsets, _, _ in done]
+    nnz = sum(counts)
+    offsets = np.empty(m + 1, dtype=np.int64)
+    w = 0
+    for t, (offs, _, _) in enumerate(done):
+        offsets[bounds[t] : bounds[t + 1]] = offs[:-1] + w
+        w += counts[t]
+    offsets[m] = nnz
+    if all(done[t][1] is regions[t] for t in range(runs)):
+        out = whole  # each run's rows moved down to the end of the rows before
+        w = counts[0]
+        for t in range(1, runs):
+            _move_down(whole, int(places[t]), w, counts[t])
+            w += counts[t]
+    else:  # a run has lists of its own: all copied into new ones
+        out = _lists(nnz)
+        w = 0
+        for t, (_, lists, _) in enumerate(done):
+            for dst, src in zip(out, lists, strict=True):
+                dst[w : w + counts[t]] = src[: counts[t]]
+            w += counts[t]
+    out_j, out_d, disp = out
     return Neighbours(offsets, out_j[:nnz], out_d[:nnz], centres, float(support), disp[:nnz])
+
+
+def _move_down(lists, src: int, dst: int, count: int) -> None:
+    """Entries ``src .. src + count`` of every list moved to ``dst`` (<= ``src``), in place.
+
+    In blocks front to back, so that a block never overwrites entries still to move
+    (numpy copies a block that overlaps itself as if through a buffer).
+    """
+    if src == dst or count == 0:
+        return
+    step = max(src - dst, 2**20)
+    for a in range(0, count, step):
+        b = min(count, a + step)
+        for x in lists:
+            x[dst + a : dst + b] = x[src + a : src + b]
 
 
 #: The searches by name, for the tests that compare them: ``numba`` (the compiled
