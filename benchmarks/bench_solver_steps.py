@@ -13,8 +13,25 @@ each stage's median over the parts and repeats, ``read`` the part's reading, ``s
 sum of the stages, ``stages_cpu`` the CPU seconds of this process (all its threads) over
 them, which a loaded machine inflates less than the wall time, and ``<stage>_cpu`` each
 stage's (the stage runner's clock switched to ``time.process_time``, a second pass).
-``run`` is the whole batch (``dp.run`` into a fresh folder, outputs written: the median
-of 3) over its parts.
+``run`` is the whole serial batch (``dp.run`` into a fresh folder, outputs written: the
+median of 3) over its parts, ``run_j2`` the same batch with ``--jobs 2``.
+
+Three readings, each a column (none is the others' substitute):
+
+- ``solver_steps`` (the figure of every earlier table, and the one the issue's aims are
+  judged on): a row's median seconds a part over the solver's wall seconds a step. For the
+  ``_cpu`` rows that divides this process's CPU seconds, mostly one core's (the stages
+  run serial below 200,000 rows), by a step the solver took on all its threads.
+- ``core_steps`` (``_cpu`` rows only): the CPU seconds over the solver's step times its
+  threads (``RunMode="... OpenMP(Threads:2)"`` in ``Run.out``): core-seconds against
+  core-seconds, as if the analysis shared the cores as well as the solver. Smaller than
+  ``solver_steps`` by the solver's thread count; it meets no aim that ``solver_steps``
+  misses, since no run here splits one part over the cores.
+- ``run_j2``'s ``solver_steps``: the wall seconds a part of a ``--jobs 2`` batch (two
+  parts at once, the whole machine, as the solver used it), over the solver's step: the
+  throughput of the batch, its worker start-up included (a fixed cost, large beside 4
+  parts).
+
 The load average is printed beside each run, since the machine is shared.
 Writes ``out/bench/solver_steps.csv``.
 
@@ -28,6 +45,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import statistics
 import tempfile
 import time
@@ -44,14 +62,22 @@ CASES = [
 OUT = Path("out/bench")
 
 
-def solver_step(run_dir: Path) -> tuple[float, int, float]:
-    """``(seconds a step, steps, runtime)`` from the run's ``Run.out`` summary."""
+def solver_step(run_dir: Path) -> tuple[float, int, float, int]:
+    """``(seconds a step, steps, runtime, threads)`` from the run's ``Run.out``.
+
+    ``threads``: the solver's CPU threads, from ``RunMode="... OpenMP(Threads:N)"``; a
+    ``Run.out`` without it (a GPU run, another version) stops with the file named.
+    """
     from dsph_post.io.runlog import run_out_values
 
-    values = run_out_values((run_dir / "Run.out").read_text(errors="replace"))
+    path = run_dir / "Run.out"
+    values = run_out_values(path.read_text(errors="replace"))
     steps = int(values["Steps of simulation"])
     runtime = float(values["Simulation Runtime"])
-    return runtime / steps, steps, runtime
+    found = re.search(r"Threads:(\d+)", str(values.get("RunMode", "")))
+    if not found:
+        raise SystemExit(f"{path}: no RunMode with OpenMP(Threads:N): the solver's threads")
+    return runtime / steps, steps, runtime, int(found.group(1))
 
 
 def _parts(spec: str) -> list[int]:
@@ -64,7 +90,7 @@ def measure(label: str, folder: str, parts: str) -> list[dict]:
     import dsph_post as dp
 
     run_dir = DATA / folder
-    step, steps, runtime = solver_step(run_dir)
+    step, steps, runtime, threads = solver_step(run_dir)
     run = dp.open_run(run_dir)
     numbers = [n for n in run.parts if n in set(_parts(parts))]
     frames = {n: run.frame(n) for n in numbers}
@@ -103,24 +129,31 @@ def measure(label: str, folder: str, parts: str) -> list[dict]:
             run.rundir.load(entry)
             read.append(time.perf_counter() - t)
     seconds["read"] = read
-    batch = []
-    for _ in range(3):
-        with tempfile.TemporaryDirectory() as tmp:
-            t = time.perf_counter()
-            dp.run(run_dir, Path(tmp) / "out", parts=parts)
-            batch.append((time.perf_counter() - t) / len(numbers))
-    seconds["run"] = batch
+    for name, jobs in (("run", 1), ("run_j2", 2)):
+        batch = []
+        for _ in range(3):
+            with tempfile.TemporaryDirectory() as tmp:
+                t = time.perf_counter()
+                dp.run(run_dir, Path(tmp) / "out", parts=parts, run={"jobs": jobs})
+                batch.append((time.perf_counter() - t) / len(numbers))
+        seconds[name] = batch
     load = os.getloadavg()[0]
     frame = frames[numbers[0]]
     print(
         f"{label}: parts {numbers}, {frame.n} particles, solver {steps} steps in "
-        f"{runtime:.1f} s = {1e3 * step:.1f} ms a step (Run.out); load average {load:.1f}"
+        f"{runtime:.1f} s = {1e3 * step:.1f} ms a step on {threads} threads (Run.out); "
+        f"load average {load:.1f}"
     )
-    print(f"  {'stage':16s} {'ms a part':>10s} {'min ms':>8s} {'solver steps':>13s}")
+    head = f"  {'stage':16s} {'ms a part':>10s} {'min ms':>8s} {'solver steps':>13s}"
+    print(head + f" {'core steps':>11s}")
     rows = []
     for name, values in seconds.items():
         med = statistics.median(values)
-        print(f"  {name:16s} {1e3 * med:10.1f} {1e3 * min(values):8.1f} {med / step:13.2f}")
+        core = med / (step * threads) if name.endswith("_cpu") else float("nan")
+        print(
+            f"  {name:16s} {1e3 * med:10.1f} {1e3 * min(values):8.1f} {med / step:13.2f}"
+            f" {core:11.2f}"
+        )
         rows.append(
             {
                 "case": label,
@@ -128,7 +161,9 @@ def measure(label: str, folder: str, parts: str) -> list[dict]:
                 "median_s": med,
                 "min_s": min(values),
                 "solver_step_s": step,
+                "solver_threads": threads,
                 "solver_steps": med / step,
+                "core_steps": core,
                 "load": load,
             }
         )
