@@ -486,3 +486,57 @@ def test_far_particles_cost_nothing_and_keep_their_neighbours(dim):
     p, _ = neighbours._coords(pos, dim)
     whole = np.stack([p.min(axis=0), p.max(axis=0)])  # the grid over the whole box
     assert _candidates(pos, support, dim, whole) > 20 * alone
+
+
+def _address(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
+
+
+def test_the_next_search_writes_into_the_last_lists_once_they_are_gone():
+    """The lists' memory is reused by the next search (fresh pages cost their first
+    write) only when nothing holds a view of them: a slice kept by a caller keeps its
+    values, and the reused lists are the same bits."""
+    from dsph_post.sph import neighbours
+
+    rng = np.random.default_rng(8)
+    a_pos, b_pos = rng.uniform(0, 1, (2000, 3)), rng.uniform(0, 1, (2000, 3))
+    ref = BACKENDS["kdtree"](b_pos, 0.15, dim=3)
+    first = BACKENDS["numba"](a_pos, 0.15, dim=3)
+    where = _address(first.indices), _address(first.displacements)
+    again = BACKENDS["numba"](b_pos, 0.15, dim=3)  # the first still held: fresh lists
+    assert not np.shares_memory(again.indices, first.indices)
+    kept = first.distances[5:50]
+    values = kept.copy()
+    del first
+    other = BACKENDS["numba"](b_pos, 0.15, dim=3)  # a slice of the first kept: fresh
+    assert not np.shares_memory(other.distances, kept)
+    np.testing.assert_array_equal(kept, values)
+    assert_bit_identical(other, ref)
+    del kept, again, other
+    neighbours.release_spare()
+    first = BACKENDS["numba"](a_pos, 0.15, dim=3)
+    where = _address(first.indices), _address(first.displacements)
+    del first
+    reused = BACKENDS["numba"](b_pos, 0.15, dim=3)
+    assert (_address(reused.indices), _address(reused.displacements)) == where
+    assert_bit_identical(reused, ref)
+
+
+def test_blocks_write_into_the_same_memory_and_let_it_go_after(monkeypatch):
+    """A part's lists in blocks (each_block): every block after the first is written
+    into the block's before, and the last block's memory is let go at the end."""
+    from dsph_post.sph import neighbours
+    from dsph_post.stages.neighbours import NeighbourBlocks, each_block, split_blocks
+
+    pos = np.random.default_rng(9).uniform(0, 1, (3000, 3))
+    centres = np.arange(3000)
+    counts = neighbours.count_neighbours(pos, 0.12, centres)
+    blocks = NeighbourBlocks(
+        centres, split_blocks(counts, counts.sum() / 4), counts, 0.12,
+        lambda rows: BACKENDS["numba"](pos, 0.12, rows, dim=3), counts.sum() / 4,
+    )  # fmt: skip
+    seen = each_block(blocks, lambda nb, rows: (_address(nb.indices), nb.counts.copy()))
+    assert blocks.n_blocks >= 4
+    assert len({where for where, _ in seen}) == 1  # one memory for every block
+    np.testing.assert_array_equal(np.concatenate([c for _, c in seen]), counts)
+    assert neighbours._SPARE == []

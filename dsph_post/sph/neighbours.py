@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -680,6 +681,61 @@ def _lists(size: int, like=None, kept: int = 0):
     return out
 
 
+#: The last lists the search built, ``[(indices, distances, displacements)]``, kept so that
+#: the next search writes into the same memory once their :class:`Neighbours` is gone
+#: (:func:`_spare_lists`); ``[]`` after :func:`release_spare`.
+_SPARE: list = []
+_SPARE_LOCK = threading.Lock()
+
+
+def _spare_lists(size: int):
+    """Lists of capacity at least ``size``: the last ones built when nothing uses them.
+
+    Fresh memory is paid for at its first write (the kernel zeroes every page as it is
+    touched: docs/performance.md, "Fresh pages"), so a part's search writes into the
+    lists of the part before, and a block's into the block's before, once every view of
+    them (the :class:`Neighbours` returned, a slice a stage kept) is gone: numpy's views
+    hold their base array, so a reference count of the holding tuple's alone says none
+    is left. Taken out of :data:`_SPARE` under a lock, so two searches at once (threads
+    of one process) never share them. Lists too small are dropped (their memory goes
+    back); so the memory held between searches is that of the last lists, at most the
+    largest since the last :func:`release_spare`. The entries past those written are
+    never read.
+    """
+    import sys
+
+    with _SPARE_LOCK:
+        held = _SPARE.pop() if _SPARE else None
+    if held is not None:
+        # getrefcount: the tuple's reference and its own argument's
+        free = all(sys.getrefcount(held[k]) == 2 for k in range(len(held)))
+        if free and size <= held[0].shape[0]:
+            return held
+    # room for the next part's guess too (pages never written are never touched)
+    return _lists(int(SPARE_ROOM * size) + 64)
+
+
+#: Capacity of fresh lists over the size asked for, so that the next part's (or block's)
+#: lists fit them when it is a little larger (a page is memory only once written).
+SPARE_ROOM = 1.25
+
+
+def _keep_spare(lists) -> None:
+    """Keep ``lists`` (the ones just returned, in views) for the next search."""
+    with _SPARE_LOCK:
+        _SPARE[:] = [lists]
+
+
+def release_spare() -> None:
+    """Let the memory of the last lists go (:func:`_spare_lists`) once nothing else holds it.
+
+    Called after the last block of a part's lists in blocks
+    (:func:`dsph_post.stages.neighbours.each_block`), whose lists are large.
+    """
+    with _SPARE_LOCK:
+        _SPARE.clear()
+
+
 def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, grid, rowpos, threads):
     """The search in one pass (:func:`dsph_post.sph._numba._search_rows`), in runs of rows.
 
@@ -725,7 +781,7 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, grid, rowpos,
     # moved down over the gaps at the end); a run that outgrows its region gets lists of
     # its own
     places = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    whole = _lists(int(places[-1]))
+    whole = _spare_lists(int(places[-1]))
     regions = [tuple(x[places[t] : places[t + 1]] for x in whole) for t in range(runs)]
 
     def search(t, lists, share, offsets=None, k=0):
@@ -774,7 +830,9 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, grid, rowpos,
         offsets[bounds[t] : bounds[t + 1]] = offs[:-1] + w
         w += counts[t]
     offsets[m] = nnz
-    if all(done[t][1] is regions[t] for t in range(runs)):
+    if runs == 1:
+        out = done[0][1]  # its region, or the lists it grew into
+    elif all(done[t][1] is regions[t] for t in range(runs)):
         out = whole  # each run's rows moved down to the end of the rows before
         w = counts[0]
         for t in range(1, runs):
@@ -787,6 +845,10 @@ def _one_pass(p, support, centres, dim, memory_limit, shifts, idp, grid, rowpos,
             for dst, src in zip(out, lists, strict=True):
                 dst[w : w + counts[t]] = src[: counts[t]]
             w += counts[t]
+    if out is regions[0]:
+        out = whole  # the arrays themselves, not the region's views
+    whole = regions = done = None  # only out and the views below hold the lists
+    _keep_spare(out)
     out_j, out_d, disp = out
     return Neighbours(offsets, out_j[:nnz], out_d[:nnz], centres, float(support), disp[:nnz])
 

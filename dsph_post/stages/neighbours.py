@@ -28,6 +28,7 @@ from ..sph.neighbours import (
     default_memory_limit,
     find_neighbours,
     pairs_near_support,
+    release_spare,
     support_roundoff_note,
 )
 from . import PartContext, Stage, StageOutput
@@ -182,7 +183,8 @@ def each_block(neigh: Neighbours | NeighbourBlocks, func: Callable[..., Any]) ->
         neigh.rows_searched += hi - lo
         lists = neigh.search(neigh.centres[lo:hi])
         out.append(func(lists, slice(lo, hi)))
-        del lists
+        del lists  # its memory is the next block's (sph.neighbours._spare_lists)
+    release_spare()  # the last block's memory goes back
     return out
 
 
