@@ -254,15 +254,14 @@ def test_runs_of_rows_on_threads_give_the_same_bits(monkeypatch, numba_threads):
 
 def test_parts_below_the_parallel_size_search_in_one_run(monkeypatch):
     """A part of fewer centres than PARALLEL_MIN_CENTRES is searched in one run of rows
-    on the calling thread whatever the thread count (the serial batch's writer has the
-    second core: docs/performance.md, "Threads")."""
+    on the calling thread whatever the thread count; from it, in one run a thread."""
     from dsph_post.sph import _compiled, neighbours
 
     runs, real_on = [], neighbours._on_threads
     monkeypatch.setattr(neighbours, "_on_threads", lambda fn, n: runs.append(n) or real_on(fn, n))
     monkeypatch.setattr(_compiled, "threads", lambda: 2)
-    assert neighbours.PARALLEL_MIN_CENTRES >= 100_000
-    pos = np.random.default_rng(4).random((6000, 3))
+    pos = np.random.default_rng(4).random((3000, 3))
+    assert neighbours.PARALLEL_MIN_CENTRES > 3000
     lists = BACKENDS["numba"](pos, 0.08, dim=3)
     assert runs == [1]
     assert_bit_identical(lists, BACKENDS["kdtree"](pos, 0.08, dim=3))

@@ -406,14 +406,14 @@ def find_neighbours_kdtree(
 KDTREE_BYTES_PER_ENTRY = 220
 NUMBA_BYTES_PER_ENTRY = 80
 
-#: The compiled search runs its parallel kernels (:func:`~dsph_post.sph._compiled.threads`
-#: threads) from this many centres on; below, its serial ones. Threads paid in every run
-#: at 340k particles (1.2-1.8 times faster) and varied below (an 85k part: 51-86 ms on two
-#: threads against 46-70 on one; on the 3D dam break's 9,600 centres 1.23 times faster
-#: in wall time at load 6.8, the same CPU: docs/performance.md, "Threads"), while the
-#: two parallel kernels cost most of the first run's compile ("First run"): a run of
-#: parts below this size never compiles them.
-PARALLEL_MIN_CENTRES = 200_000
+#: The search cuts its rows into :func:`~dsph_post.sph._compiled.threads` runs, one a
+#: thread, from this many centres on; below, one run on the calling thread. With no
+#: threaded kernel to compile any more (the runs share the one-pass kernel), the threshold
+#: is what threads cost: on the 3D dam break (9,600 centres) two runs took 0.62 of one
+#: run's wall time for 1.09 times its CPU, on the dp 0.002 tank (about 12,000 centres)
+#: 0.67 for 1.1 (docs/performance.md, "One kernel for both paths"); it was 200,000 while
+#: the threads had their own kernels, which cost most of a first run's compile.
+PARALLEL_MIN_CENTRES = 4_000
 
 #: Cells a support radius of the compiled search, by dimension (docs/performance.md,
 #: "Neighbour search"): cells of ``h`` in 3D, where about 150 neighbours of a centre lie
@@ -532,14 +532,12 @@ def find_neighbours_numba(
 ) -> Neighbours | np.ndarray:
     """The compiled backend ``numba``: a cell-linked list (:mod:`dsph_post.sph._numba`).
 
-    Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. Serial
-    (below :data:`PARALLEL_MIN_CENTRES` centres, or one thread): one pass that writes each
-    row once after the one before (:func:`_one_pass`). On
-    :func:`~dsph_post.sph._compiled.threads` threads: a first pass counts the entries
-    exactly, then the memory budget is checked with :data:`NUMBA_BYTES_PER_ENTRY`, then
-    the second pass fills and sorts the rows in place at the counted offsets, into lists
-    allocated here. The same bits either way. ``counts_only``: return the count pass's
-    count of each centre instead (int64, O(N) memory; :func:`count_neighbours`).
+    Same parameters and result, bit for bit, as :func:`find_neighbours_kdtree`. One pass
+    that writes each row once after the one before (:func:`_one_pass`), in one run of
+    rows below :data:`PARALLEL_MIN_CENTRES` centres or on one thread, else in one run a
+    thread (:func:`~dsph_post.sph._compiled.threads`); the same bits either way.
+    ``counts_only``: return the count pass's count of each centre instead (int64, O(N)
+    memory; :func:`count_neighbours`).
     """
     from . import _compiled, _numba
 
