@@ -261,7 +261,7 @@ def test_parts_below_the_parallel_size_search_in_one_run(monkeypatch):
     monkeypatch.setattr(neighbours, "_on_threads", lambda fn, n: runs.append(n) or real_on(fn, n))
     monkeypatch.setattr(_compiled, "threads", lambda: 2)
     pos = np.random.default_rng(4).random((3000, 3))
-    assert neighbours.PARALLEL_MIN_CENTRES > 3000
+    assert neighbours.PARALLEL_MIN_CENTRES >= 100_000
     lists = BACKENDS["numba"](pos, 0.08, dim=3)
     assert runs == [1]
     assert_bit_identical(lists, BACKENDS["kdtree"](pos, 0.08, dim=3))

@@ -407,13 +407,13 @@ KDTREE_BYTES_PER_ENTRY = 220
 NUMBA_BYTES_PER_ENTRY = 80
 
 #: The search cuts its rows into :func:`~dsph_post.sph._compiled.threads` runs, one a
-#: thread, from this many centres on; below, one run on the calling thread. With no
-#: threaded kernel to compile any more (the runs share the one-pass kernel), the threshold
-#: is what threads cost: on the 3D dam break (9,600 centres) two runs took 0.62 of one
-#: run's wall time for 1.09 times its CPU, on the dp 0.002 tank (about 12,000 centres)
-#: 0.67 for 1.1 (docs/performance.md, "One kernel for both paths"); it was 200,000 while
-#: the threads had their own kernels, which cost most of a first run's compile.
-PARALLEL_MIN_CENTRES = 4_000
+#: thread, from this many centres on; below, one run on the calling thread. Two runs on
+#: the 3D dam break (9,600 centres) took 0.62 of one run's wall time for 1.09 times its CPU
+#: with a core to spare (load 2.4-3.4), but 1.5 times main's serial wall time and 1.25
+#: times its CPU in the stage benchmark at load 4.5-4.9 (docs/performance.md, "One kernel
+#: for both paths"): on a machine whose second core is often busy, threads pay only for
+#: parts large enough (1.2-1.8 times faster at 340k particles, "Issue 12, this sitting").
+PARALLEL_MIN_CENTRES = 200_000
 
 #: Cells a support radius of the compiled search, by dimension (docs/performance.md,
 #: "Neighbour search"): cells of ``h`` in 3D, where about 150 neighbours of a centre lie
