@@ -212,3 +212,42 @@ def test_segment_lists_drop_spikes_and_recount_the_cut():
     )
     assert seg2.offsets.tolist() == [0, 39, 78]
     assert np.array_equal(first2, res.disc_first[1:] - 1)
+
+
+def test_permutation_tables_are_the_reference_permutations():
+    """The kernel's tables (first permutations one after another, the rest transposed for
+    the lanes, padded) hold the reference's permutations, fixed by the seed and m alone."""
+    from dsph_post.detector import _numba_step as k
+
+    kmin = step.KMIN
+    for draws in (99, 999):
+        opts = step._options(0.01, "linear", kmin, 6.0, 0, draws)
+        ms = np.array([8, 19, 150])
+        tab_off, tab = step._tables(ms, opts)
+        lanes = k.table_width(draws) - k.FIRST
+        for m in ms:
+            n = m - kmin
+            ref = step._reference_table(m, kmin, draws)
+            t = tab[tab_off[m] : tab_off[m] + n * (k.FIRST + lanes)].astype(np.int64)
+            first = t[: k.FIRST * n].reshape(k.FIRST, n)
+            rest = t[k.FIRST * n :].reshape(n, lanes).T[: draws - k.FIRST]
+            np.testing.assert_array_equal(np.concatenate([first, rest]), ref)
+            # each a prefix of a permutation: distinct entries of 0 .. m - 1
+            assert np.all(np.sort(ref, axis=1)[:, 1:] > np.sort(ref, axis=1)[:, :-1])
+            assert ref.min() >= 0 and ref.max() < m
+        assert len({tuple(p) for p in step._reference_table(19, kmin, draws)}) == draws
+
+
+def test_rows_longer_than_a_table_agree_with_the_reference():
+    """Rows of more than TABLE_MAX_M kept entries generate the same permutations per row."""
+    from dsph_post.detector import _numba_step as k
+
+    rng = np.random.default_rng(9)
+    length = k.TABLE_MAX_M + 8
+    s, off, r = _scene(4, length, rng)
+    s[length + length // 2 : 2 * length] += 0.4  # row 1: a step, significant or nearly
+    a = step.detect(s, off, r, floor=0.0)
+    b = step.detect_reference(s, off, r, floor=0.0)
+    for name in ("disc_count", "disc_first", "disc_pvalue", "draws"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.draws.max() > 3  # past the first permutations

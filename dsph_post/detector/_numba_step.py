@@ -21,8 +21,10 @@ Per row (``L`` entries in rank order, values ``s``, displacements ``r``, a fluid
    ``huber > 0`` the CUSUM is of the scores ``clip((e - median) / (huber x scale), -1,
    1)`` instead of the residuals themselves; the step stays the residuals');
 4. the p-value of ``T`` under the row's own permutation null (the kept residuals in a
-   uniformly random order), by sequential Monte Carlo (Besag & Clifford 1991) with a
-   splitmix64 generator seeded by the number of kept residuals.
+   uniformly random order), by sequential Monte Carlo (Besag & Clifford 1991) over a
+   fixed list of permutations per number of kept residuals ``m`` (a splitmix64 stream
+   seeded by the seed and ``m``, built once per call into a table: :func:`build_tables`),
+   independent of the values, so each row's test is exact.
 
 Importing this module compiles nothing; the functions compile on first call and are
 cached on disk (``cache=True``).
@@ -264,62 +266,158 @@ def _cusum(d, m, kmin, root):
     return best, arg
 
 
-@njit(cache=True, nogil=True)
-def _permutation_test(d, m, kmin, lim, draws, stop, state):
-    """Sequential Monte-Carlo permutation test (Besag & Clifford 1991): (p, draws made).
+#: The first permutations of a row are tried one at a time, each stopped as soon as it
+#: reaches ``T`` (most rows far from significance stop there); the rest in lanes of
+#: :data:`LANES` permutations side by side over the ranks (:func:`_permutation_test`).
+FIRST = 3
+LANES = 16
+#: Rows of more kept entries than this get their permutations generated per row instead of
+#: from a table (the same permutations, so the same result: a table of ``m`` holds
+#: ``permutations x (m - kmin)`` uint16, and one per ``m``).
+TABLE_MAX_M = 512
 
-    Each draw is a forward Fisher-Yates shuffle of ``d`` in place, its CUSUM accumulated as
-    the prefix is drawn; the draw exceeds as soon as a ``|C_k| >= lim[k]`` (the rest of
-    the permutation cannot undo that, so it is not drawn); ``lim[k] = thr root[k]`` for
-    ``k >= kmin`` and ``+inf`` below (never reached, so no test of ``k`` per step).
-    Drawing stops at ``stop`` exceedances (p = stop / draws made) or after ``draws``
-    (p = (1 + exceedances) / (draws + 1)). Each 64 random bits give two 32-bit draws,
-    the high half first, the low half next (carried over to the next permutation when a
-    permutation ends on a high half): the steps come in pairs per generator call.
+
+@njit(cache=True, nogil=True)
+def _half(state0, h):
+    """32-bit draw number ``h`` of the generator started at ``state0``.
+
+    splitmix64 is a counter: call ``c`` (0-based) mixes ``state0 + (c + 1) x`` its
+    increment, so any draw is reached directly. Each call gives two draws, its high half
+    (even ``h``) and its low half (odd ``h``).
     """
-    g = 0
-    made = 0
+    _, z = _splitmix(state0 + np.uint64(h >> 1) * np.uint64(0x9E3779B97F4A7C15))
+    if h & 1:
+        return z & _LOW
+    return z >> _SHIFT
+
+
+@njit(cache=True, nogil=True)
+def _permutation(state0, m, n, p, scratch):
+    """The first ``n`` entries of permutation ``p`` of ``m`` elements, in ``scratch[:n]``.
+
+    A forward Fisher-Yates shuffle of ``0 .. m - 1`` whose step ``i`` takes draw ``p n + i``
+    of the row's generator (:func:`_half`): ``j = i + (draw x (m - i)) >> 32``, swap.
+    """
+    for i in range(m):
+        scratch[i] = i
+    h = p * n
+    for i in range(n):
+        j = i + np.int64((_half(state0, h + i) * np.uint64(m - i)) >> _SHIFT)
+        t = scratch[j]
+        scratch[j] = scratch[i]
+        scratch[i] = t
+
+
+@njit(cache=True, nogil=True)
+def table_width(draws):
+    """Columns of a permutation table: ``draws`` padded to FIRST + whole lanes of LANES."""
+    rest = max(draws - FIRST, 0)
+    return FIRST + LANES * ((rest + LANES - 1) // LANES)
+
+
+@njit(cache=True, nogil=True)
+def build_tables(ms, kmin, draws, seed, tab_off, tab):
+    """The permutation table of each kept length in ``ms`` into ``tab``.
+
+    Table of ``m`` (``n = m - kmin`` ranks, ``n x`` :func:`table_width` entries from
+    ``tab_off[m]``): entry ``i`` of permutation ``p`` (:func:`_permutation`: the draws taken
+    in order, two per generator call) at ``p n + i`` for the first :data:`FIRST` (one after
+    the other, as they are tried), at ``FIRST n + i x lanes + (p - FIRST)`` for the others
+    (transposed, as the lanes read them; ``lanes`` the width less ``FIRST``; the columns
+    from ``draws`` on are padding, 0). Fixed by :data:`SEED` and ``m`` alone, so
+    independent of the values.
+    """
+    lanes = table_width(draws) - FIRST
+    longest = 1
+    for m in ms:
+        longest = max(longest, m)
+    scratch = np.empty(longest, dtype=np.int64)
+    for m in ms:
+        n = m - kmin
+        base = tab_off[m]
+        state = _row_seed(m, seed)
+        z = np.uint64(0)
+        h = 0
+        for p in range(draws):
+            for i in range(m):
+                scratch[i] = i
+            for i in range(n):
+                if h & 1:
+                    rnd = z & _LOW
+                else:
+                    state, z = _splitmix(state)
+                    rnd = z >> _SHIFT
+                h += 1
+                j = i + np.int64((rnd * np.uint64(m - i)) >> _SHIFT)
+                t = scratch[j]
+                scratch[j] = scratch[i]
+                scratch[i] = t
+                if p < FIRST:
+                    tab[base + p * n + i] = t
+                else:
+                    tab[base + FIRST * n + i * lanes + (p - FIRST)] = t
+        for p in range(draws, FIRST + lanes):
+            for i in range(n):
+                if p < FIRST:
+                    tab[base + p * n + i] = 0
+                else:
+                    tab[base + FIRST * n + i * lanes + (p - FIRST)] = 0
+
+
+@njit(cache=True, nogil=True)
+def _permutation_test(d, m, kmin, lim, draws, stop, tab, base, seed, cum, top, scratch):
+    """Sequential Monte-Carlo permutation test (Besag & Clifford 1991): (p, permutations).
+
+    Permutation ``p`` of the row (``p = 0 .. draws - 1``, the same for every row of ``m``
+    kept entries: the table ``tab`` from ``base``, or generated here when ``base < 0``)
+    *reaches* ``T`` when its CUSUM ``sum_(i<k) d[pi_p(i)]`` has ``|C_k| >= lim[k]`` at some
+    ``k`` (``lim[k] = thr root[k]`` for ``k >= kmin``, ``+inf`` below). The p-value is
+    ``stop / (index + 1)`` of the ``stop``-th reaching permutation, else ``(1 + reaching) /
+    (draws + 1)``; the second number is ``index + 1``, else ``draws``. The first
+    :data:`FIRST` permutations go one at a time, each stopped where it reaches ``T``; the
+    rest in lanes of :data:`LANES` side by side over the ranks (each lane's sum taken in
+    the same order, so the same bits; a lane reaches when ``max_k (|C_k| - lim[k]) >= 0``,
+    which for finite numbers is ``|C_k| >= lim[k]`` at some ``k``): a row that got that
+    far (most are significant) draws them all anyway.
+    """
     n = m - kmin
-    z = np.uint64(0)
-    spare = False  # the low half of z is still unused
-    while made < draws:
-        made += 1
-        cum = 0.0
-        i = 0
-        hit = False
-        if spare:
-            j = np.int64(((z & _LOW) * np.uint64(m)) >> _SHIFT)
-            dj = d[j]
-            d[j] = d[0]
-            d[0] = dj
-            cum += dj
-            spare = False
-            i = 1
-            hit = abs(cum) >= lim[1]
-        while not hit and i < n:
-            state, z = _splitmix(state)
-            j = i + np.int64(((z >> _SHIFT) * np.uint64(m - i)) >> _SHIFT)
-            dj = d[j]
-            d[j] = d[i]
-            d[i] = dj
-            cum += dj
-            i += 1
-            if abs(cum) >= lim[i] or i == n:
-                hit = abs(cum) >= lim[i]
-                spare = True
+    lanes = table_width(draws) - FIRST
+    g = 0
+    state0 = _row_seed(m, seed)
+    first = min(FIRST, draws) if base >= 0 else draws
+    for p in range(first):
+        if base < 0:
+            _permutation(state0, m, n, p, scratch)
+        c = 0.0
+        for i in range(n):
+            if base >= 0:
+                c += d[tab[base + p * n + i]]
+            else:
+                c += d[scratch[i]]
+            if abs(c) >= lim[i + 1]:
+                g += 1
                 break
-            j = i + np.int64(((z & _LOW) * np.uint64(m - i)) >> _SHIFT)
-            dj = d[j]
-            d[j] = d[i]
-            d[i] = dj
-            cum += dj
-            i += 1
-            hit = abs(cum) >= lim[i]
-        if hit:
-            g += 1
-            if g >= stop:
-                return stop / made, made
-    return (g + 1.0) / (draws + 1.0), made
+        if g >= stop:
+            return stop / (p + 1.0), p + 1
+    p0 = first
+    while p0 < draws:
+        for q in range(LANES):
+            cum[q] = 0.0
+            top[q] = -np.inf
+        for i in range(n):
+            row = base + FIRST * n + i * lanes + (p0 - FIRST)
+            x = lim[i + 1]
+            for q in range(LANES):
+                c = cum[q] + d[tab[row + q]]
+                cum[q] = c
+                top[q] = max(top[q], abs(c) - x)
+        for q in range(min(LANES, draws - p0)):
+            if top[q] >= 0.0:
+                g += 1
+                if g >= stop:
+                    return stop / (p0 + q + 1.0), p0 + q + 1
+        p0 += LANES
+    return (g + 1.0) / (draws + 1.0), draws
 
 
 @njit(cache=True, nogil=True)
@@ -348,6 +446,11 @@ def _one_row(
     mean,
     spike,
     huber,
+    tab_off,
+    tab,
+    cum,
+    hit,
+    scratch,
 ):
     """The test on one row: (status, T, k, first, sigma, step, n_spikes, |b|, p, draws)."""
     L = hi - lo
@@ -436,13 +539,15 @@ def _one_row(
     for t in range(k, m):
         after += kept[t]
     step = after / (m - k) - before / k
-    state = _row_seed(m, seed)
     thr = best * (1.0 - TIE_RTOL)
     for t in range(1, kmin):
         root[t] = np.inf  # now the limits of |C_t|: none below kmin
     for t in range(kmin, m - kmin + 1):
         root[t] = thr * root[t]
-    pval, made = _permutation_test(buf, m, kmin, root, draws, stop, state)
+    base = tab_off[m] if m < tab_off.size else -1
+    pval, made = _permutation_test(
+        buf, m, kmin, root, draws, stop, tab, base, seed, cum, hit, scratch
+    )
     stat = best / np.sqrt(ss / (m - 1.0))
     return _OK, stat, k, order[k], scale, step, n_spikes, grad, pval, made
 
@@ -467,6 +572,8 @@ def step_block(
     seed,
     huber,
     longest,
+    tab_off,
+    tab,
     c0,
     c1,
     out_i,
@@ -492,6 +599,9 @@ def step_block(
     a = np.empty((4, 5))
     coef = np.zeros(4)
     mean = np.zeros(5)
+    cum = np.empty(LANES)
+    hit = np.empty(LANES)
+    scratch = np.empty(longest, dtype=np.int64)
     for c in range(c0, c1):
         lo, hi = offsets[c], offsets[c + 1]
         st, t, k, f, sg, sp, ns, g, pv, md = _one_row(
@@ -519,6 +629,11 @@ def step_block(
             mean,
             spike,
             huber,
+            tab_off,
+            tab,
+            cum,
+            hit,
+            scratch,
         )
         out_i[0, c] = st
         out_i[1, c] = (hi - lo) - ns
@@ -548,6 +663,8 @@ def step_rows_parallel(
     seed,
     huber,
     longest,
+    tab_off,
+    tab,
     out_i,
     out_f,
     spike,
@@ -562,6 +679,6 @@ def step_rows_parallel(
     for blk in prange(nblocks):
         step_block(
             values, disp, fluid, offsets, quadratic, spike_k, max_spikes, kmin, min_length,
-            draws, stop, seed, huber, longest, blk * BLOCK, min(n, (blk + 1) * BLOCK), out_i,
-            out_f, spike,
+            draws, stop, seed, huber, longest, tab_off, tab, blk * BLOCK,
+            min(n, (blk + 1) * BLOCK), out_i, out_f, spike,
         )  # fmt: skip

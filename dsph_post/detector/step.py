@@ -23,15 +23,16 @@ sequence (fluid particle i, ``L`` neighbours in rank order):
    there: a perfect separation at ``k = 3`` of 19 gives a rank ``z`` of 2.68).
 4. **Null.** The particle's own kept residuals in a uniformly random order (the order
    null, conditional on the values: distribution-free, whatever the tails or scale).
-   Sequential Monte Carlo (Besag & Clifford 1991): forward Fisher-Yates permutations,
-   their CUSUM accumulated as they are drawn, a permutation "reaches" ``T`` at the first
-   ``k`` where it does; drawing stops at the first one that reaches it (p = 1 / draws
-   made), else after ``permutations`` (99: p = 1 / 100). So the test is exact at the
-   level 0.01 (flagged iff none of 99 permutations reaches ``T``), and a particle far from
-   significance stops after a few permutations. The generator (splitmix64) is seeded by
-   :data:`SEED` and ``L'``, not by the values: deterministic, the same for any split of a
-   part into blocks and for the same sequences at another scale. Ties count as reaching
-   (conservative).
+   Sequential Monte Carlo (Besag & Clifford 1991) over a fixed list of ``permutations``
+   (99) permutations per kept length ``L'``: forward Fisher-Yates shuffles drawn from a
+   splitmix64 stream seeded by :data:`SEED` and ``L'``, not by the values, so every row of
+   that length is tested against the same independent uniform permutations (tabulated
+   once per call and length). A permutation "reaches" ``T`` when its CUSUM does at some
+   ``k``; the p-value is 1 / (index of the first reaching one, from 1), else 1 / 100. So
+   the test is exact at the level 0.01 (flagged iff none of the 99 reaches ``T``), a
+   particle far from significance stops after a few permutations, and the result is the
+   same for any split of a part into blocks and for the same sequences at another scale.
+   Ties count as reaching (conservative).
 5. **Flag** when ``p <= level`` (a per-particle test level, not a false-discovery rate)
    and ``|step| >= floor``, the step the mean difference of the kept residuals across the
    break. The floor is :data:`FLOOR_FACTOR` ``= 0.01`` times the hydrostatic change over
@@ -347,6 +348,7 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
     out_f = np.empty((5, n))
     spike = np.zeros(values.size, dtype=bool)
     longest = max(1, int(np.diff(offsets).max())) if n else 1
+    tab_off, tab = _tables(np.diff(offsets), opts)
     common = (
         values,
         disp,
@@ -362,6 +364,8 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
         SEED,
         opts["huber"],
         longest,
+        tab_off,
+        tab,
     )
     if parallel:
         call(k.step_rows_parallel, *common, out_i, out_f, spike)
@@ -382,6 +386,29 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
         pvalue,
         made,
     )
+
+
+def _tables(lengths, opts):
+    """The permutation tables of every kept length the rows can have (``_numba_step``).
+
+    A row of ``L`` entries keeps ``L - s`` of them, ``s <= max_spikes`` spikes; tested when
+    at least ``2 kmin``. Returns ``tab_off`` (per kept length ``m``, the offset of its table
+    in ``tab``, -1 without one: longer than ``TABLE_MAX_M``, generated per row) and ``tab``.
+    """
+    from . import _numba_step as k
+
+    longest = max(1, int(lengths.max())) if lengths.size else 1
+    kmin, draws = opts["kmin"], opts["permutations"]
+    tested = np.unique(lengths[lengths >= max(MIN_LENGTH, 2 * kmin)])
+    ms = np.unique((tested[:, None] - np.arange(opts["max_spikes"] + 1)[None, :]).ravel())
+    ms = ms[(ms >= 2 * kmin) & (ms <= k.TABLE_MAX_M)].astype(np.int64)
+    tab_off = np.full(longest + 1, -1, dtype=np.int64)
+    sizes = (ms - kmin) * k.table_width(draws)
+    tab_off[ms] = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    tab = np.empty(int(sizes.sum()), dtype=np.uint16)
+    if ms.size:
+        k.build_tables(ms, kmin, draws, SEED, tab_off, tab)
+    return tab_off, tab
 
 
 #: Fewest rows for which :func:`detect` splits the rows over numba's threads: the neighbour
@@ -505,8 +532,34 @@ def profile(values, displacements, fluid, spike, *, fit="linear", kmin=KMIN, hub
     return dict(residual=residual, kept=kept, split=split, stat=t / sd, centred=d, weights=weights)
 
 
-def _reference_row(s, r, fl, opts):
-    """One sequence the obvious way (numpy per particle); the kernel's tuple."""
+def _reference_table(m, kmin, permutations):
+    """Permutations ``0 .. permutations - 1`` of ``m`` elements (their first ``m - kmin``).
+
+    Forward Fisher-Yates shuffles of ``0 .. m - 1``, one after the other, drawing from one
+    splitmix64 stream seeded by :data:`SEED` and ``m``: 32-bit draws, the high half of each
+    64-bit output first, ``j = i + (draw x (m - i)) >> 32``.
+    """
+    m = int(m)
+    state = _reference_seed(m)
+    halves = []
+    out = np.empty((permutations, m - kmin), dtype=np.int64)
+    for p in range(permutations):
+        perm = np.arange(m)
+        for i in range(m - kmin):
+            if not halves:
+                state, z = _splitmix(state)
+                halves = [z & 0xFFFFFFFF, z >> 32]  # popped from the end: high first
+            j = i + ((halves.pop() * (m - i)) >> 32)
+            perm[i], perm[j] = perm[j], perm[i]
+        out[p] = perm[: m - kmin]
+    return out
+
+
+def _reference_row(s, r, fl, opts, tables):
+    """One sequence the obvious way (numpy per particle); the kernel's tuple.
+
+    ``tables``: the permutation tables made so far in this call, by kept length.
+    """
     L = s.size
     if L == 0:
         return ISOLATED, np.nan, 0, 0, np.nan, np.nan, 0, np.nan, np.nan, 0, np.zeros(0, bool)
@@ -540,35 +593,23 @@ def _reference_row(s, r, fl, opts):
     arg = int(ks[np.argmax(t)])
     best = float(t.max())
     step = ek[arg:].mean() - ek[:arg].mean()
-    # sequential Monte Carlo (Besag & Clifford): permutations until `stop` reach T
+    # sequential Monte Carlo (Besag & Clifford): the fixed permutations of length m, in
+    # order, until `stop` of them reach T
     thr = best * (1.0 - TIE_RTOL)
     lim = thr * np.sqrt(ks * (m - ks) / m)
-    state = _reference_seed(m)
-    perm = d.copy()
-    g = made = z = 0
-    spare = False
-    pval = None
-    while made < opts["permutations"]:
-        made += 1
-        c = 0.0
-        for i in range(m - kmin):
-            if spare:
-                rnd = z & 0xFFFFFFFF
-            else:
-                state, z = _splitmix(state)
-                rnd = z >> 32
-            spare = not spare
-            j = i + ((rnd * (m - i)) >> 32)
-            perm[i], perm[j] = perm[j], perm[i]
-            c += perm[i]
-            if i + 1 >= kmin and abs(c) >= lim[i + 1 - kmin]:
-                g += 1
+    if m not in tables:
+        tables[m] = _reference_table(m, kmin, opts["permutations"])
+    g = 0
+    pval = made = None
+    for p, perm in enumerate(tables[m]):
+        c = np.cumsum(d[perm])  # sequential, as the kernel adds
+        if np.any(np.abs(c[ks - 1]) >= lim):
+            g += 1
+            if g >= opts["stop"]:
+                pval, made = opts["stop"] / (p + 1.0), p + 1
                 break
-        if g >= opts["stop"]:
-            pval = opts["stop"] / made
-            break
     if pval is None:
-        pval = (g + 1.0) / (opts["permutations"] + 1.0)
+        pval, made = (g + 1.0) / (opts["permutations"] + 1.0), opts["permutations"]
     stat = best / np.sqrt(ss / (m - 1.0))
     return OK, stat, arg, int(kept_pos[arg]), sigma, step, ns, grad, pval, made, spike
 
@@ -595,9 +636,10 @@ def detect_reference(
     n = offsets.size - 1
     cols = [[] for _ in range(10)]
     spikes = np.zeros(values.size, bool)
+    tables = {}
     for c in range(n):  # reference implementation: a loop over particles on purpose
         lo, hi = offsets[c], offsets[c + 1]
-        row = _reference_row(values[lo:hi], disp[lo:hi], fluid[lo:hi], opts)
+        row = _reference_row(values[lo:hi], disp[lo:hi], fluid[lo:hi], opts, tables)
         for col, v in zip(cols, row[:10], strict=True):
             col.append(v)
         spikes[lo:hi] = row[10]
