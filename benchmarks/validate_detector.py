@@ -1,7 +1,8 @@
 """Validation harness of the discontinuity detectors against METHOD.md 3.0 (issue 22).
 
-For every part of a run, for ``method = "step"`` (the default; the quadratic fit; floor
-factors 0 and 1 instead of 0.01; the Huber-clipped CUSUM, ``huber = 6``) and ``"paper"``:
+For every part of a run, for ``method = "step"`` (the default, the Huber-clipped CUSUM with
+``huber = 6``; the quadratic fit; floor factors 0 and 1 instead of 0.01; the plain CUSUM of
+the residuals, ``huber = 0``) and ``"paper"``:
 
 1. **order null**: each sequence's (s_ij, r_ij, fluid) entries permuted at random along the
    ranks (a random key per entry, sorted within rows), the full detector run on that; the
@@ -51,7 +52,7 @@ METHODS = {
     "step-quadratic": ("step", {"fit": "quadratic"}),
     "step-nofloor": ("step", {"fit": "linear", "floor_factor": 0.0}),
     "step-floor1": ("step", {"fit": "linear", "floor_factor": 1.0}),
-    "step-huber6": ("step", {"fit": "linear", "huber": 6.0}),
+    "step-nohuber": ("step", {"fit": "linear", "huber": 0.0}),
     "paper": ("paper", {}),
 }
 

@@ -106,9 +106,10 @@ def test_compiled_equals_reference_on_a_real_part(part10):
         for name in ("disc_stat", "disc_step", "disc_sigma", "gradient"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-9)
         assert (a.disc_status == 0).sum() > 600 and a.disc_spikes.any()
-        # the Huber-clipped option: the same agreement, and other flags than without it
-        h = step.detect(*args, fit=fit, floor=0.0, huber=6.0)
-        g = step.detect_reference(*args, fit=fit, floor=0.0, huber=6.0)
+        # the plain CUSUM (huber = 0; the default clips at 6 scales): the same agreement,
+        # and other statistics than the default
+        h = step.detect(*args, fit=fit, floor=0.0, huber=0.0)
+        g = step.detect_reference(*args, fit=fit, floor=0.0, huber=0.0)
         for name in ("disc_count", "disc_first", "disc_status", "disc_pvalue", "draws"):
             np.testing.assert_array_equal(getattr(h, name), getattr(g, name), err_msg=name)
         np.testing.assert_allclose(h.disc_stat, g.disc_stat, rtol=1e-9)

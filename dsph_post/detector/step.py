@@ -14,13 +14,18 @@ sequence (fluid particle i, ``L`` neighbours in rank order):
    per entry (``spike``), refitted without, and take no part in the test, so a spike is
    never a break and never a cut. The rule looks at the residuals' values only, not at
    their order, so under the order null the kept residuals stay exchangeable.
-3. **Statistic.** The standardised CUSUM of the kept residuals themselves (``L'`` of them),
-   centred ``d_j = e_j - mean``: ``T = max_k |sum_(j<=k) d_j| / sqrt(k (L' - k) / L')``
-   over ``k`` in ``[kmin, L' - kmin]``, reported divided by the residuals' standard
+3. **Statistic.** The standardised CUSUM of the kept residuals' Huber-clipped scores
+   ``u_j = clip((e_j - median) / (HUBER x scale), -1, 1)`` (``HUBER = 6``, the scale the
+   kept residuals' ``1.4826 MAD``; ``huber = 0``: the residuals themselves), ``L'`` of
+   them, centred ``d_j = u_j - mean``: ``T = max_k |sum_(j<=k) d_j| / sqrt(k (L' - k) /
+   L')`` over ``k`` in ``[kmin, L' - kmin]``, reported divided by the scores' standard
    deviation (``disc_stat``); the break is the first argmax (``k`` kept neighbours before
-   it). It is the likelihood-ratio statistic of one mean shift, and uses the values, not
-   their ranks, so a step three ranks from an end is seen (a rank statistic is capped
-   there: a perfect separation at ``k = 3`` of 19 gives a rank ``z`` of 2.68).
+   it). It is the likelihood-ratio statistic of one mean shift of the scores, and uses
+   the values, not their ranks, so a step three ranks from an end is seen (a rank
+   statistic is capped there: a perfect separation at ``k = 3`` of 19 gives a rank ``z``
+   of 2.68); the clipping keeps the heavy-tailed residuals of 3D flow from pulling the
+   argmax off the break. The scores are a function of the values alone, so the null below
+   stays exact. The step (``disc_step``) is the residuals' own.
 4. **Null.** The particle's own kept residuals in a uniformly random order (the order
    null, conditional on the values: distribution-free, whatever the tails or scale).
    Sequential Monte Carlo (Besag & Clifford 1991) over a fixed list of ``permutations``
@@ -50,6 +55,7 @@ the continuous outputs to round-off).
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -83,10 +89,10 @@ SEED = 2024
 KMIN = 3
 #: Shortest sequence tested (as the paper method).
 MIN_LENGTH = 8
-#: The CUSUM of the residuals themselves (0), or of their Huber-clipped scores
-#: ``clip((e - median) / (HUBER x scale), -1, 1)`` (an option, off: docs/detector.md has
-#: its measured recall).
-HUBER = 0.0
+#: The CUSUM of the kept residuals' Huber-clipped scores ``clip((e - median) / (HUBER x
+#: scale), -1, 1)`` (0: of the residuals themselves). 6 by default: docs/detector.md has the
+#: measurements it was decided on (3D recall, the wall flags it adds and what they are).
+HUBER = 6.0
 #: Spike rule: farther than SPIKE_K robust scales from the median, at most MAX_SPIKES.
 SPIKE_K = 6.0
 MAX_SPIKES = 2
@@ -318,9 +324,9 @@ def detect(
     permutations : int
         Largest number of permutations drawn per sequence (at least ``1 / level - 1``).
     huber : float
-        0: the CUSUM of the kept residuals; else of their Huber-clipped scores
-        ``clip((e - median) / (huber x scale), -1, 1)`` (the null stays exact: a function
-        of the values alone).
+        The CUSUM of the kept residuals' Huber-clipped scores ``clip((e - median) / (huber
+        x scale), -1, 1)`` (default :data:`HUBER`; the null stays exact: a function of the
+        values alone); 0: of the residuals themselves.
     parallel : bool, optional
         Split the rows over numba's threads; None: :func:`_use_threads`. The result is the
         same either way.
@@ -388,12 +394,21 @@ def _compiled(values, offsets, disp, fluid, opts, parallel=None):
     )
 
 
+#: The permutation tables built so far in this process, per ``(kmin, permutations)``:
+#: ``(tab_off, tab)`` (:func:`_tables`). They depend on those two and the kept length only,
+#: so the parts of a run (and every later call) reuse them.
+_TABLES: dict = {}
+_TABLES_LOCK = threading.Lock()
+
+
 def _tables(lengths, opts):
     """The permutation tables of every kept length the rows can have (``_numba_step``).
 
     A row of ``L`` entries keeps ``L - s`` of them, ``s <= max_spikes`` spikes; tested when
     at least ``2 kmin``. Returns ``tab_off`` (per kept length ``m``, the offset of its table
-    in ``tab``, -1 without one: longer than ``TABLE_MAX_M``, generated per row) and ``tab``.
+    in ``tab``, -1 without one: longer than ``TABLE_MAX_M``, generated per row) and ``tab``,
+    at least ``max(lengths) + 1`` offsets long. Built once per ``m`` in a process
+    (:data:`_TABLES`), the new lengths appended.
     """
     from . import _numba_step as k
 
@@ -402,12 +417,20 @@ def _tables(lengths, opts):
     tested = np.unique(lengths[lengths >= max(MIN_LENGTH, 2 * kmin)])
     ms = np.unique((tested[:, None] - np.arange(opts["max_spikes"] + 1)[None, :]).ravel())
     ms = ms[(ms >= 2 * kmin) & (ms <= k.TABLE_MAX_M)].astype(np.int64)
-    tab_off = np.full(longest + 1, -1, dtype=np.int64)
-    sizes = (ms - kmin) * k.table_width(draws)
-    tab_off[ms] = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
-    tab = np.empty(int(sizes.sum()), dtype=np.uint16)
-    if ms.size:
-        k.build_tables(ms, kmin, draws, SEED, tab_off, tab)
+    with _TABLES_LOCK:
+        tab_off, tab = _TABLES.get(
+            (kmin, draws), (np.full(1, -1, np.int64), np.empty(0, np.uint16))
+        )
+        if tab_off.size < longest + 1:
+            tab_off = np.concatenate([tab_off, np.full(longest + 1 - tab_off.size, -1, np.int64)])
+        new = ms[tab_off[ms] < 0]
+        if new.size:
+            sizes = (new - kmin) * k.table_width(draws)
+            tab_off = tab_off.copy()
+            tab_off[new] = tab.size + np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+            tab = np.concatenate([tab, np.empty(int(sizes.sum()), dtype=np.uint16)])
+            k.build_tables(new, kmin, draws, SEED, tab_off, tab)
+        _TABLES[(kmin, draws)] = (tab_off, tab)
     return tab_off, tab
 
 
