@@ -267,9 +267,10 @@ def _cusum(d, m, kmin, root):
 
 
 #: The first permutations of a row are tried one at a time, each stopped as soon as it
-#: reaches ``T`` (most rows far from significance stop there); the rest in lanes of
-#: :data:`LANES` permutations side by side over the ranks (:func:`_permutation_test`).
-FIRST = 3
+#: reaches ``T`` (on the 3D part at 0.4 s and the dp 0.002 tank at 0.3 s 85% and 77% of the
+#: rows stop within 19); the rest in lanes of :data:`LANES` permutations side by side over
+#: the ranks (:func:`_permutation_test`). 19 + 5 x 16 = 99; 3 measured slower, 35 no faster.
+FIRST = 19
 LANES = 16
 #: Rows of more kept entries than this get their permutations generated per row instead of
 #: from a table (the same permutations, so the same result: a table of ``m`` holds
