@@ -1,4 +1,4 @@
-"""Why the lone v5.2 3D part (``v5.2-pydsphtools-files/Part_0000.bi4``) flags 30-41% under step.
+"""Why the lone v5.2 3D part (``v5.2-pydsphtools-files/Part_0000.bi4``) flags 30-51% under step.
 
 It is GenCase's state at t = 0 of a hydrostatic box: the constants taken from the part are
 right (dp 0.05, h = 1.2 sqrt(3) dp, rho0 1000, massfluid rho0 dp^3, and the fluid's pressure
@@ -10,7 +10,11 @@ pressure and density flags almost nothing. So the flags are structure of the dat
 wrong constants. Measured with the rank statistic (main before the detector merge): 40.9%
 (wall 52.6%), control 0.0%, order null on the part (``python -m benchmarks
 validate_detector``) wall 0.59%; with the values CUSUM and floor factor 0.01 now: 30.2%
-(wall 38.7%, interior and surface 0.0%), control 1.6% (wall 2.0%), order null wall 0.95%.
+(wall 38.7%, interior and surface 0.0%), control 1.6% (wall 2.0%), order null wall 0.95%;
+with the Huber-clipped CUSUM (the default since issue 22's second sitting, which sees the
+boundary-neighbour block better, docs/detector.md "The Huber decision") and the fixed
+permutation tables: 50.8% (wall 65.2%, interior and surface 0.0%), control 2.5% (wall 3.2%),
+order null wall 0.95% (the harness on this part, 00:05 UTC).
 """
 
 from __future__ import annotations
@@ -46,13 +50,13 @@ def test_flags_are_the_walls_at_rest_density_not_the_constants(dsph_data: Path):
     assert np.all(frame.press[~fluid] == 0.0) and np.all(frame.rho[~fluid] == c.rho0)
 
     got = _stats(frame, c)
-    assert 25.0 < got["pct_disc"] < 47.0  # measured 30.2 (40.9 with the rank statistic)
+    assert 40.0 < got["pct_disc"] < 60.0  # measured 50.8 (30.2 unclipped, 40.9 rank statistic)
     assert got["pct_disc_interior"] == 0.0 and got["pct_disc_surface"] == 0.0
-    assert got["pct_disc_wall"] > 33.0  # measured 38.7 (52.6)
+    assert got["pct_disc_wall"] > 55.0  # measured 65.2 (38.7 unclipped, 52.6 rank)
 
     wall = ~fluid  # control: the boundary at the hydrostatic pressure it does not have
     press, rho = frame.press.copy(), frame.rho.copy()
     press[wall] = c.rho0 * np.linalg.norm(c.gravity) * np.clip(top - frame.pos[wall, 2], 0, None)
     rho[wall] = c.rho0 * (press[wall] / c.b + 1.0) ** (1.0 / c.gamma)
     control = _stats(dataclasses.replace(frame, press=press, rho=rho), c)
-    assert control["pct_disc"] < 0.15 * got["pct_disc"]  # measured 1.6 (0.0)
+    assert control["pct_disc"] < 0.15 * got["pct_disc"]  # measured 2.5 (1.6 unclipped, 0.0 rank)
