@@ -283,3 +283,69 @@ def test_a_fluid_at_rest_has_no_coherent_particle():
                                  dp=0.05)  # fmt: skip
         assert res.collapsed and res.n_coherent == 0 and not res.coherent.any(), transform
         np.testing.assert_array_equal(res.vorticity_coherent, 0.0)
+
+
+def test_pairwise_sum_is_numpys_sum_bit_for_bit():
+    """The compiled threshold's sum is ``np.sum``'s, on every length and block boundary."""
+    from dsph_post.wavelets._numba_threshold import pairwise_sum
+
+    rng = np.random.default_rng(7)
+    lengths = [*range(0, 300), 1000, 8191, 8192, 8193, 20653, 65537, 300_001]
+    for n in lengths:
+        a = rng.random(n) * rng.choice([1e-8, 1.0, 1e8], size=n)
+        got, want = np.float64(pairwise_sum(a, n)), np.float64(np.sum(a))
+        assert got.view(np.int64) == want.view(np.int64), n
+    # the first m of a longer buffer, as the threshold sums its gathered coefficients
+    a = rng.random(5000)
+    for m in (0, 7, 129, 4321):
+        assert np.float64(pairwise_sum(a, m)).view(np.int64) == np.sum(a[:m]).view(np.int64)
+
+
+def _numpy_threshold(details, c=2.0 / 3.0, variance="subset", tol=1e-3, max_iter=50, energy=None):
+    """The numpy loop the compiled iterations replaced (sigma^2 history, low cut, outcome)."""
+    d = np.asarray(details, dtype=np.float64)
+    d2 = d * d if d.ndim == 1 else np.sum(d * d, axis=1)
+    n = d2.size
+    s2 = float(np.mean(d2))
+    scale = s2 if energy is None else float(energy)
+    lnn = math.log(n)
+    hist = [s2]
+    eps = math.sqrt(c * s2 * lnn)
+    inc = d2 < eps * eps
+    for it in range(1, max_iter + 1):
+        m = n if variance == "all" else int(np.count_nonzero(inc))
+        s2_new = float(np.sum(d2[inc])) / m if m else 0.0
+        hist.append(s2_new)
+        if s2_new <= 1e-24 * scale:
+            return hist, 0.0, it, "collapsed"
+        eps = math.sqrt(c * s2_new * lnn)
+        new_inc = d2 < eps * eps
+        if abs(s2_new - s2) < tol * s2 or np.array_equal(new_inc, inc):
+            return hist, eps, it, "converged"
+        s2, inc = s2_new, new_inc
+    return hist, eps, max_iter, "capped"
+
+
+@pytest.mark.parametrize("variance", ["subset", "all"])
+@pytest.mark.parametrize("k", [None, 3])
+@pytest.mark.parametrize(
+    "n, tol, max_iter", [(20653, 1e-3, 50), (9599, 1e-3, 50), (3000, 1e-12, 7), (150, 0.05, 50)]
+)
+def test_compiled_iterations_are_the_numpy_loops_bit_for_bit(variance, k, n, tol, max_iter):
+    d = _noise_plus_signal(n=n, seed=n, k=k, n_big=n // 10)
+    d *= np.random.default_rng(n).lognormal(0.0, 1.0, size=n if k is None else (n, 1))
+    hist, eps, it, outcome = _numpy_threshold(d, variance=variance, tol=tol, max_iter=max_iter)
+    res = iterative_threshold(d, variance=variance, tol=tol, max_iter=max_iter)
+    assert np.asarray(hist).view(np.int64).tolist() == res.sigma2.view(np.int64).tolist()
+    assert np.float64(res.low_cut).view(np.int64) == np.float64(eps).view(np.int64)
+    assert res.iterations == it
+    assert (res.converged, res.collapsed) == (outcome == "converged", outcome == "collapsed")
+
+
+def test_compiled_iterations_collapse_as_the_numpy_loop():
+    d = np.zeros(1000)
+    d[:3] = 1.0  # every coefficient below the first cut is zero: sigma_1^2 = 0
+    hist, eps, it, outcome = _numpy_threshold(d, energy=1.0)
+    res = iterative_threshold(d, energy=1.0)
+    assert outcome == "collapsed" and res.collapsed and not res.converged
+    assert res.sigma2.tolist() == hist and res.low_cut == eps == 0.0 and res.iterations == it

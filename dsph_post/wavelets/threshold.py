@@ -26,8 +26,10 @@ Coefficients with ``|d| > low cut`` are ``coherent``, with ``|d| > high cut``
   energy, or there are none): the low cut is 0, the coefficients ``|d| > 0`` are coherent,
   the high cut stays ``eps_0``.
 
-:func:`iterative_threshold` is vectorised over the coefficients (a loop over iterations
-only); :func:`iterative_threshold_reference` loops over the coefficients, for the tests.
+:func:`iterative_threshold` runs the iterations compiled
+(:mod:`dsph_post.wavelets._numba_threshold`: one pass over the coefficients an iteration,
+numpy's summation bit for bit); :func:`iterative_threshold_reference` loops over the
+coefficients in Python, for the tests.
 
 :func:`coherent_vorticity` is the call of the ``coherent`` stage: the transform
 (``scattered``, :mod:`dsph_post.wavelets.lifting`, or ``grid``,
@@ -174,7 +176,7 @@ def iterative_threshold(
     max_iter: int = 50,
     energy: float | None = None,
 ) -> ThresholdResult:
-    """Iterate the threshold of paper eqn 5 to the low cut (vectorised over coefficients).
+    """Iterate the threshold of paper eqn 5 to the low cut (compiled iterations).
 
     Parameters
     ----------
@@ -213,21 +215,18 @@ def iterative_threshold(
         # everywhere (a fluid at rest) has no coherent vorticity at all.
         return _result(d2, [s2], 0.0, 0.0, 0, False, True, scale > 0.0, options)
     lnn = math.log(n)
-    hist = [s2]
-    eps0 = eps = math.sqrt(c * s2 * lnn)
-    inc = d2 < eps * eps
-    for it in range(1, max_iter + 1):
-        m = n if variance == "all" else int(np.count_nonzero(inc))
-        s2_new = float(np.sum(d2[inc])) / m if m else 0.0
-        hist.append(s2_new)
-        if s2_new <= COLLAPSE_RTOL * scale:
-            return _result(d2, hist, eps0, 0.0, it, False, True, False, options)
-        eps = math.sqrt(c * s2_new * lnn)
-        new_inc = d2 < eps * eps
-        if abs(s2_new - s2) < tol * s2 or np.array_equal(new_inc, inc):
-            return _result(d2, hist, eps0, eps, it, True, False, False, options)
-        s2, inc = s2_new, new_inc
-    return _result(d2, hist, eps0, eps, max_iter, False, False, False, options)
+    eps0 = math.sqrt(c * s2 * lnn)
+    from ..sph._compiled import call
+    from ._numba_threshold import COLLAPSED, CONVERGED, threshold_iterations
+
+    outcome, it, eps, hist = call(
+        threshold_iterations, np.ascontiguousarray(d2), s2, eps0, lnn, c,
+        variance == "subset", tol, max_iter, COLLAPSE_RTOL * scale,
+    )  # fmt: skip
+    hist = [s2, *hist.tolist()]
+    return _result(
+        d2, hist, eps0, eps, it, outcome == CONVERGED, outcome == COLLAPSED, False, options
+    )
 
 
 def iterative_threshold_reference(
