@@ -17,7 +17,7 @@ import pytest
 
 import dsph_post as dp
 from dsph_post.frame import CaseConstants, RawPart, build_frame
-from dsph_post.stages import quantile_stats
+from dsph_post.stages import quantile_stats, sorted_percentiles
 from dsph_post.stages.movement import MovementOptions, _histograms, reference_movement
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,6 +33,26 @@ def test_an_infinite_value_is_the_max_not_skipped():
     finite = np.array([1.0, 2.0, 3.0, 4.0, 10.0])  # unchanged where all are finite
     want = np.percentile(finite, list(Q.values()))
     assert list(quantile_stats(finite, "d", Q).values()) == [float(v) for v in want]
+
+
+def test_sorted_percentiles_are_numpys_bit_for_bit():
+    """One sort for every percentile (quantile_stats): np.percentile's values, as int64 views."""
+    rng = np.random.default_rng(3)
+    qsets = [[50], [50, 90, 99, 100], [90, 99, 100], [0, 100], list(rng.uniform(0, 100, 9))]
+    for n in [*range(1, 40), 99, 100, 101, 989, 2751, 20_653]:
+        for kind in ("uniform", "ties", "signed", "spread"):
+            if kind == "uniform":
+                v = rng.random(n)
+            elif kind == "ties":
+                v = rng.integers(0, 5, n).astype(float) * 0.1
+            elif kind == "signed":
+                v = rng.normal(0.0, 1.0, n)
+            else:
+                v = rng.random(n) * 10.0 ** rng.integers(-300, 300, n)
+            for q in qsets:
+                got = sorted_percentiles(np.sort(v), q)
+                want = np.percentile(v, q)
+                assert got.view(np.int64).tolist() == want.view(np.int64).tolist(), (n, kind, q)
 
 
 def test_the_histograms_count_an_infinite_delta_in_the_overflow_row():

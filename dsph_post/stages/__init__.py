@@ -490,11 +490,38 @@ def quantile_stats(values: np.ndarray, prefix: str, quantiles: dict[str, float])
     values = values[~np.isnan(values)]
     if values.size == 0:
         return {f"{prefix}_{name}": float("nan") for name in quantiles}
-    if np.all(np.isfinite(values)):
-        got = np.percentile(values, list(quantiles.values()))
+    ordered = np.sort(values)
+    if np.isfinite(ordered[0]) and np.isfinite(ordered[-1]):
+        got = sorted_percentiles(ordered, list(quantiles.values()))
     else:
-        got = [_percentile_with_infinities(np.sort(values), q) for q in quantiles.values()]
+        got = [_percentile_with_infinities(ordered, q) for q in quantiles.values()]
     return {f"{prefix}_{name}": float(v) for name, v in zip(quantiles, got, strict=True)}
+
+
+def sorted_percentiles(ordered: np.ndarray, q) -> np.ndarray:
+    """``np.percentile(values, q)`` of finite ``values`` sorted as ``ordered``, bit for bit.
+
+    numpy's default (``method="linear"``) with its operations in its order: the index
+    ``(n - 1) q / 100``, its floor (the last value at or beyond ``n - 1``), the fraction
+    ``gamma``, and ``a + (b - a) gamma``, or ``b - (b - a)(1 - gamma)`` when ``gamma >=
+    0.5``. One sort serves every ``q`` where ``np.percentile`` partitions again each call:
+    0.5-0.7 ms for 2,751 values against 0.05 for the sort (docs/performance.md).
+    ``tests/test_stages_registry.py`` compares it with ``np.percentile`` as int64 views.
+    """
+    n = ordered.size
+    index = (n - 1) * np.true_divide(np.asarray(q, dtype=np.float64), 100)
+    below = np.floor(index)
+    above = below + 1
+    last = index >= n - 1
+    below[last] = -1
+    above[last] = -1
+    below_i, above_i = below.astype(np.intp), above.astype(np.intp)
+    gamma = index - below_i
+    a, b = ordered[below_i], ordered[above_i]
+    diff = b - a
+    out = a + diff * gamma
+    np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5)
+    return out
 
 
 def _percentile_with_infinities(ordered: np.ndarray, q: float) -> float:

@@ -51,6 +51,7 @@ from . import (
     fluid_fill,
     median_over_parts,
     quantile_stats,
+    sorted_percentiles,
 )
 from .neighbours import NeighbourBlocks, concat_rows, each_block
 
@@ -298,24 +299,36 @@ def histogram_ranges(delta: np.ndarray, opts: MovementOptions) -> dict[str, tupl
     values = delta[np.isfinite(delta)]
     if values.size == 0:
         return {"all": (0.0, 0.0), "tail": (0.0, 0.0)}
-    p90, p99, top = (float(v) for v in np.percentile(values, [90, 99, 100]))
+    p90, p99, top = (float(v) for v in sorted_percentiles(np.sort(values), [90, 99, 100]))
     return {"all": (0.0, p99), "tail": (p90, top)}
 
 
 def _histograms(delta, region, opts: MovementOptions) -> pd.DataFrame:
-    rows = []
+    """The table of the delta histograms: ``bins`` rows and an overflow row a histogram."""
+    names, kinds, los, his, counts = [], [], [], [], []
     ranges = histogram_ranges(delta, opts)
+    rows = opts.bins + 1
     for code, name in REGION_NAMES.items():
         values = delta[(region == code) & ~np.isnan(delta)]  # an infinite one: overflow
         for kind, (lo, hi) in ranges.items():
             if hi <= lo:  # no data, or one value: a range that holds it
                 hi = lo + max(abs(lo), 1e-300)
-            counts, edges = np.histogram(values, bins=opts.bins, range=(lo, hi))
-            for k in range(opts.bins):
-                rows.append((name, kind, edges[k], edges[k + 1], int(counts[k])))
+            count, edges = np.histogram(values, bins=opts.bins, range=(lo, hi))
+            names += [name] * rows
+            kinds += [kind] * rows
             # the overflow bin, so every selected particle is counted once per histogram
-            rows.append((name, kind, hi, np.inf, int(np.sum(values > hi))))
-    return pd.DataFrame(rows, columns=["region", "histogram", "delta_lo", "delta_hi", "count"])
+            los.append(np.append(edges[:-1], hi))
+            his.append(np.append(edges[1:], np.inf))
+            counts.append(np.append(count, np.count_nonzero(values > hi)).astype(np.int64))
+    return pd.DataFrame(
+        {
+            "region": np.array(names, dtype=object),
+            "histogram": np.array(kinds, dtype=object),
+            "delta_lo": np.concatenate(los),
+            "delta_hi": np.concatenate(his),
+            "count": np.concatenate(counts),
+        }
+    )
 
 
 def length_band(seq_len: np.ndarray) -> np.ndarray:
