@@ -8,6 +8,7 @@ the part (its temporary files removed) and exit.
 
 from __future__ import annotations
 
+import ast
 import os
 import shutil
 import signal
@@ -217,3 +218,62 @@ def test_forked_workers_inherit_the_kernels_modules_and_numbas_target():
     )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "True"
+
+
+WARMED = r"""
+import sys
+from pathlib import Path
+
+from dsph_post.batch.executors import Work, part_executor, warm_up
+from dsph_post.io.discover import discover
+from dsph_post.settings import Settings
+from dsph_post.stages import plan
+from dsph_post.synth.rundir import write_run
+from dsph_post.synth.scenes import SCENES
+
+KERNELS = [
+    ("dsph_post.sph._numba", "cell_sort"),
+    ("dsph_post.sph._numba_sums", "sequence_values"),
+    ("dsph_post.sph._numba_sums", "vorticity_sum"),
+    ("dsph_post.sph._numba_sums", "momentum_sum"),
+    ("dsph_post.detector._numba_step", "step_block"),
+    ("dsph_post.wavelets._numba_tree", "build_kd"),
+    ("dsph_post.wavelets._numba_threshold", "threshold_iterations"),
+    ("dsph_post.io._numba_csv", "int_texts"),
+]
+
+
+def loaded():
+    return [bool(getattr(sys.modules[m], f).signatures) if m in sys.modules else False
+            for m, f in KERNELS]
+
+
+run = discover(write_run(SCENES["sloshing"](dp=0.02, parts=2), Path(sys.argv[1]), formats=("bi4",)))
+work = Work(run=run, settings=Settings(), stages=plan(None), out_dir=Path(sys.argv[1]) / "out")
+assert not any(loaded()), "loaded before the pool"
+with part_executor("", 1, lambda: warm_up(work, run.parts[0])) as (executor, task, _):
+    print(executor.submit(task, loaded).result())
+print(sorted(p.name for p in Path(sys.argv[1]).iterdir()))
+"""
+
+
+@pytest.mark.slow
+def test_forked_workers_inherit_the_kernels_loaded_by_the_warm_up(tmp_path):
+    """A ``--jobs`` worker's first part does not load the kernels from numba's cache (0.2-0.35 s
+    of CPU a worker): the main process ran the stages and writers on a small part first.
+
+    A fresh interpreter, since this one has every kernel loaded already (``warm_kernels``);
+    it fails with a warm-up that loads nothing, and the warm-up leaves no file behind.
+    """
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(
+        [sys.executable, "-c", WARMED, str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    inherited, files = done.stdout.strip().splitlines()
+    assert inherited == str([True] * 8)
+    assert "out" not in ast.literal_eval(files)  # the warm-up wrote into a temporary folder

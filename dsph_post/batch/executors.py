@@ -12,12 +12,15 @@ import logging
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..errors import InputError, SettingsError
 from ..io.discover import PartEntry, RunDir
@@ -29,6 +32,8 @@ from ..tracks import add_track_arrays
 from . import part as _part
 from .records import PartRecord
 from .track_order import TrackOrder
+
+log = logging.getLogger(__name__)
 
 #: A part to compute, with its input fingerprints (None: taken where it is computed).
 Todo = tuple[PartEntry, dict[str, str] | None]
@@ -158,7 +163,11 @@ def run_in_pool(work: Work, jobs: int, todo: list[Todo], done_with: DoneWith) ->
     from .run import Terminated
 
     tracks, compressor = work.tracks, work.settings.output.compressor
-    with part_executor(work.settings.run.scheduler, jobs) as (executor, task, stop):
+
+    def warm() -> None:
+        warm_up(work, todo[0][0])
+
+    with part_executor(work.settings.run.scheduler, jobs, warm) as (executor, task, stop):
         queue = list(reversed(todo))
         parts: dict[Future, int] = {}
         finishing: dict[Future, int] = {}
@@ -251,7 +260,9 @@ def require_distributed() -> None:
 
 
 @contextmanager
-def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callable, Callable]]:
+def part_executor(
+    scheduler: str, jobs: int, warm: Callable[[], None] | None = None
+) -> Iterator[tuple[Executor, Callable, Callable]]:
     """The executor the parts of a batch run on: ``(executor, task, stop)``.
 
     ``executor`` is a :class:`concurrent.futures.Executor`; each part is
@@ -274,6 +285,9 @@ def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callabl
         must see the run directory and the output folder at the same paths.
     jobs : int
         Worker processes (ignored for a scheduler's address: its workers decide).
+    warm : callable, optional
+        Run before forking the workers (:func:`preload`): what loads the kernels the
+        parts need (:func:`warm_up`), so that every worker inherits them.
     """
     if scheduler:
         with _dask_executor(scheduler, jobs) as on_cluster:
@@ -286,7 +300,7 @@ def part_executor(scheduler: str, jobs: int) -> Iterator[tuple[Executor, Callabl
     forked = multiprocessing.get_start_method() == "fork"
     parent = os.getpid() if forked else 0
     if forked:
-        preload()
+        preload(warm)
     pool = ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init, initargs=(parent,))
 
     def stop(futures: list[Future], now: bool = False) -> bool:
@@ -313,20 +327,22 @@ PRELOAD = (
     "dsph_post.detector._numba_step",
     "dsph_post.wavelets._numba_tree",
     "dsph_post.wavelets.lifting",
+    "dsph_post.wavelets._numba_threshold",
     "dsph_post.io._numba_csv",
     "lz4.block",
 )
 
 
-def preload() -> None:
-    """Import :data:`PRELOAD` and set up numba's CPU target here, before workers are forked.
+def preload(warm: Callable[[], None] | None = None) -> None:
+    """Import :data:`PRELOAD`, set up numba's CPU target and run ``warm``, before the fork.
 
     Each forked worker then inherits them instead of paying for them on its first part:
     about 1.3 s of CPU a worker, of which 0.9 s is numba's target set-up (its first
-    compile or cache load in a process: ``target_context.refresh``) and 0.4 s the imports
-    (docs/performance.md, "Workers"). This process pays them once, as a serial batch
-    does (its CSV writer loads kernels at the end anyway). A module that cannot be
-    imported is left to the worker, which then reports the error on its part.
+    compile or cache load in a process: ``target_context.refresh``) and 0.4 s the imports,
+    and then 0.2-0.35 s loading its kernels from the cache, which ``warm`` (a batch's
+    :func:`warm_up`) does here (docs/performance.md, "Workers"). This process pays them
+    once, as a serial batch does. A module that cannot be imported is left to the worker,
+    which then reports the error on its part.
     """
     import importlib
 
@@ -338,6 +354,69 @@ def preload() -> None:
     from numba.core.registry import cpu_target
 
     cpu_target.target_context.refresh()
+    if warm is not None:
+        # on a thread: the kernels take their serial paths there (_compiled.threads), so
+        # numba's thread pool is not started in the process about to fork
+        thread = threading.Thread(target=warm, name="dsph-post-warm-up")
+        thread.start()
+        thread.join()
+
+
+#: The warm-up part: the particles within this many h of the first fluid particle.
+WARM_RADIUS = 4.0
+
+
+def warm_up(work: Work, entry: PartEntry) -> None:
+    """Load the compiled kernels of a batch's parts in this process, on a small part.
+
+    The stages and the part's writers run on the particles of ``entry`` (the first part to
+    compute) within :data:`WARM_RADIUS` h of its first fluid particle, its next part the
+    same particles 0.1 s later, written into a temporary folder: every kernel they call
+    is loaded (or compiled, announced as in a serial batch) with the argument types of
+    the real parts, and the forked workers inherit the loaded kernels. A kernel the small
+    part does not reach is loaded by the worker that needs it, as before. Nothing of it
+    is kept; a failure is left to the part itself (its worker reports it), so it is only
+    logged here.
+    """
+    import dataclasses
+    import tempfile
+
+    from ..stages import run_stages
+    from ..timeline import FramesTimeline
+
+    try:
+        frame = work.run.load(entry)
+        fluid = np.flatnonzero(frame.fluid)
+        if fluid.size == 0:
+            return
+        d = frame.pos - frame.pos[fluid[0]]
+        keep = np.einsum("ij,ij->i", d, d) <= (WARM_RADIUS * work.run.constants.h) ** 2
+        # a run's first part is often at rest: a seeded stir gives the vorticity the
+        # coherent threshold iterates on (a field of zeros returns before its kernel)
+        stir = np.random.default_rng(0).normal(0.0, 0.01, (int(keep.sum()), 3))
+        small = dataclasses.replace(
+            frame,
+            **{k: getattr(frame, k)[keep] for k in ("idp", "pos", "rho", "press", "mass")},
+            vel=frame.vel[keep] + stir,
+            ptype=frame.ptype[keep],
+            mk=None if frame.mk is None else frame.mk[keep],
+            extra={k: v[keep] for k, v in frame.extra.items()},
+            notes=[],
+        )
+        later = dataclasses.replace(small, time=small.time + 0.1, notes=[])
+        ctx = PartContext(
+            frame=small,
+            constants=work.run.constants,
+            settings=work.settings,
+            timeline=FramesTimeline([small, later], 0),
+        )
+        run_stages(ctx, work.stages)
+        ctx.results.clear()
+        ctx.timeline = None
+        with tempfile.TemporaryDirectory(prefix="dsph-post-warm-") as tmp:
+            _part.write_part(work.run, entry, {}, work.settings, Path(tmp), ctx)
+    except Exception as exc:  # the part's own worker meets and reports it
+        log.debug("warm-up on part %s: %s", entry.number, exc)
 
 
 #: In a worker: the batch's main process, whether a part is being computed, and whether
