@@ -276,10 +276,11 @@ def test_control_particles_against_the_reference():
 def test_segment_lists_of_the_computed_rows_alone_give_the_same_bits(sloshing):
     """The stage's segment 1 from the computed rows' lists == from the whole block's lists.
 
-    ``_computed_lists`` takes the rows whose segmentwise acceleration is computed and
-    ``_rows_result`` their spikes (found from the part's sequences) before the spikes
-    are dropped; the result must be the whole block's, row for row, bit for bit, for a
-    block that starts after the first row.
+    ``segment_rows_reference`` takes the rows whose segmentwise acceleration is computed
+    and ``_rows_result`` their spikes (found from the part's sequences) before the spikes
+    are dropped; ``segment_rows`` (compiled) only their segment 1 and the entry after it.
+    Both must give the whole block's result, row for row, bit for bit, for a block that
+    starts after the first row.
     """
     from types import SimpleNamespace
 
@@ -304,9 +305,7 @@ def test_segment_lists_of_the_computed_rows_alone_give_the_same_bits(sloshing):
     a_all, h_all = operators.segment_acceleration(seg, cut, rows=mine, **common)
     # now: the computed rows alone
     rows = part.start + mine
-    sub = movement._computed_lists(neigh, rows)
-    sub_disc = movement._rows_result(disc, rows, sub)
-    seg1, cut1 = segment_lists(sub, sub_disc, slice(0, mine.size), first[part][mine])
+    seg1, cut1 = movement.segment_rows_reference(neigh, rows, disc, rows, first[rows])
     every = np.arange(mine.size)
     a_sub, h_sub = operators.segment_acceleration(seg1, cut1, rows=every, **common)
     assert np.array_equal(cut1, cut[mine])
@@ -314,3 +313,48 @@ def test_segment_lists_of_the_computed_rows_alone_give_the_same_bits(sloshing):
     assert np.array_equal(h_sub, h_all, equal_nan=True)
     for t, c in enumerate(mine):  # the rows themselves, spikes dropped
         np.testing.assert_array_equal(seg1.of(t)[0], seg.of(c)[0])
+    # compiled: segment 1 and the entry after it, from the part's lists and from a block's
+    for lists, at in ((neigh, rows), (block, mine)):
+        seg2, cut2 = movement.segment_rows(lists, at, disc, rows, first[rows])
+        assert np.array_equal(cut2, cut[mine]) and cut2.dtype == cut1.dtype
+        a_fast, h_fast = operators.segment_acceleration(seg2, cut2, rows=every, **common)
+        assert a_fast.view(np.int64).tolist() == a_all.view(np.int64).tolist()
+        assert h_fast.view(np.int64).tolist() == h_all.view(np.int64).tolist()
+        for t, c in enumerate(mine):
+            k = int(cut2[t])
+            want = slice(0, k + 1 if k else 0)
+            for got, ref in zip(seg2.of(t), seg.of(c), strict=True):
+                np.testing.assert_array_equal(got, ref[want])
+            np.testing.assert_array_equal(seg2.displacements_of(t), seg.displacements_of(c)[want])
+    # without spikes (the paper detector's result): the rows' first entries as they are
+    plain = SimpleNamespace(seq_len=counts, disc_first=first)
+    seg3, cut3 = movement.segment_rows(neigh, rows, plain, rows, first[rows])
+    assert np.array_equal(cut3, first[rows])
+    for t, c in enumerate(rows):
+        np.testing.assert_array_equal(seg3.of(t)[0], neigh.of(c)[0][: first[c] + 1])
+
+
+def test_a_segment_without_an_entry_after_it_is_refused_as_by_the_reference(sloshing):
+    """Every entry after segment 1 a spike: h1 has no far side; both paths raise the same."""
+    from types import SimpleNamespace
+
+    from dsph_post.errors import SettingsError
+
+    ctx = _run(sloshing)
+    neigh = ctx.results["neighbours"]
+    counts = neigh.counts
+    row = int(np.flatnonzero(counts >= 4)[0])
+    spike = np.zeros(int(neigh.offsets[-1]), bool)
+    spike[neigh.offsets[row] + 2 : neigh.offsets[row + 1]] = True
+    first = np.zeros(counts.size, np.int64)
+    first[row] = 2
+    disc = SimpleNamespace(seq_len=counts, disc_first=first, spike=spike)
+    rows = np.array([row])
+    common = movement.momentum_inputs(ctx)
+    messages = []
+    for fn in (movement.segment_rows, movement.segment_rows_reference):
+        seg, cut = fn(neigh, rows, disc, rows, first[rows])
+        with pytest.raises(SettingsError) as err:
+            operators.segment_acceleration(seg, cut, rows=np.arange(1), **common)
+        messages.append(str(err.value))
+    assert messages[0] == messages[1] and "segment 1 must end before the last one" in messages[0]

@@ -186,3 +186,51 @@ def sequence_values(offsets, indices, centres, mass, press, rho):
             j = np.uint64(indices[e])
             out[e] = mass[j] * (press[j] + pi) / (rho[j] * ri)
     return out
+
+
+@njit(cache=True, nogil=True)
+def segment_entries(offsets, rows, spike, spike_start, first, spiked):
+    """Segment 1 of each row without its spikes, and the entry after it (the movement stage).
+
+    Row ``k`` is the lists' row ``rows[k]``; its segment 1 is its first ``first[k]``
+    entries, of which those with ``spike[spike_start[k] + i]`` set (``spiked``; none
+    otherwise) are dropped, then the first entry after them that is not a spike (the
+    break's far side, which sets ``h1``). Returns the entries kept (indices into the
+    lists, row after row), each row's offsets into them, its cut counted without spikes
+    and ``bad``: the first row with a cut of at least 1 and no entry after it (the
+    caller's reference path then raises its error), or -1.
+    """
+    n = rows.shape[0]
+    cut = np.zeros(n, np.int64)
+    out_off = np.zeros(n + 1, np.int64)
+    for k in range(n):  # count
+        lo = offsets[rows[k]]
+        m = offsets[rows[k] + 1] - lo
+        f = min(first[k], m)
+        c = 0
+        for i in range(f):
+            if not (spiked and spike[spike_start[k] + i]):
+                c += 1
+        after = 0
+        if c > 0:
+            for i in range(f, m):
+                if not (spiked and spike[spike_start[k] + i]):
+                    after = 1
+                    break
+            if after == 0:
+                return np.zeros(0, np.int64), out_off, cut, k
+        cut[k] = c
+        out_off[k + 1] = out_off[k] + c + after
+    entries = np.empty(out_off[n], np.int64)
+    for k in range(n):  # fill
+        lo = offsets[rows[k]]
+        m = offsets[rows[k] + 1] - lo
+        at = out_off[k]
+        stop = out_off[k + 1]
+        i = 0
+        while at < stop and i < m:
+            if not (spiked and spike[spike_start[k] + i]):
+                entries[at] = lo + i
+                at += 1
+            i += 1
+    return entries, out_off, cut, -1

@@ -552,15 +552,47 @@ def momentum_inputs(ctx: PartContext, opts: MovementOptions | None = None) -> di
     )
 
 
-def _computed_lists(neigh, rows: np.ndarray):
-    """The lists of the centre rows ``rows`` alone: taken from lists held whole, else searched.
+def segment_rows(lists, list_rows: np.ndarray, disc, rows: np.ndarray, first: np.ndarray):
+    """Segment 1 of the part's rows ``rows`` without its spikes, and the entry after it.
 
-    Lists in blocks are searched for these rows only (in blocks of the budget), not the
-    part's every block again: the computed rows are a few percent of them.
+    ``lists`` holds the rows at ``list_rows`` (the part's lists, or those of ``rows``
+    searched again), ``first`` their cuts (neighbours in segment 1, spikes counted).
+    Returns lists of the cut's entries and the first one after it, the spikes dropped
+    (:func:`~dsph_post.detector.step.segment_lists`: a spike is excluded from the sums,
+    never the cut), and the cuts counted without spikes: what
+    :func:`~dsph_post.sph.operators.segment_acceleration` reads of a row, so the same
+    ``h1`` and sums bit for bit as on the rows' whole spike-free lists
+    (:func:`segment_rows_reference`), in one compiled pass over the few entries needed
+    (:func:`~dsph_post.sph._numba_sums.segment_entries`) instead of copying the rows'
+    whole lists and then dropping the spikes. A row whose segment has no entry after it
+    takes the reference, whose ``segment_h`` raises its error.
     """
-    if isinstance(neigh, NeighbourBlocks):
-        return neigh.rows(rows)
-    return neigh.take_rows(rows)[0]
+    from ..sph import _numba_sums
+    from ..sph._compiled import call
+
+    first = np.asarray(first)
+    spike = getattr(disc, "spike", None)
+    starts = np.zeros(disc.seq_len.size + 1, dtype=np.int64)
+    np.cumsum(disc.seq_len, out=starts[1:])
+    entries, offsets, cut, bad = call(
+        _numba_sums.segment_entries, lists.offsets, np.asarray(list_rows, dtype=np.int64),
+        np.zeros(0, bool) if spike is None else spike, starts[rows],
+        first.astype(np.int64), spike is not None,
+    )  # fmt: skip
+    if bad >= 0:
+        return segment_rows_reference(lists, list_rows, disc, rows, first)
+    disp = lists.displacements
+    out = type(lists)(
+        offsets, lists.indices[entries], lists.distances[entries], lists.centres[list_rows],
+        lists.support, None if disp is None else disp[entries],
+    )  # fmt: skip
+    return out, cut.astype(first.dtype)
+
+
+def segment_rows_reference(lists, list_rows, disc, rows, first):
+    """:func:`segment_rows` the obvious way: the rows' whole lists, then their spikes dropped."""
+    sub = lists.take_rows(np.asarray(list_rows, dtype=np.int64))[0]
+    return segment_lists(sub, _rows_result(disc, rows, sub), slice(0, rows.size), first)
 
 
 def _rows_result(disc, rows: np.ndarray, lists):
@@ -649,20 +681,27 @@ def run(ctx: PartContext) -> StageOutput:
     acc = concat_rows(ctx.blocks(block_pass(ctx), "movement"))
     every_computed = np.flatnonzero(computed)
 
-    def segment_block(lists, part: slice):
-        """The segmentwise acceleration of the computed rows ``every_computed[part]``."""
-        mine = every_computed[part]
-        # only the computed rows' lists (a few percent of the entries), with their detector
-        # result, lose their spikes (segment 1 never holds one)
-        sub_disc = _rows_result(disc, mine, lists)
-        seg, cut1 = segment_lists(lists, sub_disc, slice(0, mine.size), first[mine])
+    def segment_a1(lists, list_rows: np.ndarray, mine: np.ndarray) -> np.ndarray:
+        """The segmentwise acceleration of the computed rows ``mine`` (``list_rows`` of ``lists``).
+
+        Segment 1 and the entry after it, without spikes (segment 1 never holds one).
+        """
+        seg, cut1 = segment_rows(lists, list_rows, disc, mine, first[mine])
         every = np.arange(mine.size, dtype=np.int64)
         a1, _ = segment_acceleration(
             seg, cut1, rows=every, segment_norm=opts.segment_norm, **common
         )
         return a1
 
-    a1_all = concat_rows(each_block(_computed_lists(neigh, every_computed), segment_block))
+    def segment_block(lists, part: slice):
+        """The computed rows ``every_computed[part]``, whose lists ``lists`` are."""
+        mine = every_computed[part]
+        return segment_a1(lists, np.arange(mine.size, dtype=np.int64), mine)
+
+    if isinstance(neigh, NeighbourBlocks):  # the computed rows searched again, in blocks
+        a1_all = concat_rows(each_block(neigh.rows(every_computed), segment_block))
+    else:  # read in the part's lists
+        a1_all = segment_a1(neigh, every_computed, every_computed)
     is_sel = chosen[every_computed]
     a1, a1_control = a1_all[is_sel], a1_all[~is_sel]  # control rows in increasing order
     control = np.flatnonzero(computed & ~chosen)
