@@ -358,3 +358,15 @@ def test_a_segment_without_an_entry_after_it_is_refused_as_by_the_reference(slos
             operators.segment_acceleration(seg, cut, rows=np.arange(1), **common)
         messages.append(str(err.value))
     assert messages[0] == messages[1] and "segment 1 must end before the last one" in messages[0]
+
+
+def test_the_controls_order_is_lexsorts():
+    """``_order`` (a sort of the draws, then a radix sort of the groups) == ``np.lexsort``."""
+    rng = np.random.default_rng(11)
+    for n in (0, 1, 2, 17, 500, 14_902):
+        region = rng.integers(0, 2, n)
+        band = rng.integers(-1, 30, n)
+        key = region * (1 << 32) + band
+        group = region * 31 + band + 1
+        for draw in (rng.random(n), rng.integers(0, 4, n) / 4.0):  # the second has ties
+            assert np.array_equal(movement._order(key, group, draw), np.lexsort((draw, key)))

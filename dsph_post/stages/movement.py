@@ -387,13 +387,18 @@ def control_particles(
     selected = np.asarray(selected, dtype=np.int64)
     seq_len = np.asarray(seq_len, dtype=np.int64)
     band = length_band(seq_len)
-    key = np.asarray(region, dtype=np.int64) * (1 << 32) + band
+    region = np.asarray(region, dtype=np.int64)
+    key = region * (1 << 32) + band
+    # the same order as key's, as small integers (region first, then band)
+    width = int(band.max()) - int(band.min()) + 1 if band.size else 1
+    group = (region - (int(region.min()) if region.size else 0)) * width
+    group += band - (int(band.min()) if band.size else 0)
     rng = np.random.default_rng(seed)
     cand = np.flatnonzero(pool & (seq_len >= 2))
-    cand = cand[np.lexsort((rng.random(cand.size), key[cand]))]
+    cand = cand[_order(key[cand], group[cand], rng.random(cand.size))]
     ckey = key[cand]
     skey = key[selected]
-    sorder = np.lexsort((rng.random(selected.size), skey))
+    sorder = _order(skey, group[selected], rng.random(selected.size))
     sk = skey[sorder]
     # rank of each selected particle within its group (groups are contiguous in sk)
     first = np.searchsorted(sk, sk, side="left")
@@ -407,6 +412,24 @@ def control_particles(
     rel = disc_first[sel] / np.maximum(seq_len[sel], 1)
     cut = np.clip(np.rint(rel * seq_len[control]), 1, seq_len[control] - 1).astype(np.int64)
     return control, cut, matched
+
+
+def _order(key: np.ndarray, group: np.ndarray, draw: np.ndarray) -> np.ndarray:
+    """``np.lexsort((draw, key))``: by ``key``, then ``draw``, then index; the same indices.
+
+    ``group``: small non-negative integers in the order of ``key`` (the region and length
+    band of :func:`control_particles`, whose ``key`` spreads them 2**32 apart). ``draw`` is
+    sorted first (a quicksort, or a stable sort when two draws are equal, which orders
+    them by index as lexsort does), then the groups by numpy's stable radix sort of 16-bit
+    integers, where lexsort makes two general sorts (docs/performance.md).
+    """
+    if key.size == 0 or int(group.max()) >= 2**15 or int(group.min()) < 0:
+        return np.lexsort((draw, key))
+    first = np.argsort(draw)
+    ordered = draw[first]
+    if np.any(ordered[1:] == ordered[:-1]):
+        first = np.argsort(draw, kind="stable")
+    return first[np.argsort(group.astype(np.int16)[first], kind="stable")]
 
 
 def control_particles_reference(selected, pool, region, seq_len, disc_first) -> dict:
