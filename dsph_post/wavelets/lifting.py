@@ -168,9 +168,11 @@ def build_tree(pos: np.ndarray, weights: np.ndarray) -> HaarTree:
     pos, weights = _check(pos, weights)
     n, dim = pos.shape
     pos = np.ascontiguousarray(pos)
-    # int32 orders when they fit: faster per-depth passes than int64 (docs/performance.md)
+    # int32 orders when they fit: faster per-depth passes than int64; a stable sort (ties
+    # in any order will do: build_kd orders them): the particles come in Idp order, which
+    # holds long runs along each axis (docs/performance.md)
     index = np.int32 if n < 2**31 else np.int64
-    orders = np.stack([np.argsort(pos[:, a]).astype(index) for a in range(dim)])
+    orders = np.stack([np.argsort(pos[:, a], kind="stable").astype(index) for a in range(dim)])
     depth_off, int_off, leaf, leaf_particle, w, w_a, w_b, det_particle, root_rep = call(
         build_kd, pos, np.ascontiguousarray(weights), orders
     )
