@@ -3,10 +3,17 @@
 Runs ``dsph-post run`` on the real 2D run (``$DSPH_DATA``, default ../shared/dualsphysics)
 with the detector's options side by side and prints a Markdown table:
 
-- ``inside``: the default (bi4 input: walls and bodies are neighbours);
-- ``all``: the paper's literal reading, every padded detail coefficient;
-- ``pooled``: one noise level over the frame's fluid;
-- ``vtk``: the default on PartVTK's fluid-only files (wall neighbourhoods truncated).
+- ``step``: the default detector (``method = "step"``, bi4 input: walls and bodies are
+  neighbours);
+- ``step vtk``: the default on PartVTK's fluid-only files (wall neighbourhoods truncated);
+- ``inside``: the paper's detector (``method = "paper"``) with its defaults (coefficients
+  ``"inside"``, per-particle sigma);
+- ``all``: the paper's detector, its literal reading, every padded detail coefficient;
+- ``pooled``: the paper's detector, one noise level over the frame's fluid;
+- ``vtk``: the paper's detector on PartVTK's fluid-only files.
+
+The ``coefficients`` and ``sigma`` options are the paper method's own (the step method ignores
+them), so those columns name ``method = "paper"``.
 
 Usage: ``python -m benchmarks.report_real_runs [OUT_DIR]``.
 """
@@ -23,11 +30,14 @@ import pandas as pd
 from dsph_post.batch import run_pipeline
 from dsph_post.settings import Settings
 
+PAPER = {"method": "paper"}
 VARIANTS = {
-    "inside": {},
-    "all": {"discontinuities": {"coefficients": "all"}},
-    "pooled": {"discontinuities": {"sigma": "pooled"}},
-    "vtk": {"input": {"source": "partvtk"}},
+    "step": {},
+    "step vtk": {"input": {"source": "partvtk"}},
+    "inside": {"discontinuities": PAPER},
+    "all": {"discontinuities": {**PAPER, "coefficients": "all"}},
+    "pooled": {"discontinuities": {**PAPER, "sigma": "pooled"}},
+    "vtk": {"discontinuities": PAPER, "input": {"source": "partvtk"}},
 }
 
 
@@ -44,15 +54,17 @@ def main(argv: list[str] | None = None) -> None:
         table = pd.read_csv(result.summary).set_index("part")
         columns[name] = table["pct_disc"]
         seconds[name] = result.seconds
-        if name == "inside":
+        if name == "step":
             base = table[["time", "n_fluid", "neighbours_mean"]]
     frame = base.join(pd.DataFrame(columns))
-    print("| part | time [s] | fluid | mean neighbours | % inside | % all | % pooled | % vtk |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+    heads = " | ".join(f"% {name}" for name in VARIANTS)
+    print(f"| part | time [s] | fluid | mean neighbours | {heads} |")
+    print("|---:|---:|---:|---:|" + "---:|" * len(VARIANTS))
     for part, row in frame.iterrows():
+        cells = " | ".join(f"{row[name]:.1f}" for name in VARIANTS)
         print(
             f"| {part} | {row['time']:.4f} | {int(row['n_fluid'])} | {row['neighbours_mean']:.1f} "
-            f"| {row['inside']:.1f} | {row['all']:.1f} | {row['pooled']:.1f} | {row['vtk']:.1f} |"
+            f"| {cells} |"
         )
     med = frame[list(VARIANTS)].median()
     print("| median | | | | " + " | ".join(f"{med[name]:.1f}" for name in VARIANTS) + " |")
