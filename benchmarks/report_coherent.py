@@ -123,10 +123,14 @@ def _table(name: str, parts: list[list[dict]]) -> list[str]:
         pct = np.nanmedian([r["pct_coherent"] for r in live])
         disc = np.array([r["pct_disc_coherent"] for r in live], float)
         cf = np.array([r["captured_fraction"] for r in rows], float)
+        # NaN where no particle of the part is flagged: "none flagged" when no part has one
+        if np.isnan(disc).all():
+            disc_cell = "none flagged"
+        else:
+            disc_cell = f"{np.nanmedian(disc):.1f} ({np.nanmin(disc):.1f}-{np.nanmax(disc):.1f})"
         lines.append(
             f"| {name} | {transform} | {c} | {np.median(it):.0f} ({it.min():.0f}-{it.max():.0f}) "
-            f"| {conv} / {cap} / {coll} | {pct:.1f} | {np.nanmedian(disc):.1f} "
-            f"({np.nanmin(disc):.1f}-{np.nanmax(disc):.1f}) | {np.median(cf):.3f} "
+            f"| {conv} / {cap} / {coll} | {pct:.1f} | {disc_cell} | {np.median(cf):.3f} "
             f"({cf.min():.3f}-{cf.max():.3f}) |"
         )
     return lines
