@@ -277,3 +277,52 @@ def test_forked_workers_inherit_the_kernels_loaded_by_the_warm_up(tmp_path):
     inherited, files = done.stdout.strip().splitlines()
     assert inherited == str([True] * 8)
     assert "out" not in ast.literal_eval(files)  # the warm-up wrote into a temporary folder
+
+
+LEAKED_LOCK = r"""
+import sys
+
+import llvmlite.binding as llvm
+from llvmlite.binding import ffi
+
+import dsph_post as dp
+from dsph_post.batch import executors
+
+# a signal's exception raised inside llvmlite's lock's __enter__ and dropped in a finaliser
+# leaves the lock held by the main thread (seen as a hung serial batch)
+ffi.lib._lock._lock.acquire()
+write_beside = executors.write_beside
+
+
+def needs_llvm(*args):  # as the writer does when it loads a kernel for the part's tables
+    llvm.get_process_triple()
+    return write_beside(*args)
+
+
+executors.write_beside = needs_llvm
+dp.run(sys.argv[1], sys.argv[2], parts="0-1", stages="vorticity")
+print("finished")
+"""
+
+
+@pytest.mark.slow
+def test_a_serial_batch_frees_llvms_lock_a_signal_left_held(tmp_path: Path):
+    """The writer thread must not wait for ever for a lock the main thread leaked."""
+    from llvmlite.binding import ffi
+
+    from dsph_post.batch.executors import free_leaked_llvm_lock
+
+    rlock = ffi.lib._lock._lock
+    rlock.acquire()
+    rlock.acquire()
+    assert free_leaked_llvm_lock() == 2 and not rlock._is_owned()
+    assert free_leaked_llvm_lock() == 0
+
+    script = tmp_path / "leak.py"
+    script.write_text(LEAKED_LOCK)
+    args = [sys.executable, script, ROOT / "sample_data" / "CaseSloshing_out", tmp_path / "out"]
+    try:
+        proc = subprocess.run(args, capture_output=True, text=True, timeout=90, cwd=ROOT)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the batch hung: its writer waited for llvmlite's lock")
+    assert proc.returncode == 0 and "finished" in proc.stdout, proc.stderr

@@ -71,6 +71,30 @@ def stop_again(work: Work):
     return signals_deferred(work.signals_again)
 
 
+def free_leaked_llvm_lock() -> int:
+    """Release llvmlite's lock where a signal's exception left it held by this thread.
+
+    llvmlite's lock (``llvmlite.binding.ffi.lib._lock``) acquires its reentrant lock, then
+    runs numba's callbacks, which are Python code; on release it runs them before it
+    releases. A SIGINT / SIGTERM whose handler raises there leaves the lock held by the
+    main thread, and when that exception is dropped (raised in a finaliser, as an
+    llvmlite object's ``__del__`` is) the batch goes on with it held: the writer thread,
+    loading a kernel for the part's tables, then waits for it for ever, and the main
+    thread for the writer (a serial batch hung in ``test_signal_moments``). Called by the
+    main thread where it holds the lock legitimately never (between parts, outside any
+    compiled call), so whatever it holds there is such a leak. Returns the levels released.
+    """
+    ffi = sys.modules.get("llvmlite.binding.ffi")
+    rlock = getattr(getattr(getattr(ffi, "lib", None), "_lock", None), "_lock", None)
+    released = 0
+    while rlock is not None and rlock._is_owned():
+        rlock.release()
+        released += 1
+    if released:
+        log.debug("released llvmlite's lock, left held %d time(s) by a signal", released)
+    return released
+
+
 def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
     """Compute ``todo`` in this process, each part's files written while the next computes.
 
@@ -93,6 +117,7 @@ def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
     compressor = settings.output.compressor
 
     def collect(future: Future) -> None:
+        free_leaked_llvm_lock()  # else the writer may wait for it for ever, and this for it
         done_with(future.result())
         for n, path, values in tracks.collected():  # none: known before each part
             tracks.finished(n, add_track_arrays(path, values, compressor))
@@ -129,6 +154,7 @@ def run_serial(work: Work, todo: list[Todo], done_with: DoneWith) -> None:
                 # the part being written is kept (done_with skips a repeat), a second signal
                 # or not: its writes take a moment, and it is finished
                 with stop_again(work):
+                    free_leaked_llvm_lock()
                     wait([writing])
                     if writing.exception() is None:
                         collect(writing)
