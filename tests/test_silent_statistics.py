@@ -105,33 +105,15 @@ def test_movement_of_a_2d_part_ignores_y():
 
 @pytest.mark.parametrize(
     ("damage", "why"),
-    [("empty", "empty"), ("binary", "not a case XML"), ("folder", "a folder")],
-)
-def test_a_damaged_case_xml_is_named_not_skipped(tmp_path: Path, damage: str, why: str):
-    run = tmp_path / "CaseSloshing_out"
-    shutil.copytree(SAMPLE, run)
-    xml = run / "CaseSloshing.xml"
-    xml.unlink()
-    if damage == "empty":
-        xml.write_bytes(b"")
-    elif damage == "binary":
-        xml.write_bytes(bytes(range(256)) * 4)
-    else:
-        xml.mkdir()
-    warnings = dp.open_run(run).warnings
-    assert any(w.startswith(f"{xml}: skipped as the case XML: {why}") for w in warnings), warnings
-
-
-@pytest.mark.parametrize(
-    ("damage", "why"),
     [("empty", "empty"), ("binary", "not a case XML (binary"), ("folder", "a folder")],
 )
-def test_a_damaged_case_xml_is_named_whatever_the_run_folder_is_called(
-    tmp_path: Path, damage: str, why: str
+@pytest.mark.parametrize("folder", ["CaseSloshing_out", "my run"])
+def test_a_damaged_case_xml_is_named_not_skipped(
+    tmp_path: Path, folder: str, damage: str, why: str
 ):
-    # found re-testing the issue: in a run folder not named <case>_out the damaged XML was
-    # skipped without a word (the constants then came from Part_Head.ibi4)
-    run = tmp_path / "my run"
+    # "my run": found re-testing the issue: in a run folder not named <case>_out the
+    # damaged XML was skipped without a word (the constants then came from Part_Head.ibi4)
+    run = tmp_path / folder
     shutil.copytree(SAMPLE, run)
     xml = run / "CaseSloshing.xml"
     xml.unlink()
