@@ -365,8 +365,9 @@ def preload(warm: Callable[[], None] | None = None) -> None:
     Each forked worker then inherits them instead of paying for them on its first part:
     about 1.3 s of CPU a worker, of which 0.9 s is numba's target set-up (its first
     compile or cache load in a process: ``target_context.refresh``) and 0.4 s the imports,
-    and then 0.2-0.35 s loading its kernels from the cache, which ``warm`` (a batch's
-    :func:`warm_up`) does here (docs/performance.md, "Workers"). This process pays them
+    and then loading its kernels from the cache, which ``warm`` (a batch's
+    :func:`warm_up`) does here: a worker's first tank part 0.28-0.30 -> 0.17 s of CPU, for
+    0.14 s here (docs/performance.md, "Workers"). This process pays them
     once, as a serial batch does. A module that cannot be imported is left to the worker,
     which then reports the error on its part.
     """
