@@ -32,7 +32,7 @@ sequence (fluid particle i, ``L`` neighbours in rank order):
    (99) permutations per kept length ``L'``: forward Fisher-Yates shuffles drawn from a
    splitmix64 stream seeded by :data:`SEED` and ``L'``, not by the values, so every row of
    that length is tested against the same independent uniform permutations (tabulated
-   once per call and length). A permutation "reaches" ``T`` when its CUSUM does at some
+   once per process and length: ``_TABLES``). A permutation "reaches" ``T`` when its CUSUM does at some
    ``k``; the p-value is 1 / (index of the first reaching one, from 1), else 1 / 100. So
    the test is exact at the level 0.01 (flagged iff none of the 99 reaches ``T``), a
    particle far from significance stops after a few permutations, and the result is the
