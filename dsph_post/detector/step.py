@@ -32,12 +32,12 @@ sequence (fluid particle i, ``L`` neighbours in rank order):
    (99) permutations per kept length ``L'``: forward Fisher-Yates shuffles drawn from a
    splitmix64 stream seeded by :data:`SEED` and ``L'``, not by the values, so every row of
    that length is tested against the same independent uniform permutations (tabulated
-   once per process and length: ``_TABLES``). A permutation "reaches" ``T`` when its CUSUM does at some
-   ``k``; the p-value is 1 / (index of the first reaching one, from 1), else 1 / 100. So
-   the test is exact at the level 0.01 (flagged iff none of the 99 reaches ``T``), a
-   particle far from significance stops after a few permutations, and the result is the
-   same for any split of a part into blocks and for the same sequences at another scale.
-   Ties count as reaching (conservative).
+   once per process and length: ``_TABLES``). A permutation "reaches" ``T`` when its
+   CUSUM does at some ``k``; the p-value is 1 / (index of the first reaching one, from
+   1), else 1 / 100. So the test is exact at the level 0.01 (flagged iff none of the 99
+   reaches ``T``), a particle far from significance stops after a few permutations, and
+   the result is the same for any split of a part into blocks and for the same sequences
+   at another scale. Ties count as reaching (conservative).
 5. **Flag** when ``p <= level`` (a per-particle test level, not a false-discovery rate)
    and ``|step| >= floor``, the step the mean difference of the kept residuals across the
    break. The floor is :data:`FLOOR_FACTOR` ``= 0.01`` times the hydrostatic change over
