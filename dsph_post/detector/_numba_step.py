@@ -23,7 +23,7 @@ Per row (``L`` entries in rank order, values ``s``, displacements ``r``, a fluid
 4. the p-value of ``T`` under the row's own permutation null (the kept residuals in a
    uniformly random order), by sequential Monte Carlo (Besag & Clifford 1991) over a
    fixed list of permutations per number of kept residuals ``m`` (a splitmix64 stream
-   seeded by the seed and ``m``, built once per call into a table: :func:`build_tables`),
+   seeded by the seed and ``m``, built once per process into a table: :func:`build_tables`),
    independent of the values, so each row's test is exact.
 
 Importing this module compiles nothing; the functions compile on first call and are
